@@ -23,8 +23,8 @@ pub mod state;
 pub mod track;
 pub mod vehicle;
 
-//CAM
+pub use camera::Camera;
 pub use dynamics::{Dynamics, Input, StateVector};
 pub use state::State;
-//TRK
+pub use track::Track;
 pub use vehicle::Vehicle;

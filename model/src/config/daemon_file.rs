@@ -1,0 +1,253 @@
+//! `[flightd]` files: what the daemon flies and how it talks to the vehicle and the ground.
+
+use super::span::KeyPath;
+use super::{ConfigError, Source, Validator, load_camera, load_track, load_vehicle, resolve};
+use crate::track::Mode;
+use crate::{Camera, Track, Vehicle};
+use serde::Deserialize;
+use std::path::PathBuf;
+
+/// Perception objective names accepted in configs and on the command line.
+pub const PERCEPTION_NAMES: [&str; 8] = ["none", "la", "fov", "pum", "fov-pum", "la-fov", "la-pum", "la-fov-pum"];
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct File {
+    flightd: Section,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Section {
+    vehicle: String,
+    camera: String,
+    track: String,
+    #[serde(default = "default_mode")]
+    mode: String,
+    #[serde(default = "default_perception")]
+    perception: String,
+    #[serde(default)]
+    controller: ControllerSettings,
+    #[serde(default)]
+    link: LinkSettings,
+    #[serde(default)]
+    ground_station: GroundStationSettings,
+    #[serde(default)]
+    supervisor: SupervisorSettings,
+}
+
+fn default_mode() -> String {
+    "togt".into()
+}
+
+fn default_perception() -> String {
+    "none".into()
+}
+
+/// Controller loop settings.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerSettings {
+    /// Control rate [Hz] (default 100).
+    pub rate_hz: f64,
+    /// Request SCHED_FIFO and mlockall; a warning, not an error, when not permitted (default true).
+    pub realtime: bool,
+    /// SCHED_FIFO priority 1–99 (default 80).
+    pub priority: u8,
+    /// Command sent to the flight controller: "rates" (body rates + collective thrust, for a
+    /// current PX4) or "rotor_thrusts" (per-motor, for flight controllers that accept it).
+    pub command: String,
+}
+
+impl Default for ControllerSettings {
+    fn default() -> Self {
+        ControllerSettings { rate_hz: 100.0, realtime: true, priority: 80, command: "rates".into() }
+    }
+}
+
+/// The MAVLink link to the flight controller (or to `sim`).
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LinkSettings {
+    /// Address in the mavlink crate's syntax (default `udpout:127.0.0.1:14540`).
+    pub address: String,
+    /// Our own MAVLink system id (default 1... the companion uses the vehicle's id) and component id.
+    pub system_id: u8,
+    pub component_id: u8,
+    /// The flight controller's system id (default 1).
+    pub target_system_id: u8,
+    /// Link considered lost after this long without a message [s] (default 0.5).
+    pub timeout_s: f64,
+}
+
+impl Default for LinkSettings {
+    fn default() -> Self {
+        LinkSettings { address: "udpout:127.0.0.1:14540".into(), system_id: 1, component_id: 191, target_system_id: 1, timeout_s: 0.5 }
+    }
+}
+
+/// The ground-station link (QGroundControl, MAVProxy).
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GroundStationSettings {
+    /// Address (default `udpout:127.0.0.1:14550`, where a ground station listens).
+    pub address: String,
+    /// System ids whose commands are accepted (default [255], QGroundControl's and MAVProxy's).
+    pub allowed_system_ids: Vec<u8>,
+    /// MAVLink 2 signing secret as 64 hex characters; empty disables signing (default).
+    pub signing_key_hex: String,
+    /// Telemetry rate [Hz] (default 10).
+    pub telemetry_hz: f64,
+}
+
+impl Default for GroundStationSettings {
+    fn default() -> Self {
+        GroundStationSettings {
+            address: "udpout:127.0.0.1:14550".into(),
+            allowed_system_ids: vec![255],
+            signing_key_hex: String::new(),
+            telemetry_hz: 10.0,
+        }
+    }
+}
+
+/// Child-process supervision.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SupervisorSettings {
+    /// A child is restarted when its heartbeat is older than this [s] (default 1.0).
+    pub heartbeat_timeout_s: f64,
+    /// First restart delay, doubled on each consecutive failure up to the maximum [s].
+    pub restart_backoff_initial_s: f64,
+    pub restart_backoff_max_s: f64,
+    /// Replan automatically when the tracking error stays above this bound [m] ...
+    pub replan_error_bound_m: f64,
+    /// ... for this long [s].
+    pub replan_error_duration_s: f64,
+    /// A replanned trajectory takes over this far in the future [s].
+    pub replan_switch_ahead_s: f64,
+}
+
+impl Default for SupervisorSettings {
+    fn default() -> Self {
+        SupervisorSettings {
+            heartbeat_timeout_s: 1.0,
+            restart_backoff_initial_s: 0.2,
+            restart_backoff_max_s: 5.0,
+            replan_error_bound_m: 0.5,
+            replan_error_duration_s: 0.3,
+            replan_switch_ahead_s: 0.5,
+        }
+    }
+}
+
+/// A validated daemon configuration with the files it refers to loaded.
+#[derive(Clone, Debug)]
+pub struct DaemonConfig {
+    pub vehicle_path: PathBuf,
+    pub camera_path: PathBuf,
+    pub track_path: PathBuf,
+    pub vehicle: Vehicle,
+    pub camera: Camera,
+    pub track: Track,
+    pub mode: Mode,
+    pub perception: String,
+    pub controller: ControllerSettings,
+    pub link: LinkSettings,
+    pub ground_station: GroundStationSettings,
+    pub supervisor: SupervisorSettings,
+}
+
+/// Check an address in the mavlink crate's connection syntax.
+pub fn check_mavlink_address(addr: &str) -> Result<(), String> {
+    let Some((scheme, rest)) = addr.split_once(':') else {
+        return Err(format!("`{addr}` is not a MAVLink address like udpin:0.0.0.0:14550 or serial:/dev/ttyACM0:921600"));
+    };
+    let (host, port) = rest.rsplit_once(':').ok_or_else(|| format!("`{addr}` lacks a port (or baud rate)"))?;
+    if host.is_empty() {
+        return Err(format!("`{addr}` lacks a host (or device)"));
+    }
+    match scheme {
+        "udpin" | "udpout" | "udpbcast" | "tcpin" | "tcpout" => {
+            port.parse::<u16>().map_err(|_| format!("`{port}` is not a UDP/TCP port"))?;
+        }
+        "serial" => {
+            port.parse::<u32>().map_err(|_| format!("`{port}` is not a baud rate"))?;
+        }
+        other => return Err(format!("unknown transport `{other}`; expected udpin, udpout, udpbcast, tcpin, tcpout or serial")),
+    }
+    Ok(())
+}
+
+pub fn parse_mode(s: &str) -> Option<Mode> {
+    match s {
+        "towp" => Some(Mode::Towp),
+        "togt" => Some(Mode::Togt),
+        _ => None,
+    }
+}
+
+pub(crate) fn parse(source: &Source) -> Result<DaemonConfig, ConfigError> {
+    let file: File = source.deserialize()?;
+    let s = file.flightd;
+    let v = Validator { source };
+    let root = KeyPath::default().key("flightd");
+    let mode = parse_mode(&s.mode).ok_or_else(|| v.fail(&root.key("mode"), format!("must be `towp` or `togt`, got `{}`", s.mode)))?;
+    if !PERCEPTION_NAMES.contains(&s.perception.as_str()) {
+        return Err(v.fail(&root.key("perception"), format!("unknown objective `{}`; expected one of {}", s.perception, PERCEPTION_NAMES.join(", "))));
+    }
+    let c = root.key("controller");
+    v.in_range(&c.key("rate_hz"), s.controller.rate_hz, 10.0, 1000.0)?;
+    if !(1..=99).contains(&s.controller.priority) {
+        return Err(v.fail(&c.key("priority"), format!("must be between 1 and 99, got {}", s.controller.priority)));
+    }
+    if !matches!(s.controller.command.as_str(), "rates" | "rotor_thrusts") {
+        return Err(v.fail(&c.key("command"), format!("must be `rates` or `rotor_thrusts`, got `{}`", s.controller.command)));
+    }
+    let l = root.key("link");
+    check_mavlink_address(&s.link.address).map_err(|m| v.fail(&l.key("address"), m))?;
+    v.positive(&l.key("timeout_s"), s.link.timeout_s)?;
+    let g = root.key("ground_station");
+    check_mavlink_address(&s.ground_station.address).map_err(|m| v.fail(&g.key("address"), m))?;
+    v.in_range(&g.key("telemetry_hz"), s.ground_station.telemetry_hz, 0.1, 100.0)?;
+    let key = &s.ground_station.signing_key_hex;
+    if !key.is_empty() && (key.len() != 64 || !key.chars().all(|ch| ch.is_ascii_hexdigit())) {
+        return Err(v.fail(&g.key("signing_key_hex"), "must be empty or 64 hexadecimal characters (a 32-byte secret)"));
+    }
+    let sup = root.key("supervisor");
+    for (name, val) in [
+        ("heartbeat_timeout_s", s.supervisor.heartbeat_timeout_s),
+        ("restart_backoff_initial_s", s.supervisor.restart_backoff_initial_s),
+        ("restart_backoff_max_s", s.supervisor.restart_backoff_max_s),
+        ("replan_error_bound_m", s.supervisor.replan_error_bound_m),
+        ("replan_error_duration_s", s.supervisor.replan_error_duration_s),
+        ("replan_switch_ahead_s", s.supervisor.replan_switch_ahead_s),
+    ] {
+        v.positive(&sup.key(name), val)?;
+    }
+    if s.supervisor.restart_backoff_max_s < s.supervisor.restart_backoff_initial_s {
+        return Err(v.fail(&sup.key("restart_backoff_max_s"), "must not be below restart_backoff_initial_s"));
+    }
+
+    let vehicle_path = resolve(source.dir, &s.vehicle);
+    let camera_path = resolve(source.dir, &s.camera);
+    let track_path = resolve(source.dir, &s.track);
+    let referenced = |key: &str, e: ConfigError| v.fail(&root.key(key), format!("the referenced file is not valid: {e}"));
+    let vehicle = load_vehicle(&vehicle_path).map_err(|e| referenced("vehicle", e))?;
+    let camera = load_camera(&camera_path).map_err(|e| referenced("camera", e))?;
+    let track = load_track(&track_path).map_err(|e| referenced("track", e))?;
+    Ok(DaemonConfig {
+        vehicle_path,
+        camera_path,
+        track_path,
+        vehicle,
+        camera,
+        track,
+        mode,
+        perception: s.perception,
+        controller: s.controller,
+        link: s.link,
+        ground_station: s.ground_station,
+        supervisor: s.supervisor,
+    })
+}

@@ -1,0 +1,218 @@
+//! Shipped configs load; broken ones give located messages that name the key.
+
+use super::*;
+use crate::geometry::ConvexSet;
+use crate::track::Mode;
+
+fn configs_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs")
+}
+
+fn shipped(rel: &str) -> String {
+    std::fs::read_to_string(configs_dir().join(rel)).expect("shipped config readable")
+}
+
+fn parse_text(text: &str) -> Result<ConfigFile, ConfigError> {
+    parse(&Source { name: "test.toml", text, dir: Some(&configs_dir()) })
+}
+
+/// Parse, expect an error about `key`, and check the reported line holds `line_has`.
+fn expect_error(text: &str, key: &str, line_has: &str) -> ConfigError {
+    let err = parse_text(text).expect_err("broken config must be rejected");
+    match &err {
+        ConfigError::Invalid { key: k, line, .. } => {
+            assert_eq!(k, key, "wrong key in: {err}");
+            let reported = text.lines().nth(line - 1).unwrap_or("");
+            assert!(reported.contains(line_has), "line {line} `{reported}` should contain `{line_has}`: {err}");
+        }
+        other => panic!("expected a located error for `{key}`, got {other}"),
+    }
+    err
+}
+
+#[test]
+fn every_shipped_config_loads() {
+    let mut count = 0;
+    for dir in ["vehicles", "cameras", "tracks"] {
+        for entry in std::fs::read_dir(configs_dir().join(dir)).unwrap() {
+            let path = entry.unwrap().path();
+            load(&path).unwrap_or_else(|e| panic!("{e}"));
+            count += 1;
+        }
+    }
+    assert!(count >= 9);
+    let daemon = load_daemon(&configs_dir().join("flightd.toml")).unwrap();
+    assert_eq!(daemon.track.name, "split_s");
+    assert_eq!(daemon.mode, Mode::Togt);
+}
+
+#[test]
+fn shipped_vehicles_have_the_published_figures() {
+    let cpc = load_vehicle(&configs_dir().join("vehicles/cpc.toml")).unwrap();
+    assert!((cpc.thrust_to_weight() - 3.3).abs() < 0.01);
+    // CPC's torque rows: tau_x = l (f1 − f2 − f3 + f4), tau_y = l (−f1 − f2 + f3 + f4).
+    let a = cpc.allocation();
+    let expected = [[1.0, 1.0, 1.0, 1.0], [0.15, -0.15, -0.15, 0.15], [-0.15, -0.15, 0.15, 0.15], [0.05, -0.05, 0.05, -0.05]];
+    for (r, row) in expected.iter().enumerate() {
+        for (c, val) in row.iter().enumerate() {
+            assert!((a[(r, c)] - val).abs() < 1e-12);
+        }
+    }
+    let rpg = load_vehicle(&configs_dir().join("vehicles/rpg.toml")).unwrap();
+    assert!((rpg.hover_thrusts().unwrap()[0] - 0.7 * 9.80665 / 4.0).abs() < 1e-9);
+}
+
+#[test]
+fn split_s_has_two_laps_of_square_gates_that_fit_the_vehicle() {
+    let track = load_track(&configs_dir().join("tracks/split_s.toml")).unwrap();
+    assert_eq!(track.gate_count(), 14);
+    let sets = track.traversal_sets(Mode::Togt, 0.2).unwrap();
+    assert_eq!(sets.len(), 14);
+    let ConvexSet::Prism(p) = &sets[0].set else { panic!("square gate is a polygon") };
+    // 1.45 m opening shrunk by 0.2 m each side: 1.05 m.
+    let ys: Vec<f64> = p.vertices.iter().map(|v| v.x).collect();
+    let width = ys.iter().cloned().fold(f64::MIN, f64::max) - ys.iter().cloned().fold(f64::MAX, f64::min);
+    assert!((width - 1.05).abs() < 1e-9);
+}
+
+#[test]
+fn unknown_key_is_named_with_its_line() {
+    let text = shipped("vehicles/rpg.toml").replace("mass = 0.7", "mass = 0.7\nmas = 0.7");
+    let err = expect_error(&text, "vehicle.mas", "mas = 0.7");
+    assert!(err.to_string().contains("unknown field"));
+}
+
+#[test]
+fn negative_mass_is_rejected() {
+    let text = shipped("vehicles/rpg.toml").replace("mass = 0.7 ", "mass = -0.7 ");
+    let err = expect_error(&text, "vehicle.mass", "mass = -0.7");
+    assert!(err.to_string().contains("positive"));
+}
+
+#[test]
+fn zero_inertia_component_is_rejected() {
+    let text = shipped("vehicles/rpg.toml").replace("[0.0024, 0.0018, 0.0037]", "[0.0024, 0.0, 0.0037]");
+    expect_error(&text, "vehicle.inertia[1]", "inertia");
+}
+
+#[test]
+fn thrust_min_above_max_is_rejected() {
+    let text = shipped("vehicles/rpg.toml").replace("thrust_min = 0.0 ", "thrust_min = 9.0 ");
+    expect_error(&text, "vehicle.thrust_max", "thrust_max");
+}
+
+#[test]
+fn vehicle_too_weak_to_hover_is_rejected() {
+    let text = shipped("vehicles/rpg.toml").replace("thrust_max = 8.5 ", "thrust_max = 1.0 ");
+    let err = expect_error(&text, "vehicle.thrust_max", "thrust_max");
+    assert!(err.to_string().contains("cannot hover"));
+}
+
+#[test]
+fn wrong_type_is_rejected() {
+    let text = shipped("vehicles/rpg.toml").replace("mass = 0.7 ", "mass = \"heavy\" ");
+    expect_error(&text, "vehicle.mass", "heavy");
+}
+
+#[test]
+fn non_finite_value_is_rejected() {
+    let text = shipped("vehicles/rpg.toml").replace("thrust_rate_max = 250.0", "thrust_rate_max = nan");
+    expect_error(&text, "vehicle.thrust_rate_max", "nan");
+}
+
+#[test]
+fn three_rotors_are_rejected() {
+    let text = shipped("vehicles/rpg.toml");
+    let cut = text.rfind("[[vehicle.rotor]]").unwrap();
+    let err = expect_error(&text[..cut], "vehicle.rotor", "[[vehicle.rotor]]");
+    assert!(err.to_string().contains("exactly 4"));
+}
+
+#[test]
+fn bad_torque_sign_is_rejected() {
+    let text = shipped("vehicles/rpg.toml").replacen("torque_sign = -1", "torque_sign = 2", 1);
+    expect_error(&text, "vehicle.rotor[1].torque_sign", "torque_sign = 2");
+}
+
+#[test]
+fn missing_key_is_named() {
+    let text = shipped("cameras/rpg.toml").replace("fx = 286.0", "");
+    let err = parse_text(&text).unwrap_err();
+    assert_eq!(err.key(), Some("camera.fx"), "{err}");
+}
+
+#[test]
+fn principal_point_outside_the_image_is_rejected() {
+    let text = shipped("cameras/rpg.toml").replace("cx = 320.0", "cx = 900.0");
+    expect_error(&text, "camera.cx", "cx = 900.0");
+}
+
+#[test]
+fn non_unit_start_attitude_is_rejected() {
+    let text = shipped("tracks/split_s.toml").replace("position = [-5.0, 4.5, 1.2]", "position = [-5.0, 4.5, 1.2]\nattitude = [1.0, 0.5, 0.0, 0.0]");
+    let err = expect_error(&text, "track.start.attitude", "attitude");
+    assert!(err.to_string().contains("unit quaternion"));
+}
+
+#[test]
+fn non_convex_polygon_gate_is_rejected() {
+    let text = shipped("tracks/multishape_7g.toml").replace(
+        "shape = \"triangle\"\nwidth = 2.4\nheight = 2.4",
+        "shape = \"polygon\"\nvertices = [[0.0, 0.0], [2.0, -1.0], [0.5, 0.0], [2.0, 1.0]]",
+    );
+    let err = expect_error(&text, "track.gate[0].vertices", "vertices");
+    assert!(err.to_string().contains("convex"));
+}
+
+#[test]
+fn size_key_of_another_shape_is_rejected() {
+    let text = shipped("tracks/split_s.toml").replacen("side = 1.45", "side = 1.45\nradius = 2.0", 1);
+    expect_error(&text, "track.gate[0].radius", "radius");
+}
+
+#[test]
+fn unknown_shape_is_rejected() {
+    let text = shipped("tracks/split_s.toml").replacen("shape = \"square\"", "shape = \"circle\"", 3);
+    let err = expect_error(&text, "track.gate[0].shape", "circle");
+    assert!(err.to_string().contains("square"));
+}
+
+#[test]
+fn zero_waypoint_tolerance_is_rejected() {
+    let text = shipped("tracks/cpc_19wp.toml");
+    let second = text.match_indices("tolerance = 0.3").nth(1).unwrap().0;
+    let text = format!("{}tolerance = 0.0{}", &text[..second], &text[second + "tolerance = 0.3".len()..]);
+    expect_error(&text, "track.gate[1].tolerance", "tolerance = 0.0");
+}
+
+#[test]
+fn bad_daemon_address_and_missing_reference_are_rejected() {
+    let text = shipped("flightd.toml").replace("udpout:127.0.0.1:14540", "udp:127.0.0.1");
+    expect_error(&text, "flightd.link.address", "udp:127.0.0.1");
+    let text = shipped("flightd.toml").replace("vehicles/rpg.toml", "vehicles/nope.toml");
+    let err = expect_error(&text, "flightd.vehicle", "nope");
+    assert!(err.to_string().contains("cannot read"));
+}
+
+#[test]
+fn file_of_no_known_kind_is_rejected() {
+    let err = parse_text("[plane]\nwings = 2\n").unwrap_err();
+    assert!(matches!(err, ConfigError::Kind { .. }));
+    let err = parse_text("[vehicle]\n[camera]\n").unwrap_err();
+    assert!(err.to_string().contains("more than one"));
+}
+
+#[test]
+fn garbage_never_panics() {
+    let inputs = ["", "=", "[vehicle", "[vehicle]\nmass = ", "[track]\ngate = 3", "\u{0}\u{1}", "[[track.gate]]\nshape=1", "[flightd]\nvehicle=[[]]"];
+    for text in inputs {
+        assert!(parse_text(text).is_err(), "{text:?}");
+    }
+    // Truncations of a real file at every tenth byte.
+    let full = shipped("tracks/multishape_7g.toml");
+    for cut in (0..full.len()).step_by(10) {
+        if full.is_char_boundary(cut) {
+            let _ = parse_text(&full[..cut]);
+        }
+    }
+}
