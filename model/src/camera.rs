@@ -52,13 +52,26 @@ impl Camera {
     }
 
     /// Eq. (8): a world point in the camera frame, for the vehicle at `p` with attitude `r_wb`.
-    pub fn world_to_camera(&self, p: &Vector3<f64>, r_wb: &Matrix3<f64>, point: &Vector3<f64>) -> Vector3<f64> {
-        self.body_to_camera_rotation().transpose() * (r_wb.transpose() * (point - p) - self.position_body)
+    pub fn world_to_camera(
+        &self,
+        p: &Vector3<f64>,
+        r_wb: &Matrix3<f64>,
+        point: &Vector3<f64>,
+    ) -> Vector3<f64> {
+        self.body_to_camera_rotation().transpose()
+            * (r_wb.transpose() * (point - p) - self.position_body)
     }
 
     /// Camera position and optical axis (z_c) in the world frame.
-    pub fn pose_in_world(&self, p: &Vector3<f64>, r_wb: &Matrix3<f64>) -> (Vector3<f64>, Matrix3<f64>) {
-        (p + r_wb * self.position_body, r_wb * self.body_to_camera_rotation())
+    pub fn pose_in_world(
+        &self,
+        p: &Vector3<f64>,
+        r_wb: &Matrix3<f64>,
+    ) -> (Vector3<f64>, Matrix3<f64>) {
+        (
+            p + r_wb * self.position_body,
+            r_wb * self.body_to_camera_rotation(),
+        )
     }
 
     /// Eqs. (21)–(24): project a camera-frame point to pixels; `None` for the point at the
@@ -69,7 +82,11 @@ impl Camera {
         if pc.norm() == 0.0 || (rho == 0.0 && pc.z < 0.0) {
             return None;
         }
-        let (xn, yn) = if rho > 0.0 { (incidence * pc.x / rho, incidence * pc.y / rho) } else { (0.0, 0.0) };
+        let (xn, yn) = if rho > 0.0 {
+            (incidence * pc.x / rho, incidence * pc.y / rho)
+        } else {
+            (0.0, 0.0)
+        };
         Some(Vector2::new(self.fx * xn + self.cx, self.fy * yn + self.cy))
     }
 
@@ -78,7 +95,11 @@ impl Camera {
         let xn = (px.x - self.cx) / self.fx;
         let yn = (px.y - self.cy) / self.fy;
         let incidence = (xn * xn + yn * yn).sqrt();
-        let k = if incidence > 1e-12 { incidence.sin() / incidence } else { 1.0 };
+        let k = if incidence > 1e-12 {
+            incidence.sin() / incidence
+        } else {
+            1.0
+        };
         Vector3::new(k * xn, k * yn, incidence.cos())
     }
 
@@ -94,7 +115,9 @@ impl Camera {
     /// Eq. (11): hard visibility test of a camera-frame point.
     pub fn is_visible(&self, pc: &Vector3<f64>) -> bool {
         let a = Self::view_angles(pc);
-        a.azimuth.abs() <= self.azimuth_max && a.elevation.abs() <= self.elevation_max && a.depth >= self.depth_min
+        a.azimuth.abs() <= self.azimuth_max
+            && a.elevation.abs() <= self.elevation_max
+            && a.depth >= self.depth_min
     }
 }
 
@@ -148,9 +171,17 @@ mod tests {
     #[test]
     fn bearing_inverts_projection() {
         let cam = fixtures::rpg();
-        for p in [Vector3::new(0.3, -0.2, 2.0), Vector3::new(-4.0, 1.0, 1.5), Vector3::new(2.0, 2.0, -0.5)] {
+        for p in [
+            Vector3::new(0.3, -0.2, 2.0),
+            Vector3::new(-4.0, 1.0, 1.5),
+            Vector3::new(2.0, 2.0, -0.5),
+        ] {
             let b = cam.bearing(&cam.project(&p).unwrap());
-            assert!((b - p.normalize()).norm() < 1e-12, "{b} vs {}", p.normalize());
+            assert!(
+                (b - p.normalize()).norm() < 1e-12,
+                "{b} vs {}",
+                p.normalize()
+            );
         }
     }
 

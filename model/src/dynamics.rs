@@ -37,7 +37,13 @@ impl Dynamics {
         let inertia_inv = Matrix3::from_diagonal(&vehicle.inertia.map(|j| 1.0 / j));
         let torque_alloc = vehicle.torque_allocation();
         let drag = Matrix3::from_diagonal(&vehicle.drag);
-        Dynamics { vehicle, inertia, inertia_inv, torque_alloc, drag }
+        Dynamics {
+            vehicle,
+            inertia,
+            inertia_inv,
+            torque_alloc,
+            drag,
+        }
     }
 
     /// ẋ = f(x, u), eq. (3).
@@ -75,7 +81,8 @@ impl Dynamics {
         let mut a = StateJacobian::zeros();
 
         // ṗ = v
-        a.fixed_view_mut::<3, 3>(idx::P, idx::V).copy_from(&Matrix3::identity());
+        a.fixed_view_mut::<3, 3>(idx::P, idx::V)
+            .copy_from(&Matrix3::identity());
 
         // q̇ = ½ q ⊗ [0, ω]: linear in q for fixed ω, linear in ω for fixed q.
         let omega_right = 0.5
@@ -85,7 +92,8 @@ impl Dynamics {
                 w.y, -w.z, 0.0, w.x, //
                 w.z, w.y, -w.x, 0.0,
             );
-        a.fixed_view_mut::<4, 4>(idx::Q, idx::Q).copy_from(&omega_right);
+        a.fixed_view_mut::<4, 4>(idx::Q, idx::Q)
+            .copy_from(&omega_right);
         let dq_dw = 0.5
             * nalgebra::Matrix4x3::new(
                 -q[1], -q[2], -q[3], //
@@ -99,9 +107,12 @@ impl Dynamics {
         let ez = Vector3::z();
         let body_v = r.transpose() * v;
         let d_thrust_dq = d_rotate_dq(&q, &ez) * (thrust / m);
-        let d_drag_dq = d_rotate_dq(&q, &(self.drag * body_v)) + r * self.drag * d_rotate_transpose_dq(&q, &v);
-        a.fixed_view_mut::<3, 4>(idx::V, idx::Q).copy_from(&(d_thrust_dq - d_drag_dq));
-        a.fixed_view_mut::<3, 3>(idx::V, idx::V).copy_from(&(-r * self.drag * r.transpose()));
+        let d_drag_dq =
+            d_rotate_dq(&q, &(self.drag * body_v)) + r * self.drag * d_rotate_transpose_dq(&q, &v);
+        a.fixed_view_mut::<3, 4>(idx::V, idx::Q)
+            .copy_from(&(d_thrust_dq - d_drag_dq));
+        a.fixed_view_mut::<3, 3>(idx::V, idx::V)
+            .copy_from(&(-r * self.drag * r.transpose()));
         let zb = r.column(2) / m;
         for i in 0..4 {
             a.fixed_view_mut::<3, 1>(idx::V, idx::F + i).copy_from(&zb);
@@ -110,11 +121,14 @@ impl Dynamics {
         // ω̇ = J⁻¹ (τ − ω × J ω)
         let jw = self.inertia * w;
         let d_gyro = skew(&w) * self.inertia - skew(&jw);
-        a.fixed_view_mut::<3, 3>(idx::W, idx::W).copy_from(&(-self.inertia_inv * d_gyro));
-        a.fixed_view_mut::<3, 4>(idx::W, idx::F).copy_from(&(self.inertia_inv * self.torque_alloc));
+        a.fixed_view_mut::<3, 3>(idx::W, idx::W)
+            .copy_from(&(-self.inertia_inv * d_gyro));
+        a.fixed_view_mut::<3, 4>(idx::W, idx::F)
+            .copy_from(&(self.inertia_inv * self.torque_alloc));
 
         let mut b = InputJacobian::zeros();
-        b.fixed_view_mut::<4, 4>(idx::F, 0).copy_from(&nalgebra::Matrix4::identity());
+        b.fixed_view_mut::<4, 4>(idx::F, 0)
+            .copy_from(&nalgebra::Matrix4::identity());
         (a, b)
     }
 
@@ -197,8 +211,10 @@ mod tests {
         let (x0, _) = sample_state();
         let mut x = x0;
         // Tumbling at the body-rate limits, torque-free (equal thrusts).
-        x.fixed_rows_mut::<3>(idx::W).copy_from(&dyn_.vehicle.body_rate_max);
-        x.fixed_rows_mut::<4>(idx::F).copy_from(&Vector4::repeat(2.0));
+        x.fixed_rows_mut::<3>(idx::W)
+            .copy_from(&dyn_.vehicle.body_rate_max);
+        x.fixed_rows_mut::<4>(idx::F)
+            .copy_from(&Vector4::repeat(2.0));
         let mut worst_raw_step: f64 = 0.0;
         for _ in 0..10_000 {
             let raw = dyn_.rk4_raw(&x, &Input::zeros(), 1e-3);
@@ -208,7 +224,10 @@ mod tests {
             assert!((n - 1.0).abs() < 1e-9, "norm {n}");
         }
         // The renormalisation only removes integrator drift far below the tolerance.
-        assert!(worst_raw_step < 1e-11, "raw RK4 drift per step {worst_raw_step}");
+        assert!(
+            worst_raw_step < 1e-11,
+            "raw RK4 drift per step {worst_raw_step}"
+        );
     }
 
     #[test]
@@ -250,7 +269,12 @@ mod tests {
             xp[c] += h;
             xm[c] -= h;
             let col = (dyn_.derivative(&xp, &u) - dyn_.derivative(&xm, &u)) / (2.0 * h);
-            assert!((a.column(c) - col).amax() < 1e-6, "state column {c}: {} vs {}", a.column(c), col);
+            assert!(
+                (a.column(c) - col).amax() < 1e-6,
+                "state column {c}: {} vs {}",
+                a.column(c),
+                col
+            );
         }
         for c in 0..NU {
             let mut up = u;

@@ -54,7 +54,9 @@ pub struct FlatState {
 
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
 pub enum FlatnessError {
-    #[error("the attitude is undefined: the thrust direction is parallel to the yaw axis y_C (or zero)")]
+    #[error(
+        "the attitude is undefined: the thrust direction is parallel to the yaw axis y_C (or zero)"
+    )]
     SingularAttitude,
     #[error("the rotor layout cannot be inverted")]
     DegenerateAllocation,
@@ -107,7 +109,9 @@ pub fn flat_to_state(vehicle: &Vehicle, y: &FlatOutput) -> Result<FlatState, Fla
         ])
     });
     // [ω]×^(k) = Σ_i C(k,i) R^(i)ᵀ R^(k−i+1)
-    let binom = |n: usize, k: usize| -> f64 { (0..k).fold(1.0, |acc, i| acc * (n - i) as f64 / (i + 1) as f64) };
+    let binom = |n: usize, k: usize| -> f64 {
+        (0..k).fold(1.0, |acc, i| acc * (n - i) as f64 / (i + 1) as f64)
+    };
     let w: [Vector3<f64>; 3] = std::array::from_fn(|k| {
         let mut m = Matrix3::zeros();
         for i in 0..=k {
@@ -119,13 +123,21 @@ pub fn flat_to_state(vehicle: &Vehicle, y: &FlatOutput) -> Result<FlatState, Fla
     let jm = vehicle.inertia_matrix();
     let tau = jm * w[1] + w[0].cross(&(jm * w[0]));
     let tau_dot = jm * w[2] + w[1].cross(&(jm * w[0])) + w[0].cross(&(jm * w[1]));
-    let inv = vehicle.allocation_inverse().ok_or(FlatnessError::DegenerateAllocation)?;
+    let inv = vehicle
+        .allocation_inverse()
+        .ok_or(FlatnessError::DegenerateAllocation)?;
     let m = vehicle.mass;
     let f = inv * Vector4::new(m * thrust.d[0], tau.x, tau.y, tau.z);
     let f_dot = inv * Vector4::new(m * thrust.d[1], tau_dot.x, tau_dot.y, tau_dot.z);
 
     Ok(FlatState {
-        state: State { p: y.p, q: quat_from_rotation(&r[0]), v: y.v, w: w[0], f },
+        state: State {
+            p: y.p,
+            q: quat_from_rotation(&r[0]),
+            v: y.v,
+            w: w[0],
+            f,
+        },
         rotation: r[0],
         w_dot: w[1],
         collective_acc: thrust.d[0],
@@ -161,7 +173,15 @@ mod tests {
             -0.6 * yaw_w.powi(2) * (yaw_w * t).sin(),
             -0.6 * yaw_w.powi(3) * (yaw_w * t).cos(),
         ];
-        FlatOutput { p, v: d(1), a: d(2), jerk: d(3), snap: d(4), crackle: d(5), yaw }
+        FlatOutput {
+            p,
+            v: d(1),
+            a: d(2),
+            jerk: d(3),
+            snap: d(4),
+            crackle: d(5),
+            yaw,
+        }
     }
 
     #[test]
@@ -176,11 +196,19 @@ mod tests {
             let u = Input::from(fs.thrust_rates);
             let xdot = dyn_.derivative(&x, &u);
             let acc = xdot.fixed_rows::<3>(idx::V).into_owned();
-            assert!((acc - y.a).norm() < 1e-6, "acceleration at t={t}: {acc} vs {}", y.a);
+            assert!(
+                (acc - y.a).norm() < 1e-6,
+                "acceleration at t={t}: {acc} vs {}",
+                y.a
+            );
             // Jerk: d/dt of v̇ along the dynamics, ∂v̇/∂x · ẋ.
             let (a_mat, _) = dyn_.jacobians(&x, &u);
             let jerk = (a_mat * xdot).fixed_rows::<3>(idx::V).into_owned();
-            assert!((jerk - y.jerk).norm() < 1e-6, "jerk at t={t}: {jerk} vs {}", y.jerk);
+            assert!(
+                (jerk - y.jerk).norm() < 1e-6,
+                "jerk at t={t}: {jerk} vs {}",
+                y.jerk
+            );
             // Body-rate derivative is consistent with the torque the thrusts produce.
             let wdot = xdot.fixed_rows::<3>(idx::W).into_owned();
             assert!((wdot - fs.w_dot).norm() < 1e-6);
@@ -205,7 +233,10 @@ mod tests {
     #[test]
     fn hover_gives_hover_thrust_and_level_attitude() {
         let vehicle = rpg();
-        let y = FlatOutput { p: Vector3::new(0.0, 0.0, 1.0), ..Default::default() };
+        let y = FlatOutput {
+            p: Vector3::new(0.0, 0.0, 1.0),
+            ..Default::default()
+        };
         let fs = flat_to_state(&vehicle, &y).unwrap();
         let hover = vehicle.hover_thrusts().unwrap();
         assert!((fs.state.f - hover).norm() < 1e-12);
@@ -216,7 +247,13 @@ mod tests {
     fn thrust_along_yaw_axis_is_reported_singular() {
         let vehicle = rpg();
         // Acceleration that cancels gravity and points along y_C: α ∥ y_C.
-        let y = FlatOutput { a: Vector3::new(0.0, 5.0, -vehicle.gravity), ..Default::default() };
-        assert_eq!(flat_to_state(&vehicle, &y), Err(FlatnessError::SingularAttitude));
+        let y = FlatOutput {
+            a: Vector3::new(0.0, 5.0, -vehicle.gravity),
+            ..Default::default()
+        };
+        assert_eq!(
+            flat_to_state(&vehicle, &y),
+            Err(FlatnessError::SingularAttitude)
+        );
     }
 }

@@ -15,7 +15,9 @@ pub enum GeometryError {
     NotConvex(usize),
     #[error("the polygon is degenerate (zero area or repeated vertices)")]
     Degenerate,
-    #[error("nothing is left after shrinking by the collision radius {radius} m (the opening's inradius is {inradius:.3} m)")]
+    #[error(
+        "nothing is left after shrinking by the collision radius {radius} m (the opening's inradius is {inradius:.3} m)"
+    )]
     NothingLeft { radius: f64, inradius: f64 },
 }
 
@@ -34,7 +36,11 @@ impl Halfspaces {
 
     /// Largest violation `max_i (a_iᵀ p − b_i)`; ≤ 0 inside.
     pub fn max_violation(&self, p: &Vector3<f64>) -> f64 {
-        self.normals.iter().zip(&self.offsets).map(|(a, b)| a.dot(p) - b).fold(f64::NEG_INFINITY, f64::max)
+        self.normals
+            .iter()
+            .zip(&self.offsets)
+            .map(|(a, b)| a.dot(p) - b)
+            .fold(f64::NEG_INFINITY, f64::max)
     }
 }
 
@@ -221,17 +227,26 @@ impl Prism {
         if r <= 0.0 {
             return Ok(self.clone());
         }
-        let planes: Vec<_> = edge_halfplanes(&self.vertices).into_iter().map(|(n, b)| (n, b - r)).collect();
+        let planes: Vec<_> = edge_halfplanes(&self.vertices)
+            .into_iter()
+            .map(|(n, b)| (n, b - r))
+            .collect();
         let extent = self.vertices.iter().map(|p| p.amax()).fold(1.0, f64::max) * 4.0;
         let poly = clip(&planes, extent);
-        let too_small = || GeometryError::NothingLeft { radius: r, inradius: inradius(&self.vertices) };
+        let too_small = || GeometryError::NothingLeft {
+            radius: r,
+            inradius: inradius(&self.vertices),
+        };
         if poly.len() < 3 || signed_area(&poly) < 1e-12 {
             return Err(too_small());
         }
         // Drop near-duplicate vertices the clipping can leave at sharp corners.
         let mut cleaned: Vec<Vector2<f64>> = Vec::with_capacity(poly.len());
         for p in poly {
-            if cleaned.last().is_none_or(|q: &Vector2<f64>| (p - q).norm() > 1e-9) {
+            if cleaned
+                .last()
+                .is_none_or(|q: &Vector2<f64>| (p - q).norm() > 1e-9)
+            {
                 cleaned.push(p);
             }
         }
@@ -241,7 +256,10 @@ impl Prism {
         if cleaned.len() < 3 {
             return Err(too_small());
         }
-        Ok(Prism { vertices: cleaned, ..self.clone() })
+        Ok(Prism {
+            vertices: cleaned,
+            ..self.clone()
+        })
     }
 }
 
@@ -275,9 +293,15 @@ impl ConvexSet {
             ConvexSet::Prism(p) => Ok(ConvexSet::Prism(p.shrink(r)?)),
             ConvexSet::Ball { center, radius } => {
                 if r >= *radius {
-                    Err(GeometryError::NothingLeft { radius: r, inradius: *radius })
+                    Err(GeometryError::NothingLeft {
+                        radius: r,
+                        inradius: *radius,
+                    })
                 } else {
-                    Ok(ConvexSet::Ball { center: *center, radius: radius - r })
+                    Ok(ConvexSet::Ball {
+                        center: *center,
+                        radius: radius - r,
+                    })
                 }
             }
         }
@@ -302,11 +326,38 @@ mod tests {
 
     fn shapes() -> Vec<(&'static str, Vec<Vector2<f64>>)> {
         vec![
-            ("triangle", vec![Vector2::new(-1.2, -1.2), Vector2::new(1.2, -1.2), Vector2::new(0.0, 1.2)]),
-            ("rectangle", vec![Vector2::new(-0.8, -0.5), Vector2::new(0.8, -0.5), Vector2::new(0.8, 0.5), Vector2::new(-0.8, 0.5)]),
-            ("pentagon", regular_polygon(5, 2.0, std::f64::consts::FRAC_PI_2)),
+            (
+                "triangle",
+                vec![
+                    Vector2::new(-1.2, -1.2),
+                    Vector2::new(1.2, -1.2),
+                    Vector2::new(0.0, 1.2),
+                ],
+            ),
+            (
+                "rectangle",
+                vec![
+                    Vector2::new(-0.8, -0.5),
+                    Vector2::new(0.8, -0.5),
+                    Vector2::new(0.8, 0.5),
+                    Vector2::new(-0.8, 0.5),
+                ],
+            ),
+            (
+                "pentagon",
+                regular_polygon(5, 2.0, std::f64::consts::FRAC_PI_2),
+            ),
             ("hexagon", regular_polygon(6, 1.5, 0.0)),
-            ("irregular", vec![Vector2::new(0.0, -1.0), Vector2::new(1.5, -0.5), Vector2::new(1.0, 1.0), Vector2::new(-0.7, 0.8), Vector2::new(-1.0, 0.0)]),
+            (
+                "irregular",
+                vec![
+                    Vector2::new(0.0, -1.0),
+                    Vector2::new(1.5, -0.5),
+                    Vector2::new(1.0, 1.0),
+                    Vector2::new(-0.7, 0.8),
+                    Vector2::new(-1.0, 0.0),
+                ],
+            ),
         ]
     }
 
@@ -326,11 +377,16 @@ mod tests {
             for (x0, x1) in [(0.0, 0.0), (-8.0, 8.0)] {
                 let set = ConvexSet::Prism(prism(v.clone(), x0, x1));
                 assert!(set.contains(&set.center(), 1e-9), "{name}");
-                let ConvexSet::Prism(p) = &set else { unreachable!() };
+                let ConvexSet::Prism(p) = &set else {
+                    unreachable!()
+                };
                 for c in p.vertices_world() {
                     assert!(set.contains(&c, 1e-9), "{name} vertex");
                     // Pushed outward from the centroid within the plane: outside.
-                    let out = c + (c - p.corners_at(x0).iter().sum::<Vector3<f64>>() / p.vertices.len() as f64) * 0.05;
+                    let out = c
+                        + (c - p.corners_at(x0).iter().sum::<Vector3<f64>>()
+                            / p.vertices.len() as f64)
+                            * 0.05;
                     let out = out + p.passage() * (p.passage().dot(&(c - out)));
                     assert!(!set.contains(&out, 1e-9), "{name} outside");
                 }
@@ -350,7 +406,12 @@ mod tests {
             let outer = p.halfspaces();
             // Every shrunk vertex is at least r inside every original side face.
             for c in s.vertices_world() {
-                for (a, b) in outer.normals.iter().zip(&outer.offsets).take(p.vertices.len()) {
+                for (a, b) in outer
+                    .normals
+                    .iter()
+                    .zip(&outer.offsets)
+                    .take(p.vertices.len())
+                {
                     assert!(a.dot(&c) - b <= -r + 1e-9, "{name}");
                 }
             }
@@ -358,30 +419,83 @@ mod tests {
             let inner = s.halfspaces();
             let c = s.centroid();
             let sides = s.vertices.len();
-            assert!(inner.normals.iter().zip(&inner.offsets).take(sides).all(|(a, b)| a.dot(&c) < *b), "{name}");
-            assert!((inradius(&p.vertices) - inradius(&s.vertices) - r).abs() < 1e-6, "{name}");
+            assert!(
+                inner
+                    .normals
+                    .iter()
+                    .zip(&inner.offsets)
+                    .take(sides)
+                    .all(|(a, b)| a.dot(&c) < *b),
+                "{name}"
+            );
+            assert!(
+                (inradius(&p.vertices) - inradius(&s.vertices) - r).abs() < 1e-6,
+                "{name}"
+            );
         }
     }
 
     #[test]
     fn shrinking_past_the_inradius_is_an_error() {
-        let square = prism(vec![Vector2::new(-0.5, -0.5), Vector2::new(0.5, -0.5), Vector2::new(0.5, 0.5), Vector2::new(-0.5, 0.5)], 0.0, 0.0);
+        let square = prism(
+            vec![
+                Vector2::new(-0.5, -0.5),
+                Vector2::new(0.5, -0.5),
+                Vector2::new(0.5, 0.5),
+                Vector2::new(-0.5, 0.5),
+            ],
+            0.0,
+            0.0,
+        );
         assert!((inradius(&square.vertices) - 0.5).abs() < 1e-9);
-        assert!(matches!(square.shrink(0.6), Err(GeometryError::NothingLeft { .. })));
-        let ball = ConvexSet::Ball { center: Vector3::zeros(), radius: 0.3 };
+        assert!(matches!(
+            square.shrink(0.6),
+            Err(GeometryError::NothingLeft { .. })
+        ));
+        let ball = ConvexSet::Ball {
+            center: Vector3::zeros(),
+            radius: 0.3,
+        };
         assert!(ball.shrink(0.3).is_err());
-        assert!(ball.shrink(0.1).unwrap().contains(&Vector3::new(0.19, 0.0, 0.0), 0.0));
+        assert!(
+            ball.shrink(0.1)
+                .unwrap()
+                .contains(&Vector3::new(0.19, 0.0, 0.0), 0.0)
+        );
     }
 
     #[test]
     fn clockwise_input_is_reordered_and_non_convex_rejected() {
-        let cw = vec![Vector2::new(0.0, 1.0), Vector2::new(1.0, 0.0), Vector2::new(0.0, -1.0), Vector2::new(-1.0, 0.0)];
+        let cw = vec![
+            Vector2::new(0.0, 1.0),
+            Vector2::new(1.0, 0.0),
+            Vector2::new(0.0, -1.0),
+            Vector2::new(-1.0, 0.0),
+        ];
         let ccw = convex_polygon(cw).unwrap();
         assert!(signed_area(&ccw) > 0.0);
-        let dart = vec![Vector2::new(0.0, 0.0), Vector2::new(2.0, -1.0), Vector2::new(0.5, 0.0), Vector2::new(2.0, 1.0)];
-        assert!(matches!(convex_polygon(dart), Err(GeometryError::NotConvex(_))));
-        assert!(matches!(convex_polygon(vec![Vector2::zeros(), Vector2::x()]), Err(GeometryError::TooFewVertices(2))));
-        let line = vec![Vector2::new(0.0, 0.0), Vector2::new(1.0, 0.0), Vector2::new(2.0, 0.0)];
-        assert!(matches!(convex_polygon(line), Err(GeometryError::Degenerate)));
+        let dart = vec![
+            Vector2::new(0.0, 0.0),
+            Vector2::new(2.0, -1.0),
+            Vector2::new(0.5, 0.0),
+            Vector2::new(2.0, 1.0),
+        ];
+        assert!(matches!(
+            convex_polygon(dart),
+            Err(GeometryError::NotConvex(_))
+        ));
+        assert!(matches!(
+            convex_polygon(vec![Vector2::zeros(), Vector2::x()]),
+            Err(GeometryError::TooFewVertices(2))
+        ));
+        let line = vec![
+            Vector2::new(0.0, 0.0),
+            Vector2::new(1.0, 0.0),
+            Vector2::new(2.0, 0.0),
+        ];
+        assert!(matches!(
+            convex_polygon(line),
+            Err(GeometryError::Degenerate)
+        ));
     }
 }

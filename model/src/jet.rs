@@ -6,7 +6,7 @@
 //! pushing jets through the same code gives the body rates, their derivatives and the thrust
 //! rates exactly (to round-off), which the round-trip tests check against the dynamics.
 
-use std::ops::{Add, Mul, Neg, Sub};
+use std::ops::{Add, Div, Mul, Neg, Sub};
 
 /// Binomial coefficient for the small orders used here.
 fn binom(n: usize, k: usize) -> f64 {
@@ -39,7 +39,9 @@ impl<const K: usize> Jet<K> {
     }
 
     pub fn scale(self, s: f64) -> Self {
-        Jet { d: self.d.map(|x| x * s) }
+        Jet {
+            d: self.d.map(|x| x * s),
+        }
     }
 
     /// The derivative as a jet, losing the highest order (which becomes 0).
@@ -47,19 +49,6 @@ impl<const K: usize> Jet<K> {
         let mut d = [0.0; K];
         d[..K - 1].copy_from_slice(&self.d[1..]);
         Jet { d }
-    }
-
-    /// `self / b` by the Leibniz rule on `a = b c`.
-    pub fn div(self, b: Self) -> Self {
-        let mut c = [0.0; K];
-        for k in 0..K {
-            let mut s = self.d[k];
-            for i in 1..=k {
-                s -= binom(k, i) * b.d[i] * c[k - i];
-            }
-            c[k] = s / b.d[0];
-        }
-        Jet { d: c }
     }
 
     pub fn sqrt(self) -> Self {
@@ -120,6 +109,22 @@ impl<const K: usize> Neg for Jet<K> {
     }
 }
 
+impl<const K: usize> Div for Jet<K> {
+    type Output = Self;
+    /// `self / b` by the Leibniz rule on `self = b c`.
+    fn div(self, b: Self) -> Self {
+        let mut c = [0.0; K];
+        for k in 0..K {
+            let mut s = self.d[k];
+            for i in 1..=k {
+                s -= binom(k, i) * b.d[i] * c[k - i];
+            }
+            c[k] = s / b.d[0];
+        }
+        Jet { d: c }
+    }
+}
+
 impl<const K: usize> Mul for Jet<K> {
     type Output = Self;
     fn mul(self, o: Self) -> Self {
@@ -141,7 +146,11 @@ pub fn dot<const K: usize>(a: &Jet3<K>, b: &Jet3<K>) -> Jet<K> {
 }
 
 pub fn cross<const K: usize>(a: &Jet3<K>, b: &Jet3<K>) -> Jet3<K> {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 
 pub fn norm<const K: usize>(a: &Jet3<K>) -> Jet<K> {
@@ -150,7 +159,7 @@ pub fn norm<const K: usize>(a: &Jet3<K>) -> Jet<K> {
 
 pub fn normalize<const K: usize>(a: &Jet3<K>) -> Jet3<K> {
     let n = norm(a);
-    [a[0].div(n), a[1].div(n), a[2].div(n)]
+    [a[0] / n, a[1] / n, a[2] / n]
 }
 
 #[cfg(test)]
@@ -160,7 +169,13 @@ mod tests {
     /// Jet of t ↦ g(t) at t0 by finite differences of an explicit function (orders 0..3).
     fn fd_jet(g: impl Fn(f64) -> f64, t0: f64) -> [f64; 4] {
         let h = 1e-3;
-        let (m2, m1, z, p1, p2) = (g(t0 - 2.0 * h), g(t0 - h), g(t0), g(t0 + h), g(t0 + 2.0 * h));
+        let (m2, m1, z, p1, p2) = (
+            g(t0 - 2.0 * h),
+            g(t0 - h),
+            g(t0),
+            g(t0 + h),
+            g(t0 + 2.0 * h),
+        );
         [
             z,
             (p1 - m1) / (2.0 * h),
@@ -179,14 +194,19 @@ mod tests {
         let fy = |t: f64| 2.0 - t.powi(3);
         let cases: Vec<(Jet<4>, [f64; 4])> = vec![
             (x * y, fd_jet(|t| fx(t) * fy(t), t0)),
-            (x.div(y), fd_jet(|t| fx(t) / fy(t), t0)),
+            (x / y, fd_jet(|t| fx(t) / fy(t), t0)),
             (x.sqrt(), fd_jet(|t| fx(t).sqrt(), t0)),
             (x.sin_cos().0, fd_jet(|t| fx(t).sin(), t0)),
             (x.sin_cos().1, fd_jet(|t| fx(t).cos(), t0)),
         ];
         for (jet, fd) in cases {
             for k in 0..4 {
-                assert!((jet.d[k] - fd[k]).abs() < 1e-4 * (1.0 + fd[k].abs()), "order {k}: {:?} vs {:?}", jet.d, fd);
+                assert!(
+                    (jet.d[k] - fd[k]).abs() < 1e-4 * (1.0 + fd[k].abs()),
+                    "order {k}: {:?} vs {:?}",
+                    jet.d,
+                    fd
+                );
             }
         }
     }

@@ -21,8 +21,7 @@ pub fn rotation(q: &Vector4<f64>) -> Matrix3<f64> {
 pub fn d_rotate_dq(q: &Vector4<f64>, a: &Vector3<f64>) -> Matrix3x4<f64> {
     let (w, v) = (q[0], Vector3::new(q[1], q[2], q[3]));
     let dw = (a * w + v.cross(a)) * 2.0;
-    let dv = (Matrix3::identity() * v.dot(a) + v * a.transpose() - a * v.transpose()
-        - skew(a) * w)
+    let dv = (Matrix3::identity() * v.dot(a) + v * a.transpose() - a * v.transpose() - skew(a) * w)
         * 2.0;
     let mut j = Matrix3x4::zeros();
     j.set_column(0, &dw);
@@ -76,7 +75,10 @@ pub fn rpy_from_rotation(r: &Matrix3<f64>) -> Vector3<f64> {
 mod tests {
     use super::*;
 
-    fn numeric_jacobian(f: impl Fn(&Vector4<f64>) -> Vector3<f64>, q: &Vector4<f64>) -> Matrix3x4<f64> {
+    fn numeric_jacobian(
+        f: impl Fn(&Vector4<f64>) -> Vector3<f64>,
+        q: &Vector4<f64>,
+    ) -> Matrix3x4<f64> {
         let mut j = Matrix3x4::zeros();
         let h = 1e-6;
         for c in 0..4 {

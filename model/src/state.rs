@@ -30,7 +30,13 @@ pub struct State {
 impl State {
     /// At rest at `p`, level, with the given rotor thrusts.
     pub fn at_rest(p: Vector3<f64>, f: Vector4<f64>) -> State {
-        State { p, q: Vector4::new(1.0, 0.0, 0.0, 0.0), v: Vector3::zeros(), w: Vector3::zeros(), f }
+        State {
+            p,
+            q: Vector4::new(1.0, 0.0, 0.0, 0.0),
+            v: Vector3::zeros(),
+            w: Vector3::zeros(),
+            f,
+        }
     }
 
     pub fn to_vector(&self) -> SVector<f64, NX> {

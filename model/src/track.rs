@@ -22,7 +22,11 @@ pub enum Mode {
 pub enum GateShape {
     /// Convex polygon opening in the gate's local y-z plane, optionally swept into a prism
     /// (tunnel) of `length` along local x, centred on the gate position.
-    Polygon { vertices: Vec<Vector2<f64>>, length: f64, midpoints: usize },
+    Polygon {
+        vertices: Vec<Vector2<f64>>,
+        length: f64,
+        midpoints: usize,
+    },
     /// A spherical gate of the given radius (the centre must pass inside it).
     Ball { radius: f64 },
     /// A waypoint with a tolerance radius (not a physical object: never shrunk).
@@ -88,13 +92,23 @@ pub struct TraversalSet {
 
 impl Gate {
     fn prism(&self, x_min: f64, x_max: f64, vertices: &[Vector2<f64>]) -> Prism {
-        Prism { origin: self.position, rotation: self.rotation, vertices: vertices.to_vec(), x_min, x_max }
+        Prism {
+            origin: self.position,
+            rotation: self.rotation,
+            vertices: vertices.to_vec(),
+            x_min,
+            x_max,
+        }
     }
 
     /// The unshrunk sets this gate adds to the sequence, in flight order.
     pub fn traversal_sets(&self) -> Vec<ConvexSet> {
         match &self.shape {
-            GateShape::Polygon { vertices, length, midpoints } => {
+            GateShape::Polygon {
+                vertices,
+                length,
+                midpoints,
+            } => {
                 if *length <= 1e-3 {
                     return vec![ConvexSet::Prism(self.prism(0.0, 0.0, vertices))];
                 }
@@ -108,18 +122,28 @@ impl Gate {
                 sets.push(ConvexSet::Prism(self.prism(x1, x1, vertices)));
                 sets
             }
-            GateShape::Ball { radius } => vec![ConvexSet::Ball { center: self.position, radius: *radius }],
-            GateShape::Waypoint { tolerance } => vec![ConvexSet::Ball { center: self.position, radius: *tolerance }],
+            GateShape::Ball { radius } => vec![ConvexSet::Ball {
+                center: self.position,
+                radius: *radius,
+            }],
+            GateShape::Waypoint { tolerance } => vec![ConvexSet::Ball {
+                center: self.position,
+                radius: *tolerance,
+            }],
         }
     }
 
     /// Initial guesses for the traversal points (set centres, tunnel midpoints spread evenly).
     pub fn traversal_guesses(&self) -> Vec<Vector3<f64>> {
         match &self.shape {
-            GateShape::Polygon { length, midpoints, .. } if *length > 1e-3 => {
+            GateShape::Polygon {
+                length, midpoints, ..
+            } if *length > 1e-3 => {
                 let axis = self.rotation.column(0).into_owned();
                 let n = midpoints + 1;
-                (0..=n).map(|i| self.position + axis * (-0.5 * length + length * i as f64 / n as f64)).collect()
+                (0..=n)
+                    .map(|i| self.position + axis * (-0.5 * length + length * i as f64 / n as f64))
+                    .collect()
             }
             _ => self.traversal_sets().iter().map(|s| s.center()).collect(),
         }
@@ -127,7 +151,12 @@ impl Gate {
 
     /// The gate's opening as a visual landmark; `None` for balls and waypoints.
     pub fn landmark(&self, index: usize) -> Option<Landmark> {
-        let GateShape::Polygon { vertices, length, .. } = &self.shape else { return None };
+        let GateShape::Polygon {
+            vertices, length, ..
+        } = &self.shape
+        else {
+            return None;
+        };
         let entry = self.prism(-0.5 * length.max(0.0), -0.5 * length.max(0.0), vertices);
         Some(Landmark {
             gate: index,
@@ -146,16 +175,29 @@ impl Track {
     }
 
     /// Constraint sets for the planner in the given mode, shrunk by `collision_radius` (TOGT).
-    pub fn traversal_sets(&self, mode: Mode, collision_radius: f64) -> Result<Vec<TraversalSet>, (String, GeometryError)> {
+    pub fn traversal_sets(
+        &self,
+        mode: Mode,
+        collision_radius: f64,
+    ) -> Result<Vec<TraversalSet>, (String, GeometryError)> {
         let mut out = Vec::new();
         for (i, gate) in self.sequence().enumerate() {
             for set in gate.traversal_sets() {
                 let set = match (mode, &gate.shape) {
                     (_, GateShape::Waypoint { .. }) => set,
-                    (Mode::Towp, _) => ConvexSet::Ball { center: set.center(), radius: self.waypoint_tolerance },
-                    (Mode::Togt, _) => set.shrink(collision_radius).map_err(|e| (gate.name.clone(), e))?,
+                    (Mode::Towp, _) => ConvexSet::Ball {
+                        center: set.center(),
+                        radius: self.waypoint_tolerance,
+                    },
+                    (Mode::Togt, _) => set
+                        .shrink(collision_radius)
+                        .map_err(|e| (gate.name.clone(), e))?,
                 };
-                out.push(TraversalSet { sequence_index: i, gate_name: gate.name.clone(), set });
+                out.push(TraversalSet {
+                    sequence_index: i,
+                    gate_name: gate.name.clone(),
+                    set,
+                });
             }
         }
         Ok(out)
@@ -163,7 +205,11 @@ impl Track {
 
     /// Landmarks of one lap (the same physical gates are flown every lap).
     pub fn landmarks(&self) -> Vec<Landmark> {
-        self.gates.iter().enumerate().filter_map(|(i, g)| g.landmark(i)).collect()
+        self.gates
+            .iter()
+            .enumerate()
+            .filter_map(|(i, g)| g.landmark(i))
+            .collect()
     }
 
     /// Length of the polyline start → gate centres (laps unrolled) → end.
@@ -185,7 +231,12 @@ mod tests {
     use crate::geometry::regular_polygon;
 
     fn rest(p: Vector3<f64>) -> TrackState {
-        TrackState { position: p, velocity: Vector3::zeros(), attitude: Vector4::new(1.0, 0.0, 0.0, 0.0), body_rates: Vector3::zeros() }
+        TrackState {
+            position: p,
+            velocity: Vector3::zeros(),
+            attitude: Vector4::new(1.0, 0.0, 0.0, 0.0),
+            body_rates: Vector3::zeros(),
+        }
     }
 
     fn tunnel() -> Gate {
@@ -193,7 +244,11 @@ mod tests {
             name: "tunnel".into(),
             position: Vector3::new(5.0, 0.0, 2.0),
             rotation: Matrix3::identity(),
-            shape: GateShape::Polygon { vertices: regular_polygon(5, 2.0, std::f64::consts::FRAC_PI_2), length: 16.0, midpoints: 1 },
+            shape: GateShape::Polygon {
+                vertices: regular_polygon(5, 2.0, std::f64::consts::FRAC_PI_2),
+                length: 16.0,
+                midpoints: 1,
+            },
             frame_width: 0.2,
             frame_depth: 0.05,
         }
@@ -225,7 +280,10 @@ mod tests {
         };
         let towp = track.traversal_sets(Mode::Towp, 0.2).unwrap();
         assert_eq!(towp.len(), 6);
-        assert!(towp.iter().all(|s| matches!(s.set, ConvexSet::Ball { radius, .. } if radius == 0.3)));
+        assert!(
+            towp.iter()
+                .all(|s| matches!(s.set, ConvexSet::Ball { radius, .. } if radius == 0.3))
+        );
         assert_eq!(towp[5].sequence_index, 1);
         let togt = track.traversal_sets(Mode::Togt, 0.2).unwrap();
         assert!(togt.iter().all(|s| matches!(s.set, ConvexSet::Prism(_))));
@@ -237,7 +295,12 @@ mod tests {
     fn landmark_of_a_square_gate_has_its_corners_and_side() {
         let g = Gate {
             shape: GateShape::Polygon {
-                vertices: vec![Vector2::new(-0.725, -0.725), Vector2::new(0.725, -0.725), Vector2::new(0.725, 0.725), Vector2::new(-0.725, 0.725)],
+                vertices: vec![
+                    Vector2::new(-0.725, -0.725),
+                    Vector2::new(0.725, -0.725),
+                    Vector2::new(0.725, 0.725),
+                    Vector2::new(-0.725, 0.725),
+                ],
                 length: 0.0,
                 midpoints: 0,
             },

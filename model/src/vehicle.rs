@@ -108,12 +108,20 @@ pub(crate) mod fixtures {
     /// The seed paper's RPG vehicle (Table I) with the paper's rotor numbering and a drag guess.
     pub fn rpg() -> Vehicle {
         let a = 0.125 / 2f64.sqrt();
-        let rotor = |x: f64, y: f64, s: f64| Rotor { position: Vector2::new(x, y), torque_sign: s };
+        let rotor = |x: f64, y: f64, s: f64| Rotor {
+            position: Vector2::new(x, y),
+            torque_sign: s,
+        };
         Vehicle {
             name: "rpg".into(),
             mass: 0.7,
             inertia: Vector3::new(2.4e-3, 1.8e-3, 3.7e-3),
-            rotors: [rotor(a, a, 1.0), rotor(-a, a, -1.0), rotor(-a, -a, 1.0), rotor(a, -a, -1.0)],
+            rotors: [
+                rotor(a, a, 1.0),
+                rotor(-a, a, -1.0),
+                rotor(-a, -a, 1.0),
+                rotor(a, -a, -1.0),
+            ],
             torque_coefficient: 0.033,
             drag: Vector3::new(0.3, 0.3, 0.15),
             thrust_min: 0.0,

@@ -8,7 +8,16 @@ use serde::Deserialize;
 use std::path::PathBuf;
 
 /// Perception objective names accepted in configs and on the command line.
-pub const PERCEPTION_NAMES: [&str; 8] = ["none", "la", "fov", "pum", "fov-pum", "la-fov", "la-pum", "la-fov-pum"];
+pub const PERCEPTION_NAMES: [&str; 8] = [
+    "none",
+    "la",
+    "fov",
+    "pum",
+    "fov-pum",
+    "la-fov",
+    "la-pum",
+    "la-fov-pum",
+];
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -61,7 +70,12 @@ pub struct ControllerSettings {
 
 impl Default for ControllerSettings {
     fn default() -> Self {
-        ControllerSettings { rate_hz: 100.0, realtime: true, priority: 80, command: "rates".into() }
+        ControllerSettings {
+            rate_hz: 100.0,
+            realtime: true,
+            priority: 80,
+            command: "rates".into(),
+        }
     }
 }
 
@@ -82,7 +96,13 @@ pub struct LinkSettings {
 
 impl Default for LinkSettings {
     fn default() -> Self {
-        LinkSettings { address: "udpout:127.0.0.1:14540".into(), system_id: 1, component_id: 191, target_system_id: 1, timeout_s: 0.5 }
+        LinkSettings {
+            address: "udpout:127.0.0.1:14540".into(),
+            system_id: 1,
+            component_id: 191,
+            target_system_id: 1,
+            timeout_s: 0.5,
+        }
     }
 }
 
@@ -161,20 +181,30 @@ pub struct DaemonConfig {
 /// Check an address in the mavlink crate's connection syntax.
 pub fn check_mavlink_address(addr: &str) -> Result<(), String> {
     let Some((scheme, rest)) = addr.split_once(':') else {
-        return Err(format!("`{addr}` is not a MAVLink address like udpin:0.0.0.0:14550 or serial:/dev/ttyACM0:921600"));
+        return Err(format!(
+            "`{addr}` is not a MAVLink address like udpin:0.0.0.0:14550 or serial:/dev/ttyACM0:921600"
+        ));
     };
-    let (host, port) = rest.rsplit_once(':').ok_or_else(|| format!("`{addr}` lacks a port (or baud rate)"))?;
+    let (host, port) = rest
+        .rsplit_once(':')
+        .ok_or_else(|| format!("`{addr}` lacks a port (or baud rate)"))?;
     if host.is_empty() {
         return Err(format!("`{addr}` lacks a host (or device)"));
     }
     match scheme {
         "udpin" | "udpout" | "udpbcast" | "tcpin" | "tcpout" => {
-            port.parse::<u16>().map_err(|_| format!("`{port}` is not a UDP/TCP port"))?;
+            port.parse::<u16>()
+                .map_err(|_| format!("`{port}` is not a UDP/TCP port"))?;
         }
         "serial" => {
-            port.parse::<u32>().map_err(|_| format!("`{port}` is not a baud rate"))?;
+            port.parse::<u32>()
+                .map_err(|_| format!("`{port}` is not a baud rate"))?;
         }
-        other => return Err(format!("unknown transport `{other}`; expected udpin, udpout, udpbcast, tcpin, tcpout or serial")),
+        other => {
+            return Err(format!(
+                "unknown transport `{other}`; expected udpin, udpout, udpbcast, tcpin, tcpout or serial"
+            ));
+        }
     }
     Ok(())
 }
@@ -192,47 +222,90 @@ pub(crate) fn parse(source: &Source) -> Result<DaemonConfig, ConfigError> {
     let s = file.flightd;
     let v = Validator { source };
     let root = KeyPath::default().key("flightd");
-    let mode = parse_mode(&s.mode).ok_or_else(|| v.fail(&root.key("mode"), format!("must be `towp` or `togt`, got `{}`", s.mode)))?;
+    let mode = parse_mode(&s.mode).ok_or_else(|| {
+        v.fail(
+            &root.key("mode"),
+            format!("must be `towp` or `togt`, got `{}`", s.mode),
+        )
+    })?;
     if !PERCEPTION_NAMES.contains(&s.perception.as_str()) {
-        return Err(v.fail(&root.key("perception"), format!("unknown objective `{}`; expected one of {}", s.perception, PERCEPTION_NAMES.join(", "))));
+        return Err(v.fail(
+            &root.key("perception"),
+            format!(
+                "unknown objective `{}`; expected one of {}",
+                s.perception,
+                PERCEPTION_NAMES.join(", ")
+            ),
+        ));
     }
     let c = root.key("controller");
     v.in_range(&c.key("rate_hz"), s.controller.rate_hz, 10.0, 1000.0)?;
     if !(1..=99).contains(&s.controller.priority) {
-        return Err(v.fail(&c.key("priority"), format!("must be between 1 and 99, got {}", s.controller.priority)));
+        return Err(v.fail(
+            &c.key("priority"),
+            format!("must be between 1 and 99, got {}", s.controller.priority),
+        ));
     }
     if !matches!(s.controller.command.as_str(), "rates" | "rotor_thrusts") {
-        return Err(v.fail(&c.key("command"), format!("must be `rates` or `rotor_thrusts`, got `{}`", s.controller.command)));
+        return Err(v.fail(
+            &c.key("command"),
+            format!(
+                "must be `rates` or `rotor_thrusts`, got `{}`",
+                s.controller.command
+            ),
+        ));
     }
     let l = root.key("link");
     check_mavlink_address(&s.link.address).map_err(|m| v.fail(&l.key("address"), m))?;
     v.positive(&l.key("timeout_s"), s.link.timeout_s)?;
     let g = root.key("ground_station");
     check_mavlink_address(&s.ground_station.address).map_err(|m| v.fail(&g.key("address"), m))?;
-    v.in_range(&g.key("telemetry_hz"), s.ground_station.telemetry_hz, 0.1, 100.0)?;
+    v.in_range(
+        &g.key("telemetry_hz"),
+        s.ground_station.telemetry_hz,
+        0.1,
+        100.0,
+    )?;
     let key = &s.ground_station.signing_key_hex;
     if !key.is_empty() && (key.len() != 64 || !key.chars().all(|ch| ch.is_ascii_hexdigit())) {
-        return Err(v.fail(&g.key("signing_key_hex"), "must be empty or 64 hexadecimal characters (a 32-byte secret)"));
+        return Err(v.fail(
+            &g.key("signing_key_hex"),
+            "must be empty or 64 hexadecimal characters (a 32-byte secret)",
+        ));
     }
     let sup = root.key("supervisor");
     for (name, val) in [
         ("heartbeat_timeout_s", s.supervisor.heartbeat_timeout_s),
-        ("restart_backoff_initial_s", s.supervisor.restart_backoff_initial_s),
+        (
+            "restart_backoff_initial_s",
+            s.supervisor.restart_backoff_initial_s,
+        ),
         ("restart_backoff_max_s", s.supervisor.restart_backoff_max_s),
         ("replan_error_bound_m", s.supervisor.replan_error_bound_m),
-        ("replan_error_duration_s", s.supervisor.replan_error_duration_s),
+        (
+            "replan_error_duration_s",
+            s.supervisor.replan_error_duration_s,
+        ),
         ("replan_switch_ahead_s", s.supervisor.replan_switch_ahead_s),
     ] {
         v.positive(&sup.key(name), val)?;
     }
     if s.supervisor.restart_backoff_max_s < s.supervisor.restart_backoff_initial_s {
-        return Err(v.fail(&sup.key("restart_backoff_max_s"), "must not be below restart_backoff_initial_s"));
+        return Err(v.fail(
+            &sup.key("restart_backoff_max_s"),
+            "must not be below restart_backoff_initial_s",
+        ));
     }
 
     let vehicle_path = resolve(source.dir, &s.vehicle);
     let camera_path = resolve(source.dir, &s.camera);
     let track_path = resolve(source.dir, &s.track);
-    let referenced = |key: &str, e: ConfigError| v.fail(&root.key(key), format!("the referenced file is not valid: {e}"));
+    let referenced = |key: &str, e: ConfigError| {
+        v.fail(
+            &root.key(key),
+            format!("the referenced file is not valid: {e}"),
+        )
+    };
     let vehicle = load_vehicle(&vehicle_path).map_err(|e| referenced("vehicle", e))?;
     let camera = load_camera(&camera_path).map_err(|e| referenced("camera", e))?;
     let track = load_track(&track_path).map_err(|e| referenced("track", e))?;

@@ -12,7 +12,9 @@ mod track_file;
 mod validate;
 mod vehicle_file;
 
-pub use daemon_file::{ControllerSettings, DaemonConfig, GroundStationSettings, LinkSettings, SupervisorSettings};
+pub use daemon_file::{
+    ControllerSettings, DaemonConfig, GroundStationSettings, LinkSettings, SupervisorSettings,
+};
 use span::{KeyPath, line_col, locate, path_at};
 pub use track_file::shape_vertices;
 use validate::Validator;
@@ -25,7 +27,13 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ConfigError {
     #[error("{file}:{line}:{column}: `{key}`: {message}")]
-    Invalid { file: String, key: String, line: usize, column: usize, message: String },
+    Invalid {
+        file: String,
+        key: String,
+        line: usize,
+        column: usize,
+        message: String,
+    },
     #[error("{file}: cannot read: {message}")]
     Io { file: String, message: String },
     #[error("{file}: {message}")]
@@ -60,7 +68,11 @@ impl ConfigKind {
     ];
 
     pub fn table(self) -> &'static str {
-        Self::ALL.iter().find(|(k, _)| *k == self).map(|(_, t)| *t).unwrap_or("?")
+        Self::ALL
+            .iter()
+            .find(|(k, _)| *k == self)
+            .map(|(_, t)| *t)
+            .unwrap_or("?")
     }
 }
 
@@ -83,8 +95,15 @@ pub struct Source<'a> {
 impl Source<'_> {
     /// An error at `path`, located in the text (or at 1:1 if the key is absent altogether).
     pub(crate) fn error(&self, path: &KeyPath, message: impl Into<String>) -> ConfigError {
-        let (line, column) = locate(self.text, path).map_or((1, 1), |s| line_col(self.text, s.start));
-        ConfigError::Invalid { file: self.name.to_string(), key: path.to_string(), line, column, message: message.into() }
+        let (line, column) =
+            locate(self.text, path).map_or((1, 1), |s| line_col(self.text, s.start));
+        ConfigError::Invalid {
+            file: self.name.to_string(),
+            key: path.to_string(),
+            line,
+            column,
+            message: message.into(),
+        }
     }
 
     fn parse_error(&self, e: toml::de::Error) -> ConfigError {
@@ -98,14 +117,24 @@ impl Source<'_> {
                 let parent = key.clone();
                 let ends_with_field = parent.rsplit(['.', ']']).next() == Some(field);
                 if !ends_with_field {
-                    key = if parent.is_empty() { field.to_string() } else { format!("{parent}.{field}") };
+                    key = if parent.is_empty() {
+                        field.to_string()
+                    } else {
+                        format!("{parent}.{field}")
+                    };
                 }
             }
         }
         if key.is_empty() {
             key = "(document)".into();
         }
-        ConfigError::Invalid { file: self.name.to_string(), key, line, column, message: msg }
+        ConfigError::Invalid {
+            file: self.name.to_string(),
+            key,
+            line,
+            column,
+            message: msg,
+        }
     }
 
     /// Deserialize with serde, turning its error into a located one.
@@ -116,8 +145,11 @@ impl Source<'_> {
     /// Detect the kind from the single top-level table.
     pub fn kind(&self) -> Result<ConfigKind, ConfigError> {
         let table: toml::Table = self.deserialize()?;
-        let found: Vec<ConfigKind> =
-            ConfigKind::ALL.iter().filter(|(_, name)| table.contains_key(*name)).map(|(k, _)| *k).collect();
+        let found: Vec<ConfigKind> = ConfigKind::ALL
+            .iter()
+            .filter(|(_, name)| table.contains_key(*name))
+            .map(|(k, _)| *k)
+            .collect();
         match found.as_slice() {
             [k] => Ok(*k),
             [] => Err(ConfigError::Kind {
@@ -133,7 +165,10 @@ impl Source<'_> {
 }
 
 fn read(path: &Path) -> Result<String, ConfigError> {
-    std::fs::read_to_string(path).map_err(|e| ConfigError::Io { file: path.display().to_string(), message: e.to_string() })
+    std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
+        file: path.display().to_string(),
+        message: e.to_string(),
+    })
 }
 
 /// Load any configuration from text, detecting its kind.
@@ -150,18 +185,31 @@ pub fn parse(source: &Source) -> Result<ConfigFile, ConfigError> {
 pub fn load(path: &Path) -> Result<ConfigFile, ConfigError> {
     let text = read(path)?;
     let name = path.display().to_string();
-    parse(&Source { name: &name, text: &text, dir: path.parent() })
+    parse(&Source {
+        name: &name,
+        text: &text,
+        dir: path.parent(),
+    })
 }
 
 fn load_kind(path: &Path, want: ConfigKind) -> Result<ConfigFile, ConfigError> {
     let text = read(path)?;
     let name = path.display().to_string();
-    let source = Source { name: &name, text: &text, dir: path.parent() };
+    let source = Source {
+        name: &name,
+        text: &text,
+        dir: path.parent(),
+    };
     let kind = source.kind()?;
     if kind != want {
         return Err(ConfigError::Kind {
             file: name,
-            message: format!("expected a {} file ([{}]), found [{}]", want.table(), want.table(), kind.table()),
+            message: format!(
+                "expected a {} file ([{}]), found [{}]",
+                want.table(),
+                want.table(),
+                kind.table()
+            ),
         });
     }
     parse(&source)

@@ -78,13 +78,18 @@ pub fn locate(text: &str, path: &KeyPath) -> Option<Range<usize>> {
 /// key of a parse error that only carries a span). Table headers' spans do not cover their
 /// contents, so every entry is visited rather than descending by containment.
 pub fn path_at(text: &str, target: &Range<usize>) -> KeyPath {
-    let Ok(root) = DeTable::parse(text) else { return KeyPath::default() };
+    let Ok(root) = DeTable::parse(text) else {
+        return KeyPath::default();
+    };
     let mut best: Option<(usize, KeyPath)> = None;
     let covers = |s: &Range<usize>| s.start <= target.start && target.end <= s.end.max(s.start + 1);
     let mut consider = |path: &KeyPath, s: Range<usize>| {
         if covers(&s) {
             let len = s.end - s.start;
-            if best.as_ref().is_none_or(|(l, p)| len < *l || (len == *l && path.0.len() > p.0.len())) {
+            if best
+                .as_ref()
+                .is_none_or(|(l, p)| len < *l || (len == *l && path.0.len() > p.0.len()))
+            {
                 best = Some((len, path.clone()));
             }
         }

@@ -13,7 +13,11 @@ fn shipped(rel: &str) -> String {
 }
 
 fn parse_text(text: &str) -> Result<ConfigFile, ConfigError> {
-    parse(&Source { name: "test.toml", text, dir: Some(&configs_dir()) })
+    parse(&Source {
+        name: "test.toml",
+        text,
+        dir: Some(&configs_dir()),
+    })
 }
 
 /// Parse, expect an error about `key`, and check the reported line holds `line_has`.
@@ -23,7 +27,10 @@ fn expect_error(text: &str, key: &str, line_has: &str) -> ConfigError {
         ConfigError::Invalid { key: k, line, .. } => {
             assert_eq!(k, key, "wrong key in: {err}");
             let reported = text.lines().nth(line - 1).unwrap_or("");
-            assert!(reported.contains(line_has), "line {line} `{reported}` should contain `{line_has}`: {err}");
+            assert!(
+                reported.contains(line_has),
+                "line {line} `{reported}` should contain `{line_has}`: {err}"
+            );
         }
         other => panic!("expected a located error for `{key}`, got {other}"),
     }
@@ -52,7 +59,12 @@ fn shipped_vehicles_have_the_published_figures() {
     assert!((cpc.thrust_to_weight() - 3.3).abs() < 0.01);
     // CPC's torque rows: tau_x = l (f1 − f2 − f3 + f4), tau_y = l (−f1 − f2 + f3 + f4).
     let a = cpc.allocation();
-    let expected = [[1.0, 1.0, 1.0, 1.0], [0.15, -0.15, -0.15, 0.15], [-0.15, -0.15, 0.15, 0.15], [0.05, -0.05, 0.05, -0.05]];
+    let expected = [
+        [1.0, 1.0, 1.0, 1.0],
+        [0.15, -0.15, -0.15, 0.15],
+        [-0.15, -0.15, 0.15, 0.15],
+        [0.05, -0.05, 0.05, -0.05],
+    ];
     for (r, row) in expected.iter().enumerate() {
         for (c, val) in row.iter().enumerate() {
             assert!((a[(r, c)] - val).abs() < 1e-12);
@@ -68,10 +80,13 @@ fn split_s_has_two_laps_of_square_gates_that_fit_the_vehicle() {
     assert_eq!(track.gate_count(), 14);
     let sets = track.traversal_sets(Mode::Togt, 0.2).unwrap();
     assert_eq!(sets.len(), 14);
-    let ConvexSet::Prism(p) = &sets[0].set else { panic!("square gate is a polygon") };
+    let ConvexSet::Prism(p) = &sets[0].set else {
+        panic!("square gate is a polygon")
+    };
     // 1.45 m opening shrunk by 0.2 m each side: 1.05 m.
     let ys: Vec<f64> = p.vertices.iter().map(|v| v.x).collect();
-    let width = ys.iter().cloned().fold(f64::MIN, f64::max) - ys.iter().cloned().fold(f64::MAX, f64::min);
+    let width =
+        ys.iter().cloned().fold(f64::MIN, f64::max) - ys.iter().cloned().fold(f64::MAX, f64::min);
     assert!((width - 1.05).abs() < 1e-9);
 }
 
@@ -91,7 +106,8 @@ fn negative_mass_is_rejected() {
 
 #[test]
 fn zero_inertia_component_is_rejected() {
-    let text = shipped("vehicles/rpg.toml").replace("[0.0024, 0.0018, 0.0037]", "[0.0024, 0.0, 0.0037]");
+    let text =
+        shipped("vehicles/rpg.toml").replace("[0.0024, 0.0018, 0.0037]", "[0.0024, 0.0, 0.0037]");
     expect_error(&text, "vehicle.inertia[1]", "inertia");
 }
 
@@ -116,7 +132,8 @@ fn wrong_type_is_rejected() {
 
 #[test]
 fn non_finite_value_is_rejected() {
-    let text = shipped("vehicles/rpg.toml").replace("thrust_rate_max = 250.0", "thrust_rate_max = nan");
+    let text =
+        shipped("vehicles/rpg.toml").replace("thrust_rate_max = 250.0", "thrust_rate_max = nan");
     expect_error(&text, "vehicle.thrust_rate_max", "nan");
 }
 
@@ -149,7 +166,10 @@ fn principal_point_outside_the_image_is_rejected() {
 
 #[test]
 fn non_unit_start_attitude_is_rejected() {
-    let text = shipped("tracks/split_s.toml").replace("position = [-5.0, 4.5, 1.2]", "position = [-5.0, 4.5, 1.2]\nattitude = [1.0, 0.5, 0.0, 0.0]");
+    let text = shipped("tracks/split_s.toml").replace(
+        "position = [-5.0, 4.5, 1.2]",
+        "position = [-5.0, 4.5, 1.2]\nattitude = [1.0, 0.5, 0.0, 0.0]",
+    );
     let err = expect_error(&text, "track.start.attitude", "attitude");
     assert!(err.to_string().contains("unit quaternion"));
 }
@@ -166,13 +186,15 @@ fn non_convex_polygon_gate_is_rejected() {
 
 #[test]
 fn size_key_of_another_shape_is_rejected() {
-    let text = shipped("tracks/split_s.toml").replacen("side = 1.45", "side = 1.45\nradius = 2.0", 1);
+    let text =
+        shipped("tracks/split_s.toml").replacen("side = 1.45", "side = 1.45\nradius = 2.0", 1);
     expect_error(&text, "track.gate[0].radius", "radius");
 }
 
 #[test]
 fn unknown_shape_is_rejected() {
-    let text = shipped("tracks/split_s.toml").replacen("shape = \"square\"", "shape = \"circle\"", 3);
+    let text =
+        shipped("tracks/split_s.toml").replacen("shape = \"square\"", "shape = \"circle\"", 3);
     let err = expect_error(&text, "track.gate[0].shape", "circle");
     assert!(err.to_string().contains("square"));
 }
@@ -181,7 +203,11 @@ fn unknown_shape_is_rejected() {
 fn zero_waypoint_tolerance_is_rejected() {
     let text = shipped("tracks/cpc_19wp.toml");
     let second = text.match_indices("tolerance = 0.3").nth(1).unwrap().0;
-    let text = format!("{}tolerance = 0.0{}", &text[..second], &text[second + "tolerance = 0.3".len()..]);
+    let text = format!(
+        "{}tolerance = 0.0{}",
+        &text[..second],
+        &text[second + "tolerance = 0.3".len()..]
+    );
     expect_error(&text, "track.gate[1].tolerance", "tolerance = 0.0");
 }
 
@@ -204,7 +230,16 @@ fn file_of_no_known_kind_is_rejected() {
 
 #[test]
 fn garbage_never_panics() {
-    let inputs = ["", "=", "[vehicle", "[vehicle]\nmass = ", "[track]\ngate = 3", "\u{0}\u{1}", "[[track.gate]]\nshape=1", "[flightd]\nvehicle=[[]]"];
+    let inputs = [
+        "",
+        "=",
+        "[vehicle",
+        "[vehicle]\nmass = ",
+        "[track]\ngate = 3",
+        "\u{0}\u{1}",
+        "[[track.gate]]\nshape=1",
+        "[flightd]\nvehicle=[[]]",
+    ];
     for text in inputs {
         assert!(parse_text(text).is_err(), "{text:?}");
     }

@@ -89,15 +89,35 @@ const SHAPES: [(&str, &[&str]); 8] = [
 
 /// Opening vertices (local y, z; counter-clockwise) of the named regular shapes, following
 /// TOGT-Planner's shape definitions (apex or flat side up as there).
-pub fn shape_vertices(shape: &str, width: f64, height: f64, side: f64, radius: f64) -> Option<Vec<Vector2<f64>>> {
+pub fn shape_vertices(
+    shape: &str,
+    width: f64,
+    height: f64,
+    side: f64,
+    radius: f64,
+) -> Option<Vec<Vector2<f64>>> {
     let (hw, hh) = (0.5 * width, 0.5 * height);
     Some(match shape {
         "square" => {
             let h = 0.5 * side;
-            vec![Vector2::new(-h, -h), Vector2::new(h, -h), Vector2::new(h, h), Vector2::new(-h, h)]
+            vec![
+                Vector2::new(-h, -h),
+                Vector2::new(h, -h),
+                Vector2::new(h, h),
+                Vector2::new(-h, h),
+            ]
         }
-        "rectangle" => vec![Vector2::new(-hw, -hh), Vector2::new(hw, -hh), Vector2::new(hw, hh), Vector2::new(-hw, hh)],
-        "triangle" => vec![Vector2::new(-hw, -hh), Vector2::new(hw, -hh), Vector2::new(0.0, hh)],
+        "rectangle" => vec![
+            Vector2::new(-hw, -hh),
+            Vector2::new(hw, -hh),
+            Vector2::new(hw, hh),
+            Vector2::new(-hw, hh),
+        ],
+        "triangle" => vec![
+            Vector2::new(-hw, -hh),
+            Vector2::new(hw, -hh),
+            Vector2::new(0.0, hh),
+        ],
         "pentagon" => regular_polygon(5, radius, std::f64::consts::FRAC_PI_2),
         "hexagon" => regular_polygon(6, side, 0.0),
         _ => return None,
@@ -120,7 +140,14 @@ fn boundary(v: &Validator, path: &KeyPath, b: &BoundarySection) -> Result<TrackS
 fn gate(v: &Validator, path: &KeyPath, index: usize, g: &GateSection) -> Result<Gate, ConfigError> {
     let Some((_, size_keys)) = SHAPES.iter().find(|(name, _)| *name == g.shape) else {
         let names: Vec<&str> = SHAPES.iter().map(|(n, _)| *n).collect();
-        return Err(v.fail(&path.key("shape"), format!("unknown shape `{}`; expected one of {}", g.shape, names.join(", "))));
+        return Err(v.fail(
+            &path.key("shape"),
+            format!(
+                "unknown shape `{}`; expected one of {}",
+                g.shape,
+                names.join(", ")
+            ),
+        ));
     };
     // Size keys that do not belong to the shape are mistakes, not silently ignored.
     let given: [(&str, bool); 6] = [
@@ -133,23 +160,43 @@ fn gate(v: &Validator, path: &KeyPath, index: usize, g: &GateSection) -> Result<
     ];
     for (key, present) in given {
         if present && !size_keys.contains(&key) {
-            return Err(v.fail(&path.key(key), format!("not used by shape `{}` (it takes {})", g.shape, size_keys.join(", "))));
+            return Err(v.fail(
+                &path.key(key),
+                format!(
+                    "not used by shape `{}` (it takes {})",
+                    g.shape,
+                    size_keys.join(", ")
+                ),
+            ));
         }
     }
     for key in size_keys.iter() {
         if !given.iter().any(|(k, p)| k == key && *p) {
-            return Err(v.fail(&path.key("shape"), format!("shape `{}` needs `{key}`", g.shape)));
+            return Err(v.fail(
+                &path.key("shape"),
+                format!("shape `{}` needs `{key}`", g.shape),
+            ));
         }
     }
     let round = matches!(g.shape.as_str(), "ball" | "waypoint");
-    for (key, present) in [("length", g.length.is_some()), ("midpoints", g.midpoints.is_some()), ("frame_width", g.frame_width.is_some()), ("frame_depth", g.frame_depth.is_some())] {
+    for (key, present) in [
+        ("length", g.length.is_some()),
+        ("midpoints", g.midpoints.is_some()),
+        ("frame_width", g.frame_width.is_some()),
+        ("frame_depth", g.frame_depth.is_some()),
+    ] {
         if present && round {
             return Err(v.fail(&path.key(key), format!("not used by shape `{}`", g.shape)));
         }
     }
 
     let rotation = match (g.rpy_deg, g.quaternion) {
-        (Some(_), Some(_)) => return Err(v.fail(&path.key("quaternion"), "give either rpy_deg or quaternion, not both")),
+        (Some(_), Some(_)) => {
+            return Err(v.fail(
+                &path.key("quaternion"),
+                "give either rpy_deg or quaternion, not both",
+            ));
+        }
         (Some(rpy), None) => {
             let r = v.vec3(&path.key("rpy_deg"), rpy)?;
             rotation_from_rpy(r.x.to_radians(), r.y.to_radians(), r.z.to_radians())
@@ -170,8 +217,12 @@ fn gate(v: &Validator, path: &KeyPath, index: usize, g: &GateSection) -> Result<
     };
 
     let shape = match g.shape.as_str() {
-        "ball" => GateShape::Ball { radius: v.positive(&path.key("radius"), g.radius.unwrap_or(0.0))? },
-        "waypoint" => GateShape::Waypoint { tolerance: v.positive(&path.key("tolerance"), g.tolerance.unwrap_or(0.0))? },
+        "ball" => GateShape::Ball {
+            radius: v.positive(&path.key("radius"), g.radius.unwrap_or(0.0))?,
+        },
+        "waypoint" => GateShape::Waypoint {
+            tolerance: v.positive(&path.key("tolerance"), g.tolerance.unwrap_or(0.0))?,
+        },
         shape => {
             let raw = if shape == "polygon" {
                 let pts = g.vertices.clone().unwrap_or_default();
@@ -182,7 +233,12 @@ fn gate(v: &Validator, path: &KeyPath, index: usize, g: &GateSection) -> Result<
                 pts.iter().map(|p| Vector2::new(p[0], p[1])).collect()
             } else {
                 let mut dims = [0.0; 4];
-                for (slot, (key, val)) in dims.iter_mut().zip([("width", g.width), ("height", g.height), ("side", g.side), ("radius", g.radius)]) {
+                for (slot, (key, val)) in dims.iter_mut().zip([
+                    ("width", g.width),
+                    ("height", g.height),
+                    ("side", g.side),
+                    ("radius", g.radius),
+                ]) {
                     if let Some(x) = val {
                         *slot = v.positive(&path.key(key), x)?;
                     }
@@ -190,9 +246,15 @@ fn gate(v: &Validator, path: &KeyPath, index: usize, g: &GateSection) -> Result<
                 shape_vertices(shape, dims[0], dims[1], dims[2], dims[3]).unwrap_or_default()
             };
             let vertices = convex_polygon(raw).map_err(|e| {
-                let key = if shape == "polygon" { "vertices" } else { "shape" };
+                let key = if shape == "polygon" {
+                    "vertices"
+                } else {
+                    "shape"
+                };
                 let msg = match e {
-                    GeometryError::NotConvex(i) => format!("the opening is not convex at vertex {i}"),
+                    GeometryError::NotConvex(i) => {
+                        format!("the opening is not convex at vertex {i}")
+                    }
                     other => other.to_string(),
                 };
                 v.fail(&path.key(key), msg)
@@ -204,12 +266,21 @@ fn gate(v: &Validator, path: &KeyPath, index: usize, g: &GateSection) -> Result<
             }
         }
     };
-    if let GateShape::Polygon { length, midpoints, .. } = &shape {
+    if let GateShape::Polygon {
+        length, midpoints, ..
+    } = &shape
+    {
         if *midpoints > 0 && *length <= 1e-3 {
-            return Err(v.fail(&path.key("midpoints"), "midpoints need a tunnel: set `length` > 0"));
+            return Err(v.fail(
+                &path.key("midpoints"),
+                "midpoints need a tunnel: set `length` > 0",
+            ));
         }
         if *midpoints > 16 {
-            return Err(v.fail(&path.key("midpoints"), format!("at most 16 midpoints per tunnel, got {midpoints}")));
+            return Err(v.fail(
+                &path.key("midpoints"),
+                format!("at most 16 midpoints per tunnel, got {midpoints}"),
+            ));
         }
     }
     Ok(Gate {
@@ -217,8 +288,14 @@ fn gate(v: &Validator, path: &KeyPath, index: usize, g: &GateSection) -> Result<
         position,
         rotation,
         shape,
-        frame_width: v.non_negative(&path.key("frame_width"), g.frame_width.unwrap_or(DEFAULT_FRAME_WIDTH))?,
-        frame_depth: v.non_negative(&path.key("frame_depth"), g.frame_depth.unwrap_or(DEFAULT_FRAME_DEPTH))?,
+        frame_width: v.non_negative(
+            &path.key("frame_width"),
+            g.frame_width.unwrap_or(DEFAULT_FRAME_WIDTH),
+        )?,
+        frame_depth: v.non_negative(
+            &path.key("frame_depth"),
+            g.frame_depth.unwrap_or(DEFAULT_FRAME_DEPTH),
+        )?,
     })
 }
 
@@ -229,7 +306,10 @@ pub(crate) fn parse(source: &Source) -> Result<Track, ConfigError> {
     let root = KeyPath::default().key("track");
     v.non_empty(&root.key("name"), &s.name)?;
     if s.laps == 0 || s.laps > 100 {
-        return Err(v.fail(&root.key("laps"), format!("must be between 1 and 100, got {}", s.laps)));
+        return Err(v.fail(
+            &root.key("laps"),
+            format!("must be between 1 and 100, got {}", s.laps),
+        ));
     }
     v.positive(&root.key("waypoint_tolerance"), s.waypoint_tolerance)?;
     if s.gate.is_empty() {
@@ -238,11 +318,21 @@ pub(crate) fn parse(source: &Source) -> Result<Track, ConfigError> {
     let start = boundary(&v, &root.key("start"), &s.start)?;
     let end = boundary(&v, &root.key("end"), &s.end)?;
     if s.end.attitude.is_some() {
-        return Err(v.fail(&root.key("end").key("attitude"), "the end attitude is not constrained; remove it"));
+        return Err(v.fail(
+            &root.key("end").key("attitude"),
+            "the end attitude is not constrained; remove it",
+        ));
     }
     let mut gates = Vec::with_capacity(s.gate.len());
     for (i, g) in s.gate.iter().enumerate() {
         gates.push(gate(&v, &root.key("gate").index(i), i, g)?);
     }
-    Ok(Track { name: s.name, start, end, gates, laps: s.laps, waypoint_tolerance: s.waypoint_tolerance })
+    Ok(Track {
+        name: s.name,
+        start,
+        end,
+        gates,
+        laps: s.laps,
+        waypoint_tolerance: s.waypoint_tolerance,
+    })
 }

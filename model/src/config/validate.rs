@@ -1,8 +1,8 @@
 //! Value checks shared by the config loaders; the first failure becomes a located error.
 
+use super::ConfigError;
 use super::Source;
 use super::span::KeyPath;
-use super::ConfigError;
 
 pub(crate) struct Validator<'s, 'a> {
     pub source: &'s Source<'a>,
@@ -14,22 +14,38 @@ impl Validator<'_, '_> {
     }
 
     pub fn finite(&self, path: &KeyPath, v: f64) -> Result<f64, ConfigError> {
-        if v.is_finite() { Ok(v) } else { Err(self.fail(path, format!("must be a finite number, got {v}"))) }
+        if v.is_finite() {
+            Ok(v)
+        } else {
+            Err(self.fail(path, format!("must be a finite number, got {v}")))
+        }
     }
 
     pub fn positive(&self, path: &KeyPath, v: f64) -> Result<f64, ConfigError> {
         self.finite(path, v)?;
-        if v > 0.0 { Ok(v) } else { Err(self.fail(path, format!("must be positive, got {v}"))) }
+        if v > 0.0 {
+            Ok(v)
+        } else {
+            Err(self.fail(path, format!("must be positive, got {v}")))
+        }
     }
 
     pub fn non_negative(&self, path: &KeyPath, v: f64) -> Result<f64, ConfigError> {
         self.finite(path, v)?;
-        if v >= 0.0 { Ok(v) } else { Err(self.fail(path, format!("must not be negative, got {v}"))) }
+        if v >= 0.0 {
+            Ok(v)
+        } else {
+            Err(self.fail(path, format!("must not be negative, got {v}")))
+        }
     }
 
     pub fn in_range(&self, path: &KeyPath, v: f64, lo: f64, hi: f64) -> Result<f64, ConfigError> {
         self.finite(path, v)?;
-        if (lo..=hi).contains(&v) { Ok(v) } else { Err(self.fail(path, format!("must be within [{lo}, {hi}], got {v}"))) }
+        if (lo..=hi).contains(&v) {
+            Ok(v)
+        } else {
+            Err(self.fail(path, format!("must be within [{lo}, {hi}], got {v}")))
+        }
     }
 
     pub fn vec3(&self, path: &KeyPath, v: [f64; 3]) -> Result<nalgebra::Vector3<f64>, ConfigError> {
@@ -39,7 +55,11 @@ impl Validator<'_, '_> {
         Ok(nalgebra::Vector3::from(v))
     }
 
-    pub fn positive3(&self, path: &KeyPath, v: [f64; 3]) -> Result<nalgebra::Vector3<f64>, ConfigError> {
+    pub fn positive3(
+        &self,
+        path: &KeyPath,
+        v: [f64; 3],
+    ) -> Result<nalgebra::Vector3<f64>, ConfigError> {
         for (i, x) in v.iter().enumerate() {
             self.positive(&path.index(i), *x)?;
         }
@@ -47,19 +67,30 @@ impl Validator<'_, '_> {
     }
 
     /// A unit quaternion `[w, x, y, z]` (to 1e-6; it is then normalised exactly).
-    pub fn unit_quaternion(&self, path: &KeyPath, q: [f64; 4]) -> Result<nalgebra::Vector4<f64>, ConfigError> {
+    pub fn unit_quaternion(
+        &self,
+        path: &KeyPath,
+        q: [f64; 4],
+    ) -> Result<nalgebra::Vector4<f64>, ConfigError> {
         for (i, x) in q.iter().enumerate() {
             self.finite(&path.index(i), *x)?;
         }
         let q = nalgebra::Vector4::from(q);
         let n = q.norm();
         if (n - 1.0).abs() > 1e-6 {
-            return Err(self.fail(path, format!("must be a unit quaternion [w, x, y, z], its norm is {n}")));
+            return Err(self.fail(
+                path,
+                format!("must be a unit quaternion [w, x, y, z], its norm is {n}"),
+            ));
         }
         Ok(q / n)
     }
 
     pub fn non_empty(&self, path: &KeyPath, s: &str) -> Result<(), ConfigError> {
-        if s.trim().is_empty() { Err(self.fail(path, "must not be empty")) } else { Ok(()) }
+        if s.trim().is_empty() {
+            Err(self.fail(path, "must not be empty"))
+        } else {
+            Ok(())
+        }
     }
 }

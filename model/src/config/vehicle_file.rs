@@ -63,7 +63,13 @@ pub(crate) fn parse(source: &Source) -> Result<Vehicle, ConfigError> {
     v.non_negative(&k("thrust_min"), s.thrust_min)?;
     v.positive(&k("thrust_max"), s.thrust_max)?;
     if s.thrust_min >= s.thrust_max {
-        return Err(v.fail(&k("thrust_max"), format!("must exceed thrust_min ({} N), got {} N", s.thrust_min, s.thrust_max)));
+        return Err(v.fail(
+            &k("thrust_max"),
+            format!(
+                "must exceed thrust_min ({} N), got {} N",
+                s.thrust_min, s.thrust_max
+            ),
+        ));
     }
     v.positive(&k("thrust_rate_max"), s.thrust_rate_max)?;
     let body_rate_max = v.positive3(&k("body_rate_max"), s.body_rate_max)?;
@@ -71,17 +77,32 @@ pub(crate) fn parse(source: &Source) -> Result<Vehicle, ConfigError> {
     v.positive(&k("gravity"), s.gravity)?;
 
     if s.rotor.len() != 4 {
-        return Err(v.fail(&k("rotor"), format!("a quadrotor needs exactly 4 [[vehicle.rotor]] entries, got {}", s.rotor.len())));
+        return Err(v.fail(
+            &k("rotor"),
+            format!(
+                "a quadrotor needs exactly 4 [[vehicle.rotor]] entries, got {}",
+                s.rotor.len()
+            ),
+        ));
     }
-    let mut rotors = [Rotor { position: Vector2::zeros(), torque_sign: 1.0 }; 4];
+    let mut rotors = [Rotor {
+        position: Vector2::zeros(),
+        torque_sign: 1.0,
+    }; 4];
     for (i, r) in s.rotor.iter().enumerate() {
         let p = k("rotor").index(i);
         v.finite(&p.key("position").index(0), r.position[0])?;
         v.finite(&p.key("position").index(1), r.position[1])?;
         if r.torque_sign != 1 && r.torque_sign != -1 {
-            return Err(v.fail(&p.key("torque_sign"), format!("must be 1 or -1, got {}", r.torque_sign)));
+            return Err(v.fail(
+                &p.key("torque_sign"),
+                format!("must be 1 or -1, got {}", r.torque_sign),
+            ));
         }
-        rotors[i] = Rotor { position: Vector2::from(r.position), torque_sign: f64::from(r.torque_sign) };
+        rotors[i] = Rotor {
+            position: Vector2::from(r.position),
+            torque_sign: f64::from(r.torque_sign),
+        };
     }
 
     let vehicle = Vehicle {
@@ -101,10 +122,18 @@ pub(crate) fn parse(source: &Source) -> Result<Vehicle, ConfigError> {
     let Some(hover) = vehicle.hover_thrusts() else {
         return Err(v.fail(&k("rotor"), "the rotor layout cannot produce independent thrust and torques (singular allocation): check positions and torque signs"));
     };
-    if let Some(i) = (0..4).find(|&i| hover[i] > vehicle.thrust_max || hover[i] < vehicle.thrust_min) {
+    if let Some(i) =
+        (0..4).find(|&i| hover[i] > vehicle.thrust_max || hover[i] < vehicle.thrust_min)
+    {
         return Err(v.fail(
             &k("thrust_max"),
-            format!("the vehicle cannot hover: rotor {} needs {:.3} N, outside [{}, {}] N", i + 1, hover[i], vehicle.thrust_min, vehicle.thrust_max),
+            format!(
+                "the vehicle cannot hover: rotor {} needs {:.3} N, outside [{}, {}] N",
+                i + 1,
+                hover[i],
+                vehicle.thrust_min,
+                vehicle.thrust_max
+            ),
         ));
     }
     Ok(vehicle)

@@ -1,0 +1,97 @@
+//! `flightd`: the flight daemon and the command-line front end of the stack.
+//!
+//! Subcommands only parse arguments, read files and print; the work is done by the
+//! libraries (`model`, and later the planner, controller and simulator).
+
+mod check;
+
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "flightd",
+    version,
+    about = "Perception-aware time-optimal flight stack for racing quadrotors"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Validate configuration files (vehicle, camera, track or daemon; the kind is detected)
+    /// and print one summary line per file. Exit 0 when all are valid, 2 otherwise.
+    Check {
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+    },
+    /// Track files: import from peer formats.
+    Track {
+        #[command(subcommand)]
+        action: ImportAction,
+    },
+    /// Vehicle files: import from peer formats.
+    Vehicle {
+        #[command(subcommand)]
+        action: ImportAction,
+    },
+}
+
+#[derive(Subcommand)]
+enum ImportAction {
+    /// Convert a TOGT-Planner or CPC YAML file to our TOML, written to stdout.
+    Import {
+        file: PathBuf,
+        /// Name of the imported track or vehicle (default: the file stem).
+        #[arg(long)]
+        name: Option<String>,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Check { files } => check::run(&files),
+        Command::Track {
+            action: ImportAction::Import { file, name },
+        } => import(&file, name, model::import::import_track),
+        Command::Vehicle {
+            action: ImportAction::Import { file, name },
+        } => import(&file, name, model::import::import_vehicle),
+    }
+}
+
+type Importer = fn(&str, &str, &str) -> Result<String, model::import::ImportError>;
+
+fn import(file: &std::path::Path, name: Option<String>, importer: Importer) -> ExitCode {
+    let shown = file.display().to_string();
+    let text = match std::fs::read_to_string(file) {
+        Ok(t) => t,
+        Err(e) => {
+            eprintln!("error: {shown}: cannot read: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let name = name.unwrap_or_else(|| {
+        file.file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "imported".into())
+    });
+    let source = file
+        .file_name()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or(shown.clone());
+    match importer(&text, &name, &source) {
+        Ok(toml) => {
+            print!("{toml}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {shown}: {e}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -1,0 +1,2 @@
+//! Hardware abstraction layer: vehicle state in, rotor-thrust or rate+thrust commands out,
+//! over MAVLink to a flight controller or to `sim`. It arrives with its issue.
