@@ -1,2 +1,100 @@
-//! Hardware abstraction layer: vehicle state in, rotor-thrust or rate+thrust commands out,
-//! over MAVLink to a flight controller or to `sim`. It arrives with its issue.
+//! Hardware abstraction: the vehicle's state in, rotor-thrust or rate + thrust commands out.
+//!
+//! [`Hal`] is what the controller talks to. [`MavlinkHal`] drives a real flight controller
+//! (or `sim`, which behaves like one on the wire) over MAVLink 2; `sim::LockstepHal` drives
+//! the simulator library in-process for deterministic tests. Frame conversion (NED/FRD ↔ our
+//! z-up world and FLU body) happens here and in `sim` only.
+
+pub mod frames;
+pub mod mavlink_hal;
+pub mod messages;
+pub mod transport;
+pub mod wire;
+
+pub use mavlink_hal::{HalSettings, MavlinkHal};
+pub use messages::ReportedState;
+
+use nalgebra::{Vector3, Vector4};
+use std::time::Duration;
+
+/// A command to the vehicle, in physical units.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Command {
+    /// Rotor thrusts [N], in the rotor order of the vehicle file.
+    RotorThrusts(Vector4<f64>),
+    /// Body rates (FLU) [rad/s] and collective thrust [N], for flight controllers in rate mode.
+    RatesThrust { rates: Vector3<f64>, collective: f64 },
+}
+
+impl Command {
+    /// True when every value is finite.
+    pub fn is_finite(&self) -> bool {
+        match self {
+            Command::RotorThrusts(f) => f.iter().all(|x| x.is_finite()),
+            Command::RatesThrust { rates, collective } => collective.is_finite() && rates.iter().all(|x| x.is_finite()),
+        }
+    }
+}
+
+/// The flight controller's mode as far as the stack cares.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum FcMode {
+    #[default]
+    Unknown,
+    Manual,
+    Position,
+    Hold,
+    Land,
+    Offboard,
+}
+
+impl FcMode {
+    pub fn from_px4(custom: u32) -> FcMode {
+        use messages::px4::{MAIN_AUTO, MAIN_MANUAL, MAIN_OFFBOARD, MAIN_POSCTL, SUB_AUTO_LAND, SUB_AUTO_LOITER, decode};
+        match decode(custom) {
+            (MAIN_MANUAL, _) => FcMode::Manual,
+            (MAIN_POSCTL, _) => FcMode::Position,
+            (MAIN_AUTO, SUB_AUTO_LOITER) => FcMode::Hold,
+            (MAIN_AUTO, SUB_AUTO_LAND) => FcMode::Land,
+            (MAIN_OFFBOARD, _) => FcMode::Offboard,
+            _ => FcMode::Unknown,
+        }
+    }
+}
+
+/// Health of the link to the flight controller.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LinkStatus {
+    /// A message arrived within the configured timeout.
+    pub connected: bool,
+    pub armed: bool,
+    pub mode: FcMode,
+    /// Age of the newest state.
+    pub state_age: Option<Duration>,
+    pub rx: wire::RxStats,
+    pub tx_frames: u64,
+    pub tx_errors: u64,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum HalError {
+    #[error("cannot open the MAVLink link `{address}`: {source}")]
+    Open { address: String, source: std::io::Error },
+    #[error("{0}")]
+    Timeout(String),
+    #[error("the flight controller refused {what}: {result}")]
+    Refused { what: String, result: String },
+    #[error("command has non-finite values: {0:?}")]
+    NonFinite(Command),
+    #[error("link error: {0}")]
+    Io(#[from] std::io::Error),
+}
+
+/// What the controller needs from the vehicle.
+pub trait Hal {
+    /// The newest state, after taking in whatever arrived.
+    fn state(&mut self) -> Option<ReportedState>;
+    /// Send one command. Non-finite commands are refused, not sent.
+    fn send(&mut self, command: &Command) -> Result<(), HalError>;
+    fn link(&self) -> LinkStatus;
+}

@@ -48,6 +48,11 @@ impl Dynamics {
 
     /// ẋ = f(x, u), eq. (3).
     pub fn derivative(&self, x: &StateVector, u: &Input) -> StateVector {
+        self.derivative_in_wind(x, u, &Vector3::zeros())
+    }
+
+    /// ẋ with the drag acting on the velocity relative to the air moving at `wind` (world).
+    pub fn derivative_in_wind(&self, x: &StateVector, u: &Input, wind: &Vector3<f64>) -> StateVector {
         let q: Vector4<f64> = x.fixed_rows::<4>(idx::Q).into_owned();
         let v: Vector3<f64> = x.fixed_rows::<3>(idx::V).into_owned();
         let w: Vector3<f64> = x.fixed_rows::<3>(idx::W).into_owned();
@@ -61,7 +66,7 @@ impl Dynamics {
         dx.fixed_rows_mut::<3>(idx::P).copy_from(&v);
         dx.fixed_rows_mut::<4>(idx::Q).copy_from(&quat_rate(&q, &w));
         let acc = r.column(2) * (thrust / m) + Vector3::new(0.0, 0.0, -self.vehicle.gravity)
-            - r * self.drag * r.transpose() * v;
+            - r * self.drag * r.transpose() * (v - wind);
         dx.fixed_rows_mut::<3>(idx::V).copy_from(&acc);
         let wdot = self.inertia_inv * (tau - w.cross(&(self.inertia * w)));
         dx.fixed_rows_mut::<3>(idx::W).copy_from(&wdot);
@@ -145,10 +150,21 @@ impl Dynamics {
 
     /// RK4 without the renormalisation (used when the caller differentiates the raw step).
     pub fn rk4_raw(&self, x: &StateVector, u: &Input, dt: f64) -> StateVector {
-        let k1 = self.derivative(x, u);
-        let k2 = self.derivative(&(x + k1 * (dt / 2.0)), u);
-        let k3 = self.derivative(&(x + k2 * (dt / 2.0)), u);
-        let k4 = self.derivative(&(x + k3 * dt), u);
+        self.rk4_raw_in_wind(x, u, &Vector3::zeros(), dt)
+    }
+
+    /// RK4 step (renormalised) with a constant wind over the step.
+    pub fn rk4_in_wind(&self, x: &StateVector, u: &Input, wind: &Vector3<f64>, dt: f64) -> StateVector {
+        let mut next = self.rk4_raw_in_wind(x, u, wind, dt);
+        normalize_quaternion(&mut next);
+        next
+    }
+
+    fn rk4_raw_in_wind(&self, x: &StateVector, u: &Input, wind: &Vector3<f64>, dt: f64) -> StateVector {
+        let k1 = self.derivative_in_wind(x, u, wind);
+        let k2 = self.derivative_in_wind(&(x + k1 * (dt / 2.0)), u, wind);
+        let k3 = self.derivative_in_wind(&(x + k2 * (dt / 2.0)), u, wind);
+        let k4 = self.derivative_in_wind(&(x + k3 * dt), u, wind);
         x + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0)
     }
 }
