@@ -42,6 +42,9 @@ mod tests {
 
     #[test]
     fn up_is_minus_down() {
-        assert_eq!(flip(&Vector3::new(1.0, 2.0, 3.0)), Vector3::new(1.0, -2.0, -3.0));
+        assert_eq!(
+            flip(&Vector3::new(1.0, 2.0, 3.0)),
+            Vector3::new(1.0, -2.0, -3.0)
+        );
     }
 }

@@ -23,7 +23,10 @@ pub enum Command {
     /// Rotor thrusts [N], in the rotor order of the vehicle file.
     RotorThrusts(Vector4<f64>),
     /// Body rates (FLU) [rad/s] and collective thrust [N], for flight controllers in rate mode.
-    RatesThrust { rates: Vector3<f64>, collective: f64 },
+    RatesThrust {
+        rates: Vector3<f64>,
+        collective: f64,
+    },
 }
 
 impl Command {
@@ -31,7 +34,9 @@ impl Command {
     pub fn is_finite(&self) -> bool {
         match self {
             Command::RotorThrusts(f) => f.iter().all(|x| x.is_finite()),
-            Command::RatesThrust { rates, collective } => collective.is_finite() && rates.iter().all(|x| x.is_finite()),
+            Command::RatesThrust { rates, collective } => {
+                collective.is_finite() && rates.iter().all(|x| x.is_finite())
+            }
         }
     }
 }
@@ -50,7 +55,10 @@ pub enum FcMode {
 
 impl FcMode {
     pub fn from_px4(custom: u32) -> FcMode {
-        use messages::px4::{MAIN_AUTO, MAIN_MANUAL, MAIN_OFFBOARD, MAIN_POSCTL, SUB_AUTO_LAND, SUB_AUTO_LOITER, decode};
+        use messages::px4::{
+            MAIN_AUTO, MAIN_MANUAL, MAIN_OFFBOARD, MAIN_POSCTL, SUB_AUTO_LAND, SUB_AUTO_LOITER,
+            decode,
+        };
         match decode(custom) {
             (MAIN_MANUAL, _) => FcMode::Manual,
             (MAIN_POSCTL, _) => FcMode::Position,
@@ -79,7 +87,10 @@ pub struct LinkStatus {
 #[derive(Debug, thiserror::Error)]
 pub enum HalError {
     #[error("cannot open the MAVLink link `{address}`: {source}")]
-    Open { address: String, source: std::io::Error },
+    Open {
+        address: String,
+        source: std::io::Error,
+    },
     #[error("{0}")]
     Timeout(String),
     #[error("the flight controller refused {what}: {result}")]

@@ -25,7 +25,14 @@ pub struct HalSettings {
 
 impl Default for HalSettings {
     fn default() -> Self {
-        HalSettings { system_id: 1, component_id: 191, target_system: 1, target_component: 1, timeout: Duration::from_millis(500), accept_v1: false }
+        HalSettings {
+            system_id: 1,
+            component_id: 191,
+            target_system: 1,
+            target_component: 1,
+            timeout: Duration::from_millis(500),
+            accept_v1: false,
+        }
     }
 }
 
@@ -53,12 +60,23 @@ pub struct MavlinkHal {
 
 impl MavlinkHal {
     /// Open the link; nothing is sent until [`Self::handshake`] or [`Hal::send`].
-    pub fn open(address: &str, settings: HalSettings, vehicle: &Vehicle) -> Result<MavlinkHal, HalError> {
-        let link = transport::open(address).map_err(|source| HalError::Open { address: address.into(), source })?;
+    pub fn open(
+        address: &str,
+        settings: HalSettings,
+        vehicle: &Vehicle,
+    ) -> Result<MavlinkHal, HalError> {
+        let link = transport::open(address).map_err(|source| HalError::Open {
+            address: address.into(),
+            source,
+        })?;
         Ok(Self::with_transport(link, settings, vehicle))
     }
 
-    pub fn with_transport(link: Box<dyn Transport>, settings: HalSettings, vehicle: &Vehicle) -> MavlinkHal {
+    pub fn with_transport(
+        link: Box<dyn Transport>,
+        settings: HalSettings,
+        vehicle: &Vehicle,
+    ) -> MavlinkHal {
         MavlinkHal {
             link,
             settings,
@@ -84,7 +102,11 @@ impl MavlinkHal {
 
     fn header(&mut self) -> MavHeader {
         self.sequence = self.sequence.wrapping_add(1);
-        MavHeader { system_id: self.settings.system_id.into(), component_id: self.settings.component_id, sequence: self.sequence }
+        MavHeader {
+            system_id: self.settings.system_id.into(),
+            component_id: self.settings.component_id,
+            sequence: self.sequence,
+        }
     }
 
     fn transmit(&mut self, msg: &MavMessage) -> Result<(), HalError> {
@@ -105,7 +127,9 @@ impl MavlinkHal {
 
     /// Our own heartbeat (an onboard computer), at most once a second.
     fn heartbeat_if_due(&mut self) {
-        let due = self.last_heartbeat_sent.is_none_or(|t| t.elapsed() >= Duration::from_secs(1));
+        let due = self
+            .last_heartbeat_sent
+            .is_none_or(|t| t.elapsed() >= Duration::from_secs(1));
         if due {
             self.last_heartbeat_sent = Some(Instant::now());
             let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
@@ -126,7 +150,10 @@ impl MavlinkHal {
         let mut received = 0;
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
-            let n = self.link.recv(&mut self.buf, if received == 0 { left } else { Duration::ZERO })?;
+            let n = self.link.recv(
+                &mut self.buf,
+                if received == 0 { left } else { Duration::ZERO },
+            )?;
             if n == 0 {
                 if received > 0 || left.is_zero() {
                     break;
@@ -145,7 +172,12 @@ impl MavlinkHal {
             // Keep a partial frame for the next read.
             self.pending.extend_from_slice(&self.buf[..n]);
             let mut stats = RxStats::default();
-            wire::decode(&self.pending, self.settings.accept_v1, &mut stats, &mut self.frames);
+            wire::decode(
+                &self.pending,
+                self.settings.accept_v1,
+                &mut stats,
+                &mut self.frames,
+            );
             let truncated = stats.truncated > 0;
             stats.truncated = 0;
             add_stats(&mut self.rx, &stats);
@@ -160,7 +192,12 @@ impl MavlinkHal {
                 self.pending.clear();
             }
         } else {
-            wire::decode(&self.buf[..n], self.settings.accept_v1, &mut self.rx, &mut self.frames);
+            wire::decode(
+                &self.buf[..n],
+                self.settings.accept_v1,
+                &mut self.rx,
+                &mut self.frames,
+            );
         }
         let frames = std::mem::take(&mut self.frames);
         for f in &frames {
@@ -178,7 +215,9 @@ impl MavlinkHal {
         match &f.message {
             MavMessage::HEARTBEAT(hb) => {
                 self.last_heartbeat = Some(Instant::now());
-                self.armed = hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+                self.armed = hb
+                    .base_mode
+                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
                 self.mode = FcMode::from_px4(hb.custom_mode);
             }
             MavMessage::ODOMETRY(o) => match messages::parse_odometry(o) {
@@ -211,7 +250,13 @@ impl MavlinkHal {
     }
 
     /// Send a COMMAND_LONG and wait for its COMMAND_ACK (resending every 0.25 s).
-    pub fn command(&mut self, command: MavCmd, params: [f32; 7], what: &str, timeout: Duration) -> Result<(), HalError> {
+    pub fn command(
+        &mut self,
+        command: MavCmd,
+        params: [f32; 7],
+        what: &str,
+        timeout: Duration,
+    ) -> Result<(), HalError> {
         let deadline = Instant::now() + timeout;
         self.acks.retain(|a| a.command != command);
         let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
@@ -238,30 +283,50 @@ impl MavlinkHal {
                     return if result == MavResult::MAV_RESULT_ACCEPTED {
                         Ok(())
                     } else {
-                        Err(HalError::Refused { what: what.into(), result: format!("{result:?}") })
+                        Err(HalError::Refused {
+                            what: what.into(),
+                            result: format!("{result:?}"),
+                        })
                     };
                 }
             }
         }
-        Err(HalError::Timeout(format!("no COMMAND_ACK for {what} within {:.1} s", timeout.as_secs_f64())))
+        Err(HalError::Timeout(format!(
+            "no COMMAND_ACK for {what} within {:.1} s",
+            timeout.as_secs_f64()
+        )))
     }
 
     pub fn arm(&mut self, arm: bool) -> Result<(), HalError> {
         let what = if arm { "arming" } else { "disarming" };
-        self.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [if arm { 1.0 } else { 0.0 }, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], what, Duration::from_secs(3))
+        self.command(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [if arm { 1.0 } else { 0.0 }, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            what,
+            Duration::from_secs(3),
+        )
     }
 
     pub fn set_mode(&mut self, main: u8, sub: u8, what: &str) -> Result<(), HalError> {
         let flag = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32;
-        self.command(MavCmd::MAV_CMD_DO_SET_MODE, [flag, f32::from(main), f32::from(sub), 0.0, 0.0, 0.0, 0.0], what, Duration::from_secs(3))
+        self.command(
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [flag, f32::from(main), f32::from(sub), 0.0, 0.0, 0.0, 0.0],
+            what,
+            Duration::from_secs(3),
+        )
     }
 
     /// Heartbeat, then stream `neutral` for half a second (PX4 refuses offboard without a
     /// setpoint stream), switch to offboard and arm.
-    pub fn handshake(&mut self, neutral: &Command, heartbeat_timeout: Duration) -> Result<(), HalError> {
+    pub fn handshake(
+        &mut self,
+        neutral: &Command,
+        heartbeat_timeout: Duration,
+    ) -> Result<(), HalError> {
         self.wait_heartbeat(heartbeat_timeout)?;
-        let start = Instant::now();
-        while start.elapsed() < Duration::from_millis(500) {
+        // A fixed count (not a duration) keeps a lockstep simulator deterministic.
+        for _ in 0..25 {
             self.send(neutral)?;
             self.poll(Duration::from_millis(20))?;
         }
@@ -313,21 +378,17 @@ impl Hal for MavlinkHal {
             return Err(HalError::NonFinite(*command));
         }
         self.heartbeat_if_due();
-        let now = self.uptime();
-        let fmax = self.thrust_max;
-        let msg = match command {
-            Command::RotorThrusts(f) => messages::rotor_setpoint(now, &std::array::from_fn(|i| (f[i] / fmax).clamp(0.0, 1.0))),
-            Command::RatesThrust { rates, collective } => {
-                let target = (self.settings.target_system, self.settings.target_component);
-                messages::rates_setpoint(now, target, rates, (collective / (4.0 * fmax)).clamp(0.0, 1.0))
-            }
-        };
+        let target = (self.settings.target_system, self.settings.target_component);
+        let msg = messages::Setpoint::from_command(command, self.thrust_max)
+            .to_message(self.uptime(), target);
         self.transmit(&msg)
     }
 
     fn link(&self) -> LinkStatus {
         LinkStatus {
-            connected: self.last_rx.is_some_and(|t| t.elapsed() < self.settings.timeout),
+            connected: self
+                .last_rx
+                .is_some_and(|t| t.elapsed() < self.settings.timeout),
             armed: self.armed,
             mode: self.mode,
             state_age: self.latest.map(|(_, t)| t.elapsed()),

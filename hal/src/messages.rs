@@ -76,7 +76,12 @@ pub fn parse_odometry(o: &ODOMETRY_DATA) -> Option<ReportedState> {
     if o.frame_id != MavFrame::MAV_FRAME_LOCAL_NED {
         return None;
     }
-    let q = Vector4::new(f64::from(o.q[0]), f64::from(o.q[1]), f64::from(o.q[2]), f64::from(o.q[3]));
+    let q = Vector4::new(
+        f64::from(o.q[0]),
+        f64::from(o.q[1]),
+        f64::from(o.q[2]),
+        f64::from(o.q[3]),
+    );
     let p = vec3([o.x, o.y, o.z]);
     let v = vec3([o.vx, o.vy, o.vz]);
     let w = vec3([o.rollspeed, o.pitchspeed, o.yawspeed]);
@@ -84,10 +89,20 @@ pub fn parse_odometry(o: &ODOMETRY_DATA) -> Option<ReportedState> {
     if all.iter().any(|x| !x.is_finite()) || (q.norm() - 1.0).abs() > 1e-3 {
         return None;
     }
-    Some(ReportedState { time: o.time_usec as f64 * 1e-6, p: flip(&p), q: flip_quaternion(&q.normalize()), v: flip(&v), w: flip(&w) })
+    Some(ReportedState {
+        time: o.time_usec as f64 * 1e-6,
+        p: flip(&p),
+        q: flip_quaternion(&q.normalize()),
+        v: flip(&v),
+        w: flip(&w),
+    })
 }
 
-pub fn highres_imu(time: f64, specific_force_body: &Vector3<f64>, gyro_body: &Vector3<f64>) -> MavMessage {
+pub fn highres_imu(
+    time: f64,
+    specific_force_body: &Vector3<f64>,
+    gyro_body: &Vector3<f64>,
+) -> MavMessage {
     let a = flip(specific_force_body);
     let g = flip(gyro_body);
     MavMessage::HIGHRES_IMU(HIGHRES_IMU_DATA {
@@ -104,7 +119,12 @@ pub fn highres_imu(time: f64, specific_force_body: &Vector3<f64>, gyro_body: &Ve
 }
 
 /// Body rates (FLU) and normalised collective thrust as SET_ATTITUDE_TARGET.
-pub fn rates_setpoint(time: f64, target: (u8, u8), rates_flu: &Vector3<f64>, thrust_norm: f64) -> MavMessage {
+pub fn rates_setpoint(
+    time: f64,
+    target: (u8, u8),
+    rates_flu: &Vector3<f64>,
+    thrust_norm: f64,
+) -> MavMessage {
     let r = flip(rates_flu);
     MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
         time_boot_ms: (time * 1e3) as u32,
@@ -129,7 +149,8 @@ pub fn rotor_setpoint(time: f64, fractions: &[f64; 4]) -> MavMessage {
     MavMessage::HIL_ACTUATOR_CONTROLS(HIL_ACTUATOR_CONTROLS_DATA {
         time_usec: (time * 1e6) as u64,
         controls,
-        mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED | MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED
+            | MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
         flags: HilActuatorControlsFlags::empty(),
     })
 }
@@ -141,6 +162,30 @@ pub enum Setpoint {
     Rates { rates: Vector3<f64>, thrust: f64 },
     /// Rotor thrust fractions in [0, 1].
     Rotors([f64; 4]),
+}
+
+impl Setpoint {
+    /// The setpoint a physical command becomes on the wire (thrusts normalised by `f_max`,
+    /// the collective by `4 f_max`, both clamped to [0, 1]).
+    pub fn from_command(command: &crate::Command, thrust_max: f64) -> Setpoint {
+        match command {
+            crate::Command::RotorThrusts(f) => {
+                Setpoint::Rotors(std::array::from_fn(|i| (f[i] / thrust_max).clamp(0.0, 1.0)))
+            }
+            crate::Command::RatesThrust { rates, collective } => Setpoint::Rates {
+                rates: *rates,
+                thrust: (collective / (4.0 * thrust_max)).clamp(0.0, 1.0),
+            },
+        }
+    }
+
+    /// The message carrying this setpoint.
+    pub fn to_message(&self, time: f64, target: (u8, u8)) -> MavMessage {
+        match self {
+            Setpoint::Rotors(f) => rotor_setpoint(time, f),
+            Setpoint::Rates { rates, thrust } => rates_setpoint(time, target, rates, *thrust),
+        }
+    }
 }
 
 /// Why a setpoint message was refused.
@@ -157,12 +202,19 @@ pub fn parse_setpoint(msg: &MavMessage) -> Result<Option<Setpoint>, SetpointErro
     let in_unit = |x: f64| (0.0..=1.0).contains(&x);
     match msg {
         MavMessage::SET_ATTITUDE_TARGET(s) => {
-            if !s.type_mask.contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
-                || s.type_mask.contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET)
+            if !s
+                .type_mask
+                .contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
+                || s.type_mask
+                    .contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET)
             {
                 return Err(SetpointError::Unsupported);
             }
-            let rates = flip(&vec3([s.body_roll_rate, s.body_pitch_rate, s.body_yaw_rate]));
+            let rates = flip(&vec3([
+                s.body_roll_rate,
+                s.body_pitch_rate,
+                s.body_yaw_rate,
+            ]));
             let thrust = f64::from(s.thrust);
             if !thrust.is_finite() || rates.iter().any(|x| !x.is_finite()) {
                 return Err(SetpointError::NonFinite);
@@ -203,10 +255,16 @@ mod tests {
             v: Vector3::new(-4.0, 5.0, 0.5),
             w: Vector3::new(0.1, -0.2, 0.3),
         };
-        let MavMessage::ODOMETRY(o) = odometry(&s) else { panic!() };
+        let MavMessage::ODOMETRY(o) = odometry(&s) else {
+            panic!()
+        };
         assert!((o.z + 3.0).abs() < 1e-6, "up is −down");
         let back = parse_odometry(&o).unwrap();
-        assert!((back.p - s.p).norm() < 1e-5 && (back.q - s.q).norm() < 1e-6 && (back.v - s.v).norm() < 1e-5);
+        assert!(
+            (back.p - s.p).norm() < 1e-5
+                && (back.q - s.q).norm() < 1e-6
+                && (back.v - s.v).norm() < 1e-5
+        );
         assert!((back.time - s.time).abs() < 1e-6);
         let mut bad = o;
         bad.x = f32::NAN;
@@ -216,18 +274,45 @@ mod tests {
     #[test]
     fn setpoints_round_trip_and_bad_values_are_refused() {
         let msg = rates_setpoint(1.0, (1, 1), &Vector3::new(1.0, -2.0, 0.5), 0.4);
-        let Ok(Some(Setpoint::Rates { rates, thrust })) = parse_setpoint(&msg) else { panic!() };
-        assert!((rates - Vector3::new(1.0, -2.0, 0.5)).norm() < 1e-6 && (thrust - 0.4).abs() < 1e-6);
-        assert_eq!(parse_setpoint(&rotor_setpoint(0.0, &[0.1, 0.2, 0.3, 0.4])).unwrap(), Some(Setpoint::Rotors([0.1f32 as f64, 0.2f32 as f64, 0.3f32 as f64, 0.4f32 as f64])));
-        assert_eq!(parse_setpoint(&rotor_setpoint(0.0, &[0.1, f64::NAN, 0.3, 0.4])), Err(SetpointError::NonFinite));
-        assert_eq!(parse_setpoint(&rotor_setpoint(0.0, &[0.1, 1.5, 0.3, 0.4])), Err(SetpointError::OutOfRange));
-        assert_eq!(parse_setpoint(&rates_setpoint(0.0, (1, 1), &Vector3::zeros(), 2.0)), Err(SetpointError::OutOfRange));
-        assert_eq!(parse_setpoint(&MavMessage::HEARTBEAT(HEARTBEAT_DATA::default())), Ok(None));
+        let Ok(Some(Setpoint::Rates { rates, thrust })) = parse_setpoint(&msg) else {
+            panic!()
+        };
+        assert!(
+            (rates - Vector3::new(1.0, -2.0, 0.5)).norm() < 1e-6 && (thrust - 0.4).abs() < 1e-6
+        );
+        assert_eq!(
+            parse_setpoint(&rotor_setpoint(0.0, &[0.1, 0.2, 0.3, 0.4])).unwrap(),
+            Some(Setpoint::Rotors([
+                0.1f32 as f64,
+                0.2f32 as f64,
+                0.3f32 as f64,
+                0.4f32 as f64
+            ]))
+        );
+        assert_eq!(
+            parse_setpoint(&rotor_setpoint(0.0, &[0.1, f64::NAN, 0.3, 0.4])),
+            Err(SetpointError::NonFinite)
+        );
+        assert_eq!(
+            parse_setpoint(&rotor_setpoint(0.0, &[0.1, 1.5, 0.3, 0.4])),
+            Err(SetpointError::OutOfRange)
+        );
+        assert_eq!(
+            parse_setpoint(&rates_setpoint(0.0, (1, 1), &Vector3::zeros(), 2.0)),
+            Err(SetpointError::OutOfRange)
+        );
+        assert_eq!(
+            parse_setpoint(&MavMessage::HEARTBEAT(HEARTBEAT_DATA::default())),
+            Ok(None)
+        );
     }
 
     #[test]
     fn px4_offboard_mode_number() {
         assert_eq!(px4::custom_mode(px4::MAIN_OFFBOARD, 0), 6 << 16);
-        assert_eq!(px4::decode(px4::custom_mode(px4::MAIN_AUTO, px4::SUB_AUTO_LAND)), (4, 6));
+        assert_eq!(
+            px4::decode(px4::custom_mode(px4::MAIN_AUTO, px4::SUB_AUTO_LAND)),
+            (4, 6)
+        );
     }
 }

@@ -34,7 +34,12 @@ pub struct RxStats {
 
 impl RxStats {
     pub fn errors(&self) -> u64 {
-        self.truncated + self.bad_crc + self.unknown_id + self.bad_payload + self.v1_rejected + self.rejected
+        self.truncated
+            + self.bad_crc
+            + self.unknown_id
+            + self.bad_payload
+            + self.v1_rejected
+            + self.rejected
     }
 }
 
@@ -103,7 +108,13 @@ fn decode_one(b: &[u8], _stats: &mut RxStats) -> Result<(Frame, usize), FrameErr
     }
     let len = usize::from(b[1]);
     let (flags, seq, sys, comp, id) = if v2 {
-        (b[2], b[4], b[5], b[6], u32::from(b[7]) | u32::from(b[8]) << 8 | u32::from(b[9]) << 16)
+        (
+            b[2],
+            b[4],
+            b[5],
+            b[6],
+            u32::from(b[7]) | u32::from(b[8]) << 8 | u32::from(b[9]) << 16,
+        )
     } else {
         (0, b[2], b[3], b[4], u32::from(b[5]))
     };
@@ -121,10 +132,26 @@ fn decode_one(b: &[u8], _stats: &mut RxStats) -> Result<(Frame, usize), FrameErr
     if mavlink::calculate_crc(&b[1..header_len + len], MavMessage::extra_crc(id)) != crc {
         return Err(FrameError::Crc);
     }
-    let version = if v2 { MavlinkVersion::V2 } else { MavlinkVersion::V1 };
+    let version = if v2 {
+        MavlinkVersion::V2
+    } else {
+        MavlinkVersion::V1
+    };
     let message = MavMessage::parse(version, id, payload).map_err(|_| FrameError::Payload)?;
-    let header = MavHeader { system_id: sys.into(), component_id: comp, sequence: seq };
-    Ok((Frame { header, version, message, signed }, total))
+    let header = MavHeader {
+        system_id: sys.into(),
+        component_id: comp,
+        sequence: seq,
+    };
+    Ok((
+        Frame {
+            header,
+            version,
+            message,
+            signed,
+        },
+        total,
+    ))
 }
 
 /// Encode one message as a MAVLink 2 frame, appended to `out`.
@@ -141,7 +168,15 @@ mod tests {
 
     fn heartbeat_bytes() -> Vec<u8> {
         let mut out = Vec::new();
-        encode(MavHeader { system_id: 7, component_id: 1, sequence: 3 }, &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()), &mut out);
+        encode(
+            MavHeader {
+                system_id: 7,
+                component_id: 1,
+                sequence: 3,
+            },
+            &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()),
+            &mut out,
+        );
         out
     }
 
@@ -151,7 +186,15 @@ mod tests {
         bytes.extend(heartbeat_bytes());
         bytes.push(0x42);
         let mut ts = Vec::new();
-        encode(MavHeader::default(), &MavMessage::TIMESYNC(TIMESYNC_DATA { tc1: 5, ts1: -9, ..Default::default() }), &mut ts);
+        encode(
+            MavHeader::default(),
+            &MavMessage::TIMESYNC(TIMESYNC_DATA {
+                tc1: 5,
+                ts1: -9,
+                ..Default::default()
+            }),
+            &mut ts,
+        );
         bytes.extend(&ts);
         let (mut stats, mut out) = (RxStats::default(), Vec::new());
         decode(&bytes, false, &mut stats, &mut out);
@@ -173,7 +216,10 @@ mod tests {
         unknown[8] = 0xEE;
         let truncated = &good[..good.len() - 3];
         for (bytes, check) in [
-            (bad_crc, (|s: &RxStats| s.bad_crc == 1) as fn(&RxStats) -> bool),
+            (
+                bad_crc,
+                (|s: &RxStats| s.bad_crc == 1) as fn(&RxStats) -> bool,
+            ),
             (unknown, |s: &RxStats| s.unknown_id == 1),
             (truncated.to_vec(), |s: &RxStats| s.truncated == 1),
         ] {
@@ -187,7 +233,11 @@ mod tests {
     #[test]
     fn mavlink1_is_refused_unless_enabled() {
         let mut v1 = Vec::new();
-        let _ = mavlink::write_v1_msg(&mut v1, MavHeader::default(), &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()));
+        let _ = mavlink::write_v1_msg(
+            &mut v1,
+            MavHeader::default(),
+            &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()),
+        );
         let (mut stats, mut out) = (RxStats::default(), Vec::new());
         decode(&v1, false, &mut stats, &mut out);
         assert!(out.is_empty() && stats.v1_rejected == 1);

@@ -52,7 +52,12 @@ impl Dynamics {
     }
 
     /// ẋ with the drag acting on the velocity relative to the air moving at `wind` (world).
-    pub fn derivative_in_wind(&self, x: &StateVector, u: &Input, wind: &Vector3<f64>) -> StateVector {
+    pub fn derivative_in_wind(
+        &self,
+        x: &StateVector,
+        u: &Input,
+        wind: &Vector3<f64>,
+    ) -> StateVector {
         let q: Vector4<f64> = x.fixed_rows::<4>(idx::Q).into_owned();
         let v: Vector3<f64> = x.fixed_rows::<3>(idx::V).into_owned();
         let w: Vector3<f64> = x.fixed_rows::<3>(idx::W).into_owned();
@@ -154,13 +159,25 @@ impl Dynamics {
     }
 
     /// RK4 step (renormalised) with a constant wind over the step.
-    pub fn rk4_in_wind(&self, x: &StateVector, u: &Input, wind: &Vector3<f64>, dt: f64) -> StateVector {
+    pub fn rk4_in_wind(
+        &self,
+        x: &StateVector,
+        u: &Input,
+        wind: &Vector3<f64>,
+        dt: f64,
+    ) -> StateVector {
         let mut next = self.rk4_raw_in_wind(x, u, wind, dt);
         normalize_quaternion(&mut next);
         next
     }
 
-    fn rk4_raw_in_wind(&self, x: &StateVector, u: &Input, wind: &Vector3<f64>, dt: f64) -> StateVector {
+    fn rk4_raw_in_wind(
+        &self,
+        x: &StateVector,
+        u: &Input,
+        wind: &Vector3<f64>,
+        dt: f64,
+    ) -> StateVector {
         let k1 = self.derivative_in_wind(x, u, wind);
         let k2 = self.derivative_in_wind(&(x + k1 * (dt / 2.0)), u, wind);
         let k3 = self.derivative_in_wind(&(x + k2 * (dt / 2.0)), u, wind);

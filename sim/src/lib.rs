@@ -1,2 +1,14 @@
-//! Software-in-the-loop drone: the full model of `model::dynamics` plus what the planner
-//! leaves out (motor lag, saturation, wind, ground and gate contact). It arrives with its issue.
+//! Software-in-the-loop drone. [`physics`] is the world, [`fc`] the simulated flight
+//! controller, [`endpoint`] its MAVLink face, [`Sim`] ties them together for the `sim`
+//! binary, and [`lockstep::LockstepHal`] drives it in-process for deterministic tests.
+
+pub mod fc;
+pub mod lockstep;
+pub mod physics;
+pub mod rng;
+pub mod settings;
+
+pub use settings::SimSettings;
+pub mod sim;
+
+pub use sim::Sim;

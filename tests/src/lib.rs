@@ -1,9 +1,12 @@
-//! Helpers for the cross-process tests in `tests/tests/`: build a workspace binary once and
-//! find the shipped configs and the shared reference data.
+//! Helpers for the cross-process tests in `tests/tests/`: build a workspace binary once, run
+//! it as a child that is killed when the test ends, and find configs and reference data.
 
+pub mod hover;
+
+use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
-use std::process::Command;
-use std::sync::OnceLock;
+use std::process::{Child, Command, Stdio};
+use std::sync::{Mutex, OnceLock};
 
 /// The workspace root.
 pub fn workspace() -> PathBuf {
@@ -24,19 +27,22 @@ pub fn reference(rel: &str) -> Option<PathBuf> {
     p.exists().then_some(p)
 }
 
-/// A command for a workspace binary, built on first use (debug profile, shared target dir).
+/// A command for a workspace binary, built on first use (same profile as the tests).
 pub fn binary(package: &str, bin: &str) -> Command {
-    static BUILT: OnceLock<std::sync::Mutex<std::collections::HashMap<String, PathBuf>>> =
-        OnceLock::new();
+    static BUILT: OnceLock<Mutex<std::collections::HashMap<String, PathBuf>>> = OnceLock::new();
     let map = BUILT.get_or_init(Default::default);
     let mut guard = map.lock().unwrap_or_else(|e| e.into_inner());
     let path = guard
         .entry(format!("{package}/{bin}"))
         .or_insert_with(|| {
-            escargot::CargoBuild::new()
+            let mut build = escargot::CargoBuild::new()
                 .manifest_path(workspace().join("Cargo.toml"))
                 .package(package)
-                .bin(bin)
+                .bin(bin);
+            if !cfg!(debug_assertions) {
+                build = build.release();
+            }
+            build
                 .run()
                 .unwrap_or_else(|e| panic!("building {package}/{bin}: {e}"))
                 .path()
@@ -46,4 +52,35 @@ pub fn binary(package: &str, bin: &str) -> Command {
     let mut cmd = Command::new(path);
     cmd.current_dir(workspace());
     cmd
+}
+
+/// A free UDP port on the loopback interface.
+pub fn free_udp_port() -> u16 {
+    UdpSocket::bind("127.0.0.1:0")
+        .and_then(|s| s.local_addr())
+        .map(|a| a.port())
+        .unwrap_or(14540)
+}
+
+/// A child process killed when dropped.
+pub struct ChildGuard(pub Child);
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Start `sim` serving `udpin:127.0.0.1:PORT` with extra flags; logs go to the test's stderr.
+pub fn spawn_sim(port: u16, extra: &[&str]) -> ChildGuard {
+    let mut cmd = binary("sim", "sim");
+    cmd.arg("--vehicle")
+        .arg(config("vehicles/rpg.toml"))
+        .arg("--mavlink")
+        .arg(format!("udpin:127.0.0.1:{port}"))
+        .arg("--exit-with-parent")
+        .args(extra);
+    cmd.env("RUST_LOG", "warn").stdout(Stdio::null());
+    ChildGuard(cmd.spawn().expect("sim starts"))
 }
