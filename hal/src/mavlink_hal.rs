@@ -398,3 +398,120 @@ impl Hal for MavlinkHal {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::messages::odometry;
+    use nalgebra::{Vector3, Vector4};
+    use proptest::prelude::*;
+    use std::collections::VecDeque;
+    use std::sync::{Arc, Mutex};
+
+    /// Datagrams handed in by the test; everything sent is recorded.
+    #[derive(Clone, Default)]
+    struct Memory {
+        inbox: Arc<Mutex<VecDeque<Vec<u8>>>>,
+        sent: Arc<Mutex<Vec<Vec<u8>>>>,
+    }
+
+    impl Transport for Memory {
+        fn send(&mut self, bytes: &[u8]) -> std::io::Result<()> {
+            self.sent.lock().unwrap().push(bytes.to_vec());
+            Ok(())
+        }
+        fn recv(&mut self, buf: &mut [u8], _timeout: Duration) -> std::io::Result<usize> {
+            match self.inbox.lock().unwrap().pop_front() {
+                Some(d) => {
+                    let n = d.len().min(buf.len());
+                    buf[..n].copy_from_slice(&d[..n]);
+                    Ok(n)
+                }
+                None => Ok(0),
+            }
+        }
+        fn is_stream(&self) -> bool {
+            false
+        }
+        fn describe(&self) -> String {
+            "memory".into()
+        }
+    }
+
+    fn vehicle() -> Vehicle {
+        model::config::load_vehicle(
+            &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/vehicles/rpg.toml"),
+        )
+        .unwrap()
+    }
+
+    fn datagram(sys: u8, msg: &MavMessage) -> Vec<u8> {
+        let mut out = Vec::new();
+        wire::encode(
+            MavHeader {
+                system_id: sys.into(),
+                component_id: 1,
+                sequence: 0,
+            },
+            msg,
+            &mut out,
+        );
+        out
+    }
+
+    fn state_msg(x: f64) -> MavMessage {
+        odometry(&ReportedState {
+            time: 1.0,
+            p: Vector3::new(x, 0.0, 1.0),
+            q: Vector4::new(1.0, 0.0, 0.0, 0.0),
+            v: Vector3::zeros(),
+            w: Vector3::zeros(),
+        })
+    }
+
+    #[test]
+    fn state_from_the_wrong_system_is_ignored() {
+        let mem = Memory::default();
+        let mut hal =
+            MavlinkHal::with_transport(Box::new(mem.clone()), HalSettings::default(), &vehicle());
+        mem.inbox
+            .lock()
+            .unwrap()
+            .push_back(datagram(9, &state_msg(5.0)));
+        assert!(hal.state().is_none());
+        assert_eq!(hal.link().rx.rejected, 1);
+        mem.inbox
+            .lock()
+            .unwrap()
+            .push_back(datagram(1, &state_msg(2.0)));
+        assert_eq!(hal.state().unwrap().p.x, 2.0);
+    }
+
+    #[test]
+    fn non_finite_commands_are_not_sent() {
+        let mem = Memory::default();
+        let mut hal =
+            MavlinkHal::with_transport(Box::new(mem.clone()), HalSettings::default(), &vehicle());
+        let bad = Command::RatesThrust {
+            rates: Vector3::new(0.0, f64::INFINITY, 0.0),
+            collective: 3.0,
+        };
+        assert!(matches!(hal.send(&bad), Err(HalError::NonFinite(_))));
+        assert!(mem.sent.lock().unwrap().is_empty());
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 500, .. ProptestConfig::default() })]
+        /// Arbitrary datagrams never panic the receive path and never replace a good state.
+        #[test]
+        fn receive_path_survives_arbitrary_datagrams(datagrams in proptest::collection::vec(proptest::collection::vec(any::<u8>(), 0..300), 0..8)) {
+            let mem = Memory::default();
+            let mut hal = MavlinkHal::with_transport(Box::new(mem.clone()), HalSettings::default(), &vehicle());
+            mem.inbox.lock().unwrap().push_back(datagram(1, &state_msg(3.0)));
+            prop_assert_eq!(hal.state().map(|s| s.p.x), Some(3.0));
+            mem.inbox.lock().unwrap().extend(datagrams);
+            let s = hal.state();
+            prop_assert_eq!(s.map(|s| s.p.x), Some(3.0));
+        }
+    }
+}

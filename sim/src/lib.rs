@@ -6,9 +6,12 @@ pub mod fc;
 pub mod lockstep;
 pub mod physics;
 pub mod rng;
+pub mod serve;
 pub mod settings;
 
 pub use settings::SimSettings;
 pub mod sim;
 
 pub use sim::Sim;
+#[cfg(test)]
+mod sim_tests;

@@ -8,7 +8,6 @@ use hal::transport;
 use model::config;
 use sim::{Sim, SimSettings};
 use std::path::PathBuf;
-use std::time::{Duration, Instant};
 
 #[derive(Parser)]
 #[command(
@@ -125,7 +124,6 @@ fn main() -> Result<()> {
     }
     let mut link = transport::open(&cli.mavlink)
         .with_context(|| format!("cannot serve MAVLink on {}", cli.mavlink))?;
-    let lockstep_step = settings.lockstep_step;
     let mut sim = Sim::new(&vehicle, track.as_ref(), settings);
     tracing::info!(
         vehicle = vehicle.name,
@@ -135,74 +133,15 @@ fn main() -> Result<()> {
         "sim ready"
     );
 
-    let mut buf = vec![0u8; 4096];
-    let mut out: Vec<Vec<u8>> = Vec::new();
-    let started = Instant::now();
-    let mut last_log = 0.0;
-    let mut last_announce = Instant::now();
-    loop {
-        if cli.duration.is_some_and(|d| sim.time() >= d) {
-            break;
-        }
-        let timeout = if cli.lockstep {
-            Duration::from_millis(100)
-        } else {
-            // Sleep in the socket until the next physics step is due.
-            let due = sim.time() + sim.physics.dt();
-            Duration::from_secs_f64((due - started.elapsed().as_secs_f64()).max(0.0))
-        };
-        let n = match link.recv(&mut buf, timeout) {
-            Ok(n) => n,
-            Err(e) => {
-                tracing::warn!("receive error: {e}");
-                std::thread::sleep(Duration::from_millis(10));
-                0
-            }
-        };
-        let got = if n > 0 {
-            sim.receive(&buf[..n], &mut out)
-        } else {
-            Default::default()
-        };
-        if cli.lockstep {
-            if got.setpoints > 0 {
-                sim.advance(lockstep_step * got.setpoints as f64);
-                sim.telemetry(&mut out, true);
-            } else if last_announce.elapsed() > Duration::from_millis(200) {
-                // Time stands still; keep telling clients we are here.
-                last_announce = Instant::now();
-                sim.announce(&mut out);
-            }
-        } else {
-            let wall = started.elapsed().as_secs_f64();
-            let mut stepped = false;
-            while sim.time() + sim.physics.dt() <= wall {
-                sim.step();
-                stepped = true;
-            }
-            if stepped {
-                sim.sample_report();
-            }
-            sim.telemetry(&mut out, false);
-        }
-        for datagram in out.drain(..) {
-            // Before any client has spoken there is nobody to send to: not an error.
-            let _ = link.send(&datagram);
-        }
-        if sim.time() - last_log >= 1.0 {
-            last_log = sim.time();
-            let s = sim.physics.state();
-            tracing::info!(
-                time = format!("{:.1}", sim.time()),
-                position = format!("[{:.2}, {:.2}, {:.2}]", s.p.x, s.p.y, s.p.z),
-                speed = format!("{:.2}", s.v.norm()),
-                armed = sim.fc.armed(),
-                mode = ?sim.fc.mode(),
-                rx_errors = sim.rx.errors(),
-                "state"
-            );
-        }
-    }
+    sim::serve::run(
+        &mut sim,
+        link.as_mut(),
+        &sim::serve::ServeOptions {
+            lockstep: cli.lockstep,
+            duration: cli.duration,
+            stop: None,
+        },
+    );
     let passed = sim.physics.gates_passed().len();
     tracing::info!(
         time = sim.time(),

@@ -1,0 +1,94 @@
+//! The simulator's service loop over a transport, in real time or in lockstep.
+
+use crate::Sim;
+use hal::transport::Transport;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+pub struct ServeOptions {
+    /// Advance only when setpoints arrive, `lockstep_step` per setpoint.
+    pub lockstep: bool,
+    /// Stop after this much simulated time [s].
+    pub duration: Option<f64>,
+    /// Stop when set (benchmarks and tests that host the loop in a thread).
+    pub stop: Option<Arc<AtomicBool>>,
+}
+
+/// Serve until the duration is reached or `stop` is set.
+pub fn run(sim: &mut Sim, link: &mut dyn Transport, opts: &ServeOptions) {
+    let mut buf = vec![0u8; 4096];
+    let mut out: Vec<Vec<u8>> = Vec::new();
+    let started = Instant::now();
+    let mut last_log = 0.0;
+    let mut last_announce = Instant::now();
+    let step = sim.settings.lockstep_step;
+    loop {
+        if opts.duration.is_some_and(|d| sim.time() >= d)
+            || opts
+                .stop
+                .as_ref()
+                .is_some_and(|s| s.load(Ordering::Relaxed))
+        {
+            break;
+        }
+        let timeout = if opts.lockstep {
+            Duration::from_millis(100)
+        } else {
+            // Sleep in the socket until the next physics step is due.
+            let due = sim.time() + sim.physics.dt();
+            Duration::from_secs_f64((due - started.elapsed().as_secs_f64()).max(0.0))
+        };
+        let n = match link.recv(&mut buf, timeout) {
+            Ok(n) => n,
+            Err(e) => {
+                tracing::warn!("receive error: {e}");
+                std::thread::sleep(Duration::from_millis(10));
+                0
+            }
+        };
+        let got = if n > 0 {
+            sim.receive(&buf[..n], &mut out)
+        } else {
+            Default::default()
+        };
+        if opts.lockstep {
+            if got.setpoints > 0 {
+                sim.advance(step * got.setpoints as f64);
+                sim.telemetry(&mut out, true);
+            } else if last_announce.elapsed() > Duration::from_millis(200) {
+                // Time stands still; keep telling clients we are here.
+                last_announce = Instant::now();
+                sim.announce(&mut out);
+            }
+        } else {
+            let wall = started.elapsed().as_secs_f64();
+            let mut stepped = false;
+            while sim.time() + sim.physics.dt() <= wall {
+                sim.step();
+                stepped = true;
+            }
+            if stepped {
+                sim.sample_report();
+            }
+            sim.telemetry(&mut out, false);
+        }
+        for datagram in out.drain(..) {
+            // Before any client has spoken there is nobody to send to: not an error.
+            let _ = link.send(&datagram);
+        }
+        if sim.time() - last_log >= 1.0 {
+            last_log = sim.time();
+            let s = sim.physics.state();
+            tracing::info!(
+                time = format!("{:.1}", sim.time()),
+                position = format!("[{:.2}, {:.2}, {:.2}]", s.p.x, s.p.y, s.p.z),
+                speed = format!("{:.2}", s.v.norm()),
+                armed = sim.fc.armed(),
+                mode = ?sim.fc.mode(),
+                rx_errors = sim.rx.errors(),
+                "state"
+            );
+        }
+    }
+}

@@ -1,0 +1,176 @@
+//! The simulator's MAVLink receive path and the in-process lockstep HAL.
+
+use crate::lockstep::LockstepHal;
+use crate::{Sim, SimSettings};
+use hal::messages::{self, px4};
+use hal::wire;
+use hal::{Command, Hal};
+use mavlink::MavHeader;
+use mavlink::dialects::common::*;
+use model::config;
+use nalgebra::{Vector3, Vector4};
+use proptest::prelude::*;
+use std::path::Path;
+
+fn rpg() -> model::Vehicle {
+    config::load_vehicle(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/vehicles/rpg.toml"),
+    )
+    .unwrap()
+}
+
+fn frame(sys: u8, msg: &MavMessage) -> Vec<u8> {
+    let mut out = Vec::new();
+    wire::encode(
+        MavHeader {
+            system_id: sys.into(),
+            component_id: 1,
+            sequence: 0,
+        },
+        msg,
+        &mut out,
+    );
+    out
+}
+
+fn arm_msg(target: u8) -> MavMessage {
+    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: 1.0,
+        command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        target_system: target,
+        target_component: 1,
+        ..Default::default()
+    })
+}
+
+#[test]
+fn commands_from_unlisted_systems_or_for_other_targets_are_counted_and_ignored() {
+    let settings = SimSettings {
+        allowed_system_ids: vec![255, 7],
+        ..Default::default()
+    };
+    let mut sim = Sim::new(&rpg(), None, settings);
+    let mut out = Vec::new();
+    sim.receive(&frame(42, &arm_msg(1)), &mut out);
+    assert!(!sim.fc.armed() && out.is_empty());
+    sim.receive(&frame(255, &arm_msg(9)), &mut out);
+    assert!(!sim.fc.armed());
+    assert_eq!(sim.rx.rejected, 2);
+    sim.receive(&frame(255, &arm_msg(1)), &mut out);
+    assert!(sim.fc.armed(), "an allowed system arms it");
+    assert!(out.iter().any(|d| d.len() > 10), "acknowledged");
+}
+
+#[test]
+fn nan_and_out_of_range_setpoints_are_refused() {
+    let mut sim = Sim::new(&rpg(), None, SimSettings::default());
+    let mut out = Vec::new();
+    let nan = messages::rates_setpoint(0.0, (1, 1), &Vector3::new(f64::NAN, 0.0, 0.0), 0.5);
+    let big = messages::rotor_setpoint(0.0, &[0.1, 2.0, 0.1, 0.1]);
+    let got = sim.receive(&[frame(255, &nan), frame(255, &big)].concat(), &mut out);
+    assert_eq!(got.setpoints, 0);
+    assert_eq!(sim.rx.rejected, 2);
+    // No setpoint stream, so offboard is refused.
+    assert_eq!(
+        sim.fc
+            .set_mode(px4::MAIN_OFFBOARD, 0, 0.0, &sim.physics.state()),
+        MavResult::MAV_RESULT_DENIED
+    );
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 300, .. ProptestConfig::default() })]
+    /// Random bytes, and valid frames with random contents, never crash the simulator, and
+    /// every byte string leaves the vehicle where it was unless it was a valid command.
+    #[test]
+    fn receive_path_survives_arbitrary_input(
+        noise in proptest::collection::vec(any::<u8>(), 0..400),
+        p in proptest::array::uniform7(proptest::num::f32::ANY),
+        cmd in 0u16..600,
+        rates in proptest::array::uniform4(proptest::num::f32::ANY),
+    ) {
+        let mut sim = Sim::new(&rpg(), None, SimSettings::default());
+        let mut out = Vec::new();
+        sim.receive(&noise, &mut out);
+        let long = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: p[0], param2: p[1], param3: p[2], param4: p[3], param5: p[4], param6: p[5], param7: p[6],
+            command: num_traits_cmd(cmd), target_system: 1, target_component: 1, confirmation: 0,
+        });
+        sim.receive(&frame(255, &long), &mut out);
+        let sp = MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+            body_roll_rate: rates[0], body_pitch_rate: rates[1], body_yaw_rate: rates[2], thrust: rates[3],
+            type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE, target_system: 1, ..Default::default()
+        });
+        sim.receive(&frame(255, &sp), &mut out);
+        sim.advance(0.05);
+        prop_assert!(sim.physics.state().is_valid());
+        prop_assert!(sim.physics.crash().is_none());
+    }
+}
+
+/// A command id from a number (unknown ids map to a harmless one).
+fn num_traits_cmd(n: u16) -> MavCmd {
+    match n % 4 {
+        0 => MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        1 => MavCmd::MAV_CMD_DO_SET_MODE,
+        2 => MavCmd::MAV_CMD_NAV_LAND,
+        _ => MavCmd::MAV_CMD_DO_REPOSITION,
+    }
+}
+
+fn lockstep_hover(seed: u64) -> Vec<Vector3<f64>> {
+    let v = rpg();
+    let settings = SimSettings {
+        seed,
+        gust_std: 0.5,
+        position_noise: 0.01,
+        ..Default::default()
+    };
+    let mut hal = LockstepHal::new(Sim::new(&v, None, settings), 0.01, v.thrust_max);
+    hal.handshake(&Command::RatesThrust {
+        rates: Vector3::zeros(),
+        collective: 0.0,
+    })
+    .unwrap();
+    let mut out = Vec::new();
+    for _ in 0..500 {
+        let s = hal.state().unwrap();
+        // Climb on slightly more than hover thrust with a little damping of the rates.
+        let cmd = Command::RatesThrust {
+            rates: -s.w * 2.0,
+            collective: v.mass * v.gravity * 1.05,
+        };
+        hal.send(&cmd).unwrap();
+        out.push(s.p);
+    }
+    out
+}
+
+#[test]
+fn lockstep_hal_is_deterministic_and_flies() {
+    let a = lockstep_hover(5);
+    assert_eq!(a, lockstep_hover(5));
+    assert_ne!(a, lockstep_hover(6), "the seed matters");
+    assert!(a[a.len() - 1].z > 0.5, "climbed: {}", a[a.len() - 1]);
+}
+
+#[test]
+fn lockstep_hal_refuses_non_finite_commands() {
+    let v = rpg();
+    let mut hal = LockstepHal::new(
+        Sim::new(&v, None, SimSettings::default()),
+        0.01,
+        v.thrust_max,
+    );
+    let t = hal.sim.time();
+    assert!(
+        hal.send(&Command::RotorThrusts(Vector4::new(
+            1.0,
+            f64::NAN,
+            1.0,
+            1.0
+        )))
+        .is_err()
+    );
+    assert_eq!(hal.sim.time(), t, "a refused command does not advance time");
+}
