@@ -1,5 +1,8 @@
 //! Perception-aware, time-optimal trajectory planning (paper Sec. V).
 //!
-//! Its stages arrive with their issues: the polynomial gate-traversing planner (stages 1–2),
-//! the multiple-shooting refinement on the full model (stage 3) and the perception
-//! objectives. The library has no I/O; the worker binary wires it to shared memory.
+//! - [`poly`]: stages 1–2, the polynomial gate-traversing planner (MINCO with the gate
+//!   constraints eliminated, L-BFGS), and the split into more pieces per segment.
+//!
+//! The library has no I/O; the worker binary wires it to shared memory.
+
+pub mod poly;
