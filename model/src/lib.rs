@@ -21,6 +21,7 @@ pub mod jet;
 pub mod math;
 pub mod state;
 pub mod track;
+pub mod trajectory;
 pub mod vehicle;
 
 pub use camera::Camera;

@@ -2,3 +2,7 @@
 
 pub mod banded;
 pub mod flat;
+pub mod minco;
+pub mod surjection;
+pub mod lbfgs;
+pub mod problem;
