@@ -3,7 +3,9 @@
 //! Subcommands only parse arguments, read files and print; the work is done by the
 //! libraries (`model`, and later the planner, controller and simulator).
 
+mod bench;
 mod check;
+mod plan;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -33,11 +35,24 @@ enum Command {
         #[command(subcommand)]
         action: ImportAction,
     },
+    /// Plan a time-optimal trajectory through a track and print its figures.
+    Plan(plan::PlanArgs),
+    /// Benchmarks that print medians over several runs against a baseline from the same run.
+    Bench {
+        #[command(subcommand)]
+        what: BenchWhat,
+    },
     /// Vehicle files: import from peer formats.
     Vehicle {
         #[command(subcommand)]
         action: ImportAction,
     },
+}
+
+#[derive(Subcommand)]
+enum BenchWhat {
+    /// The polynomial planner (stages 1–2) on the reference tracks.
+    Plan(bench::BenchPlanArgs),
 }
 
 #[derive(Subcommand)]
@@ -55,6 +70,22 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Command::Check { files } => check::run(&files),
+        Command::Bench {
+            what: BenchWhat::Plan(args),
+        } => match bench::run(&args) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::from(2)
+            }
+        },
+        Command::Plan(args) => match plan::run(&args) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::from(2)
+            }
+        },
         Command::Track {
             action: ImportAction::Import { file, name },
         } => import(&file, name, model::import::import_track),

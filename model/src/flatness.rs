@@ -2,13 +2,19 @@
 //! Faessler et al., "Differential flatness of quadrotor dynamics subject to rotor drag").
 //!
 //! Flat outputs: position p and yaw ψ. From the dynamics of eq. (3),
-//! `Rᵀ (a + g e_z + R D Rᵀ v) = [0, 0, f_T/m]`, so with `α = a + g e_z + d_x v`,
-//! `β = a + g e_z + d_y v`, `x_C = [cos ψ, sin ψ, 0]`, `y_C = [−sin ψ, cos ψ, 0]`:
+//! `Rᵀ (a + g e_z + R D Rᵀ v) = [0, 0, f_T/m]`. Two ways to attach the heading:
 //!
-//! ```text
-//! x_B = (y_C × α)/‖y_C × α‖,   y_B = (β × x_B)/‖β × x_B‖,   z_B = x_B × y_B,
-//! c = f_T/m = z_Bᵀ (a + g e_z + d_z v).
-//! ```
+//! - [`flat_to_state`] (the stack's convention, as GCOPTER and TOGT-Planner): with
+//!   `d_h = (d_x + d_y)/2`, `z_B = α/‖α‖` for `α = a + g e_z + d_h v`, and the attitude is the
+//!   minimal tilt from `e_z` to `z_B` followed by the yaw ψ about the tilted z:
+//!   `q = [1 + z_z, −z_y, z_x, 0]/√(2(1 + z_z)) ⊗ [cos ψ/2, 0, 0, sin ψ/2]`. Singular only
+//!   upside down (z_z = −1); exact when d_x = d_y (every shipped vehicle).
+//! - [`flat_to_state_lateral`] (Faessler et al.), exact for any diagonal drag: with
+//!   `α = a + g e_z + d_x v`, `β = a + g e_z + d_y v`, `y_C = [−sin ψ, cos ψ, 0]`,
+//!   `x_B = (y_C × α)/‖y_C × α‖`, `y_B = (β × x_B)/‖β × x_B‖`, `z_B = x_B × y_B`. Singular when
+//!   the thrust lies along y_C (a hard banked turn), which is why it is not the default.
+//!
+//! In both, `c = f_T/m = z_Bᵀ (a + g e_z + d_z v)`.
 //!
 //! The body rates follow from `[ω]× = Rᵀ Ṙ`, the torques from `τ = J ω̇ + ω × J ω`, and the
 //! rotor thrusts from the inverse allocation of eq. (2). All time derivatives are carried
@@ -66,8 +72,72 @@ fn vec_jet(d: [Vector3<f64>; K]) -> Jet3<K> {
     std::array::from_fn(|i| Jet::new([d[0][i], d[1][i], d[2][i], d[3][i]]))
 }
 
-/// Map flat outputs to the state, attitude, body-rate derivative and thrust rates.
+fn rotation_from_columns(x_b: &Jet3<K>, y_b: &Jet3<K>, z_b: &Jet3<K>) -> [Matrix3<f64>; K] {
+    std::array::from_fn(|k| {
+        Matrix3::from_columns(&[
+            Vector3::new(x_b[0].d[k], x_b[1].d[k], x_b[2].d[k]),
+            Vector3::new(y_b[0].d[k], y_b[1].d[k], y_b[2].d[k]),
+            Vector3::new(z_b[0].d[k], z_b[1].d[k], z_b[2].d[k]),
+        ])
+    })
+}
+
+/// Map flat outputs to the state, attitude, body-rate derivative and thrust rates, with the
+/// tilt-then-yaw attitude (the stack's convention; see the module documentation).
 pub fn flat_to_state(vehicle: &Vehicle, y: &FlatOutput) -> Result<FlatState, FlatnessError> {
+    let g = vehicle.gravity;
+    let dh = 0.5 * (vehicle.drag.x + vehicle.drag.y);
+    let v = vec_jet([y.v, y.a, y.jerk, y.snap]);
+    let a = vec_jet([y.a, y.jerk, y.snap, y.crackle]);
+    let zero = Jet::constant(0.0);
+    let alpha: Jet3<K> = std::array::from_fn(|i| {
+        a[i] + if i == 2 { Jet::constant(g) } else { zero } + v[i].scale(dh)
+    });
+    let gamma: Jet3<K> = std::array::from_fn(|i| {
+        a[i] + if i == 2 { Jet::constant(g) } else { zero } + v[i].scale(vehicle.drag.z)
+    });
+    let n = dot(&alpha, &alpha).value().sqrt();
+    if n < 1e-9 * (1.0 + g) {
+        return Err(FlatnessError::SingularAttitude);
+    }
+    let z = normalize(&alpha);
+    let one_plus = z[2] + Jet::constant(1.0);
+    if one_plus.value() < 1e-9 {
+        return Err(FlatnessError::SingularAttitude);
+    }
+    let s = (one_plus.scale(2.0)).sqrt();
+    let tilt = [one_plus / s, -(z[1] / s), z[0] / s, zero];
+    let (sy, cy) = Jet::new(y.yaw).scale(0.5).sin_cos();
+    // q = tilt ⊗ [cos ψ/2, 0, 0, sin ψ/2]
+    let q = [
+        tilt[0] * cy - tilt[3] * sy,
+        tilt[1] * cy + tilt[2] * sy,
+        tilt[2] * cy - tilt[1] * sy,
+        tilt[0] * sy + tilt[3] * cy,
+    ];
+    let (w, x1, y1, z1) = (q[0], q[1], q[2], q[3]);
+    let two = |j: Jet<K>| j.scale(2.0);
+    let x_b = [
+        w * w + x1 * x1 - y1 * y1 - z1 * z1,
+        two(x1 * y1 + w * z1),
+        two(x1 * z1 - w * y1),
+    ];
+    let y_b = [
+        two(x1 * y1 - w * z1),
+        w * w - x1 * x1 + y1 * y1 - z1 * z1,
+        two(y1 * z1 + w * x1),
+    ];
+    let r = rotation_from_columns(&x_b, &y_b, &z);
+    let thrust = dot(&z, &gamma);
+    finish(vehicle, y, r, thrust)
+}
+
+/// Map flat outputs with the heading attached as `x_B ⊥ y_C` (Faessler et al.), exact for any
+/// diagonal drag.
+pub fn flat_to_state_lateral(
+    vehicle: &Vehicle,
+    y: &FlatOutput,
+) -> Result<FlatState, FlatnessError> {
     let g = vehicle.gravity;
     let v = vec_jet([y.v, y.a, y.jerk, y.snap]);
     let a = vec_jet([y.a, y.jerk, y.snap, y.crackle]);
@@ -99,15 +169,16 @@ pub fn flat_to_state(vehicle: &Vehicle, y: &FlatOutput) -> Result<FlatState, Fla
     let y_b = normalize(&yb_raw);
     let z_b = cross(&x_b, &y_b);
     let thrust = dot(&z_b, &gamma);
+    finish(vehicle, y, rotation_from_columns(&x_b, &y_b, &z_b), thrust)
+}
 
-    // Rotation matrix and its first three derivatives.
-    let r: [Matrix3<f64>; K] = std::array::from_fn(|k| {
-        Matrix3::from_columns(&[
-            Vector3::new(x_b[0].d[k], x_b[1].d[k], x_b[2].d[k]),
-            Vector3::new(y_b[0].d[k], y_b[1].d[k], y_b[2].d[k]),
-            Vector3::new(z_b[0].d[k], z_b[1].d[k], z_b[2].d[k]),
-        ])
-    });
+/// Body rates, torques and rotor thrusts from the rotation jet and the collective-thrust jet.
+fn finish(
+    vehicle: &Vehicle,
+    y: &FlatOutput,
+    r: [Matrix3<f64>; K],
+    thrust: Jet<K>,
+) -> Result<FlatState, FlatnessError> {
     // [ω]×^(k) = Σ_i C(k,i) R^(i)ᵀ R^(k−i+1)
     let binom = |n: usize, k: usize| -> f64 {
         (0..k).fold(1.0, |acc, i| acc * (n - i) as f64 / (i + 1) as f64)
@@ -244,16 +315,45 @@ mod tests {
     }
 
     #[test]
-    fn thrust_along_yaw_axis_is_reported_singular() {
+    fn singular_attitudes_are_reported() {
         let vehicle = rpg();
-        // Acceleration that cancels gravity and points along y_C: α ∥ y_C.
+        // Lateral convention: thrust along y_C.
         let y = FlatOutput {
             a: Vector3::new(0.0, 5.0, -vehicle.gravity),
+            ..Default::default()
+        };
+        assert_eq!(
+            flat_to_state_lateral(&vehicle, &y),
+            Err(FlatnessError::SingularAttitude)
+        );
+        assert!(
+            flat_to_state(&vehicle, &y).is_ok(),
+            "the tilt convention handles a sideways thrust"
+        );
+        // Tilt convention: upside down.
+        let y = FlatOutput {
+            a: Vector3::new(0.0, 0.0, -2.0 * vehicle.gravity),
             ..Default::default()
         };
         assert_eq!(
             flat_to_state(&vehicle, &y),
             Err(FlatnessError::SingularAttitude)
         );
+    }
+
+    #[test]
+    fn lateral_convention_round_trips_with_anisotropic_drag() {
+        let mut vehicle = rpg();
+        vehicle.drag = Vector3::new(0.2, 0.45, 0.1);
+        let dyn_ = Dynamics::new(vehicle.clone());
+        for i in 0..20 {
+            let y = lissajous(0.21 * i as f64);
+            let fs = flat_to_state_lateral(&vehicle, &y).unwrap();
+            let x = fs.state.to_vector();
+            let xdot = dyn_.derivative(&x, &Input::from(fs.thrust_rates));
+            let (a_mat, _) = dyn_.jacobians(&x, &Input::from(fs.thrust_rates));
+            assert!((xdot.fixed_rows::<3>(idx::V).into_owned() - y.a).norm() < 1e-6);
+            assert!(((a_mat * xdot).fixed_rows::<3>(idx::V).into_owned() - y.jerk).norm() < 1e-6);
+        }
     }
 }

@@ -36,7 +36,10 @@ impl Trajectory {
 
     /// Path length along the samples.
     pub fn length(&self) -> f64 {
-        self.samples.windows(2).map(|w| (w[1].state.p - w[0].state.p).norm()).sum()
+        self.samples
+            .windows(2)
+            .map(|w| (w[1].state.p - w[0].state.p).norm())
+            .sum()
     }
 
     /// The sample at or just before `t` (clamped).
@@ -75,22 +78,36 @@ impl Trajectory {
             if line.trim().is_empty() {
                 continue;
             }
-            let vals: Result<Vec<f64>, _> = line.split(',').map(|v| v.trim().parse::<f64>()).collect();
+            let vals: Result<Vec<f64>, _> =
+                line.split(',').map(|v| v.trim().parse::<f64>()).collect();
             let vals = vals.map_err(|e| format!("line {}: {e}", n + 2))?;
             if vals.len() != 22 || vals.iter().any(|v| !v.is_finite()) {
                 return Err(format!("line {}: expected 22 finite numbers", n + 2));
             }
             let x = crate::dynamics::StateVector::from_iterator(vals[1..18].iter().copied());
-            samples.push(TrajectorySample { t: vals[0], state: State::from_vector(&x), input: Vector4::new(vals[18], vals[19], vals[20], vals[21]) });
+            samples.push(TrajectorySample {
+                t: vals[0],
+                state: State::from_vector(&x),
+                input: Vector4::new(vals[18], vals[19], vals[20], vals[21]),
+            });
         }
         if samples.len() < 2 {
             return Err("a trajectory needs at least two samples".into());
         }
         let dt = samples[1].t - samples[0].t;
-        if dt <= 0.0 || samples.windows(2).any(|w| ((w[1].t - w[0].t) - dt).abs() > 1e-6 + 1e-6 * dt) {
+        if dt <= 0.0
+            || samples
+                .windows(2)
+                .any(|w| ((w[1].t - w[0].t) - dt).abs() > 1e-6 + 1e-6 * dt)
+        {
             return Err("samples must be equally spaced in time".into());
         }
-        Ok(Trajectory { samples, dt, segment_durations: Vec::new(), traversal_points: Vec::new() })
+        Ok(Trajectory {
+            samples,
+            dt,
+            segment_durations: Vec::new(),
+            traversal_points: Vec::new(),
+        })
     }
 }
 
@@ -107,7 +124,12 @@ mod tests {
                 input: Vector4::new(1.0, -2.0, 3.0, 0.5),
             })
             .collect();
-        let t = Trajectory { samples, dt: 0.01, segment_durations: vec![], traversal_points: vec![] };
+        let t = Trajectory {
+            samples,
+            dt: 0.01,
+            segment_durations: vec![],
+            traversal_points: vec![],
+        };
         let csv = t.to_csv();
         assert!(csv.starts_with(CSV_HEADER));
         let back = Trajectory::from_csv(&csv).unwrap();

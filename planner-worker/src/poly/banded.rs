@@ -13,7 +13,12 @@ pub struct Banded {
 
 impl Banded {
     pub fn new(n: usize, lower: usize, upper: usize) -> Banded {
-        Banded { n, lower, upper, data: vec![0.0; n * (lower + upper + 1)] }
+        Banded {
+            n,
+            lower,
+            upper,
+            data: vec![0.0; n * (lower + upper + 1)],
+        }
     }
 
     pub fn reset(&mut self, n: usize) {
@@ -23,12 +28,19 @@ impl Banded {
     }
 
     fn index(&self, i: usize, j: usize) -> usize {
-        debug_assert!(j + self.lower >= i && j <= i + self.upper, "({i}, {j}) outside the band");
+        debug_assert!(
+            j + self.lower >= i && j <= i + self.upper,
+            "({i}, {j}) outside the band"
+        );
         i * (self.lower + self.upper + 1) + (j + self.lower - i)
     }
 
     pub fn get(&self, i: usize, j: usize) -> f64 {
-        if j + self.lower < i || j > i + self.upper { 0.0 } else { self.data[self.index(i, j)] }
+        if j + self.lower < i || j > i + self.upper {
+            0.0
+        } else {
+            self.data[self.index(i, j)]
+        }
     }
 
     pub fn set(&mut self, i: usize, j: usize, v: f64) {
@@ -118,7 +130,13 @@ mod tests {
     use super::*;
 
     fn dense_mul(a: &Banded, x: &[f64], transpose: bool, n: usize) -> Vec<f64> {
-        (0..n).map(|i| (0..n).map(|j| if transpose { a.get(j, i) } else { a.get(i, j) } * x[j]).sum()).collect()
+        (0..n)
+            .map(|i| {
+                (0..n)
+                    .map(|j| if transpose { a.get(j, i) } else { a.get(i, j) } * x[j])
+                    .sum()
+            })
+            .collect()
     }
 
     #[test]

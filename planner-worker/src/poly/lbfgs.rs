@@ -24,7 +24,16 @@ pub struct LbfgsSettings {
 
 impl Default for LbfgsSettings {
     fn default() -> Self {
-        LbfgsSettings { memory: 128, max_iterations: 2000, g_epsilon: 1e-6, past: 3, delta: 1e-6, max_line_search: 64, c1: 1e-4, c2: 0.9 }
+        LbfgsSettings {
+            memory: 128,
+            max_iterations: 2000,
+            g_epsilon: 1e-6,
+            past: 3,
+            delta: 1e-6,
+            max_line_search: 64,
+            c1: 1e-4,
+            c2: 0.9,
+        }
     }
 }
 
@@ -65,13 +74,22 @@ fn inf_norm(a: &[f64]) -> f64 {
 }
 
 /// Minimise `f` from `x` in place; `f(x, grad)` returns the cost and writes the gradient.
-pub fn minimize(x: &mut [f64], mut f: impl FnMut(&[f64], &mut [f64]) -> f64, s: &LbfgsSettings) -> LbfgsResult {
+pub fn minimize(
+    x: &mut [f64],
+    mut f: impl FnMut(&[f64], &mut [f64]) -> f64,
+    s: &LbfgsSettings,
+) -> LbfgsResult {
     let n = x.len();
     let mut g = vec![0.0; n];
     let mut fx = f(x, &mut g);
     let mut evaluations = 1;
     if !fx.is_finite() || g.iter().any(|v| !v.is_finite()) {
-        return LbfgsResult { status: LbfgsStatus::NonFinite, iterations: 0, evaluations, cost: fx };
+        return LbfgsResult {
+            status: LbfgsStatus::NonFinite,
+            iterations: 0,
+            evaluations,
+            cost: fx,
+        };
     }
     let m = s.memory.max(1);
     let mut s_hist = vec![vec![0.0; n]; m];
@@ -87,7 +105,12 @@ pub fn minimize(x: &mut [f64], mut f: impl FnMut(&[f64], &mut [f64]) -> f64, s: 
 
     for iter in 1..=s.max_iterations {
         if inf_norm(&g) <= s.g_epsilon * inf_norm(x).max(1.0) {
-            return LbfgsResult { status: LbfgsStatus::Converged, iterations: iter - 1, evaluations, cost: fx };
+            return LbfgsResult {
+                status: LbfgsStatus::Converged,
+                iterations: iter - 1,
+                evaluations,
+                cost: fx,
+            };
         }
         let dg0 = dot(&g, &d);
         if dg0 >= 0.0 {
@@ -97,7 +120,11 @@ pub fn minimize(x: &mut [f64], mut f: impl FnMut(&[f64], &mut [f64]) -> f64, s: 
         }
         let dg0 = dot(&g, &d);
         // Lewis–Overton: bisect on [lo, hi], expand while the curvature condition fails.
-        let mut step = if first { 1.0 / inf_norm(&d).max(1e-12) } else { 1.0 };
+        let mut step = if first {
+            1.0 / inf_norm(&d).max(1e-12)
+        } else {
+            1.0
+        };
         first = false;
         let (mut lo, mut hi) = (0.0, f64::INFINITY);
         let mut accepted = None;
@@ -115,13 +142,22 @@ pub fn minimize(x: &mut [f64], mut f: impl FnMut(&[f64], &mut [f64]) -> f64, s: 
                 accepted = Some(f_new);
                 break;
             }
-            step = if hi.is_finite() { 0.5 * (lo + hi) } else { 2.0 * step };
+            step = if hi.is_finite() {
+                0.5 * (lo + hi)
+            } else {
+                2.0 * step
+            };
             if hi.is_finite() && hi - lo < 1e-16 * hi.max(1.0) {
                 break;
             }
         }
         let Some(f_new) = accepted else {
-            return LbfgsResult { status: LbfgsStatus::LineSearchFailed, iterations: iter, evaluations, cost: fx };
+            return LbfgsResult {
+                status: LbfgsStatus::LineSearchFailed,
+                iterations: iter,
+                evaluations,
+                cost: fx,
+            };
         };
         // Curvature pair.
         let slot = head;
@@ -143,7 +179,12 @@ pub fn minimize(x: &mut [f64], mut f: impl FnMut(&[f64], &mut [f64]) -> f64, s: 
         if history.len() > s.past {
             let old = history[history.len() - 1 - s.past];
             if (old - fx) / fx.abs().max(1.0) < s.delta {
-                return LbfgsResult { status: LbfgsStatus::Stalled, iterations: iter, evaluations, cost: fx };
+                return LbfgsResult {
+                    status: LbfgsStatus::Stalled,
+                    iterations: iter,
+                    evaluations,
+                    cost: fx,
+                };
             }
         }
         // Two-loop recursion: d = −H g.
@@ -168,7 +209,12 @@ pub fn minimize(x: &mut [f64], mut f: impl FnMut(&[f64], &mut [f64]) -> f64, s: 
             }
         }
     }
-    LbfgsResult { status: LbfgsStatus::MaxIterations, iterations: s.max_iterations, evaluations, cost: fx }
+    LbfgsResult {
+        status: LbfgsStatus::MaxIterations,
+        iterations: s.max_iterations,
+        evaluations,
+        cost: fx,
+    }
 }
 
 #[cfg(test)]
@@ -191,7 +237,11 @@ mod tests {
                 }
                 f
             },
-            &LbfgsSettings { delta: 0.0, g_epsilon: 1e-9, ..Default::default() },
+            &LbfgsSettings {
+                delta: 0.0,
+                g_epsilon: 1e-9,
+                ..Default::default()
+            },
         );
         assert_eq!(r.status, LbfgsStatus::Converged, "{r:?}");
         assert!(x.iter().all(|v| (v - 1.0).abs() < 1e-6), "{x:?}");
@@ -200,22 +250,37 @@ mod tests {
     #[test]
     fn reports_the_iteration_cap() {
         let mut x = vec![3.0; 10];
-        let r = minimize(&mut x, |x, g| {
-            for i in 0..x.len() {
-                g[i] = 2.0 * (i + 1) as f64 * x[i];
-            }
-            x.iter().enumerate().map(|(i, v)| (i + 1) as f64 * v * v).sum()
-        }, &LbfgsSettings { max_iterations: 2, delta: 0.0, ..Default::default() });
+        let r = minimize(
+            &mut x,
+            |x, g| {
+                for i in 0..x.len() {
+                    g[i] = 2.0 * (i + 1) as f64 * x[i];
+                }
+                x.iter()
+                    .enumerate()
+                    .map(|(i, v)| (i + 1) as f64 * v * v)
+                    .sum()
+            },
+            &LbfgsSettings {
+                max_iterations: 2,
+                delta: 0.0,
+                ..Default::default()
+            },
+        );
         assert_eq!(r.status, LbfgsStatus::MaxIterations);
     }
 
     #[test]
     fn non_finite_start_is_reported() {
         let mut x = vec![1.0];
-        let r = minimize(&mut x, |_, g| {
-            g[0] = 0.0;
-            f64::NAN
-        }, &LbfgsSettings::default());
+        let r = minimize(
+            &mut x,
+            |_, g| {
+                g[0] = 0.0;
+                f64::NAN
+            },
+            &LbfgsSettings::default(),
+        );
         assert_eq!(r.status, LbfgsStatus::NonFinite);
     }
 }

@@ -44,7 +44,14 @@ pub struct Minco {
 impl Minco {
     /// `head` and `tail`: position, velocity, acceleration, jerk at the ends.
     pub fn new(head: [Vector3<f64>; 4], tail: [Vector3<f64>; 4]) -> Minco {
-        Minco { head, tail, durations: Vec::new(), a: Banded::new(0, 8, 8), c: Vec::new(), lambda: Vec::new() }
+        Minco {
+            head,
+            tail,
+            durations: Vec::new(),
+            a: Banded::new(0, 8, 8),
+            c: Vec::new(),
+            lambda: Vec::new(),
+        }
     }
 
     pub fn pieces(&self) -> usize {
@@ -150,12 +157,27 @@ impl Minco {
         self.lambda.clear();
         self.lambda.extend_from_slice(grad_c);
         self.a.solve_transposed(&mut self.lambda, 3);
-        let lam = |row: usize| Vector3::new(self.lambda[row * 3], self.lambda[row * 3 + 1], self.lambda[row * 3 + 2]);
+        let lam = |row: usize| {
+            Vector3::new(
+                self.lambda[row * 3],
+                self.lambda[row * 3 + 1],
+                self.lambda[row * 3 + 2],
+            )
+        };
         for i in 0..n.saturating_sub(1) {
             let t = self.durations[i];
             let r = NC * i + 4;
             // ∂(row · c)/∂T is the next derivative of piece i at T.
-            let rows = [(r, 5), (r + 1, 6), (r + 2, 7), (r + 3, 1), (r + 4, 1), (r + 5, 2), (r + 6, 3), (r + 7, 4)];
+            let rows = [
+                (r, 5),
+                (r + 1, 6),
+                (r + 2, 7),
+                (r + 3, 1),
+                (r + 4, 1),
+                (r + 5, 2),
+                (r + 6, 3),
+                (r + 7, 4),
+            ];
             let mut g = 0.0;
             for (row, d) in rows {
                 g += lam(row).dot(&self.eval(i, t, d));
@@ -179,11 +201,23 @@ mod tests {
 
     fn ends() -> ([Vector3<f64>; 4], [Vector3<f64>; 4]) {
         let z = Vector3::zeros();
-        ([Vector3::new(0.0, 0.0, 1.0), Vector3::new(1.0, 0.0, 0.0), z, z], [Vector3::new(6.0, 2.0, 1.5), z, z, z])
+        (
+            [
+                Vector3::new(0.0, 0.0, 1.0),
+                Vector3::new(1.0, 0.0, 0.0),
+                z,
+                z,
+            ],
+            [Vector3::new(6.0, 2.0, 1.5), z, z, z],
+        )
     }
 
     fn points() -> Vec<Vector3<f64>> {
-        vec![Vector3::new(1.5, 1.0, 2.0), Vector3::new(3.0, -1.0, 1.0), Vector3::new(4.5, 0.5, 2.5)]
+        vec![
+            Vector3::new(1.5, 1.0, 2.0),
+            Vector3::new(3.0, -1.0, 1.0),
+            Vector3::new(4.5, 0.5, 2.5),
+        ]
     }
 
     #[test]
@@ -195,7 +229,11 @@ mod tests {
         for (i, p) in points().iter().enumerate() {
             assert!((m.eval(i, t[i], 0) - p).norm() < 1e-9);
             for d in 0..7 {
-                assert!((m.eval(i, t[i], d) - m.eval(i + 1, 0.0, d)).norm() < 1e-6 * (1.0 + m.eval(i, t[i], d).norm()), "piece {i}, derivative {d}");
+                assert!(
+                    (m.eval(i, t[i], d) - m.eval(i + 1, 0.0, d)).norm()
+                        < 1e-6 * (1.0 + m.eval(i, t[i], d).norm()),
+                    "piece {i}, derivative {d}"
+                );
             }
         }
         for d in 0..4 {
@@ -214,13 +252,19 @@ mod tests {
             let t = m.durations()[i];
             for k in 0..=4 {
                 let s = k as f64 / 4.0;
-                let (p, v, sn, cr) = (m.eval(i, s * t, 0), m.eval(i, s * t, 1), m.eval(i, s * t, 4), m.eval(i, s * t, 5));
+                let (p, v, sn, cr) = (
+                    m.eval(i, s * t, 0),
+                    m.eval(i, s * t, 1),
+                    m.eval(i, s * t, 4),
+                    m.eval(i, s * t, 5),
+                );
                 j += w.dot(&p) + 0.5 * v.norm_squared() + 1e-4 * w.dot(&sn);
                 if let Some(gc) = gc.as_deref_mut() {
                     let (b0, b1, b4) = (basis(s * t, 0), basis(s * t, 1), basis(s * t, 4));
                     for jj in 0..NC {
                         for c in 0..3 {
-                            gc[(NC * i + jj) * 3 + c] += b0[jj] * w[c] + b1[jj] * v[c] + 1e-4 * b4[jj] * w[c];
+                            gc[(NC * i + jj) * 3 + c] +=
+                                b0[jj] * w[c] + b1[jj] * v[c] + 1e-4 * b4[jj] * w[c];
                         }
                     }
                 }
@@ -257,7 +301,11 @@ mod tests {
             tp[i] += h;
             tm[i] -= h;
             let fd = (f(&pts, &tp) - f(&pts, &tm)) / (2.0 * h);
-            assert!((gt[i] - fd).abs() < 1e-5 * (1.0 + fd.abs()), "T{i}: {} vs {fd}", gt[i]);
+            assert!(
+                (gt[i] - fd).abs() < 1e-5 * (1.0 + fd.abs()),
+                "T{i}: {} vs {fd}",
+                gt[i]
+            );
         }
         for i in 0..pts.len() {
             for c in 0..3 {
@@ -265,7 +313,11 @@ mod tests {
                 pp[i][c] += h;
                 pm[i][c] -= h;
                 let fd = (f(&pp, &t) - f(&pm, &t)) / (2.0 * h);
-                assert!((gp[i][c] - fd).abs() < 1e-5 * (1.0 + fd.abs()), "P{i}[{c}]: {} vs {fd}", gp[i][c]);
+                assert!(
+                    (gp[i][c] - fd).abs() < 1e-5 * (1.0 + fd.abs()),
+                    "P{i}[{c}]: {} vs {fd}",
+                    gp[i][c]
+                );
             }
         }
     }

@@ -2,7 +2,10 @@
 
 pub mod banded;
 pub mod flat;
-pub mod minco;
-pub mod surjection;
 pub mod lbfgs;
+pub mod minco;
+pub mod planner;
 pub mod problem;
+pub mod surjection;
+#[cfg(test)]
+mod tests;

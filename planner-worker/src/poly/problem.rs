@@ -34,7 +34,10 @@ pub fn smoothed_relu(x: f64, mu: f64) -> (f64, f64) {
         (0.0, 0.0)
     } else if x < mu {
         let r = x / mu;
-        ((mu - 0.5 * x) * r * r * r, (3.0 * mu - 2.0 * x) * x * x / (mu * mu * mu))
+        (
+            (mu - 0.5 * x) * r * r * r,
+            (3.0 * mu - 2.0 * x) * x * x / (mu * mu * mu),
+        )
     } else {
         (x - 0.5 * mu, 1.0)
     }
@@ -61,7 +64,15 @@ pub struct Problem {
 }
 
 impl Problem {
-    pub fn new(vehicle: &Vehicle, minco: Minco, map: FlatMap, sets: Vec<SetMap>, pieces_per_segment: usize, samples: usize, pen: Penalties) -> Problem {
+    pub fn new(
+        vehicle: &Vehicle,
+        minco: Minco,
+        map: FlatMap,
+        sets: Vec<SetMap>,
+        pieces_per_segment: usize,
+        samples: usize,
+        pen: Penalties,
+    ) -> Problem {
         let m = pen.margin;
         Problem {
             minco,
@@ -128,7 +139,8 @@ impl Problem {
             }
             if s < self.sets.len() {
                 let o = set_off[s];
-                self.points.push(self.sets[s].forward(&x[o..o + self.sets[s].dim()]));
+                self.points
+                    .push(self.sets[s].forward(&x[o..o + self.sets[s].dim()]));
             }
         }
     }
@@ -200,9 +212,15 @@ impl Problem {
         self.grad_c.resize(self.minco.c.len(), 0.0);
         self.grad_t.clear();
         self.grad_t.resize(n, 0.0);
-        let k_max = self.samples;
         let mut cost = 0.0;
         for i in 0..n {
+            // The first and last pieces start and end at rest with zero acceleration and jerk;
+            // their rates change fastest, so they get four times the samples.
+            let k_max = if i == 0 || i + 1 == n {
+                4 * self.samples
+            } else {
+                self.samples
+            };
             let t_i = self.durations[i];
             let h = t_i / k_max as f64;
             for k in 0..=k_max {
@@ -237,7 +255,8 @@ impl Problem {
         }
         self.grad_p.clear();
         self.grad_p.resize(self.points.len(), Vector3::zeros());
-        self.minco.propagate(&self.grad_c, &mut self.grad_t, &mut self.grad_p);
+        self.minco
+            .propagate(&self.grad_c, &mut self.grad_t, &mut self.grad_p);
 
         grad.iter_mut().for_each(|v| *v = 0.0);
         for i in 0..n {
@@ -278,7 +297,10 @@ mod tests {
     use model::geometry::ConvexSet;
 
     fn vehicle() -> Vehicle {
-        model::config::load_vehicle(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/vehicles/rpg.toml")).unwrap()
+        model::config::load_vehicle(
+            &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/vehicles/rpg.toml"),
+        )
+        .unwrap()
     }
 
     #[test]
@@ -295,10 +317,21 @@ mod tests {
     fn objective_gradient_matches_finite_differences() {
         let v = vehicle();
         let z = Vector3::zeros();
-        let minco = Minco::new([Vector3::new(0.0, 0.0, 1.0), z, z, z], [Vector3::new(8.0, 3.0, 1.0), z, z, z]);
+        let minco = Minco::new(
+            [Vector3::new(0.0, 0.0, 1.0), z, z, z],
+            [Vector3::new(8.0, 3.0, 1.0), z, z, z],
+        );
         let sets = vec![
-            SetMap::from_set(&ConvexSet::Ball { center: Vector3::new(3.0, 1.0, 2.0), radius: 0.5 }),
-            SetMap::Hull(vec![Vector3::new(5.0, -1.0, 0.5), Vector3::new(5.0, 1.0, 0.5), Vector3::new(5.0, 1.0, 2.5), Vector3::new(5.0, -1.0, 2.5)]),
+            SetMap::from_set(&ConvexSet::Ball {
+                center: Vector3::new(3.0, 1.0, 2.0),
+                radius: 0.5,
+            }),
+            SetMap::Hull(vec![
+                Vector3::new(5.0, -1.0, 0.5),
+                Vector3::new(5.0, 1.0, 0.5),
+                Vector3::new(5.0, 1.0, 2.5),
+                Vector3::new(5.0, -1.0, 2.5),
+            ]),
         ];
         let pen = Penalties {
             time_weight: 1.0,
@@ -327,15 +360,23 @@ mod tests {
         x[free..free + 9].copy_from_slice(&guesses);
         let mut g = vec![0.0; x.len()];
         let f0 = prob.evaluate(&x, &mut g);
-        assert!(f0.is_finite() && f0 > 3.0, "penalties should be active: {f0}");
+        assert!(
+            f0.is_finite() && f0 > 3.0,
+            "penalties should be active: {f0}"
+        );
         let mut scratch = vec![0.0; x.len()];
         for i in 0..x.len() {
             let h = 1e-6 * (1.0 + x[i].abs());
             let (mut xp, mut xm) = (x.clone(), x.clone());
             xp[i] += h;
             xm[i] -= h;
-            let fd = (prob.evaluate(&xp, &mut scratch) - prob.evaluate(&xm, &mut scratch)) / (2.0 * h);
-            assert!((g[i] - fd).abs() < 1e-4 * (1.0 + fd.abs()), "variable {i}: {} vs {fd}", g[i]);
+            let fd =
+                (prob.evaluate(&xp, &mut scratch) - prob.evaluate(&xm, &mut scratch)) / (2.0 * h);
+            assert!(
+                (g[i] - fd).abs() < 1e-4 * (1.0 + fd.abs()),
+                "variable {i}: {} vs {fd}",
+                g[i]
+            );
         }
     }
 }

@@ -17,7 +17,11 @@ pub fn duration(tau: f64) -> (f64, f64) {
 
 /// The inverse of [`duration`].
 pub fn duration_inverse(t: f64) -> f64 {
-    if t >= 1.0 { (2.0 * t - 1.0).sqrt() - 1.0 } else { 1.0 - (2.0 / t - 1.0).sqrt() }
+    if t >= 1.0 {
+        (2.0 * t - 1.0).sqrt() - 1.0
+    } else {
+        1.0 - (2.0 / t - 1.0).sqrt()
+    }
 }
 
 /// A convex set as the image of free variables.
@@ -33,7 +37,10 @@ impl SetMap {
     pub fn from_set(set: &ConvexSet) -> SetMap {
         match set {
             ConvexSet::Prism(p) => SetMap::Hull(p.vertices_world()),
-            ConvexSet::Ball { center, radius } => SetMap::Ball { center: *center, radius: *radius },
+            ConvexSet::Ball { center, radius } => SetMap::Ball {
+                center: *center,
+                radius: *radius,
+            },
         }
     }
 
@@ -48,7 +55,11 @@ impl SetMap {
         match self {
             SetMap::Hull(v) => {
                 let s: f64 = xi.iter().map(|x| x * x).sum::<f64>().max(1e-300);
-                v.iter().zip(xi).map(|(vk, x)| vk * (x * x)).sum::<Vector3<f64>>() / s
+                v.iter()
+                    .zip(xi)
+                    .map(|(vk, x)| vk * (x * x))
+                    .sum::<Vector3<f64>>()
+                    / s
             }
             SetMap::Ball { center, radius } => {
                 let q = Vector3::new(xi[0], xi[1], xi[2]);
@@ -95,8 +106,17 @@ impl SetMap {
                 let mut y = w.clone();
                 let mut t: f64 = 1.0;
                 for _ in 0..3000 {
-                    let q = vc.iter().zip(&y).map(|(vk, yk)| vk * *yk).sum::<Vector3<f64>>() - target;
-                    let step: Vec<f64> = vc.iter().zip(&y).map(|(vk, yk)| yk - 2.0 * vk.dot(&q) / lip).collect();
+                    let q = vc
+                        .iter()
+                        .zip(&y)
+                        .map(|(vk, yk)| vk * *yk)
+                        .sum::<Vector3<f64>>()
+                        - target;
+                    let step: Vec<f64> = vc
+                        .iter()
+                        .zip(&y)
+                        .map(|(vk, yk)| yk - 2.0 * vk.dot(&q) / lip)
+                        .collect();
                     let next = project_simplex(&step);
                     let t_next = 0.5 * (1.0 + (1.0 + 4.0 * t * t).sqrt());
                     for k in 0..n {
@@ -105,7 +125,9 @@ impl SetMap {
                     w = next;
                     t = t_next;
                 }
-                w.iter().map(|x| ((1.0 - 1e-9) * x + 1e-9 / n as f64).sqrt()).collect()
+                w.iter()
+                    .map(|x| ((1.0 - 1e-9) * x + 1e-9 / n as f64).sqrt())
+                    .collect()
             }
             SetMap::Ball { center, radius } => {
                 // Solve r · 2s/(1+s²) = ρ for s ≤ 1 along the direction of p − c.
@@ -159,13 +181,22 @@ mod tests {
             assert!(t > 0.0 && dt > 0.0);
             assert!((duration_inverse(t) - tau).abs() < 1e-9 * (1.0 + tau.abs()));
             let h = 1e-6;
-            assert!(((duration(tau + h).0 - duration(tau - h).0) / (2.0 * h) - dt).abs() < 1e-5 * (1.0 + dt));
+            assert!(
+                ((duration(tau + h).0 - duration(tau - h).0) / (2.0 * h) - dt).abs()
+                    < 1e-5 * (1.0 + dt)
+            );
         }
     }
 
     #[test]
     fn every_map_lands_in_its_set_for_any_input() {
-        let sets = [pentagon_tunnel(), ConvexSet::Ball { center: Vector3::new(-1.0, 0.0, 2.0), radius: 0.3 }];
+        let sets = [
+            pentagon_tunnel(),
+            ConvexSet::Ball {
+                center: Vector3::new(-1.0, 0.0, 2.0),
+                radius: 0.3,
+            },
+        ];
         let mut seed = 0.3f64;
         for set in &sets {
             let map = SetMap::from_set(set);
@@ -185,7 +216,9 @@ mod tests {
     fn every_point_of_the_set_is_reached() {
         let set = pentagon_tunnel();
         let map = SetMap::from_set(&set);
-        let ConvexSet::Prism(p) = &set else { unreachable!() };
+        let ConvexSet::Prism(p) = &set else {
+            unreachable!()
+        };
         let verts = p.vertices_world();
         // Points inside: convex combinations of vertices; the inverse finds a preimage.
         for k in 0..verts.len() {
@@ -193,8 +226,15 @@ mod tests {
             let xi = map.inverse(&target);
             assert!((map.forward(&xi) - target).norm() < 1e-6, "vertex mix {k}");
         }
-        let ball = SetMap::Ball { center: Vector3::zeros(), radius: 2.0 };
-        for target in [Vector3::new(1.999, 0.0, 0.0), Vector3::new(0.3, -0.4, 1.0), Vector3::zeros()] {
+        let ball = SetMap::Ball {
+            center: Vector3::zeros(),
+            radius: 2.0,
+        };
+        for target in [
+            Vector3::new(1.999, 0.0, 0.0),
+            Vector3::new(0.3, -0.4, 1.0),
+            Vector3::zeros(),
+        ] {
             assert!((ball.forward(&ball.inverse(&target)) - target).norm() < 1e-6);
         }
     }
@@ -202,8 +242,16 @@ mod tests {
     #[test]
     fn gradients_match_finite_differences() {
         let gp = Vector3::new(0.4, -1.0, 0.7);
-        for map in [SetMap::from_set(&pentagon_tunnel()), SetMap::Ball { center: Vector3::new(1.0, 1.0, 1.0), radius: 0.7 }] {
-            let xi: Vec<f64> = (0..map.dim()).map(|k| 0.3 + 0.2 * k as f64 * if k % 2 == 0 { 1.0 } else { -1.0 }).collect();
+        for map in [
+            SetMap::from_set(&pentagon_tunnel()),
+            SetMap::Ball {
+                center: Vector3::new(1.0, 1.0, 1.0),
+                radius: 0.7,
+            },
+        ] {
+            let xi: Vec<f64> = (0..map.dim())
+                .map(|k| 0.3 + 0.2 * k as f64 * if k % 2 == 0 { 1.0 } else { -1.0 })
+                .collect();
             let mut g = vec![0.0; map.dim()];
             map.backward(&xi, &gp, &mut g);
             for k in 0..map.dim() {

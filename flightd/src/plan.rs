@@ -1,0 +1,134 @@
+//! `flightd plan`: plan a track and print the figures (or one JSON object).
+
+use anyhow::{Context, Result};
+use model::config;
+use model::track::Mode;
+use planner_worker::poly::planner::{PolyPlan, PolySettings, plan};
+use serde::Serialize;
+use std::path::PathBuf;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ModeArg {
+    Towp,
+    Togt,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum StageArg {
+    /// Stages 1–2: the polynomial planner.
+    Poly,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct PlanArgs {
+    #[arg(long)]
+    pub track: PathBuf,
+    #[arg(long)]
+    pub vehicle: PathBuf,
+    #[arg(long, value_enum, default_value = "togt")]
+    pub mode: ModeArg,
+    #[arg(long, value_enum, default_value = "poly")]
+    pub stage: StageArg,
+    /// Write the trajectory, sampled every `--dt` seconds, as CSV.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Sample spacing of `--out` [s].
+    #[arg(long, default_value_t = 0.001)]
+    pub dt: f64,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The figures `flightd plan` reports (the JSON field names are a contract).
+#[derive(Serialize, Debug, Clone)]
+pub struct PlanReport {
+    pub total_time_s: f64,
+    pub compute_time_s: f64,
+    pub length_m: f64,
+    pub peak_thrust_frac: f64,
+    pub peak_rate_frac: f64,
+    pub status: String,
+    pub stage: String,
+    pub mode: String,
+    pub stage1_time_s: f64,
+    pub iterations: usize,
+    pub escalations: usize,
+    pub segment_durations_s: Vec<f64>,
+}
+
+pub fn mode(m: ModeArg) -> Mode {
+    match m {
+        ModeArg::Towp => Mode::Towp,
+        ModeArg::Togt => Mode::Togt,
+    }
+}
+
+/// Plan with the given settings and summarise.
+pub fn plan_and_report(
+    vehicle: &model::Vehicle,
+    track: &model::Track,
+    m: ModeArg,
+    settings: &PolySettings,
+) -> Result<(PlanReport, PolyPlan)> {
+    let result = plan(vehicle, track, mode(m), settings)
+        .with_context(|| format!("planning {}", track.name))?;
+    let traj = result.stage2.sample(vehicle, result.yaw, 0.01);
+    let report = PlanReport {
+        total_time_s: result.stage2.duration(),
+        compute_time_s: result.compute_time,
+        length_m: traj.length(),
+        peak_thrust_frac: result.peaks.thrust_frac,
+        peak_rate_frac: result.peaks.rate_frac,
+        status: if result.stage2.status.converged() {
+            "converged".into()
+        } else {
+            format!("{:?}", result.stage2.status).to_lowercase()
+        },
+        stage: "poly".into(),
+        mode: format!("{m:?}").to_lowercase(),
+        stage1_time_s: result.stage1.duration(),
+        iterations: result.stage1.iterations + result.stage2.iterations,
+        escalations: result.escalations,
+        segment_durations_s: result.stage2.segment_durations(),
+    };
+    Ok((report, result))
+}
+
+pub fn run(args: &PlanArgs) -> Result<()> {
+    anyhow::ensure!(
+        args.dt.is_finite() && args.dt > 0.0 && args.dt <= 1.0,
+        "--dt must be within (0, 1] s"
+    );
+    let vehicle = config::load_vehicle(&args.vehicle)?;
+    let track = config::load_track(&args.track)?;
+    let (report, result) = plan_and_report(&vehicle, &track, args.mode, &PolySettings::default())?;
+    if let Some(out) = &args.out {
+        let traj = result.stage2.sample(&vehicle, result.yaw, args.dt);
+        std::fs::write(out, traj.to_csv())
+            .with_context(|| format!("cannot write {}", out.display()))?;
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!(
+            "total time        {:.3} s ({} mode, stage {}; stage 1 alone {:.3} s)",
+            report.total_time_s, report.mode, report.stage, report.stage1_time_s
+        );
+        println!(
+            "computation       {:.3} s ({} iterations, {} escalations)",
+            report.compute_time_s, report.iterations, report.escalations
+        );
+        println!("path length       {:.2} m", report.length_m);
+        println!(
+            "peak rotor thrust {:.1}% of its limit",
+            100.0 * report.peak_thrust_frac
+        );
+        println!(
+            "peak body rate    {:.1}% of its limit",
+            100.0 * report.peak_rate_frac
+        );
+        println!("status            {}", report.status);
+    }
+    Ok(())
+}

@@ -1,0 +1,475 @@
+//! Stages 1 and 2 (paper Sec. V-A): plan with one polynomial piece per segment, then split
+//! every segment into M pieces and re-optimise from there; check the result against the
+//! limits at 1 ms and escalate the penalties when a limit is exceeded.
+
+use super::flat::FlatMap;
+use super::lbfgs::{LbfgsSettings, LbfgsStatus, minimize};
+use super::minco::Minco;
+use super::problem::{Penalties, Problem};
+use super::surjection::{SetMap, duration_inverse};
+use model::Vehicle;
+use model::flatness::{FlatOutput, flat_to_state};
+use model::track::{Mode, Track};
+use model::trajectory::{Trajectory, TrajectorySample};
+use nalgebra::Vector3;
+use std::time::Instant;
+
+/// Settings with their defaults (stage 1 and stage 2 as in TOGT-Planner's CPC configs and the
+/// seed's Table II).
+#[derive(Clone, Debug)]
+pub struct PolySettings {
+    /// Pieces per segment in stage 2 (default 5, Table II); 1 runs stage 1 alone.
+    pub pieces_stage2: usize,
+    /// Penalty samples per piece (defaults 16 and 8).
+    pub samples_stage1: usize,
+    pub samples_stage2: usize,
+    /// Initial average speed for the time allocation [m/s] (default 4).
+    pub speed_guess: f64,
+    /// Weights: time 1 (per second); penalties per second of relative violation.
+    pub time_weight: f64,
+    pub thrust_weight: f64,
+    pub rate_weight: f64,
+    pub speed_weight: f64,
+    pub height_weight: f64,
+    /// Smoothed-ReLU width (default 0.01, TOGT-Planner's smoothingEps).
+    pub smoothing: f64,
+    /// Penalised limits sit this fraction inside the real ones (default 0.01).
+    pub margin: f64,
+    pub max_speed: f64,
+    pub min_height: f64,
+    /// Constant yaw of the flat output [rad] (default 0).
+    pub yaw: f64,
+    /// Rounds of ×10 penalty weights and ×2 margin when the 1 ms check fails (default 3).
+    pub escalations: usize,
+    /// The 1 ms check accepts limits exceeded by at most this fraction (default 0.01).
+    pub check_tolerance: f64,
+    pub lbfgs: LbfgsSettings,
+}
+
+impl Default for PolySettings {
+    fn default() -> Self {
+        PolySettings {
+            pieces_stage2: 5,
+            samples_stage1: 16,
+            samples_stage2: 8,
+            speed_guess: 4.0,
+            time_weight: 1.0,
+            thrust_weight: 1e3,
+            rate_weight: 1e3,
+            speed_weight: 1e3,
+            height_weight: 1e3,
+            smoothing: 1e-2,
+            margin: 0.01,
+            max_speed: 60.0,
+            min_height: 0.3,
+            yaw: 0.0,
+            escalations: 3,
+            check_tolerance: 0.01,
+            lbfgs: LbfgsSettings {
+                max_iterations: 3000,
+                delta: 1e-9,
+                ..LbfgsSettings::default()
+            },
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    #[error("gate {gate}: {reason}")]
+    Gate { gate: String, reason: String },
+    #[error(
+        "the track cannot be flown within the vehicle's limits: {quantity} reaches {percent:.0}% of its limit before gate {gate} (after {escalations} rounds of stronger penalties)"
+    )]
+    LimitsExceeded {
+        gate: String,
+        quantity: String,
+        percent: f64,
+        escalations: usize,
+    },
+    #[error("the vehicle model is degenerate: {0}")]
+    Vehicle(String),
+    #[error("the optimiser failed numerically ({0:?}) before gate {1}")]
+    Numerical(LbfgsStatus, String),
+}
+
+/// A piecewise polynomial result with its bookkeeping.
+#[derive(Clone, Debug)]
+pub struct PolyTrajectory {
+    pub minco: Minco,
+    pub pieces_per_segment: usize,
+    /// Traversal points (one per set, in order).
+    pub traversal_points: Vec<Vector3<f64>>,
+    /// Free variables of the traversal points (for warm starts).
+    traversal_xi: Vec<Vec<f64>>,
+    pub status: LbfgsStatus,
+    pub iterations: usize,
+}
+
+impl PolyTrajectory {
+    pub fn duration(&self) -> f64 {
+        self.minco.total_duration()
+    }
+
+    pub fn segment_durations(&self) -> Vec<f64> {
+        self.minco
+            .durations()
+            .chunks(self.pieces_per_segment)
+            .map(|c| c.iter().sum())
+            .collect()
+    }
+
+    /// Flat output at absolute time t.
+    pub fn flat_output(&self, t: f64, yaw: f64) -> FlatOutput {
+        let (i, tl) = self.minco.locate(t);
+        let d = |o| self.minco.eval(i, tl, o);
+        FlatOutput {
+            p: d(0),
+            v: d(1),
+            a: d(2),
+            jerk: d(3),
+            snap: d(4),
+            crackle: d(5),
+            yaw: [yaw, 0.0, 0.0, 0.0],
+        }
+    }
+
+    /// Sample the full state and input every `dt` seconds (the end included).
+    pub fn sample(&self, vehicle: &Vehicle, yaw: f64, dt: f64) -> Trajectory {
+        let total = self.duration();
+        let n = (total / dt).ceil() as usize;
+        let mut samples = Vec::with_capacity(n + 1);
+        let mut last_q: Option<nalgebra::Vector4<f64>> = None;
+        for k in 0..=n {
+            let t = (k as f64 * dt).min(total);
+            let Ok(fs) = flat_to_state(vehicle, &self.flat_output(t, yaw)) else {
+                continue;
+            };
+            let mut state = fs.state;
+            // Keep the quaternion's sign continuous (q and −q are the same attitude).
+            if let Some(prev) = last_q {
+                if prev.dot(&state.q) < 0.0 {
+                    state.q = -state.q;
+                }
+            }
+            last_q = Some(state.q);
+            samples.push(TrajectorySample {
+                t,
+                state,
+                input: fs.thrust_rates,
+            });
+        }
+        Trajectory {
+            samples,
+            dt,
+            segment_durations: self.segment_durations(),
+            traversal_points: self.traversal_points.clone(),
+        }
+    }
+}
+
+/// Peak loads of a polynomial trajectory, checked on a fine grid.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Peaks {
+    /// max f_i / f_max and its time; min f_i (to check f_min).
+    pub thrust_frac: f64,
+    pub thrust_time: f64,
+    pub thrust_min: f64,
+    pub thrust_min_time: f64,
+    /// max |ω_k| / ω_max,k and its time.
+    pub rate_frac: f64,
+    pub rate_time: f64,
+    pub speed: f64,
+}
+
+pub fn peaks(traj: &PolyTrajectory, vehicle: &Vehicle, yaw: f64, dt: f64) -> Option<Peaks> {
+    let map = FlatMap::new(vehicle, yaw)?;
+    let mut p = Peaks {
+        thrust_min: f64::INFINITY,
+        ..Default::default()
+    };
+    let total = traj.duration();
+    let n = (total / dt).ceil() as usize;
+    for k in 0..=n {
+        let t = (k as f64 * dt).min(total);
+        let y = traj.flat_output(t, yaw);
+        let s = map.forward(&y.v, &y.a, &y.jerk, &y.snap);
+        let fmax = s.f.max() / vehicle.thrust_max;
+        if fmax > p.thrust_frac {
+            p.thrust_frac = fmax;
+            p.thrust_time = t;
+        }
+        if s.f.min() < p.thrust_min {
+            p.thrust_min = s.f.min();
+            p.thrust_min_time = t;
+        }
+        let r = (0..3)
+            .map(|i| s.w[i].abs() / vehicle.body_rate_max[i])
+            .fold(0.0, f64::max);
+        if r > p.rate_frac {
+            p.rate_frac = r;
+            p.rate_time = t;
+        }
+        p.speed = p.speed.max(y.v.norm());
+    }
+    Some(p)
+}
+
+/// Both stages' results.
+#[derive(Clone, Debug)]
+pub struct PolyPlan {
+    pub stage1: PolyTrajectory,
+    pub stage2: PolyTrajectory,
+    pub peaks: Peaks,
+    pub compute_time: f64,
+    pub escalations: usize,
+    /// The gate names of the traversal sets, in order.
+    pub gate_names: Vec<String>,
+    pub yaw: f64,
+}
+
+struct Setup {
+    head: [Vector3<f64>; 4],
+    tail: [Vector3<f64>; 4],
+    sets: Vec<SetMap>,
+    guesses: Vec<Vector3<f64>>,
+    names: Vec<String>,
+}
+
+fn setup(vehicle: &Vehicle, track: &Track, mode: Mode) -> Result<Setup, PlanError> {
+    let sets = track
+        .traversal_sets(mode, vehicle.collision_radius)
+        .map_err(|(gate, e)| PlanError::Gate {
+            gate,
+            reason: format!(
+                "{e} (vehicle collision radius {} m)",
+                vehicle.collision_radius
+            ),
+        })?;
+    let z = Vector3::zeros();
+    let head = [track.start.position, track.start.velocity, z, z];
+    let tail = [track.end.position, track.end.velocity, z, z];
+    let mut guesses = Vec::new();
+    for g in track.sequence() {
+        match mode {
+            Mode::Togt => guesses.extend(g.traversal_guesses()),
+            Mode::Towp => guesses.extend(g.traversal_sets().iter().map(|s| s.center())),
+        }
+    }
+    let names = sets.iter().map(|s| s.gate_name.clone()).collect();
+    let sets = sets.iter().map(|s| SetMap::from_set(&s.set)).collect();
+    Ok(Setup {
+        head,
+        tail,
+        sets,
+        guesses,
+        names,
+    })
+}
+
+fn penalties(s: &PolySettings, round: usize) -> Penalties {
+    let boost = 10f64.powi(round as i32);
+    Penalties {
+        time_weight: s.time_weight,
+        thrust_weight: s.thrust_weight * boost,
+        rate_weight: s.rate_weight * boost,
+        speed_weight: s.speed_weight * boost,
+        height_weight: s.height_weight * boost,
+        smoothing: s.smoothing,
+        margin: s.margin * 2f64.powi(round as i32),
+        max_speed: s.max_speed,
+        min_height: s.min_height,
+    }
+}
+
+/// Run one stage from an initial variable vector.
+fn run_stage(
+    vehicle: &Vehicle,
+    su: &Setup,
+    settings: &PolySettings,
+    pieces: usize,
+    samples: usize,
+    round: usize,
+    x: &mut Vec<f64>,
+) -> Result<PolyTrajectory, PlanError> {
+    let map = FlatMap::new(vehicle, settings.yaw)
+        .ok_or_else(|| PlanError::Vehicle("singular rotor allocation".into()))?;
+    let mut prob = Problem::new(
+        vehicle,
+        Minco::new(su.head, su.tail),
+        map,
+        su.sets.clone(),
+        pieces,
+        samples,
+        penalties(settings, round),
+    );
+    let result = minimize(x, |x, g| prob.evaluate(x, g), &settings.lbfgs);
+    if result.status == LbfgsStatus::NonFinite {
+        return Err(PlanError::Numerical(
+            result.status,
+            su.names.first().cloned().unwrap_or_default(),
+        ));
+    }
+    let mut scratch = vec![0.0; x.len()];
+    prob.evaluate(x, &mut scratch);
+    let n = prob.pieces();
+    let mut off = n;
+    let mut xi = Vec::new();
+    for s in &prob.sets {
+        xi.push(x[off..off + s.dim()].to_vec());
+        off += s.dim();
+    }
+    let points = prob.points().to_vec();
+    let traversal_points = (0..su.sets.len())
+        .map(|s| points[s * pieces + pieces - 1])
+        .collect();
+    Ok(PolyTrajectory {
+        minco: prob.minco,
+        pieces_per_segment: pieces,
+        traversal_points,
+        traversal_xi: xi,
+        status: result.status,
+        iterations: result.iterations,
+    })
+}
+
+/// Stage-1 initial variables: traversal points at their guesses, durations from distance.
+fn initial_stage1(su: &Setup, settings: &PolySettings) -> Vec<f64> {
+    let mut pts = vec![su.head[0]];
+    pts.extend(&su.guesses);
+    pts.push(su.tail[0]);
+    let mut x: Vec<f64> = pts
+        .windows(2)
+        .map(|w| duration_inverse(((w[1] - w[0]).norm() / settings.speed_guess).max(0.1)))
+        .collect();
+    for (s, g) in su.sets.iter().zip(&su.guesses) {
+        x.extend(s.inverse(g));
+    }
+    x
+}
+
+/// Stage-2 initial variables from a stage-1 (or any) result: each segment split evenly in time.
+fn initial_split(su: &Setup, prev: &PolyTrajectory, m: usize) -> Vec<f64> {
+    let seg = prev.segment_durations();
+    let mut x: Vec<f64> = seg
+        .iter()
+        .flat_map(|t| std::iter::repeat_n(duration_inverse(t / m as f64), m))
+        .collect();
+    for xi in &prev.traversal_xi {
+        x.extend(xi);
+    }
+    let mut start = 0.0;
+    for t in &seg {
+        for k in 1..m {
+            let (i, tl) = prev.minco.locate(start + t * k as f64 / m as f64);
+            x.extend(prev.minco.eval(i, tl, 0).iter());
+        }
+        start += t;
+    }
+    let _ = su;
+    x
+}
+
+/// Plan stages 1 and 2.
+pub fn plan(
+    vehicle: &Vehicle,
+    track: &Track,
+    mode: Mode,
+    settings: &PolySettings,
+) -> Result<PolyPlan, PlanError> {
+    let started = Instant::now();
+    let su = setup(vehicle, track, mode)?;
+    let mut x1 = initial_stage1(&su, settings);
+    let stage1 = run_stage(
+        vehicle,
+        &su,
+        settings,
+        1,
+        settings.samples_stage1,
+        0,
+        &mut x1,
+    )?;
+    let mut x2 = if settings.pieces_stage2 > 1 {
+        initial_split(&su, &stage1, settings.pieces_stage2)
+    } else {
+        x1.clone()
+    };
+    let mut round = 0;
+    loop {
+        // Escalations continue from the previous stage-2 solution with stronger penalties.
+        let stage2 = if settings.pieces_stage2 > 1 || round > 0 {
+            run_stage(
+                vehicle,
+                &su,
+                settings,
+                settings.pieces_stage2,
+                settings.samples_stage2,
+                round,
+                &mut x2,
+            )?
+        } else {
+            stage1.clone()
+        };
+        let pk = peaks(&stage2, vehicle, settings.yaw, 1e-3)
+            .ok_or_else(|| PlanError::Vehicle("singular rotor allocation".into()))?;
+        let tol = settings.check_tolerance;
+        let thrust_ok = pk.thrust_frac <= 1.0 + tol
+            && pk.thrust_min >= vehicle.thrust_min - tol * vehicle.thrust_max;
+        let rate_ok = pk.rate_frac <= 1.0 + tol;
+        if thrust_ok && rate_ok {
+            return Ok(PolyPlan {
+                stage1,
+                stage2,
+                peaks: pk,
+                compute_time: started.elapsed().as_secs_f64(),
+                escalations: round,
+                gate_names: su.names.clone(),
+                yaw: settings.yaw,
+            });
+        }
+        if round >= settings.escalations {
+            let (quantity, percent, t) = if !thrust_ok {
+                if pk.thrust_frac > 1.0 + tol {
+                    (
+                        "single-rotor thrust".to_string(),
+                        100.0 * pk.thrust_frac,
+                        pk.thrust_time,
+                    )
+                } else {
+                    (
+                        "single-rotor thrust (below its minimum)".to_string(),
+                        100.0 * pk.thrust_min / vehicle.thrust_max,
+                        pk.thrust_min_time,
+                    )
+                }
+            } else {
+                ("body rate".to_string(), 100.0 * pk.rate_frac, pk.rate_time)
+            };
+            let seg = segment_at(&stage2, t);
+            let gate = su
+                .names
+                .get(seg)
+                .cloned()
+                .unwrap_or_else(|| "the end".into());
+            return Err(PlanError::LimitsExceeded {
+                gate,
+                quantity,
+                percent,
+                escalations: round,
+            });
+        }
+        round += 1;
+    }
+}
+
+/// Index of the segment containing absolute time t.
+pub fn segment_at(traj: &PolyTrajectory, t: f64) -> usize {
+    let mut acc = 0.0;
+    for (s, d) in traj.segment_durations().iter().enumerate() {
+        acc += d;
+        if t <= acc {
+            return s;
+        }
+    }
+    traj.segment_durations().len().saturating_sub(1)
+}
