@@ -2,6 +2,9 @@
 //! non-zero on every diagonal: Wang et al., T-RO 2022). Solves `A x = b` and `Aᵀ x = b`
 //! in O(n · p · q) for lower / upper bandwidths p, q.
 
+// Index loops mirror the equations (rows, columns, coefficient orders) and read clearer.
+#![allow(clippy::needless_range_loop)]
+
 #[derive(Clone, Debug)]
 pub struct Banded {
     n: usize,

@@ -16,6 +16,9 @@
 //! `model::flatness` computes the same map with jets for any yaw and drag; the tests check
 //! this one against it and the gradient against finite differences.
 
+// Index loops mirror the equations (rows, columns, coefficient orders) and read clearer.
+#![allow(clippy::needless_range_loop)]
+
 use model::Vehicle;
 use nalgebra::{Matrix3, Matrix4, Vector3, Vector4};
 

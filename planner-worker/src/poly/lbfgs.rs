@@ -3,6 +3,9 @@
 //! `f(x + αd) ≤ f(x) + c₁ α ∇fᵀd` and `∇f(x + αd)ᵀd ≥ c₂ ∇fᵀd`
 //! (robust for the nonsmooth-ish penalties of the planner).
 
+// Index loops mirror the equations (rows, columns, coefficient orders) and read clearer.
+#![allow(clippy::needless_range_loop)]
+
 /// Settings with their defaults.
 #[derive(Clone, Debug)]
 pub struct LbfgsSettings {

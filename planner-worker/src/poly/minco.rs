@@ -8,6 +8,9 @@
 //! continuity. With the boundary rows (position … jerk at both ends) every diagonal entry is
 //! non-zero and the bandwidths are 8 and 8.
 
+// Index loops mirror the equations (rows, columns, coefficient orders) and read clearer.
+#![allow(clippy::needless_range_loop)]
+
 use super::banded::Banded;
 use nalgebra::Vector3;
 

@@ -290,7 +290,7 @@ fn run_stage(
     pieces: usize,
     samples: usize,
     round: usize,
-    x: &mut Vec<f64>,
+    x: &mut [f64],
 ) -> Result<PolyTrajectory, PlanError> {
     let map = FlatMap::new(vehicle, settings.yaw)
         .ok_or_else(|| PlanError::Vehicle("singular rotor allocation".into()))?;

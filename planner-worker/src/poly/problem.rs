@@ -6,6 +6,9 @@
 //! N = segments × pieces per segment. MINCO's points, in order: for each segment its
 //! `pieces − 1` free points, then (except after the last) its traversal point.
 
+// Index loops mirror the equations (rows, columns, coefficient orders) and read clearer.
+#![allow(clippy::needless_range_loop)]
+
 use super::flat::FlatMap;
 use super::minco::{Minco, NC, basis};
 use super::surjection::{SetMap, duration};

@@ -2,6 +2,9 @@
 //! variable, and each traversal point through a smooth surjection from free variables onto its
 //! convex set, so the optimiser is unconstrained.
 
+// Index loops mirror the equations (rows, columns, coefficient orders) and read clearer.
+#![allow(clippy::needless_range_loop)]
+
 use model::geometry::ConvexSet;
 use nalgebra::Vector3;
 

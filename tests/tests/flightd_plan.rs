@@ -1,0 +1,68 @@
+//! `flightd plan` as scripts use it: one JSON object with the contracted fields.
+
+use tests::{binary, config};
+
+#[test]
+fn plan_json_prints_exactly_one_object_with_the_contract_fields() {
+    let out = binary("flightd", "flightd")
+        .args(["plan", "--track"])
+        .arg(config("tracks/multishape_7g.toml"))
+        .arg("--vehicle")
+        .arg(config("vehicles/cpc.toml"))
+        .args(["--mode", "togt", "--stage", "poly", "--json"])
+        .output()
+        .expect("flightd runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(stdout.trim().lines().count(), 1, "{stdout}");
+    let v: serde_json::Value = serde_json::from_str(stdout.trim()).expect("valid JSON");
+    for key in [
+        "total_time_s",
+        "compute_time_s",
+        "length_m",
+        "peak_thrust_frac",
+        "peak_rate_frac",
+        "status",
+    ] {
+        assert!(v.get(key).is_some(), "missing {key}: {stdout}");
+    }
+    let total = v["total_time_s"].as_f64().unwrap();
+    assert!(
+        total > 5.0 && total < 8.23,
+        "multishape_7g in {total} s (TOGT-Planner: 8.23 s)"
+    );
+    assert!(
+        v["peak_thrust_frac"].as_f64().unwrap() <= 1.01
+            && v["peak_rate_frac"].as_f64().unwrap() <= 1.01
+    );
+}
+
+#[test]
+fn plan_of_a_gate_the_vehicle_cannot_pass_names_it_and_exits_2() {
+    let dir = std::env::temp_dir().join(format!("flightd-plan-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let text = std::fs::read_to_string(config("tracks/split_s.toml"))
+        .unwrap()
+        .replacen("side = 1.45", "side = 0.3", 1);
+    let track = dir.join("narrow.toml");
+    std::fs::write(&track, text).unwrap();
+    let out = binary("flightd", "flightd")
+        .args(["plan", "--track"])
+        .arg(&track)
+        .arg("--vehicle")
+        .arg(config("vehicles/rpg.toml"))
+        .args(["--mode", "togt"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("gate g1") && err.contains("collision radius"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(dir).ok();
+}
