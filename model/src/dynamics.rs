@@ -148,9 +148,7 @@ impl Dynamics {
     /// time by letting ‖q‖ drift (a known trap with tiny inertias), and the simulator keeps
     /// q on the manifold the same way.
     pub fn rk4(&self, x: &StateVector, u: &Input, dt: f64) -> StateVector {
-        let mut next = self.rk4_raw(x, u, dt);
-        normalize_quaternion(&mut next);
-        next
+        self.rk4_in_wind(x, u, &Vector3::zeros(), dt)
     }
 
     /// RK4 without the renormalisation (used when the caller differentiates the raw step).
