@@ -54,20 +54,24 @@ impl Banded {
     /// In-place LU (Doolittle, no pivoting). Returns false on a zero pivot.
     pub fn factorize(&mut self) -> bool {
         let (n, p, q) = (self.n, self.lower, self.upper);
+        let w = p + q + 1;
         for k in 0..n {
-            let pivot = self.get(k, k);
+            let pivot = self.data[k * w + p];
             if pivot == 0.0 || !pivot.is_finite() {
                 return false;
             }
+            let hi = (k + q + 1).min(n);
             for i in (k + 1)..(k + p + 1).min(n) {
-                let idx = self.index(i, k);
+                let idx = i * w + k + p - i;
                 let l = self.data[idx] / pivot;
                 self.data[idx] = l;
                 if l != 0.0 {
-                    for j in (k + 1)..(k + q + 1).min(n) {
-                        let kj = self.get(k, j);
-                        let ij = self.index(i, j);
-                        self.data[ij] -= l * kj;
+                    // Row i, columns k+1..hi, minus l times row k, same columns.
+                    let (head, tail) = self.data.split_at_mut(i * w);
+                    let src = &head[k * w + p + 1..k * w + p + (hi - k)];
+                    let dst = &mut tail[k + 1 + p - i..hi + p - i];
+                    for (d, s) in dst.iter_mut().zip(src) {
+                        *d -= l * s;
                     }
                 }
             }
@@ -75,53 +79,75 @@ impl Banded {
         true
     }
 
-    /// Solve `A X = B` for `B` with `cols` columns stored row-major (`b[i * cols + c]`).
-    pub fn solve(&self, b: &mut [f64], cols: usize) {
-        let (n, p, q) = (self.n, self.lower, self.upper);
+    fn width(&self) -> usize {
+        self.lower + self.upper + 1
+    }
+
+    /// Solve `A X = B` in place; each row of `B` holds `C` right-hand-side entries.
+    pub fn solve<const C: usize>(&self, b: &mut [[f64; C]]) {
+        let (n, p, q, w) = (self.n, self.lower, self.upper, self.width());
+        // L y = b: row i of L holds columns i − p .. i − 1 at band offsets.
         for i in 0..n {
-            for j in i.saturating_sub(p)..i {
-                let l = self.get(i, j);
-                for c in 0..cols {
-                    b[i * cols + c] -= l * b[j * cols + c];
+            let lo = i.saturating_sub(p);
+            let row = &self.data[i * w + lo + p - i..i * w + p];
+            let mut acc = b[i];
+            for (k, l) in row.iter().enumerate() {
+                let bj = &b[lo + k];
+                for c in 0..C {
+                    acc[c] -= l * bj[c];
                 }
             }
+            b[i] = acc;
         }
+        // U x = y.
         for i in (0..n).rev() {
-            for j in (i + 1)..(i + q + 1).min(n) {
-                let u = self.get(i, j);
-                for c in 0..cols {
-                    b[i * cols + c] -= u * b[j * cols + c];
+            let hi = (i + q + 1).min(n);
+            let row = &self.data[i * w + p..i * w + p + (hi - i)];
+            let mut acc = b[i];
+            for (k, u) in row.iter().enumerate().skip(1) {
+                let bj = &b[i + k];
+                for c in 0..C {
+                    acc[c] -= u * bj[c];
                 }
             }
-            let d = self.get(i, i);
-            for c in 0..cols {
-                b[i * cols + c] /= d;
+            let d = row[0];
+            for v in acc.iter_mut() {
+                *v /= d;
             }
+            b[i] = acc;
         }
     }
 
-    /// Solve `Aᵀ X = B` with the same factors (`Aᵀ = Uᵀ Lᵀ`).
-    pub fn solve_transposed(&self, b: &mut [f64], cols: usize) {
-        let (n, p, q) = (self.n, self.lower, self.upper);
-        // Uᵀ y = b (forward: Uᵀ is lower triangular).
+    /// Solve `Aᵀ X = B` with the same factors (`Aᵀ = Uᵀ Lᵀ`), as column sweeps over the rows
+    /// of U and L so that the band is read contiguously.
+    pub fn solve_transposed<const C: usize>(&self, b: &mut [[f64; C]]) {
+        let (n, p, q, w) = (self.n, self.lower, self.upper, self.width());
+        // Uᵀ y = b: once y_i is known, subtract U(i, j) y_i from every later b_j.
         for i in 0..n {
-            for j in i.saturating_sub(q)..i {
-                let u = self.get(j, i);
-                for c in 0..cols {
-                    b[i * cols + c] -= u * b[j * cols + c];
+            let hi = (i + q + 1).min(n);
+            let row = &self.data[i * w + p..i * w + p + (hi - i)];
+            let d = row[0];
+            let mut yi = b[i];
+            for v in yi.iter_mut() {
+                *v /= d;
+            }
+            b[i] = yi;
+            for (k, u) in row.iter().enumerate().skip(1) {
+                let bj = &mut b[i + k];
+                for c in 0..C {
+                    bj[c] -= u * yi[c];
                 }
             }
-            let d = self.get(i, i);
-            for c in 0..cols {
-                b[i * cols + c] /= d;
-            }
         }
-        // Lᵀ x = y (backward, unit diagonal).
+        // Lᵀ x = y (unit diagonal): once x_i is known, subtract L(i, j) x_i from earlier b_j.
         for i in (0..n).rev() {
-            for j in (i + 1)..(i + p + 1).min(n) {
-                let l = self.get(j, i);
-                for c in 0..cols {
-                    b[i * cols + c] -= l * b[j * cols + c];
+            let lo = i.saturating_sub(p);
+            let row = &self.data[i * w + lo + p - i..i * w + p];
+            let xi = b[i];
+            for (k, l) in row.iter().enumerate() {
+                let bj = &mut b[lo + k];
+                for c in 0..C {
+                    bj[c] -= l * xi[c];
                 }
             }
         }
@@ -156,11 +182,11 @@ mod tests {
         let original = a.clone();
         assert!(a.factorize());
         let x: Vec<f64> = (0..n).map(|i| (i as f64 * 0.37).sin()).collect();
-        let mut b = dense_mul(&original, &x, false, n);
-        a.solve(&mut b, 1);
-        assert!(b.iter().zip(&x).all(|(u, v)| (u - v).abs() < 1e-10));
-        let mut bt = dense_mul(&original, &x, true, n);
-        a.solve_transposed(&mut bt, 1);
-        assert!(bt.iter().zip(&x).all(|(u, v)| (u - v).abs() < 1e-10));
+        let mut b: Vec<[f64; 1]> = dense_mul(&original, &x, false, n).into_iter().map(|v| [v]).collect();
+        a.solve(&mut b);
+        assert!(b.iter().zip(&x).all(|(u, v)| (u[0] - v).abs() < 1e-10));
+        let mut bt: Vec<[f64; 1]> = dense_mul(&original, &x, true, n).into_iter().map(|v| [v]).collect();
+        a.solve_transposed(&mut bt);
+        assert!(bt.iter().zip(&x).all(|(u, v)| (u[0] - v).abs() < 1e-10));
     }
 }

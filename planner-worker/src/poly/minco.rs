@@ -18,19 +18,56 @@ use nalgebra::Vector3;
 pub const NC: usize = 8;
 
 /// `j! / (j − d)!`
+const fn falling_const(j: usize, d: usize) -> f64 {
+    let mut acc = 1.0;
+    let mut k = j + 1 - d;
+    while k <= j {
+        acc *= k as f64;
+        k += 1;
+    }
+    acc
+}
+
+/// `FALLING[d][j] = j! / (j − d)!` for j ≥ d (0 otherwise).
+const FALLING: [[f64; NC]; NC] = {
+    let mut t = [[0.0; NC]; NC];
+    let mut d = 0;
+    while d < NC {
+        let mut j = d;
+        while j < NC {
+            t[d][j] = falling_const(j, d);
+            j += 1;
+        }
+        d += 1;
+    }
+    t
+};
+
 fn falling(j: usize, d: usize) -> f64 {
-    ((j - d + 1)..=j).fold(1.0, |acc, k| acc * k as f64)
+    FALLING[d][j]
+}
+
+/// Powers `[1, t, …, t⁷]`.
+pub fn powers(t: f64) -> [f64; NC] {
+    let mut p = [1.0; NC];
+    for k in 1..NC {
+        p[k] = p[k - 1] * t;
+    }
+    p
+}
+
+/// Basis row of the d-th derivative from precomputed powers.
+pub fn basis_from(p: &[f64; NC], d: usize) -> [f64; NC] {
+    let mut b = [0.0; NC];
+    for j in d..NC {
+        b[j] = FALLING[d][j] * p[j - d];
+    }
+    b
 }
 
 /// Basis row: the d-th derivative of `[1, t, …, t⁷]` at t.
 pub fn basis(t: f64, d: usize) -> [f64; NC] {
-    let mut b = [0.0; NC];
-    let mut tp = 1.0;
-    for j in d..NC {
-        b[j] = falling(j, d) * tp;
-        tp *= t;
-    }
-    b
+    basis_from(&powers(t), d)
 }
 
 #[derive(Clone, Debug)]
@@ -122,7 +159,7 @@ impl Minco {
         if !self.a.factorize() {
             return false;
         }
-        self.a.solve(&mut self.c, 3);
+        self.a.solve(self.c.as_chunks_mut::<3>().0);
         self.c.iter().all(|x| x.is_finite())
     }
 
@@ -135,6 +172,20 @@ impl Minco {
             out += Vector3::new(self.c[r], self.c[r + 1], self.c[r + 2]) * *bj;
         }
         out
+    }
+
+    /// Derivatives 0..=5 of piece i at local time t, sharing the powers of t.
+    pub fn eval_all(&self, i: usize, t: f64) -> ([Vector3<f64>; 6], [f64; NC]) {
+        let p = powers(t);
+        let c = &self.c[NC * i * 3..NC * (i + 1) * 3];
+        let mut out = [Vector3::zeros(); 6];
+        for (d, o) in out.iter_mut().enumerate() {
+            for j in d..NC {
+                let k = FALLING[d][j] * p[j - d];
+                *o += Vector3::new(c[j * 3], c[j * 3 + 1], c[j * 3 + 2]) * k;
+            }
+        }
+        (out, p)
     }
 
     /// Piece and local time of an absolute time (clamped to the trajectory).
@@ -159,7 +210,7 @@ impl Minco {
         let n = self.durations.len();
         self.lambda.clear();
         self.lambda.extend_from_slice(grad_c);
-        self.a.solve_transposed(&mut self.lambda, 3);
+        self.a.solve_transposed(self.lambda.as_chunks_mut::<3>().0);
         let lam = |row: usize| {
             Vector3::new(
                 self.lambda[row * 3],

@@ -10,7 +10,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use super::flat::FlatMap;
-use super::minco::{Minco, NC, basis};
+use super::minco::{Minco, NC, basis_from};
 use super::surjection::{SetMap, duration};
 use model::Vehicle;
 use nalgebra::{Vector3, Vector4};
@@ -52,6 +52,8 @@ pub struct Problem {
     pub sets: Vec<SetMap>,
     pub pieces_per_segment: usize,
     pub samples: usize,
+    /// Threads for the penalty sampling (1 or 2).
+    pub threads: usize,
     pen: Penalties,
     f_lo: f64,
     f_hi: f64,
@@ -83,6 +85,7 @@ impl Problem {
             sets,
             pieces_per_segment,
             samples,
+            threads: 1,
             f_lo: vehicle.thrust_min + m * vehicle.thrust_max,
             f_hi: vehicle.thrust_max * (1.0 - m),
             f_scale: vehicle.thrust_max,
@@ -215,43 +218,25 @@ impl Problem {
         self.grad_c.resize(self.minco.c.len(), 0.0);
         self.grad_t.clear();
         self.grad_t.resize(n, 0.0);
-        let mut cost = 0.0;
-        for i in 0..n {
-            // The first and last pieces start and end at rest with zero acceleration and jerk;
-            // their rates change fastest, so they get four times the samples.
-            let k_max = if i == 0 || i + 1 == n {
-                4 * self.samples
-            } else {
-                self.samples
-            };
-            let t_i = self.durations[i];
-            let h = t_i / k_max as f64;
-            for k in 0..=k_max {
-                let frac = k as f64 / k_max as f64;
-                let t = frac * t_i;
-                let w = if k == 0 || k == k_max { 0.5 } else { 1.0 };
-                let d: [Vector3<f64>; 6] = std::array::from_fn(|o| self.minco.eval(i, t, o));
-                let (pen, g) = self.sample_penalty(&d, true);
-                if pen == 0.0 && g.iter().all(|v| *v == Vector3::zeros()) {
-                    continue;
-                }
-                cost += w * h * pen;
-                for (order, go) in g.iter().enumerate() {
-                    if *go == Vector3::zeros() {
-                        continue;
-                    }
-                    let b = basis(t, order);
-                    for (j, bj) in b.iter().enumerate().skip(order) {
-                        let r = (NC * i + j) * 3;
-                        for c in 0..3 {
-                            self.grad_c[r + c] += w * h * bj * go[c];
-                        }
-                    }
-                }
-                let drift: f64 = (0..5).map(|o| g[o].dot(&d[o + 1])).sum();
-                self.grad_t[i] += w * pen / k_max as f64 + w * h * frac * drift;
-            }
-        }
+        let mut grad_c = std::mem::take(&mut self.grad_c);
+        let mut grad_t = std::mem::take(&mut self.grad_t);
+        // Pieces own disjoint rows of ∂J/∂c and entries of ∂J/∂T, so halves of the track are
+        // independent; the sum is taken in a fixed order, so the result is deterministic.
+        let mut cost = if self.threads > 1 && n >= 8 {
+            let mid = n / 2;
+            let (gc_a, gc_b) = grad_c.split_at_mut(mid * NC * 3);
+            let (gt_a, gt_b) = grad_t.split_at_mut(mid);
+            let this = &*self;
+            std::thread::scope(|scope| {
+                let first = scope.spawn(move || this.penalties(0..mid, gc_a, gt_a));
+                let second = this.penalties(mid..n, gc_b, gt_b);
+                first.join().unwrap_or(f64::INFINITY) + second
+            })
+        } else {
+            self.penalties(0..n, &mut grad_c, &mut grad_t)
+        };
+        self.grad_c = grad_c;
+        self.grad_t = grad_t;
         cost += self.pen.time_weight * self.durations.iter().sum::<f64>();
         for g in self.grad_t.iter_mut() {
             *g += self.pen.time_weight;
@@ -286,11 +271,47 @@ impl Problem {
         cost
     }
 
-    /// Penalty integral alone (for reports).
-    pub fn penalty_at(&self, piece: usize, t: f64) -> f64 {
-        let d: [Vector3<f64>; 6] = std::array::from_fn(|o| self.minco.eval(piece, t, o));
-        self.sample_penalty(&d, false).0
+    /// Sampled penalty integral of the pieces in `range`, accumulating ∂J/∂c into `grad_c`
+    /// and ∂J/∂T into `grad_t` (both indexed from the range's first piece).
+    fn penalties(&self, range: std::ops::Range<usize>, grad_c: &mut [f64], grad_t: &mut [f64]) -> f64 {
+        let n = self.pieces();
+        let first = range.start;
+        let mut cost = 0.0;
+        for i in range {
+            // The first and last pieces start and end at rest with zero acceleration and jerk;
+            // their rates change fastest, so they get four times the samples.
+            let k_max = if i == 0 || i + 1 == n { 4 * self.samples } else { self.samples };
+            let t_i = self.durations[i];
+            let h = t_i / k_max as f64;
+            for k in 0..=k_max {
+                let frac = k as f64 / k_max as f64;
+                let t = frac * t_i;
+                let w = if k == 0 || k == k_max { 0.5 } else { 1.0 };
+                let (d, pw) = self.minco.eval_all(i, t);
+                let (pen, g) = self.sample_penalty(&d, true);
+                if pen == 0.0 && g.iter().all(|v| *v == Vector3::zeros()) {
+                    continue;
+                }
+                cost += w * h * pen;
+                for (order, go) in g.iter().enumerate() {
+                    if *go == Vector3::zeros() {
+                        continue;
+                    }
+                    let b = basis_from(&pw, order);
+                    for (j, bj) in b.iter().enumerate().skip(order) {
+                        let r = (NC * (i - first) + j) * 3;
+                        for c in 0..3 {
+                            grad_c[r + c] += w * h * bj * go[c];
+                        }
+                    }
+                }
+                let drift: f64 = (0..5).map(|o| g[o].dot(&d[o + 1])).sum();
+                grad_t[i - first] += w * pen / k_max as f64 + w * h * frac * drift;
+            }
+        }
+        cost
     }
+
 }
 
 #[cfg(test)]
