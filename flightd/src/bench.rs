@@ -16,6 +16,47 @@ pub struct BenchPlanArgs {
     /// Print one JSON array instead of a table.
     #[arg(long)]
     pub json: bool,
+    /// Instead of the reference tracks, plan this many seeded random tracks (5–20 gates of
+    /// random shape, size and orientation) with the RPG vehicle in TOGT mode.
+    #[arg(long)]
+    pub random: Option<usize>,
+}
+
+fn random_tracks(n: usize, json: bool) -> Result<()> {
+    let v = config::load_vehicle(Path::new("configs/vehicles/rpg.toml"))?;
+    let settings = PolySettings::default();
+    let (mut ok, mut times, mut failures) = (0usize, Vec::new(), Vec::new());
+    for seed in 0..n as u64 {
+        let gates = 5 + (seed as usize % 16);
+        let track = model::track_gen::random_track(seed, gates);
+        let t0 = std::time::Instant::now();
+        match planner_worker::poly::planner::plan(&v, &track, model::track::Mode::Togt, &settings) {
+            Ok(_) => ok += 1,
+            Err(e) => failures.push(format!("seed {seed} ({gates} gates): {e}")),
+        }
+        times.push(t0.elapsed().as_secs_f64());
+    }
+    times.sort_by(|a, b| a.total_cmp(b));
+    let pick = |q: f64| times[((times.len() - 1) as f64 * q).round() as usize];
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({ "tracks": n, "converged": ok, "compute_min_s": pick(0.0), "compute_median_s": pick(0.5), "compute_max_s": pick(1.0), "failures": failures })
+        );
+    } else {
+        println!("random tracks (RPG, TOGT, 5-20 gates): {ok} of {n} planned within the limits");
+        println!(
+            "computation: min {:.3} s, median {:.3} s, p90 {:.3} s, max {:.3} s",
+            pick(0.0),
+            pick(0.5),
+            pick(0.9),
+            pick(1.0)
+        );
+        for f in &failures {
+            println!("  {f}");
+        }
+    }
+    Ok(())
 }
 
 #[derive(Serialize)]
@@ -38,6 +79,10 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 pub fn run(args: &BenchPlanArgs) -> Result<()> {
     anyhow::ensure!(args.runs >= 1, "--runs must be at least 1");
+    if let Some(n) = args.random {
+        anyhow::ensure!(n >= 1, "--random must be at least 1");
+        return random_tracks(n, args.json);
+    }
     let root = Path::new("configs");
     let cases = [
         ("multishape_7g", "cpc", ModeArg::Togt),

@@ -338,10 +338,10 @@ impl MavlinkHal {
     pub fn wait_state(&mut self, after: f64, timeout: Duration) -> Option<ReportedState> {
         let deadline = Instant::now() + timeout;
         loop {
-            if let Some((s, _)) = self.latest {
-                if s.time > after {
-                    return Some(s);
-                }
+            if let Some((s, _)) = self.latest
+                && s.time > after
+            {
+                return Some(s);
             }
             let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() || self.poll(left.min(Duration::from_millis(50))).is_err() {

@@ -19,8 +19,10 @@ pub mod geometry;
 pub mod import;
 pub mod jet;
 pub mod math;
+pub mod rng;
 pub mod state;
 pub mod track;
+pub mod track_gen;
 pub mod trajectory;
 pub mod vehicle;
 

@@ -5,7 +5,7 @@
 pub mod fc;
 pub mod lockstep;
 pub mod physics;
-pub mod rng;
+
 pub mod serve;
 pub mod settings;
 

@@ -117,10 +117,10 @@ fn main() -> Result<()> {
         .map(|p| config::load_track(p))
         .transpose()?;
     let settings = settings(&cli)?;
-    if let Some(d) = cli.duration {
-        if !(d.is_finite() && d > 0.0) {
-            bail!("--duration must be a positive number of seconds");
-        }
+    if let Some(d) = cli.duration
+        && !(d.is_finite() && d > 0.0)
+    {
+        bail!("--duration must be a positive number of seconds");
     }
     let mut link = transport::open(&cli.mavlink)
         .with_context(|| format!("cannot serve MAVLink on {}", cli.mavlink))?;

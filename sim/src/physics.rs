@@ -2,11 +2,11 @@
 //! physics rate, plus what the planner's model leaves out — first-order motor lag, thrust
 //! saturation, model mismatch, wind with gusts, ground contact and solid gate frames.
 
-use crate::rng::Rng;
 use crate::settings::SimSettings;
 use model::Vehicle;
 use model::dynamics::{Dynamics, Input, StateVector};
 use model::math::rotation;
+use model::rng::Rng;
 use model::state::{State, idx};
 use model::track::{GateShape, Track};
 use nalgebra::{Matrix3, Vector2, Vector3, Vector4};
@@ -313,10 +313,10 @@ impl Physics {
             });
             return;
         }
-        if let Some(&next) = self.sequence.get(self.passed.len()) {
-            if self.gates[next].passed(&before, &p) {
-                self.passed.push((self.gates[next].name.clone(), self.time));
-            }
+        if let Some(&next) = self.sequence.get(self.passed.len())
+            && self.gates[next].passed(&before, &p)
+        {
+            self.passed.push((self.gates[next].name.clone(), self.time));
         }
     }
 

@@ -4,13 +4,13 @@
 
 use crate::fc::{FlightController, Mode};
 use crate::physics::Physics;
-use crate::rng::Rng;
 use crate::settings::SimSettings;
 use hal::messages::{self, ReportedState, SetpointError};
 use hal::wire::{self, Frame, RxStats};
 use mavlink::dialects::common::*;
 use mavlink::{MavHeader, Message};
 use model::Vehicle;
+use model::rng::Rng;
 use model::track::Track;
 use nalgebra::{Vector3, Vector4};
 
@@ -100,12 +100,12 @@ impl Sim {
             tracing::info!(time = now, "{e}");
             self.statustext.push(e);
         }
-        if let Some(c) = self.physics.crash() {
-            if !self.crash_reported {
-                self.crash_reported = true;
-                tracing::warn!(time = now, "crash: {c}");
-                self.statustext.push(format!("crash: {c}"));
-            }
+        if let Some(c) = self.physics.crash()
+            && !self.crash_reported
+        {
+            self.crash_reported = true;
+            tracing::warn!(time = now, "crash: {c}");
+            self.statustext.push(format!("crash: {c}"));
         }
         while self.gates_reported < self.physics.gates_passed().len() {
             let (name, t) = &self.physics.gates_passed()[self.gates_reported];
@@ -259,11 +259,12 @@ impl Sim {
             }
             msg => match messages::parse_setpoint(msg) {
                 Ok(Some(sp)) => {
-                    if let Some(target) = msg.target_system_id() {
-                        if target != 0 && u32::from(target) != ours {
-                            self.rx.rejected += 1;
-                            return;
-                        }
+                    if let Some(target) = msg.target_system_id()
+                        && target != 0
+                        && u32::from(target) != ours
+                    {
+                        self.rx.rejected += 1;
+                        return;
                     }
                     got.setpoints += 1;
                     self.fc.on_setpoint(sp, now);

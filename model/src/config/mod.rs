@@ -112,17 +112,17 @@ impl Source<'_> {
         let mut key = path_at(self.text, &span).to_string();
         // "unknown field `x`" and "missing field `x`": name the field itself.
         let msg = e.message().trim().to_string();
-        if let Some(field) = msg.split('`').nth(1) {
-            if msg.starts_with("unknown field") || msg.starts_with("missing field") {
-                let parent = key.clone();
-                let ends_with_field = parent.rsplit(['.', ']']).next() == Some(field);
-                if !ends_with_field {
-                    key = if parent.is_empty() {
-                        field.to_string()
-                    } else {
-                        format!("{parent}.{field}")
-                    };
-                }
+        if let Some(field) = msg.split('`').nth(1)
+            && (msg.starts_with("unknown field") || msg.starts_with("missing field"))
+        {
+            let parent = key.clone();
+            let ends_with_field = parent.rsplit(['.', ']']).next() == Some(field);
+            if !ends_with_field {
+                key = if parent.is_empty() {
+                    field.to_string()
+                } else {
+                    format!("{parent}.{field}")
+                };
             }
         }
         if key.is_empty() {

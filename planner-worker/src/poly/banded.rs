@@ -182,10 +182,16 @@ mod tests {
         let original = a.clone();
         assert!(a.factorize());
         let x: Vec<f64> = (0..n).map(|i| (i as f64 * 0.37).sin()).collect();
-        let mut b: Vec<[f64; 1]> = dense_mul(&original, &x, false, n).into_iter().map(|v| [v]).collect();
+        let mut b: Vec<[f64; 1]> = dense_mul(&original, &x, false, n)
+            .into_iter()
+            .map(|v| [v])
+            .collect();
         a.solve(&mut b);
         assert!(b.iter().zip(&x).all(|(u, v)| (u[0] - v).abs() < 1e-10));
-        let mut bt: Vec<[f64; 1]> = dense_mul(&original, &x, true, n).into_iter().map(|v| [v]).collect();
+        let mut bt: Vec<[f64; 1]> = dense_mul(&original, &x, true, n)
+            .into_iter()
+            .map(|v| [v])
+            .collect();
         a.solve_transposed(&mut bt);
         assert!(bt.iter().zip(&x).all(|(u, v)| (u[0] - v).abs() < 1e-10));
     }

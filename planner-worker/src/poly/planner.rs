@@ -39,8 +39,6 @@ pub struct PolySettings {
     pub min_height: f64,
     /// Constant yaw of the flat output [rad] (default 0).
     pub yaw: f64,
-    /// Threads for the objective's sampling (default 2 when the machine has them).
-    pub threads: usize,
     /// Rounds of ×10 penalty weights and ×2 margin when the 1 ms check fails (default 3).
     pub escalations: usize,
     /// The 1 ms check accepts limits exceeded by at most this fraction (default 0.01).
@@ -65,11 +63,10 @@ impl Default for PolySettings {
             max_speed: 60.0,
             min_height: 0.3,
             yaw: 0.0,
-            threads: std::thread::available_parallelism().map_or(1, |n| n.get().min(2)),
             escalations: 3,
             check_tolerance: 0.01,
             lbfgs: LbfgsSettings {
-                max_iterations: 3000,
+                max_iterations: 4500,
                 delta: 1e-9,
                 ..LbfgsSettings::default()
             },
@@ -150,10 +147,10 @@ impl PolyTrajectory {
             };
             let mut state = fs.state;
             // Keep the quaternion's sign continuous (q and −q are the same attitude).
-            if let Some(prev) = last_q {
-                if prev.dot(&state.q) < 0.0 {
-                    state.q = -state.q;
-                }
+            if let Some(prev) = last_q
+                && prev.dot(&state.q) < 0.0
+            {
+                state.q = -state.q;
             }
             last_q = Some(state.q);
             samples.push(TrajectorySample {

@@ -52,8 +52,6 @@ pub struct Problem {
     pub sets: Vec<SetMap>,
     pub pieces_per_segment: usize,
     pub samples: usize,
-    /// Threads for the penalty sampling (1 or 2).
-    pub threads: usize,
     pen: Penalties,
     f_lo: f64,
     f_hi: f64,
@@ -85,7 +83,6 @@ impl Problem {
             sets,
             pieces_per_segment,
             samples,
-            threads: 1,
             f_lo: vehicle.thrust_min + m * vehicle.thrust_max,
             f_hi: vehicle.thrust_max * (1.0 - m),
             f_scale: vehicle.thrust_max,
@@ -220,21 +217,7 @@ impl Problem {
         self.grad_t.resize(n, 0.0);
         let mut grad_c = std::mem::take(&mut self.grad_c);
         let mut grad_t = std::mem::take(&mut self.grad_t);
-        // Pieces own disjoint rows of ∂J/∂c and entries of ∂J/∂T, so halves of the track are
-        // independent; the sum is taken in a fixed order, so the result is deterministic.
-        let mut cost = if self.threads > 1 && n >= 8 {
-            let mid = n / 2;
-            let (gc_a, gc_b) = grad_c.split_at_mut(mid * NC * 3);
-            let (gt_a, gt_b) = grad_t.split_at_mut(mid);
-            let this = &*self;
-            std::thread::scope(|scope| {
-                let first = scope.spawn(move || this.penalties(0..mid, gc_a, gt_a));
-                let second = this.penalties(mid..n, gc_b, gt_b);
-                first.join().unwrap_or(f64::INFINITY) + second
-            })
-        } else {
-            self.penalties(0..n, &mut grad_c, &mut grad_t)
-        };
+        let mut cost = self.penalties(0..n, &mut grad_c, &mut grad_t);
         self.grad_c = grad_c;
         self.grad_t = grad_t;
         cost += self.pen.time_weight * self.durations.iter().sum::<f64>();
@@ -273,14 +256,23 @@ impl Problem {
 
     /// Sampled penalty integral of the pieces in `range`, accumulating ∂J/∂c into `grad_c`
     /// and ∂J/∂T into `grad_t` (both indexed from the range's first piece).
-    fn penalties(&self, range: std::ops::Range<usize>, grad_c: &mut [f64], grad_t: &mut [f64]) -> f64 {
+    fn penalties(
+        &self,
+        range: std::ops::Range<usize>,
+        grad_c: &mut [f64],
+        grad_t: &mut [f64],
+    ) -> f64 {
         let n = self.pieces();
         let first = range.start;
         let mut cost = 0.0;
         for i in range {
             // The first and last pieces start and end at rest with zero acceleration and jerk;
             // their rates change fastest, so they get four times the samples.
-            let k_max = if i == 0 || i + 1 == n { 4 * self.samples } else { self.samples };
+            let k_max = if i == 0 || i + 1 == n {
+                4 * self.samples
+            } else {
+                self.samples
+            };
             let t_i = self.durations[i];
             let h = t_i / k_max as f64;
             for k in 0..=k_max {
@@ -311,7 +303,6 @@ impl Problem {
         }
         cost
     }
-
 }
 
 #[cfg(test)]

@@ -126,3 +126,18 @@ fn togt_beats_towp_on_split_s() {
     let towp = plan(&v, &track, Mode::Towp, &s).unwrap().stage2.duration();
     assert!(togt < towp, "TOGT {togt} s vs TOWP {towp} s");
 }
+
+#[test]
+fn random_tracks_plan_within_the_limits() {
+    let v = config::load_vehicle(&configs().join("vehicles/rpg.toml")).unwrap();
+    for (seed, gates) in [(101, 5), (102, 9), (103, 14)] {
+        let track = model::track_gen::random_track(seed, gates);
+        let r = plan(&v, &track, Mode::Togt, &PolySettings::default())
+            .unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        assert!(
+            r.peaks.thrust_frac <= 1.01 && r.peaks.rate_frac <= 1.01,
+            "seed {seed}: {:?}",
+            r.peaks
+        );
+    }
+}
