@@ -33,7 +33,7 @@ pub struct PolySettings {
     pub height_weight: f64,
     /// Smoothed-ReLU width (default 0.01, TOGT-Planner's smoothingEps).
     pub smoothing: f64,
-    /// Penalised limits sit this fraction inside the real ones (default 0.01).
+    /// Penalised limits sit this fraction inside the real ones (default 0.003).
     pub margin: f64,
     pub max_speed: f64,
     pub min_height: f64,
@@ -59,7 +59,7 @@ impl Default for PolySettings {
             speed_weight: 1e3,
             height_weight: 1e3,
             smoothing: 1e-2,
-            margin: 0.01,
+            margin: 0.003,
             max_speed: 60.0,
             min_height: 0.3,
             yaw: 0.0,
