@@ -1,2 +1,9 @@
-//! Model predictive contouring tracking control (paper Sec. VI): a 100 Hz law with a
-//! fixed-size Riccati-based QP and no heap allocation in its loop. It arrives with its issue.
+//! Model predictive contouring tracking control (paper Sec. VI).
+//!
+//! - [`qp`]: the optimal-control QP solver — a Riccati recursion inside a primal-dual interior
+//!   point for box constraints, all sizes fixed at compile time, workspace allocated once.
+//!
+//! The control law (reference selection, contouring errors, real-time iteration) and the
+//! 100 Hz process arrive with the rest of the controller issue.
+
+pub mod qp;

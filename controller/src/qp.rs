@@ -1,0 +1,580 @@
+//! Fixed-size optimal-control QP (HPIPM's OCP-QP shape):
+//!
+//! ```text
+//! min  Σ_{k<N} ½ x_kᵀQ_k x_k + u_kᵀS_k x_k + ½ u_kᵀR_k u_k + q_kᵀx_k + r_kᵀu_k  +  ½ x_NᵀQ_N x_N + q_Nᵀx_N
+//! s.t. x_{k+1} = A_k x_k + B_k u_k + b_k,   x_0 given,
+//!      u_lo ≤ u_k ≤ u_hi,   x_lo ≤ x_k ≤ x_hi (k ≥ 1; ±∞ for unbounded entries)
+//! ```
+//!
+//! Solved by a primal-dual interior point with slacks on the box constraints (infeasible
+//! start allowed); every Newton step is an unconstrained LQ problem with the barrier's
+//! diagonal added, solved by one Riccati recursion (backward: cost-to-go; forward: the
+//! step), so one iteration costs O(N (NX + NU)³). The iteration count is capped, `solve`
+//! cannot fail and says what happened in a [`QpStatus`]; set-up rejects non-finite data.
+
+use nalgebra::{Cholesky, SMatrix, SVector};
+
+/// What the solver found.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum QpStatus {
+    /// Complementarity and bound residuals below the tolerance.
+    Converged,
+    /// The iteration cap was reached; the iterate is feasible for the dynamics.
+    MaxIterations,
+    /// A reduced Hessian was not positive definite or a value became non-finite.
+    NumericalError,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum QpError {
+    #[error("non-finite value in {0}")]
+    NonFinite(&'static str),
+    #[error("lower bound above upper bound in {0}")]
+    EmptyBounds(&'static str),
+}
+
+/// Solver settings with documented defaults.
+#[derive(Clone, Copy, Debug)]
+pub struct QpSettings {
+    /// Iteration cap (default 20).
+    pub max_iterations: usize,
+    /// Stop when the average complementarity and the bound residuals fall below this (1e-8).
+    pub tolerance: f64,
+    /// Centring parameter σ of the barrier target σ μ (default 0.1).
+    pub centering: f64,
+    /// Fraction-to-the-boundary factor (default 0.995).
+    pub boundary_fraction: f64,
+    /// Bounds beyond this magnitude count as absent (default 1e19).
+    pub infinity: f64,
+}
+
+impl Default for QpSettings {
+    fn default() -> Self {
+        QpSettings {
+            max_iterations: 20,
+            tolerance: 1e-8,
+            centering: 0.1,
+            boundary_fraction: 0.995,
+            infinity: 1e19,
+        }
+    }
+}
+
+/// Per-stage data of one QP.
+#[derive(Clone, Debug)]
+pub struct QpData<const NX: usize, const NU: usize> {
+    pub a: Vec<SMatrix<f64, NX, NX>>,
+    pub b: Vec<SMatrix<f64, NX, NU>>,
+    pub c: Vec<SVector<f64, NX>>,
+    pub q: Vec<SMatrix<f64, NX, NX>>,
+    pub s: Vec<SMatrix<f64, NU, NX>>,
+    pub r: Vec<SMatrix<f64, NU, NU>>,
+    pub qv: Vec<SVector<f64, NX>>,
+    pub rv: Vec<SVector<f64, NU>>,
+    pub u_lo: Vec<SVector<f64, NU>>,
+    pub u_hi: Vec<SVector<f64, NU>>,
+    pub x_lo: Vec<SVector<f64, NX>>,
+    pub x_hi: Vec<SVector<f64, NX>>,
+    pub x0: SVector<f64, NX>,
+}
+
+/// Slack and dual pairs of one box constraint block.
+#[derive(Clone, Debug)]
+struct BoxDuals<const D: usize> {
+    lo_s: SVector<f64, D>,
+    lo_l: SVector<f64, D>,
+    hi_s: SVector<f64, D>,
+    hi_l: SVector<f64, D>,
+    has_lo: SVector<f64, D>,
+    has_hi: SVector<f64, D>,
+}
+
+impl<const D: usize> BoxDuals<D> {
+    fn new() -> Self {
+        let z = SVector::zeros();
+        BoxDuals {
+            lo_s: z,
+            lo_l: z,
+            hi_s: z,
+            hi_l: z,
+            has_lo: z,
+            has_hi: z,
+        }
+    }
+}
+
+/// The solver with its workspace: `N` stages of `NX` states and `NU` inputs.
+pub struct Mpc<const NX: usize, const NU: usize, const N: usize> {
+    pub settings: QpSettings,
+    data: QpData<NX, NU>,
+    x: Vec<SVector<f64, NX>>,
+    u: Vec<SVector<f64, NU>>,
+    xd: Vec<BoxDuals<NX>>,
+    ud: Vec<BoxDuals<NU>>,
+    // Riccati workspace.
+    p: Vec<SMatrix<f64, NX, NX>>,
+    pv: Vec<SVector<f64, NX>>,
+    k: Vec<SMatrix<f64, NU, NX>>,
+    kv: Vec<SVector<f64, NU>>,
+    xn: Vec<SVector<f64, NX>>,
+    un: Vec<SVector<f64, NU>>,
+    last_iterations: usize,
+}
+
+fn finite<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> bool {
+    m.iter().all(|v| v.is_finite())
+}
+
+impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
+    /// Allocate the workspace (the only allocation; `solve` allocates nothing).
+    pub fn new(settings: QpSettings) -> Self {
+        let zx = SVector::<f64, NX>::zeros();
+        let zu = SVector::<f64, NU>::zeros();
+        let inf_x = SVector::<f64, NX>::repeat(f64::INFINITY);
+        let inf_u = SVector::<f64, NU>::repeat(f64::INFINITY);
+        let data = QpData {
+            a: vec![SMatrix::identity(); N],
+            b: vec![SMatrix::zeros(); N],
+            c: vec![zx; N],
+            q: vec![SMatrix::identity(); N + 1],
+            s: vec![SMatrix::zeros(); N],
+            r: vec![SMatrix::identity(); N],
+            qv: vec![zx; N + 1],
+            rv: vec![zu; N],
+            u_lo: vec![-inf_u; N],
+            u_hi: vec![inf_u; N],
+            x_lo: vec![-inf_x; N + 1],
+            x_hi: vec![inf_x; N + 1],
+            x0: zx,
+        };
+        Mpc {
+            settings,
+            data,
+            x: vec![zx; N + 1],
+            u: vec![zu; N],
+            xd: vec![BoxDuals::new(); N + 1],
+            ud: vec![BoxDuals::new(); N],
+            p: vec![SMatrix::zeros(); N + 1],
+            pv: vec![zx; N + 1],
+            k: vec![SMatrix::zeros(); N],
+            kv: vec![zu; N],
+            xn: vec![zx; N + 1],
+            un: vec![zu; N],
+            last_iterations: 0,
+        }
+    }
+
+    /// The data to fill in before [`Self::solve`]; [`Self::check`] validates it.
+    pub fn data_mut(&mut self) -> &mut QpData<NX, NU> {
+        &mut self.data
+    }
+
+    pub fn data(&self) -> &QpData<NX, NU> {
+        &self.data
+    }
+
+    /// Reject non-finite data and empty boxes (the caller holds its last command then).
+    pub fn check(&self) -> Result<(), QpError> {
+        let d = &self.data;
+        if !finite(&d.x0) {
+            return Err(QpError::NonFinite("x0"));
+        }
+        for k in 0..N {
+            if !(finite(&d.a[k]) && finite(&d.b[k]) && finite(&d.c[k])) {
+                return Err(QpError::NonFinite("dynamics"));
+            }
+            if !(finite(&d.q[k])
+                && finite(&d.s[k])
+                && finite(&d.r[k])
+                && finite(&d.qv[k])
+                && finite(&d.rv[k]))
+            {
+                return Err(QpError::NonFinite("cost"));
+            }
+            if (0..NU).any(|i| {
+                d.u_lo[k][i].is_nan() || d.u_hi[k][i].is_nan() || d.u_lo[k][i] > d.u_hi[k][i]
+            }) {
+                return Err(QpError::EmptyBounds("input bounds"));
+            }
+        }
+        if !(finite(&d.q[N]) && finite(&d.qv[N])) {
+            return Err(QpError::NonFinite("terminal cost"));
+        }
+        for k in 0..=N {
+            if (0..NX).any(|i| {
+                d.x_lo[k][i].is_nan() || d.x_hi[k][i].is_nan() || d.x_lo[k][i] > d.x_hi[k][i]
+            }) {
+                return Err(QpError::EmptyBounds("state bounds"));
+            }
+        }
+        Ok(())
+    }
+
+    /// Iterations of the last solve.
+    pub fn iterations(&self) -> usize {
+        self.last_iterations
+    }
+
+    pub fn x(&self) -> &[SVector<f64, NX>] {
+        &self.x
+    }
+
+    pub fn u(&self) -> &[SVector<f64, NU>] {
+        &self.u
+    }
+
+    /// Initialise slacks and duals from the current primal iterate.
+    fn init_duals(&mut self) {
+        let inf = self.settings.infinity;
+        fn init<const D: usize>(
+            z: &SVector<f64, D>,
+            lo: &SVector<f64, D>,
+            hi: &SVector<f64, D>,
+            inf: f64,
+            d: &mut BoxDuals<D>,
+        ) {
+            for i in 0..D {
+                d.has_lo[i] = f64::from(u8::from(lo[i].abs() < inf));
+                d.has_hi[i] = f64::from(u8::from(hi[i].abs() < inf));
+                d.lo_s[i] = if d.has_lo[i] > 0.0 {
+                    (z[i] - lo[i]).max(1.0)
+                } else {
+                    1.0
+                };
+                d.hi_s[i] = if d.has_hi[i] > 0.0 {
+                    (hi[i] - z[i]).max(1.0)
+                } else {
+                    1.0
+                };
+                d.lo_l[i] = d.has_lo[i];
+                d.hi_l[i] = d.has_hi[i];
+            }
+        }
+        for k in 0..N {
+            init(
+                &self.u[k],
+                &self.data.u_lo[k],
+                &self.data.u_hi[k],
+                inf,
+                &mut self.ud[k],
+            );
+        }
+        for k in 1..=N {
+            init(
+                &self.x[k],
+                &self.data.x_lo[k],
+                &self.data.x_hi[k],
+                inf,
+                &mut self.xd[k],
+            );
+        }
+        self.xd[0] = BoxDuals::new();
+    }
+
+    /// Roll the dynamics forward from x0 with the current inputs (clamped into their box).
+    fn rollout(&mut self) {
+        self.x[0] = self.data.x0;
+        for k in 0..N {
+            for i in 0..NU {
+                let (lo, hi) = (self.data.u_lo[k][i], self.data.u_hi[k][i]);
+                if self.u[k][i].is_nan() {
+                    self.u[k][i] = 0.0;
+                }
+                self.u[k][i] = self.u[k][i].clamp(lo, hi);
+            }
+            self.x[k + 1] =
+                self.data.a[k] * self.x[k] + self.data.b[k] * self.u[k] + self.data.c[k];
+        }
+    }
+
+    fn mu(&self) -> (f64, usize) {
+        let (mut sum, mut m) = (0.0, 0usize);
+        let mut add = |d_s: f64, d_l: f64, on: f64| {
+            if on > 0.0 {
+                sum += d_s * d_l;
+                m += 1;
+            }
+        };
+        for d in self.ud.iter() {
+            for i in 0..NU {
+                add(d.lo_s[i], d.lo_l[i], d.has_lo[i]);
+                add(d.hi_s[i], d.hi_l[i], d.has_hi[i]);
+            }
+        }
+        for d in self.xd.iter().skip(1) {
+            for i in 0..NX {
+                add(d.lo_s[i], d.lo_l[i], d.has_lo[i]);
+                add(d.hi_s[i], d.hi_l[i], d.has_hi[i]);
+            }
+        }
+        (if m > 0 { sum / m as f64 } else { 0.0 }, m)
+    }
+
+    /// Barrier diagonal Σ and linear correction of one block, for target σμ.
+    fn barrier<const D: usize>(
+        z: &SVector<f64, D>,
+        lo: &SVector<f64, D>,
+        hi: &SVector<f64, D>,
+        d: &BoxDuals<D>,
+        smu: f64,
+    ) -> (SVector<f64, D>, SVector<f64, D>) {
+        let mut sig = SVector::<f64, D>::zeros();
+        let mut lin = SVector::<f64, D>::zeros();
+        for i in 0..D {
+            if d.has_lo[i] > 0.0 {
+                let rp = z[i] - lo[i] - d.lo_s[i];
+                let w = d.lo_l[i] / d.lo_s[i];
+                sig[i] += w;
+                lin[i] += -smu / d.lo_s[i] + w * rp;
+            }
+            if d.has_hi[i] > 0.0 {
+                let rp = hi[i] - z[i] - d.hi_s[i];
+                let w = d.hi_l[i] / d.hi_s[i];
+                sig[i] += w;
+                lin[i] += smu / d.hi_s[i] - w * rp;
+            }
+        }
+        (sig, lin)
+    }
+
+    /// One Riccati solve of the barrier-augmented LQ problem, writing the new primal point
+    /// into `xn`, `un`. False if a reduced Hessian is not positive definite.
+    fn newton(&mut self, smu: f64) -> bool {
+        let d = &self.data;
+        // Terminal stage.
+        let (sig, lin) = Self::barrier(&self.x[N], &d.x_lo[N], &d.x_hi[N], &self.xd[N], smu);
+        self.p[N] = d.q[N] + SMatrix::from_diagonal(&sig);
+        self.pv[N] = d.qv[N] + lin - sig.component_mul(&self.x[N]);
+        for k in (0..N).rev() {
+            let (qk, qvk) = if k == 0 {
+                (d.q[0], d.qv[0])
+            } else {
+                let (sig, lin) =
+                    Self::barrier(&self.x[k], &d.x_lo[k], &d.x_hi[k], &self.xd[k], smu);
+                (
+                    d.q[k] + SMatrix::from_diagonal(&sig),
+                    d.qv[k] + lin - sig.component_mul(&self.x[k]),
+                )
+            };
+            let (usig, ulin) = Self::barrier(&self.u[k], &d.u_lo[k], &d.u_hi[k], &self.ud[k], smu);
+            let rk = d.r[k] + SMatrix::from_diagonal(&usig);
+            let rvk = d.rv[k] + ulin - usig.component_mul(&self.u[k]);
+            let pn = &self.p[k + 1];
+            let pb = pn * d.b[k];
+            let h = rk + d.b[k].transpose() * pb;
+            let g = d.s[k] + pb.transpose() * d.a[k];
+            let hv = rvk + d.b[k].transpose() * (pn * d.c[k] + self.pv[k + 1]);
+            let Some(chol) = Cholesky::new(h) else {
+                return false;
+            };
+            self.k[k] = -chol.solve(&g);
+            self.kv[k] = -chol.solve(&hv);
+            let pa = pn * d.a[k];
+            let mut p = qk + d.a[k].transpose() * pa + g.transpose() * self.k[k];
+            p = (p + p.transpose()) * 0.5;
+            self.pv[k] = qvk
+                + d.a[k].transpose() * (pn * d.c[k] + self.pv[k + 1])
+                + g.transpose() * self.kv[k];
+            self.p[k] = p;
+        }
+        self.xn[0] = d.x0;
+        for k in 0..N {
+            self.un[k] = self.k[k] * self.xn[k] + self.kv[k];
+            self.xn[k + 1] = d.a[k] * self.xn[k] + d.b[k] * self.un[k] + d.c[k];
+        }
+        self.xn.iter().all(finite) && self.un.iter().all(finite)
+    }
+
+    /// Largest step in (0, 1] keeping slacks and duals positive (fraction to the boundary).
+    fn step_length<const D: usize>(
+        z: &SVector<f64, D>,
+        dz: &SVector<f64, D>,
+        lo: &SVector<f64, D>,
+        hi: &SVector<f64, D>,
+        d: &BoxDuals<D>,
+        smu: f64,
+        tau: f64,
+        a_p: &mut f64,
+        a_d: &mut f64,
+    ) {
+        for i in 0..D {
+            if d.has_lo[i] > 0.0 {
+                let rp = z[i] - lo[i] - d.lo_s[i];
+                let ds = dz[i] + rp;
+                let dl = (smu - d.lo_s[i] * d.lo_l[i] - d.lo_l[i] * ds) / d.lo_s[i];
+                if ds < 0.0 {
+                    *a_p = a_p.min(-tau * d.lo_s[i] / ds);
+                }
+                if dl < 0.0 {
+                    *a_d = a_d.min(-tau * d.lo_l[i] / dl);
+                }
+            }
+            if d.has_hi[i] > 0.0 {
+                let rp = hi[i] - z[i] - d.hi_s[i];
+                let ds = -dz[i] + rp;
+                let dl = (smu - d.hi_s[i] * d.hi_l[i] - d.hi_l[i] * ds) / d.hi_s[i];
+                if ds < 0.0 {
+                    *a_p = a_p.min(-tau * d.hi_s[i] / ds);
+                }
+                if dl < 0.0 {
+                    *a_d = a_d.min(-tau * d.hi_l[i] / dl);
+                }
+            }
+        }
+    }
+
+    fn update<const D: usize>(
+        z: &SVector<f64, D>,
+        dz: &SVector<f64, D>,
+        lo: &SVector<f64, D>,
+        hi: &SVector<f64, D>,
+        d: &mut BoxDuals<D>,
+        smu: f64,
+        a_p: f64,
+        a_d: f64,
+    ) {
+        for i in 0..D {
+            if d.has_lo[i] > 0.0 {
+                let rp = z[i] - lo[i] - d.lo_s[i];
+                let ds = dz[i] + rp;
+                let dl = (smu - d.lo_s[i] * d.lo_l[i] - d.lo_l[i] * ds) / d.lo_s[i];
+                d.lo_s[i] += a_p * ds;
+                d.lo_l[i] += a_d * dl;
+            }
+            if d.has_hi[i] > 0.0 {
+                let rp = hi[i] - z[i] - d.hi_s[i];
+                let ds = -dz[i] + rp;
+                let dl = (smu - d.hi_s[i] * d.hi_l[i] - d.hi_l[i] * ds) / d.hi_s[i];
+                d.hi_s[i] += a_p * ds;
+                d.hi_l[i] += a_d * dl;
+            }
+        }
+    }
+
+    /// Largest violation of the box constraints by the current iterate.
+    pub fn bound_violation(&self) -> f64 {
+        let d = &self.data;
+        let mut v: f64 = 0.0;
+        for k in 0..N {
+            for i in 0..NU {
+                v = v
+                    .max(d.u_lo[k][i] - self.u[k][i])
+                    .max(self.u[k][i] - d.u_hi[k][i]);
+            }
+        }
+        for k in 1..=N {
+            for i in 0..NX {
+                v = v
+                    .max(d.x_lo[k][i] - self.x[k][i])
+                    .max(self.x[k][i] - d.x_hi[k][i]);
+            }
+        }
+        v
+    }
+
+    /// Solve from the current inputs as warm start. Never fails; see the status.
+    pub fn solve(&mut self) -> QpStatus {
+        self.rollout();
+        self.init_duals();
+        let (tau, sigma) = (self.settings.boundary_fraction, self.settings.centering);
+        for it in 0..self.settings.max_iterations {
+            let (mu, m) = self.mu();
+            if m == 0 {
+                // No inequalities: one Newton step is the exact LQ solution.
+                if !self.newton(0.0) {
+                    return self.finish(QpStatus::NumericalError, it + 1);
+                }
+                self.x.copy_from_slice(&self.xn);
+                self.u.copy_from_slice(&self.un);
+                return self.finish(QpStatus::Converged, it + 1);
+            }
+            if mu < self.settings.tolerance
+                && self.bound_violation() < self.settings.tolerance.sqrt()
+            {
+                return self.finish(QpStatus::Converged, it);
+            }
+            let smu = sigma * mu;
+            if !self.newton(smu) {
+                return self.finish(QpStatus::NumericalError, it + 1);
+            }
+            let (mut a_p, mut a_d) = (1.0f64, 1.0f64);
+            let d = &self.data;
+            for k in 0..N {
+                let du = self.un[k] - self.u[k];
+                Self::step_length(
+                    &self.u[k],
+                    &du,
+                    &d.u_lo[k],
+                    &d.u_hi[k],
+                    &self.ud[k],
+                    smu,
+                    tau,
+                    &mut a_p,
+                    &mut a_d,
+                );
+            }
+            for k in 1..=N {
+                let dx = self.xn[k] - self.x[k];
+                Self::step_length(
+                    &self.x[k],
+                    &dx,
+                    &d.x_lo[k],
+                    &d.x_hi[k],
+                    &self.xd[k],
+                    smu,
+                    tau,
+                    &mut a_p,
+                    &mut a_d,
+                );
+            }
+            for k in 0..N {
+                let du = self.un[k] - self.u[k];
+                Self::update(
+                    &self.u[k],
+                    &du,
+                    &self.data.u_lo[k],
+                    &self.data.u_hi[k],
+                    &mut self.ud[k],
+                    smu,
+                    a_p,
+                    a_d,
+                );
+                self.u[k] += du * a_p;
+            }
+            for k in 1..=N {
+                let dx = self.xn[k] - self.x[k];
+                Self::update(
+                    &self.x[k],
+                    &dx,
+                    &self.data.x_lo[k],
+                    &self.data.x_hi[k],
+                    &mut self.xd[k],
+                    smu,
+                    a_p,
+                    a_d,
+                );
+                self.x[k] += dx * a_p;
+            }
+            if !(self.x.iter().all(finite) && self.u.iter().all(finite)) {
+                return self.finish(QpStatus::NumericalError, it + 1);
+            }
+        }
+        let (mu, _) = self.mu();
+        let status = if mu < self.settings.tolerance
+            && self.bound_violation() < self.settings.tolerance.sqrt()
+        {
+            QpStatus::Converged
+        } else {
+            QpStatus::MaxIterations
+        };
+        self.finish(status, self.settings.max_iterations)
+    }
+
+    fn finish(&mut self, status: QpStatus, iterations: usize) -> QpStatus {
+        self.last_iterations = iterations;
+        status
+    }
+}
+
+#[cfg(test)]
+mod tests;
