@@ -38,7 +38,7 @@ pub enum QpError {
 pub struct QpSettings {
     /// Iteration cap (default 20).
     pub max_iterations: usize,
-    /// Stop when the average complementarity and the bound residuals fall below this (1e-8).
+    /// Stop when the average complementarity and the bound violation fall below this (1e-8).
     pub tolerance: f64,
     /// Centring parameter σ of the barrier target σ μ (default 0.1).
     pub centering: f64,
@@ -89,6 +89,14 @@ struct BoxDuals<const D: usize> {
     has_hi: SVector<f64, D>,
 }
 
+/// One block's primal point, its Newton step and its bounds.
+struct BlockStep<'a, const D: usize> {
+    z: &'a SVector<f64, D>,
+    dz: SVector<f64, D>,
+    lo: &'a SVector<f64, D>,
+    hi: &'a SVector<f64, D>,
+}
+
 impl<const D: usize> BoxDuals<D> {
     fn new() -> Self {
         let z = SVector::zeros();
@@ -99,6 +107,51 @@ impl<const D: usize> BoxDuals<D> {
             hi_l: z,
             has_lo: z,
             has_hi: z,
+        }
+    }
+
+    /// Newton directions (Δs_lo, Δλ_lo, Δs_hi, Δλ_hi) of element i for the target σμ:
+    /// Δs follows from the linearised slack definition, Δλ from `s λ = σ μ`.
+    fn directions(&self, st: &BlockStep<D>, i: usize, smu: f64) -> [f64; 4] {
+        let mut out = [0.0; 4];
+        if self.has_lo[i] > 0.0 {
+            let ds = st.dz[i] + st.z[i] - st.lo[i] - self.lo_s[i];
+            out[0] = ds;
+            out[1] = (smu - self.lo_s[i] * self.lo_l[i] - self.lo_l[i] * ds) / self.lo_s[i];
+        }
+        if self.has_hi[i] > 0.0 {
+            let ds = -st.dz[i] + st.hi[i] - st.z[i] - self.hi_s[i];
+            out[2] = ds;
+            out[3] = (smu - self.hi_s[i] * self.hi_l[i] - self.hi_l[i] * ds) / self.hi_s[i];
+        }
+        out
+    }
+
+    /// Shrink the primal and dual step lengths so slacks and duals stay positive.
+    fn limit_steps(&self, st: &BlockStep<D>, smu: f64, tau: f64, a_p: &mut f64, a_d: &mut f64) {
+        for i in 0..D {
+            let [dsl, dll, dsh, dlh] = self.directions(st, i, smu);
+            for (v, dv, primal) in [
+                (self.lo_s[i], dsl, true),
+                (self.lo_l[i], dll, false),
+                (self.hi_s[i], dsh, true),
+                (self.hi_l[i], dlh, false),
+            ] {
+                if dv < 0.0 {
+                    let a = if primal { &mut *a_p } else { &mut *a_d };
+                    *a = a.min(-tau * v / dv);
+                }
+            }
+        }
+    }
+
+    fn apply(&mut self, st: &BlockStep<D>, smu: f64, a_p: f64, a_d: f64) {
+        for i in 0..D {
+            let [dsl, dll, dsh, dlh] = self.directions(st, i, smu);
+            self.lo_s[i] += a_p * dsl;
+            self.lo_l[i] += a_d * dll;
+            self.hi_s[i] += a_p * dsh;
+            self.hi_l[i] += a_d * dlh;
         }
     }
 }
@@ -385,72 +438,6 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
         self.xn.iter().all(finite) && self.un.iter().all(finite)
     }
 
-    /// Largest step in (0, 1] keeping slacks and duals positive (fraction to the boundary).
-    fn step_length<const D: usize>(
-        z: &SVector<f64, D>,
-        dz: &SVector<f64, D>,
-        lo: &SVector<f64, D>,
-        hi: &SVector<f64, D>,
-        d: &BoxDuals<D>,
-        smu: f64,
-        tau: f64,
-        a_p: &mut f64,
-        a_d: &mut f64,
-    ) {
-        for i in 0..D {
-            if d.has_lo[i] > 0.0 {
-                let rp = z[i] - lo[i] - d.lo_s[i];
-                let ds = dz[i] + rp;
-                let dl = (smu - d.lo_s[i] * d.lo_l[i] - d.lo_l[i] * ds) / d.lo_s[i];
-                if ds < 0.0 {
-                    *a_p = a_p.min(-tau * d.lo_s[i] / ds);
-                }
-                if dl < 0.0 {
-                    *a_d = a_d.min(-tau * d.lo_l[i] / dl);
-                }
-            }
-            if d.has_hi[i] > 0.0 {
-                let rp = hi[i] - z[i] - d.hi_s[i];
-                let ds = -dz[i] + rp;
-                let dl = (smu - d.hi_s[i] * d.hi_l[i] - d.hi_l[i] * ds) / d.hi_s[i];
-                if ds < 0.0 {
-                    *a_p = a_p.min(-tau * d.hi_s[i] / ds);
-                }
-                if dl < 0.0 {
-                    *a_d = a_d.min(-tau * d.hi_l[i] / dl);
-                }
-            }
-        }
-    }
-
-    fn update<const D: usize>(
-        z: &SVector<f64, D>,
-        dz: &SVector<f64, D>,
-        lo: &SVector<f64, D>,
-        hi: &SVector<f64, D>,
-        d: &mut BoxDuals<D>,
-        smu: f64,
-        a_p: f64,
-        a_d: f64,
-    ) {
-        for i in 0..D {
-            if d.has_lo[i] > 0.0 {
-                let rp = z[i] - lo[i] - d.lo_s[i];
-                let ds = dz[i] + rp;
-                let dl = (smu - d.lo_s[i] * d.lo_l[i] - d.lo_l[i] * ds) / d.lo_s[i];
-                d.lo_s[i] += a_p * ds;
-                d.lo_l[i] += a_d * dl;
-            }
-            if d.has_hi[i] > 0.0 {
-                let rp = hi[i] - z[i] - d.hi_s[i];
-                let ds = -dz[i] + rp;
-                let dl = (smu - d.hi_s[i] * d.hi_l[i] - d.hi_l[i] * ds) / d.hi_s[i];
-                d.hi_s[i] += a_p * ds;
-                d.hi_l[i] += a_d * dl;
-            }
-        }
-    }
-
     /// Largest violation of the box constraints by the current iterate.
     pub fn bound_violation(&self) -> f64 {
         let d = &self.data;
@@ -477,6 +464,7 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
         self.rollout();
         self.init_duals();
         let (tau, sigma) = (self.settings.boundary_fraction, self.settings.centering);
+        let mut last_step = f64::INFINITY;
         for it in 0..self.settings.max_iterations {
             let (mu, m) = self.mu();
             if m == 0 {
@@ -488,8 +476,11 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
                 self.u.copy_from_slice(&self.un);
                 return self.finish(QpStatus::Converged, it + 1);
             }
+            // Converged: complementarity, bounds, and stationarity (the last Newton step, which
+            // would remove any stationarity residual, was negligible).
             if mu < self.settings.tolerance
-                && self.bound_violation() < self.settings.tolerance.sqrt()
+                && self.bound_violation() < self.settings.tolerance
+                && last_step < self.settings.tolerance.sqrt()
             {
                 return self.finish(QpStatus::Converged, it);
             }
@@ -497,62 +488,55 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
             if !self.newton(smu) {
                 return self.finish(QpStatus::NumericalError, it + 1);
             }
+            last_step = 0.0;
+            for k in 0..N {
+                last_step = last_step
+                    .max((self.un[k] - self.u[k]).amax())
+                    .max((self.xn[k + 1] - self.x[k + 1]).amax());
+            }
             let (mut a_p, mut a_d) = (1.0f64, 1.0f64);
             let d = &self.data;
             for k in 0..N {
-                let du = self.un[k] - self.u[k];
-                Self::step_length(
-                    &self.u[k],
-                    &du,
-                    &d.u_lo[k],
-                    &d.u_hi[k],
-                    &self.ud[k],
-                    smu,
-                    tau,
-                    &mut a_p,
-                    &mut a_d,
-                );
+                let st = BlockStep {
+                    z: &self.u[k],
+                    dz: self.un[k] - self.u[k],
+                    lo: &d.u_lo[k],
+                    hi: &d.u_hi[k],
+                };
+                self.ud[k].limit_steps(&st, smu, tau, &mut a_p, &mut a_d);
             }
             for k in 1..=N {
-                let dx = self.xn[k] - self.x[k];
-                Self::step_length(
-                    &self.x[k],
-                    &dx,
-                    &d.x_lo[k],
-                    &d.x_hi[k],
-                    &self.xd[k],
-                    smu,
-                    tau,
-                    &mut a_p,
-                    &mut a_d,
-                );
+                let st = BlockStep {
+                    z: &self.x[k],
+                    dz: self.xn[k] - self.x[k],
+                    lo: &d.x_lo[k],
+                    hi: &d.x_hi[k],
+                };
+                self.xd[k].limit_steps(&st, smu, tau, &mut a_p, &mut a_d);
             }
+            // One step length for primal and dual variables (more robust for QPs).
+            let a_p = a_p.min(a_d);
+            let a_d = a_p;
             for k in 0..N {
                 let du = self.un[k] - self.u[k];
-                Self::update(
-                    &self.u[k],
-                    &du,
-                    &self.data.u_lo[k],
-                    &self.data.u_hi[k],
-                    &mut self.ud[k],
-                    smu,
-                    a_p,
-                    a_d,
-                );
+                let st = BlockStep {
+                    z: &self.u[k],
+                    dz: du,
+                    lo: &self.data.u_lo[k],
+                    hi: &self.data.u_hi[k],
+                };
+                self.ud[k].apply(&st, smu, a_p, a_d);
                 self.u[k] += du * a_p;
             }
             for k in 1..=N {
                 let dx = self.xn[k] - self.x[k];
-                Self::update(
-                    &self.x[k],
-                    &dx,
-                    &self.data.x_lo[k],
-                    &self.data.x_hi[k],
-                    &mut self.xd[k],
-                    smu,
-                    a_p,
-                    a_d,
-                );
+                let st = BlockStep {
+                    z: &self.x[k],
+                    dz: dx,
+                    lo: &self.data.x_lo[k],
+                    hi: &self.data.x_hi[k],
+                };
+                self.xd[k].apply(&st, smu, a_p, a_d);
                 self.x[k] += dx * a_p;
             }
             if !(self.x.iter().all(finite) && self.u.iter().all(finite)) {
@@ -561,7 +545,8 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
         }
         let (mu, _) = self.mu();
         let status = if mu < self.settings.tolerance
-            && self.bound_violation() < self.settings.tolerance.sqrt()
+            && self.bound_violation() < self.settings.tolerance
+            && last_step < self.settings.tolerance.sqrt()
         {
             QpStatus::Converged
         } else {

@@ -185,33 +185,41 @@ fn interior_point_satisfies_the_kkt_conditions_with_active_bounds() {
         );
         assert!(mpc.bound_violation() < 1e-7);
         let z = as_dense(&mpc);
-        // Active bounds, with their sense (+1 upper, −1 lower).
+        // Active bounds, with their sense (+1 upper, −1 lower), identified as the interior
+        // point sees them: the multiplier exceeds the slack.
         let d = mpc.data();
         let mut fixed = Vec::new();
         let mut sense = Vec::new();
         for k in 0..N {
+            let ud = &mpc.ud[k];
             for i in 0..NU {
-                for (bound, sgn) in [(d.u_lo[k][i], -1.0), (d.u_hi[k][i], 1.0)] {
-                    if bound.is_finite() && (z[iu(k) + i] - bound).abs() < 1e-6 {
-                        fixed.push((iu(k) + i, bound));
-                        sense.push(sgn);
-                    }
+                if ud.has_lo[i] > 0.0 && ud.lo_l[i] > ud.lo_s[i] {
+                    fixed.push((iu(k) + i, d.u_lo[k][i]));
+                    sense.push(-1.0);
+                }
+                if ud.has_hi[i] > 0.0 && ud.hi_l[i] > ud.hi_s[i] {
+                    fixed.push((iu(k) + i, d.u_hi[k][i]));
+                    sense.push(1.0);
                 }
             }
+            let xd = &mpc.xd[k + 1];
             for i in 0..NX {
-                for (bound, sgn) in [(d.x_lo[k + 1][i], -1.0), (d.x_hi[k + 1][i], 1.0)] {
-                    if bound.is_finite() && (z[ix(k + 1) + i] - bound).abs() < 1e-6 {
-                        fixed.push((ix(k + 1) + i, bound));
-                        sense.push(sgn);
-                    }
+                if xd.has_lo[i] > 0.0 && xd.lo_l[i] > xd.lo_s[i] {
+                    fixed.push((ix(k + 1) + i, d.x_lo[k + 1][i]));
+                    sense.push(-1.0);
+                }
+                if xd.has_hi[i] > 0.0 && xd.hi_l[i] > xd.hi_s[i] {
+                    fixed.push((ix(k + 1) + i, d.x_hi[k + 1][i]));
+                    sense.push(1.0);
                 }
             }
         }
         active_total += fixed.len();
         // With the active set fixed, the dense equality-constrained optimum is our point ...
         let (dense, mult) = dense_solve(&mpc, &fixed);
-        let gap = (dense - &z).amax();
-        // The interior point stops at complementarity 1e-10: its point is within ~1e-6.
+        let gap = (&dense - &z).amax();
+        // Degenerate bounds (active with a vanishing multiplier) converge like √μ; the solver
+        // stops at μ ≤ 1e-10, so its point is within ~1e-5 of the exact optimum.
         assert!(gap < 1e-5, "seed {seed}: {gap}, {} active", fixed.len());
         // ... and every active bound pushes the right way (a KKT certificate of optimality).
         for (n, sgn) in sense.iter().enumerate() {
