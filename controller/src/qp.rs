@@ -40,7 +40,7 @@ pub struct QpSettings {
     pub max_iterations: usize,
     /// Stop when the average complementarity and the bound violation fall below this (1e-8).
     pub tolerance: f64,
-    /// Centring parameter σ of the barrier target σ μ (default 0.1).
+    /// Floor of Mehrotra's centring σ, times 1e-3 (default 0.1, i.e. σ ≥ 1e-4).
     pub centering: f64,
     /// Fraction-to-the-boundary factor (default 0.995).
     pub boundary_fraction: f64,
@@ -87,6 +87,10 @@ struct BoxDuals<const D: usize> {
     hi_l: SVector<f64, D>,
     has_lo: SVector<f64, D>,
     has_hi: SVector<f64, D>,
+    /// Complementarity targets of the Newton step (0 for the predictor, σμ − Δs Δλ for the
+    /// corrector of Mehrotra's method).
+    tgt_lo: SVector<f64, D>,
+    tgt_hi: SVector<f64, D>,
 }
 
 /// One block's primal point, its Newton step and its bounds.
@@ -107,30 +111,34 @@ impl<const D: usize> BoxDuals<D> {
             hi_l: z,
             has_lo: z,
             has_hi: z,
+            tgt_lo: z,
+            tgt_hi: z,
         }
     }
 
     /// Newton directions (Δs_lo, Δλ_lo, Δs_hi, Δλ_hi) of element i for the target σμ:
     /// Δs follows from the linearised slack definition, Δλ from `s λ = σ μ`.
-    fn directions(&self, st: &BlockStep<D>, i: usize, smu: f64) -> [f64; 4] {
+    fn directions(&self, st: &BlockStep<D>, i: usize) -> [f64; 4] {
         let mut out = [0.0; 4];
         if self.has_lo[i] > 0.0 {
             let ds = st.dz[i] + st.z[i] - st.lo[i] - self.lo_s[i];
             out[0] = ds;
-            out[1] = (smu - self.lo_s[i] * self.lo_l[i] - self.lo_l[i] * ds) / self.lo_s[i];
+            out[1] =
+                (self.tgt_lo[i] - self.lo_s[i] * self.lo_l[i] - self.lo_l[i] * ds) / self.lo_s[i];
         }
         if self.has_hi[i] > 0.0 {
             let ds = -st.dz[i] + st.hi[i] - st.z[i] - self.hi_s[i];
             out[2] = ds;
-            out[3] = (smu - self.hi_s[i] * self.hi_l[i] - self.hi_l[i] * ds) / self.hi_s[i];
+            out[3] =
+                (self.tgt_hi[i] - self.hi_s[i] * self.hi_l[i] - self.hi_l[i] * ds) / self.hi_s[i];
         }
         out
     }
 
     /// Shrink the primal and dual step lengths so slacks and duals stay positive.
-    fn limit_steps(&self, st: &BlockStep<D>, smu: f64, tau: f64, a_p: &mut f64, a_d: &mut f64) {
+    fn limit_steps(&self, st: &BlockStep<D>, tau: f64, a_p: &mut f64, a_d: &mut f64) {
         for i in 0..D {
-            let [dsl, dll, dsh, dlh] = self.directions(st, i, smu);
+            let [dsl, dll, dsh, dlh] = self.directions(st, i);
             for (v, dv, primal) in [
                 (self.lo_s[i], dsl, true),
                 (self.lo_l[i], dll, false),
@@ -145,13 +153,37 @@ impl<const D: usize> BoxDuals<D> {
         }
     }
 
-    fn apply(&mut self, st: &BlockStep<D>, smu: f64, a_p: f64, a_d: f64) {
+    fn apply(&mut self, st: &BlockStep<D>, a_p: f64, a_d: f64) {
         for i in 0..D {
-            let [dsl, dll, dsh, dlh] = self.directions(st, i, smu);
+            let [dsl, dll, dsh, dlh] = self.directions(st, i);
             self.lo_s[i] += a_p * dsl;
             self.lo_l[i] += a_d * dll;
             self.hi_s[i] += a_p * dsh;
             self.hi_l[i] += a_d * dlh;
+        }
+    }
+
+    /// Σ of the complementarity products after a step `a` (for Mehrotra's μ_aff).
+    fn complementarity_after(&self, st: &BlockStep<D>, a: f64) -> f64 {
+        let mut sum = 0.0;
+        for i in 0..D {
+            let [dsl, dll, dsh, dlh] = self.directions(st, i);
+            if self.has_lo[i] > 0.0 {
+                sum += (self.lo_s[i] + a * dsl) * (self.lo_l[i] + a * dll);
+            }
+            if self.has_hi[i] > 0.0 {
+                sum += (self.hi_s[i] + a * dsh) * (self.hi_l[i] + a * dlh);
+            }
+        }
+        sum
+    }
+
+    /// Corrector targets σμ − Δs_aff Δλ_aff from the affine directions.
+    fn set_corrector(&mut self, st: &BlockStep<D>, smu: f64) {
+        for i in 0..D {
+            let [dsl, dll, dsh, dlh] = self.directions(st, i);
+            self.tgt_lo[i] = smu - dsl * dll;
+            self.tgt_hi[i] = smu - dsh * dlh;
         }
     }
 }
@@ -299,8 +331,9 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
                 } else {
                     1.0
                 };
-                d.lo_l[i] = d.has_lo[i];
-                d.hi_l[i] = d.has_hi[i];
+                // Well centred start: every product s λ equals 1.
+                d.lo_l[i] = d.has_lo[i] / d.lo_s[i];
+                d.hi_l[i] = d.has_hi[i] / d.hi_s[i];
             }
         }
         for k in 0..N {
@@ -369,7 +402,6 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
         lo: &SVector<f64, D>,
         hi: &SVector<f64, D>,
         d: &BoxDuals<D>,
-        smu: f64,
     ) -> (SVector<f64, D>, SVector<f64, D>) {
         let mut sig = SVector::<f64, D>::zeros();
         let mut lin = SVector::<f64, D>::zeros();
@@ -378,13 +410,13 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
                 let rp = z[i] - lo[i] - d.lo_s[i];
                 let w = d.lo_l[i] / d.lo_s[i];
                 sig[i] += w;
-                lin[i] += -smu / d.lo_s[i] + w * rp;
+                lin[i] += -d.tgt_lo[i] / d.lo_s[i] + w * rp;
             }
             if d.has_hi[i] > 0.0 {
                 let rp = hi[i] - z[i] - d.hi_s[i];
                 let w = d.hi_l[i] / d.hi_s[i];
                 sig[i] += w;
-                lin[i] += smu / d.hi_s[i] - w * rp;
+                lin[i] += d.tgt_hi[i] / d.hi_s[i] - w * rp;
             }
         }
         (sig, lin)
@@ -392,24 +424,23 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
 
     /// One Riccati solve of the barrier-augmented LQ problem, writing the new primal point
     /// into `xn`, `un`. False if a reduced Hessian is not positive definite.
-    fn newton(&mut self, smu: f64) -> bool {
+    fn newton(&mut self) -> bool {
         let d = &self.data;
         // Terminal stage.
-        let (sig, lin) = Self::barrier(&self.x[N], &d.x_lo[N], &d.x_hi[N], &self.xd[N], smu);
+        let (sig, lin) = Self::barrier(&self.x[N], &d.x_lo[N], &d.x_hi[N], &self.xd[N]);
         self.p[N] = d.q[N] + SMatrix::from_diagonal(&sig);
         self.pv[N] = d.qv[N] + lin - sig.component_mul(&self.x[N]);
         for k in (0..N).rev() {
             let (qk, qvk) = if k == 0 {
                 (d.q[0], d.qv[0])
             } else {
-                let (sig, lin) =
-                    Self::barrier(&self.x[k], &d.x_lo[k], &d.x_hi[k], &self.xd[k], smu);
+                let (sig, lin) = Self::barrier(&self.x[k], &d.x_lo[k], &d.x_hi[k], &self.xd[k]);
                 (
                     d.q[k] + SMatrix::from_diagonal(&sig),
                     d.qv[k] + lin - sig.component_mul(&self.x[k]),
                 )
             };
-            let (usig, ulin) = Self::barrier(&self.u[k], &d.u_lo[k], &d.u_hi[k], &self.ud[k], smu);
+            let (usig, ulin) = Self::barrier(&self.u[k], &d.u_lo[k], &d.u_hi[k], &self.ud[k]);
             let rk = d.r[k] + SMatrix::from_diagonal(&usig);
             let rvk = d.rv[k] + ulin - usig.component_mul(&self.u[k]);
             let pn = &self.p[k + 1];
@@ -438,6 +469,117 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
         self.xn.iter().all(finite) && self.un.iter().all(finite)
     }
 
+    /// Predictor targets (`None`: all 0) or corrector targets from the current directions.
+    fn set_targets(&mut self, corrector: Option<f64>) {
+        let d = &self.data;
+        for k in 0..N {
+            let st = BlockStep {
+                z: &self.u[k],
+                dz: self.un[k] - self.u[k],
+                lo: &d.u_lo[k],
+                hi: &d.u_hi[k],
+            };
+            match corrector {
+                Some(smu) => self.ud[k].set_corrector(&st, smu),
+                None => {
+                    self.ud[k].tgt_lo.fill(0.0);
+                    self.ud[k].tgt_hi.fill(0.0);
+                }
+            }
+        }
+        for k in 1..=N {
+            let st = BlockStep {
+                z: &self.x[k],
+                dz: self.xn[k] - self.x[k],
+                lo: &d.x_lo[k],
+                hi: &d.x_hi[k],
+            };
+            match corrector {
+                Some(smu) => self.xd[k].set_corrector(&st, smu),
+                None => {
+                    self.xd[k].tgt_lo.fill(0.0);
+                    self.xd[k].tgt_hi.fill(0.0);
+                }
+            }
+        }
+    }
+
+    /// Primal and dual step lengths of the current directions (fraction to the boundary τ).
+    fn step_lengths(&self, tau: f64) -> (f64, f64) {
+        let d = &self.data;
+        let (mut a_p, mut a_d) = (1.0f64, 1.0f64);
+        for k in 0..N {
+            let st = BlockStep {
+                z: &self.u[k],
+                dz: self.un[k] - self.u[k],
+                lo: &d.u_lo[k],
+                hi: &d.u_hi[k],
+            };
+            self.ud[k].limit_steps(&st, tau, &mut a_p, &mut a_d);
+        }
+        for k in 1..=N {
+            let st = BlockStep {
+                z: &self.x[k],
+                dz: self.xn[k] - self.x[k],
+                lo: &d.x_lo[k],
+                hi: &d.x_hi[k],
+            };
+            self.xd[k].limit_steps(&st, tau, &mut a_p, &mut a_d);
+        }
+        (a_p, a_d)
+    }
+
+    /// Σ of the complementarity products after a step of length `a`.
+    fn complementarity_after(&self, a: f64) -> f64 {
+        let d = &self.data;
+        let mut sum = 0.0;
+        for k in 0..N {
+            let st = BlockStep {
+                z: &self.u[k],
+                dz: self.un[k] - self.u[k],
+                lo: &d.u_lo[k],
+                hi: &d.u_hi[k],
+            };
+            sum += self.ud[k].complementarity_after(&st, a);
+        }
+        for k in 1..=N {
+            let st = BlockStep {
+                z: &self.x[k],
+                dz: self.xn[k] - self.x[k],
+                lo: &d.x_lo[k],
+                hi: &d.x_hi[k],
+            };
+            sum += self.xd[k].complementarity_after(&st, a);
+        }
+        sum
+    }
+
+    /// Move primal, slack and dual variables by `a` along the current directions.
+    fn apply_step(&mut self, a: f64) {
+        for k in 0..N {
+            let du = self.un[k] - self.u[k];
+            let st = BlockStep {
+                z: &self.u[k],
+                dz: du,
+                lo: &self.data.u_lo[k],
+                hi: &self.data.u_hi[k],
+            };
+            self.ud[k].apply(&st, a, a);
+            self.u[k] += du * a;
+        }
+        for k in 1..=N {
+            let dx = self.xn[k] - self.x[k];
+            let st = BlockStep {
+                z: &self.x[k],
+                dz: dx,
+                lo: &self.data.x_lo[k],
+                hi: &self.data.x_hi[k],
+            };
+            self.xd[k].apply(&st, a, a);
+            self.x[k] += dx * a;
+        }
+    }
+
     /// Largest violation of the box constraints by the current iterate.
     pub fn bound_violation(&self) -> f64 {
         let d = &self.data;
@@ -463,13 +605,14 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
     pub fn solve(&mut self) -> QpStatus {
         self.rollout();
         self.init_duals();
-        let (tau, sigma) = (self.settings.boundary_fraction, self.settings.centering);
+        let tau = self.settings.boundary_fraction;
         let mut last_step = f64::INFINITY;
         for it in 0..self.settings.max_iterations {
             let (mu, m) = self.mu();
             if m == 0 {
                 // No inequalities: one Newton step is the exact LQ solution.
-                if !self.newton(0.0) {
+                self.set_targets(None);
+                if !self.newton() {
                     return self.finish(QpStatus::NumericalError, it + 1);
                 }
                 self.x.copy_from_slice(&self.xn);
@@ -484,8 +627,19 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
             {
                 return self.finish(QpStatus::Converged, it);
             }
-            let smu = sigma * mu;
-            if !self.newton(smu) {
+            // Mehrotra predictor: the affine-scaling step (targets 0) ...
+            self.set_targets(None);
+            if !self.newton() {
+                return self.finish(QpStatus::NumericalError, it + 1);
+            }
+            let (a_p, a_d) = self.step_lengths(1.0);
+            let mu_aff = self.complementarity_after(a_p.min(a_d)) / m as f64;
+            // ... sets the centring σ = (μ_aff/μ)³, and the corrector aims at σμ − Δs Δλ.
+            let sigma = (mu_aff / mu)
+                .powi(3)
+                .clamp(self.settings.centering * 1e-3, 1.0);
+            self.set_targets(Some(sigma * mu));
+            if !self.newton() {
                 return self.finish(QpStatus::NumericalError, it + 1);
             }
             last_step = 0.0;
@@ -494,51 +648,10 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
                     .max((self.un[k] - self.u[k]).amax())
                     .max((self.xn[k + 1] - self.x[k + 1]).amax());
             }
-            let (mut a_p, mut a_d) = (1.0f64, 1.0f64);
-            let d = &self.data;
-            for k in 0..N {
-                let st = BlockStep {
-                    z: &self.u[k],
-                    dz: self.un[k] - self.u[k],
-                    lo: &d.u_lo[k],
-                    hi: &d.u_hi[k],
-                };
-                self.ud[k].limit_steps(&st, smu, tau, &mut a_p, &mut a_d);
-            }
-            for k in 1..=N {
-                let st = BlockStep {
-                    z: &self.x[k],
-                    dz: self.xn[k] - self.x[k],
-                    lo: &d.x_lo[k],
-                    hi: &d.x_hi[k],
-                };
-                self.xd[k].limit_steps(&st, smu, tau, &mut a_p, &mut a_d);
-            }
+            let (a_p, a_d) = self.step_lengths(tau);
             // One step length for primal and dual variables (more robust for QPs).
-            let a_p = a_p.min(a_d);
-            let a_d = a_p;
-            for k in 0..N {
-                let du = self.un[k] - self.u[k];
-                let st = BlockStep {
-                    z: &self.u[k],
-                    dz: du,
-                    lo: &self.data.u_lo[k],
-                    hi: &self.data.u_hi[k],
-                };
-                self.ud[k].apply(&st, smu, a_p, a_d);
-                self.u[k] += du * a_p;
-            }
-            for k in 1..=N {
-                let dx = self.xn[k] - self.x[k];
-                let st = BlockStep {
-                    z: &self.x[k],
-                    dz: dx,
-                    lo: &self.data.x_lo[k],
-                    hi: &self.data.x_hi[k],
-                };
-                self.xd[k].apply(&st, smu, a_p, a_d);
-                self.x[k] += dx * a_p;
-            }
+            let a = a_p.min(a_d);
+            self.apply_step(a);
             if !(self.x.iter().all(finite) && self.u.iter().all(finite)) {
                 return self.finish(QpStatus::NumericalError, it + 1);
             }
