@@ -70,6 +70,7 @@ fn main() {
         "QP 17x4x20 (hover linearisation, a 2 m step, box bounds, tolerance 1e-6, cold start); {runs} runs of {solves} solves"
     );
     let (mut ipm, mut lq, mut iters) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut warm_t, mut warm_it) = (Vec::new(), Vec::new());
     for _ in 0..runs {
         let mut bounded = Mpc::<NX, NU, N>::new(QpSettings {
             tolerance: 1e-6,
@@ -91,6 +92,23 @@ fn main() {
         }
         ipm.push(median(t_ipm));
         lq.push(median(t_lq));
+        // Receding horizon: successive problems differ a little, each solve starts warm.
+        let mut warm = Mpc::<NX, NU, N>::new(QpSettings {
+            tolerance: 1e-6,
+            ..QpSettings::default()
+        });
+        setup(&mut warm, true, 0.0);
+        warm.solve();
+        let mut t_warm = Vec::new();
+        for s in 0..solves {
+            setup(&mut warm, true, 0.002 * s as f64);
+            let t = Instant::now();
+            let st = warm.solve_warm();
+            t_warm.push(t.elapsed().as_secs_f64());
+            assert_ne!(st, QpStatus::NumericalError);
+            warm_it.push(warm.iterations() as f64);
+        }
+        warm_t.push(median(t_warm));
     }
     let (i, l) = (median(ipm), median(lq));
     println!(
@@ -98,8 +116,15 @@ fn main() {
         i * 1e6,
         median(iters)
     );
+    let w = median(warm_t);
     println!(
-        "baseline: one Riccati LQ solve (no bounds): {:.1} µs   ratio {:.1}",
+        "interior point, warm start (slowly moving target): median {:.1} µs, median {} iterations, ratio {:.1}",
+        w * 1e6,
+        median(warm_it),
+        w / l
+    );
+    println!(
+        "baseline: one Riccati LQ solve (no bounds): {:.1} µs   cold ratio {:.1}",
         l * 1e6,
         i / l
     );

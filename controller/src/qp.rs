@@ -605,6 +605,50 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
     pub fn solve(&mut self) -> QpStatus {
         self.rollout();
         self.init_duals();
+        self.iterate()
+    }
+
+    /// Solve from the previous solution's inputs, slacks and duals (the structure of the
+    /// problem must be the same: which bounds exist). For a sequence of similar problems,
+    /// as in receding-horizon control, this needs far fewer iterations than [`Self::solve`].
+    pub fn solve_warm(&mut self) -> QpStatus {
+        self.rollout();
+        let inf = self.settings.infinity;
+        // Keep slacks and duals, only pushing them back inside a safe interior.
+        fn refresh<const D: usize>(
+            lo: &SVector<f64, D>,
+            hi: &SVector<f64, D>,
+            inf: f64,
+            d: &mut BoxDuals<D>,
+        ) {
+            for i in 0..D {
+                d.has_lo[i] = f64::from(u8::from(lo[i].abs() < inf));
+                d.has_hi[i] = f64::from(u8::from(hi[i].abs() < inf));
+                d.lo_s[i] = d.lo_s[i].max(1e-6);
+                d.hi_s[i] = d.hi_s[i].max(1e-6);
+                d.lo_l[i] = if d.has_lo[i] > 0.0 {
+                    d.lo_l[i].max(1e-6)
+                } else {
+                    0.0
+                };
+                d.hi_l[i] = if d.has_hi[i] > 0.0 {
+                    d.hi_l[i].max(1e-6)
+                } else {
+                    0.0
+                };
+            }
+        }
+        for k in 0..N {
+            refresh(&self.data.u_lo[k], &self.data.u_hi[k], inf, &mut self.ud[k]);
+        }
+        for k in 1..=N {
+            refresh(&self.data.x_lo[k], &self.data.x_hi[k], inf, &mut self.xd[k]);
+        }
+        self.iterate()
+    }
+
+    /// The interior-point loop from the current iterate.
+    fn iterate(&mut self) -> QpStatus {
         let tau = self.settings.boundary_fraction;
         let mut last_step = f64::INFINITY;
         for it in 0..self.settings.max_iterations {

@@ -253,3 +253,27 @@ fn iteration_cap_is_reported() {
     assert_eq!(mpc.solve(), QpStatus::MaxIterations);
     assert_eq!(mpc.iterations(), 2);
 }
+
+#[test]
+fn warm_start_reaches_the_same_optimum_in_fewer_iterations() {
+    let mut cold = random_problem(15, true);
+    assert_eq!(cold.solve(), QpStatus::Converged);
+    let cold_iterations = cold.iterations();
+    // Perturb the linear costs slightly, as the next tick of a controller would.
+    let mut warm = random_problem(15, true);
+    assert_eq!(warm.solve(), QpStatus::Converged);
+    for k in 0..N {
+        warm.data_mut().rv[k] *= 1.01;
+        cold.data_mut().rv[k] *= 1.01;
+    }
+    assert_eq!(cold.solve(), QpStatus::Converged);
+    assert_eq!(warm.solve_warm(), QpStatus::Converged);
+    let gap = (as_dense(&cold) - as_dense(&warm)).amax();
+    assert!(gap < 1e-5, "{gap}");
+    assert!(
+        warm.iterations() < cold_iterations,
+        "warm {} vs cold {}",
+        warm.iterations(),
+        cold_iterations
+    );
+}
