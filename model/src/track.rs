@@ -90,6 +90,18 @@ pub struct TraversalSet {
     pub set: ConvexSet,
 }
 
+impl TrackState {
+    /// At rest and level at `p`.
+    pub fn at_rest(p: Vector3<f64>) -> TrackState {
+        TrackState {
+            position: p,
+            velocity: Vector3::zeros(),
+            attitude: Vector4::new(1.0, 0.0, 0.0, 0.0),
+            body_rates: Vector3::zeros(),
+        }
+    }
+}
+
 impl Gate {
     fn prism(&self, x_min: f64, x_max: f64, vertices: &[Vector2<f64>]) -> Prism {
         Prism {
@@ -230,15 +242,6 @@ mod tests {
     use super::*;
     use crate::geometry::regular_polygon;
 
-    fn rest(p: Vector3<f64>) -> TrackState {
-        TrackState {
-            position: p,
-            velocity: Vector3::zeros(),
-            attitude: Vector4::new(1.0, 0.0, 0.0, 0.0),
-            body_rates: Vector3::zeros(),
-        }
-    }
-
     fn tunnel() -> Gate {
         Gate {
             name: "tunnel".into(),
@@ -272,8 +275,8 @@ mod tests {
     fn towp_replaces_gates_by_tolerance_balls_and_laps_unroll() {
         let track = Track {
             name: "t".into(),
-            start: rest(Vector3::zeros()),
-            end: rest(Vector3::new(20.0, 0.0, 2.0)),
+            start: TrackState::at_rest(Vector3::zeros()),
+            end: TrackState::at_rest(Vector3::new(20.0, 0.0, 2.0)),
             gates: vec![tunnel()],
             laps: 2,
             waypoint_tolerance: 0.3,

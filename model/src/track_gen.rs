@@ -6,7 +6,7 @@ use crate::geometry::{convex_polygon, regular_polygon};
 use crate::math::rotation_from_rpy;
 use crate::rng::Rng;
 use crate::track::{Gate, GateShape, Track, TrackState};
-use nalgebra::{Vector2, Vector3, Vector4};
+use nalgebra::{Vector2, Vector3};
 
 /// Half-size of the horizontal box [m] and its height range [m].
 const BOX: f64 = 18.0;
@@ -14,15 +14,6 @@ const Z_RANGE: (f64, f64) = (1.5, 5.0);
 
 fn uniform(rng: &mut Rng, lo: f64, hi: f64) -> f64 {
     lo + (hi - lo) * rng.uniform()
-}
-
-fn rest(p: Vector3<f64>) -> TrackState {
-    TrackState {
-        position: p,
-        velocity: Vector3::zeros(),
-        attitude: Vector4::new(1.0, 0.0, 0.0, 0.0),
-        body_rates: Vector3::zeros(),
-    }
 }
 
 fn random_opening(rng: &mut Rng) -> Vec<Vector2<f64>> {
@@ -105,8 +96,8 @@ pub fn random_track(seed: u64, gates: usize) -> Track {
     let end = p + Vector3::new(heading.cos(), heading.sin(), 0.0) * 6.0;
     Track {
         name: format!("random_{seed}_{gates}"),
-        start: rest(start),
-        end: rest(end),
+        start: TrackState::at_rest(start),
+        end: TrackState::at_rest(end),
         gates: list,
         laps: 1,
         waypoint_tolerance: 0.3,

@@ -4,20 +4,11 @@ use super::planner::{PolySettings, plan};
 use model::config;
 use model::dynamics::{Dynamics, Input};
 use model::track::{Gate, GateShape, Mode, Track, TrackState};
-use nalgebra::{Matrix3, Vector3, Vector4};
+use nalgebra::{Matrix3, Vector3};
 use std::path::Path;
 
 fn configs() -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs")
-}
-
-fn rest(p: Vector3<f64>) -> TrackState {
-    TrackState {
-        position: p,
-        velocity: Vector3::zeros(),
-        attitude: Vector4::new(1.0, 0.0, 0.0, 0.0),
-        body_rates: Vector3::zeros(),
-    }
 }
 
 #[test]
@@ -78,8 +69,8 @@ fn mirror_symmetric_track_gives_a_mirror_symmetric_trajectory() {
     };
     let track = Track {
         name: "sym".into(),
-        start: rest(Vector3::new(0.0, -5.0, 2.0)),
-        end: rest(Vector3::new(0.0, 5.0, 2.0)),
+        start: TrackState::at_rest(Vector3::new(0.0, -5.0, 2.0)),
+        end: TrackState::at_rest(Vector3::new(0.0, 5.0, 2.0)),
         gates: vec![ball(-2.0), ball(2.0)],
         laps: 1,
         waypoint_tolerance: 0.3,
