@@ -7,5 +7,6 @@
 //! The control law (reference selection, contouring errors, real-time iteration) and the
 //! 100 Hz process arrive with the rest of the controller issue.
 
+pub mod mpctc;
 pub mod qp;
 pub mod reference;

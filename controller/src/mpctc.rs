@@ -1,0 +1,438 @@
+//! The MPCTC law (paper eq. 60) as a real-time iteration: each tick linearises the full
+//! model about the previous plan (or the reference at start-up), builds the QP with the
+//! contouring / progress weighting of the position error, solves it warm, and returns the
+//! first input as rotor thrusts and as body rates + collective thrust. A standard
+//! time-indexed MPC (isotropic position weight, reference at the clock time) is the switchable
+//! baseline. All storage is allocated in `new`; `step` allocates nothing.
+
+use crate::qp::{Mpc, QpSettings, QpStatus};
+use crate::reference::{ClosestPoint, contouring_error, reference_nodes};
+use model::Vehicle;
+use model::dynamics::{Dynamics, Input, StateVector};
+use model::state::{NU as MODEL_NU, NX as MODEL_NX, idx};
+use model::trajectory::{Trajectory, TrajectorySample};
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3, Vector4};
+
+pub const NX: usize = MODEL_NX;
+pub const NU: usize = MODEL_NU;
+/// Prediction nodes.
+pub const HORIZON: usize = 20;
+
+/// Weights and timing (eq. 60), with defaults.
+#[derive(Clone, Debug)]
+pub struct MpctcSettings {
+    /// Node spacing of the prediction [s] (default 0.05: a 1 s horizon).
+    pub dt: f64,
+    /// Control period [s] (default 0.01).
+    pub period: f64,
+    pub q_lag: f64,
+    pub q_contour: f64,
+    pub q_attitude: f64,
+    pub q_velocity: f64,
+    pub q_rate: f64,
+    pub q_thrust: f64,
+    pub q_input: f64,
+    /// Below this reference speed the previous tangent is kept [m/s] (default 0.5).
+    pub min_speed: f64,
+    /// Samples the closest-point search may move per tick (default 100).
+    pub search_window: usize,
+    /// Standard time-indexed MPC instead of MPCTC.
+    pub baseline: bool,
+    pub qp: QpSettings,
+}
+
+impl Default for MpctcSettings {
+    fn default() -> Self {
+        MpctcSettings {
+            dt: 0.05,
+            period: 0.01,
+            q_lag: 100.0,
+            q_contour: 300.0,
+            q_attitude: 200.0,
+            q_velocity: 1.0,
+            q_rate: 1.0,
+            q_thrust: 1.0,
+            q_input: 1e-2,
+            min_speed: 0.5,
+            search_window: 100,
+            baseline: false,
+            qp: QpSettings {
+                max_iterations: 30,
+                tolerance: 1e-6,
+                ..QpSettings::default()
+            },
+        }
+    }
+}
+
+/// What one tick produced.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Command {
+    pub rotor_thrusts: Vector4<f64>,
+    pub body_rates: Vector3<f64>,
+    pub collective: f64,
+    pub lag_error: f64,
+    pub contour_error: f64,
+    pub status: QpStatus,
+    pub iterations: usize,
+    /// False when the input was rejected (non-finite) and the last command is held.
+    pub fresh: bool,
+}
+
+pub struct Mpctc {
+    pub settings: MpctcSettings,
+    dynamics: Dynamics,
+    vehicle: Vehicle,
+    qp: Mpc<NX, NU, HORIZON>,
+    closest: ClosestPoint,
+    refs: [TrajectorySample; HORIZON + 1],
+    tangent: Vector3<f64>,
+    last: Option<Command>,
+    warm: bool,
+}
+
+impl Mpctc {
+    pub fn new(vehicle: &Vehicle, settings: MpctcSettings) -> Mpctc {
+        let dynamics = Dynamics::new(vehicle.clone());
+        let mut qp = Mpc::new(settings.qp);
+        let d = qp.data_mut();
+        for k in 0..HORIZON {
+            d.u_lo[k] = SVector::repeat(-vehicle.thrust_rate_max);
+            d.u_hi[k] = SVector::repeat(vehicle.thrust_rate_max);
+        }
+        for k in 1..=HORIZON {
+            for i in 0..4 {
+                d.x_lo[k][idx::F + i] = vehicle.thrust_min;
+                d.x_hi[k][idx::F + i] = vehicle.thrust_max;
+            }
+            for i in 0..3 {
+                d.x_lo[k][idx::W + i] = -vehicle.body_rate_max[i];
+                d.x_hi[k][idx::W + i] = vehicle.body_rate_max[i];
+            }
+        }
+        let zero = TrajectorySample {
+            t: 0.0,
+            state: model::State::at_rest(Vector3::zeros(), Vector4::zeros()),
+            input: Vector4::zeros(),
+        };
+        Mpctc {
+            settings,
+            dynamics,
+            vehicle: vehicle.clone(),
+            qp,
+            closest: ClosestPoint::new(),
+            refs: [zero; HORIZON + 1],
+            tangent: Vector3::x(),
+            last: None,
+            warm: false,
+        }
+    }
+
+    /// Start again on a new trajectory (closest-point search from its start).
+    pub fn reset(&mut self) {
+        self.closest.reset(0);
+        self.warm = false;
+    }
+
+    fn hold(&self) -> Command {
+        let hover = self.vehicle.hover_thrusts().unwrap_or_else(Vector4::zeros);
+        let mut c = self.last.unwrap_or(Command {
+            rotor_thrusts: hover,
+            body_rates: Vector3::zeros(),
+            collective: hover.sum(),
+            lag_error: 0.0,
+            contour_error: 0.0,
+            status: QpStatus::NumericalError,
+            iterations: 0,
+            fresh: false,
+        });
+        c.fresh = false;
+        c
+    }
+
+    /// One tick: state estimate `x` (its thrusts are the last commanded ones), the reference,
+    /// and the clock time on the reference (used by the baseline and for the first search).
+    pub fn step(&mut self, x: &StateVector, traj: &Trajectory, t_now: f64) -> Command {
+        if !x.iter().all(|v| v.is_finite()) || traj.samples.len() < 2 {
+            return self.hold();
+        }
+        let s = self.settings.clone();
+        let p = x.fixed_rows::<3>(idx::P).into_owned();
+        let t0 = if s.baseline {
+            t_now
+        } else {
+            let i = self.closest.update(&traj.samples, &p, s.search_window);
+            traj.samples[i].t
+        };
+        reference_nodes(traj, t0, s.dt, &mut self.refs);
+        let err = contouring_error(
+            &p,
+            &self.refs[0].state.p,
+            &self.refs[0].state.v,
+            s.min_speed,
+            &mut self.tangent,
+        );
+
+        let mut xbar = *x;
+        let h = s.dt;
+        for k in 0..HORIZON {
+            // Linearise about the previous plan (not shifted: a tick is a fifth of a node), or
+            // the reference inputs at start-up.
+            let ubar: Input = if self.warm {
+                self.qp.u()[k]
+            } else {
+                Input::from(self.refs[k].input)
+            };
+            let (a, b) = self.dynamics.jacobians(&xbar, &ubar);
+            // Discrete sensitivities by the matrix exponential's series to fifth order (the
+            // thrust → rate → attitude → velocity → position chain is four integrators deep);
+            // the nominal prediction is the exact RK4 step.
+            let ah = a * h;
+            let mut term = SMatrix::<f64, NX, NX>::identity();
+            let mut ad = term;
+            let mut phi = term * h; // Σ (A h)^n h / (n + 1)!
+            for n in 1..=5 {
+                term = term * ah / n as f64;
+                ad += term;
+                phi += term * (h / (n + 1) as f64);
+            }
+            let bd = phi * b;
+            let next = self.dynamics.rk4(&xbar, &ubar, h);
+            let d = self.qp.data_mut();
+            d.a[k] = ad;
+            d.b[k] = bd;
+            d.c[k] = next - ad * xbar - bd * ubar;
+            xbar = next;
+        }
+        self.build_cost();
+        let d = self.qp.data_mut();
+        d.x0 = *x;
+        if self.qp.check().is_err() {
+            return self.hold();
+        }
+        let status = if self.warm {
+            self.qp.solve_warm()
+        } else {
+            self.qp.solve()
+        };
+        if status == QpStatus::NumericalError {
+            self.warm = false;
+            return self.hold();
+        }
+        self.warm = true;
+        let u0 = self.qp.u()[0];
+        let f = x.fixed_rows::<4>(idx::F).into_owned();
+        let period = s.period.min(s.dt);
+        let thrusts =
+            (f + u0 * period).map(|v| v.clamp(self.vehicle.thrust_min, self.vehicle.thrust_max));
+        let w0 = x.fixed_rows::<3>(idx::W).into_owned();
+        let w1 = self.qp.x()[1].fixed_rows::<3>(idx::W).into_owned();
+        let rates = w0 + (w1 - w0) * (period / s.dt);
+        let cmd = Command {
+            rotor_thrusts: thrusts,
+            body_rates: rates,
+            collective: thrusts.sum(),
+            lag_error: err.lag.norm(),
+            contour_error: err.contour.norm(),
+            status,
+            iterations: self.qp.iterations(),
+            fresh: true,
+        };
+        self.last = Some(cmd);
+        cmd
+    }
+
+    /// Eq. (60): quadratic tracking costs around the reference nodes.
+    #[allow(clippy::needless_range_loop)] // k indexes the references and three QP arrays alike
+    fn build_cost(&mut self) {
+        let s = self.settings.clone();
+        let refs = self.refs;
+        let tangent = self.tangent;
+        let d = self.qp.data_mut();
+        for k in 0..=HORIZON {
+            let r = &refs[k].state;
+            // Position: progress along the tangent, contouring across it (the baseline weighs
+            // both alike).
+            let w_pos: Matrix3<f64> = if s.baseline {
+                Matrix3::identity() * s.q_contour
+            } else {
+                let t = if r.v.norm() > s.min_speed {
+                    r.v.normalize()
+                } else {
+                    tangent
+                };
+                t * t.transpose() * s.q_lag
+                    + (Matrix3::identity() - t * t.transpose()) * s.q_contour
+            };
+            let mut q = SMatrix::<f64, NX, NX>::zeros();
+            q.fixed_view_mut::<3, 3>(idx::P, idx::P).copy_from(&w_pos);
+            for i in 0..4 {
+                q[(idx::Q + i, idx::Q + i)] = s.q_attitude;
+                q[(idx::F + i, idx::F + i)] = s.q_thrust;
+            }
+            for i in 0..3 {
+                q[(idx::V + i, idx::V + i)] = s.q_velocity;
+                q[(idx::W + i, idx::W + i)] = s.q_rate;
+            }
+            let mut xr = r.to_vector();
+            // q and −q are the same attitude: track the sign nearest to the prediction.
+            let qk: SVector<f64, 4> = if k == 0 {
+                d.x0.fixed_rows::<4>(idx::Q).into_owned()
+            } else {
+                xr.fixed_rows::<4>(idx::Q).into_owned()
+            };
+            if qk.dot(&xr.fixed_rows::<4>(idx::Q)) < 0.0 {
+                let neg = -xr.fixed_rows::<4>(idx::Q).into_owned();
+                xr.fixed_rows_mut::<4>(idx::Q).copy_from(&neg);
+            }
+            d.q[k] = q;
+            d.qv[k] = -(q * xr);
+            if k < HORIZON {
+                d.r[k] = SMatrix::identity() * s.q_input;
+                d.rv[k] = -(refs[k].input * s.q_input);
+                d.s[k] = SMatrix::zeros();
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use model::config;
+    use model::state::State;
+    use model::trajectory::Trajectory;
+    use std::path::Path;
+
+    fn rpg() -> Vehicle {
+        config::load_vehicle(
+            &Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/vehicles/rpg.toml"),
+        )
+        .unwrap()
+    }
+
+    fn hover_reference(v: &Vehicle, p: Vector3<f64>, seconds: f64) -> Trajectory {
+        let hover = v.hover_thrusts().unwrap();
+        let samples = (0..=(seconds / 0.01) as usize)
+            .map(|k| TrajectorySample {
+                t: k as f64 * 0.01,
+                state: State::at_rest(p, hover),
+                input: Vector4::zeros(),
+            })
+            .collect();
+        Trajectory {
+            samples,
+            dt: 0.01,
+            segment_durations: vec![],
+            traversal_points: vec![],
+        }
+    }
+
+    #[test]
+    fn hover_gives_zero_error_hover_thrust_and_no_drift() {
+        let v = rpg();
+        let p = Vector3::new(1.0, -2.0, 3.0);
+        let traj = hover_reference(&v, p, 5.0);
+        let dyn_ = Dynamics::new(v.clone());
+        let mut law = Mpctc::new(&v, MpctcSettings::default());
+        let mut x = State::at_rest(p, v.hover_thrusts().unwrap()).to_vector();
+        for tick in 0..200 {
+            let cmd = law.step(&x, &traj, tick as f64 * 0.01);
+            assert!(cmd.fresh && cmd.status != QpStatus::NumericalError);
+            // Thrust rates that reach the commanded thrusts over the period.
+            let f = x.fixed_rows::<4>(idx::F).into_owned();
+            let u = (cmd.rotor_thrusts - f) / 0.01;
+            for _ in 0..10 {
+                x = dyn_.rk4(&x, &u, 0.001);
+            }
+            assert!(
+                (cmd.rotor_thrusts - v.hover_thrusts().unwrap()).amax() < 1e-3,
+                "tick {tick}: {}",
+                cmd.rotor_thrusts
+            );
+        }
+        let drift = (x.fixed_rows::<3>(idx::P).into_owned() - p).norm();
+        assert!(drift < 1e-4, "drift {drift}");
+    }
+
+    #[test]
+    fn recovers_from_an_offset_towards_the_reference() {
+        let v = rpg();
+        let p = Vector3::new(0.0, 0.0, 2.0);
+        let traj = hover_reference(&v, p, 10.0);
+        let dyn_ = Dynamics::new(v.clone());
+        let mut law = Mpctc::new(&v, MpctcSettings::default());
+        let mut x = State::at_rest(p + Vector3::new(0.5, -0.3, 0.2), v.hover_thrusts().unwrap())
+            .to_vector();
+        for tick in 0..300 {
+            let cmd = law.step(&x, &traj, tick as f64 * 0.01);
+            let f = x.fixed_rows::<4>(idx::F).into_owned();
+            let u = (cmd.rotor_thrusts - f) / 0.01;
+            for _ in 0..10 {
+                x = dyn_.rk4(&x, &u, 0.001);
+            }
+        }
+        let err = (x.fixed_rows::<3>(idx::P).into_owned() - p).norm();
+        assert!(err < 0.05, "error after 3 s: {err}");
+    }
+
+    #[test]
+    fn non_finite_state_holds_the_last_command() {
+        let v = rpg();
+        let traj = hover_reference(&v, Vector3::new(0.0, 0.0, 1.0), 2.0);
+        let mut law = Mpctc::new(&v, MpctcSettings::default());
+        let x = State::at_rest(Vector3::new(0.0, 0.0, 1.0), v.hover_thrusts().unwrap()).to_vector();
+        let good = law.step(&x, &traj, 0.0);
+        let mut bad = x;
+        bad[3] = f64::NAN;
+        let held = law.step(&bad, &traj, 0.01);
+        assert!(!held.fresh);
+        assert_eq!(held.rotor_thrusts, good.rotor_thrusts);
+    }
+}
+
+#[cfg(test)]
+mod prediction {
+    use super::*;
+    use model::config;
+    use model::state::State;
+    use std::path::Path;
+
+    #[test]
+    fn qp_prediction_stays_close_to_the_nonlinear_model() {
+        let v = config::load_vehicle(
+            &Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/vehicles/rpg.toml"),
+        )
+        .unwrap();
+        let p = Vector3::new(0.0, 0.0, 2.0);
+        let hover = v.hover_thrusts().unwrap();
+        let samples = (0..=500)
+            .map(|k| TrajectorySample {
+                t: k as f64 * 0.01,
+                state: State::at_rest(p, hover),
+                input: Vector4::zeros(),
+            })
+            .collect();
+        let traj = Trajectory {
+            samples,
+            dt: 0.01,
+            segment_durations: vec![],
+            traversal_points: vec![],
+        };
+        let mut law = Mpctc::new(&v, MpctcSettings::default());
+        let x0 = State::at_rest(p + Vector3::new(0.5, -0.3, 0.2), hover).to_vector();
+        let _ = law.step(&x0, &traj, 0.0);
+        let dyn_ = Dynamics::new(v.clone());
+        let mut x = x0;
+        for k in 0..HORIZON {
+            x = dyn_.rk4(&x, &law.qp.u()[k], law.settings.dt);
+            let pred = law.qp.x()[k + 1];
+            let gap = (pred.fixed_rows::<3>(idx::P) - x.fixed_rows::<3>(idx::P)).norm();
+            // The QP's linear model drifts from the nonlinear one only slowly over the horizon.
+            assert!(
+                gap < 0.02 * (k + 1) as f64,
+                "node {k}: predicted position off by {gap} m"
+            );
+        }
+    }
+}
