@@ -202,7 +202,23 @@ impl Mpctc {
             d.a[k] = ad;
             d.b[k] = bd;
             d.c[k] = next - ad * xbar - bd * ubar;
-            xbar = next;
+            // Keep the linearisation point physical: an open-loop rollout of planned inputs may
+            // leave the thrust and rate limits (or diverge) far from where the QP will end up.
+            xbar = if next.iter().all(|v| v.is_finite()) {
+                next
+            } else {
+                self.refs[k + 1].state.to_vector()
+            };
+            for i in 0..4 {
+                xbar[idx::F + i] =
+                    xbar[idx::F + i].clamp(self.vehicle.thrust_min, self.vehicle.thrust_max);
+            }
+            for i in 0..3 {
+                xbar[idx::W + i] = xbar[idx::W + i].clamp(
+                    -self.vehicle.body_rate_max[i],
+                    self.vehicle.body_rate_max[i],
+                );
+            }
         }
         self.build_cost();
         let d = self.qp.data_mut();

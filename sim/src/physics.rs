@@ -62,18 +62,22 @@ impl SolidGate {
             .fold(f64::NEG_INFINITY, f64::max)
     }
 
-    /// Does a ball of radius `r` at `p` touch the frame or a tunnel wall?
+    /// Does a ball of radius `r` at `p` touch the frame or a tunnel wall? The frame's cross
+    /// section is the rectangle `|x| ≤ (length + depth)/2`, `0 ≤ d ≤ frame_width` in (distance
+    /// along the passage, signed distance outward from the opening's edge); the ball touches
+    /// it when its centre is closer than r to that rectangle.
     fn collides(&self, p: &Vector3<f64>, r: f64) -> bool {
         if self.radius.is_some() {
             return false;
         }
         let l = self.local(p);
-        let half = 0.5 * (self.length + self.frame_depth) + r;
-        if l.x.abs() > half {
+        let dx = (l.x.abs() - 0.5 * (self.length + self.frame_depth)).max(0.0);
+        if dx >= r {
             return false;
         }
         let d = self.opening_distance(&Vector2::new(l.y, l.z));
-        d > -r && d < self.frame_width + r
+        let dd = (-d).max(d - self.frame_width).max(0.0);
+        dx * dx + dd * dd < r * r
     }
 
     /// Crossed the exit plane inside the opening (or came within a ball's radius).
