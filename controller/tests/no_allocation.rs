@@ -35,18 +35,33 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn ten_thousand_ticks_allocate_nothing() {
-    let v = config::load_vehicle(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/vehicles/rpg.toml")).unwrap();
+    let v = config::load_vehicle(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/vehicles/rpg.toml"),
+    )
+    .unwrap();
     let hover = v.hover_thrusts().unwrap();
     // A circle of radius 3 m at 1.5 rad/s: a moving reference keeps the QP busy.
     let samples: Vec<TrajectorySample> = (0..=12_000)
         .map(|k| {
             let t = k as f64 * 0.01;
-            let mut s = State::at_rest(Vector3::new(3.0 * (1.5 * t).cos(), 3.0 * (1.5 * t).sin(), 2.0), hover);
+            let mut s = State::at_rest(
+                Vector3::new(3.0 * (1.5 * t).cos(), 3.0 * (1.5 * t).sin(), 2.0),
+                hover,
+            );
             s.v = Vector3::new(-4.5 * (1.5 * t).sin(), 4.5 * (1.5 * t).cos(), 0.0);
-            TrajectorySample { t, state: s, input: Vector4::zeros() }
+            TrajectorySample {
+                t,
+                state: s,
+                input: Vector4::zeros(),
+            }
         })
         .collect();
-    let traj = Trajectory { samples, dt: 0.01, segment_durations: vec![], traversal_points: vec![] };
+    let traj = Trajectory {
+        samples,
+        dt: 0.01,
+        segment_durations: vec![],
+        traversal_points: vec![],
+    };
     let dyn_ = Dynamics::new(v.clone());
     let mut law = Mpctc::new(&v, MpctcSettings::default());
     let mut x = traj.samples[0].state.to_vector();
@@ -63,9 +78,16 @@ fn ten_thousand_ticks_allocate_nothing() {
     let before = ALLOCATIONS.load(Ordering::Relaxed);
     run(50..10_050, &mut x);
     let after = ALLOCATIONS.load(Ordering::Relaxed);
-    assert_eq!(after - before, 0, "the control law allocated {} times in 10 000 ticks", after - before);
+    assert_eq!(
+        after - before,
+        0,
+        "the control law allocated {} times in 10 000 ticks",
+        after - before
+    );
     // It kept to the path (MPCTC may lag in time, not in space).
     let p = x.fixed_rows::<3>(idx::P).into_owned();
-    let off_path = ((p.x * p.x + p.y * p.y).sqrt() - 3.0).abs().max((p.z - 2.0).abs());
+    let off_path = ((p.x * p.x + p.y * p.y).sqrt() - 3.0)
+        .abs()
+        .max((p.z - 2.0).abs());
     assert!(off_path < 0.2, "{off_path} m off the circle at {p}");
 }

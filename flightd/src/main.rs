@@ -5,6 +5,7 @@
 
 mod bench;
 mod check;
+mod fly;
 mod plan;
 
 use clap::{Parser, Subcommand};
@@ -35,6 +36,8 @@ enum Command {
         #[command(subcommand)]
         action: ImportAction,
     },
+    /// Fly a planned track with the controller in the in-process lockstep simulator.
+    Fly(fly::FlyArgs),
     /// Plan a time-optimal trajectory through a track and print its figures.
     Plan(plan::PlanArgs),
     /// Benchmarks that print medians over several runs against a baseline from the same run.
@@ -73,6 +76,13 @@ fn main() -> ExitCode {
         Command::Bench {
             what: BenchWhat::Plan(args),
         } => match bench::run(&args) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::from(2)
+            }
+        },
+        Command::Fly(args) => match fly::run(&args) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("error: {e:#}");

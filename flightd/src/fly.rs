@@ -1,0 +1,217 @@
+//! `flightd fly --lockstep`: plan a track, then fly it with the MPCTC (or the standard MPC
+//! baseline) in the in-process lockstep simulator with model mismatch, and report.
+
+use anyhow::{Context, Result};
+use controller::mpctc::{Mpctc, MpctcSettings};
+use hal::{Command, Hal};
+use model::config;
+use model::track::Mode;
+use planner_worker::poly::planner::{PolySettings, plan};
+use serde::Serialize;
+use sim::lockstep::LockstepHal;
+use sim::{Sim, SimSettings};
+use std::path::PathBuf;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Baseline {
+    /// Standard time-indexed MPC on the same QP.
+    Mpc,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct FlyArgs {
+    /// Fly in the in-process lockstep simulator (the only mode of this command).
+    #[arg(long, required = true)]
+    pub lockstep: bool,
+    #[arg(long, default_value = "configs/tracks/split_s.toml")]
+    pub track: PathBuf,
+    #[arg(long, default_value = "configs/vehicles/rpg.toml")]
+    pub vehicle: PathBuf,
+    #[arg(long, value_enum, default_value = "togt")]
+    pub mode: crate::plan::ModeArg,
+    /// Fly the standard MPC instead of MPCTC.
+    #[arg(long, value_enum)]
+    pub baseline: Option<Baseline>,
+    /// No model mismatch, motor lag or noise (the default flies with mass +10%, drag ×1.5,
+    /// 30 ms motor lag and measurement noise).
+    #[arg(long)]
+    pub ideal: bool,
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
+    /// Write the flown and planned positions as CSV.
+    #[arg(long)]
+    pub log: Option<PathBuf>,
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The figures `flightd fly` reports (JSON field names are a contract).
+#[derive(Serialize, Debug)]
+pub struct FlyReport {
+    pub gates_passed: usize,
+    pub gates_total: usize,
+    pub crashed: bool,
+    /// Distance to the time-indexed reference.
+    pub mean_err_m: f64,
+    pub max_err_m: f64,
+    /// Distance to the closest reference point (what MPCTC minimises across the path).
+    pub mean_contour_err_m: f64,
+    pub max_contour_err_m: f64,
+    pub flown_time_s: f64,
+    pub planned_time_s: f64,
+    pub controller: String,
+    pub crash: Option<String>,
+}
+
+/// The mismatch of the controller issue: mass +10%, drag ×1.5, 30 ms motor lag, noise.
+pub fn mismatch(seed: u64) -> SimSettings {
+    SimSettings {
+        seed,
+        mass_scale: 1.1,
+        drag_scale: 1.5,
+        motor_time_constant: 0.03,
+        position_noise: 0.005,
+        velocity_noise: 0.02,
+        attitude_noise: 0.005,
+        rate_noise: 0.02,
+        ..SimSettings::default()
+    }
+}
+
+pub fn run(args: &FlyArgs) -> Result<()> {
+    let v = config::load_vehicle(&args.vehicle)?;
+    let track = config::load_track(&args.track)?;
+    // Planned with a 15% thrust and rate margin and the gates shrunk by 0.1 m more than the
+    // vehicle's radius: a trajectory at the limits leaves the controller nothing to correct with.
+    let planning = model::Vehicle {
+        collision_radius: v.collision_radius + 0.1,
+        ..v.clone()
+    };
+    let mode = match args.mode {
+        crate::plan::ModeArg::Towp => Mode::Towp,
+        crate::plan::ModeArg::Togt => Mode::Togt,
+    };
+    let planned = plan(
+        &planning,
+        &track,
+        mode,
+        &PolySettings {
+            margin: 0.15,
+            ..PolySettings::default()
+        },
+    )
+    .with_context(|| format!("planning {}", track.name))?;
+    let traj = planned.stage2.sample(&v, planned.yaw, 0.01);
+    let settings = if args.ideal {
+        SimSettings {
+            seed: args.seed,
+            motor_time_constant: 0.0,
+            ..SimSettings::default()
+        }
+    } else {
+        mismatch(args.seed)
+    };
+    let mut hal = LockstepHal::new(Sim::new(&v, Some(&track), settings), 0.01, v.thrust_max);
+    let hover = v.hover_thrusts().context("the vehicle cannot hover")?;
+    hal.handshake(&Command::RotorThrusts(hover))?;
+    // Start in the air at the trajectory's first state (take-off belongs to the daemon).
+    hal.sim.physics.set_state(&traj.samples[0].state, false);
+    let baseline = args.baseline.is_some();
+    let mut law = Mpctc::new(
+        &v,
+        MpctcSettings {
+            baseline,
+            ..MpctcSettings::default()
+        },
+    );
+    let mut f = traj.samples[0].state.f;
+    let (mut sum, mut max, mut csum, mut cmax, mut n) = (0.0, 0.0f64, 0.0, 0.0f64, 0usize);
+    let mut log = String::from("t,px,py,pz,rx,ry,rz\n");
+    let ticks = (traj.duration() / 0.01).round() as usize;
+    for tick in 0..ticks {
+        let Some(s) = hal.state() else { break };
+        // Rotor thrusts are not measured: the controller uses what it commanded.
+        let x = model::State {
+            p: s.p,
+            q: s.q,
+            v: s.v,
+            w: s.w,
+            f,
+        }
+        .to_vector();
+        let cmd = law.step(&x, &traj, tick as f64 * 0.01);
+        f = cmd.rotor_thrusts;
+        hal.send(&Command::RotorThrusts(cmd.rotor_thrusts))?;
+        let p = hal.sim.physics.state().p;
+        let r = traj.samples[(tick + 1).min(traj.samples.len() - 1)].state.p;
+        let e = (p - r).norm();
+        sum += e;
+        max = max.max(e);
+        csum += cmd.contour_error;
+        cmax = cmax.max(cmd.contour_error);
+        n += 1;
+        if args.log.is_some() {
+            log.push_str(&format!(
+                "{:.2},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}\n",
+                tick as f64 * 0.01,
+                p.x,
+                p.y,
+                p.z,
+                r.x,
+                r.y,
+                r.z
+            ));
+        }
+        if hal.sim.physics.crash().is_some() {
+            break;
+        }
+    }
+    if let Some(path) = &args.log {
+        std::fs::write(path, log).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    let report = FlyReport {
+        gates_passed: hal.sim.physics.gates_passed().len(),
+        gates_total: hal.sim.physics.gates_total(),
+        crashed: hal.sim.physics.crash().is_some(),
+        mean_err_m: sum / n.max(1) as f64,
+        max_err_m: max,
+        mean_contour_err_m: csum / n.max(1) as f64,
+        max_contour_err_m: cmax,
+        flown_time_s: hal.sim.time(),
+        planned_time_s: traj.duration(),
+        controller: if baseline {
+            "mpc".into()
+        } else {
+            "mpctc".into()
+        },
+        crash: hal.sim.physics.crash().map(|c| c.to_string()),
+    };
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!(
+            "{} on {}: {}/{} gates{}",
+            report.controller,
+            track.name,
+            report.gates_passed,
+            report.gates_total,
+            report
+                .crash
+                .as_ref()
+                .map(|c| format!(", crashed: {c}"))
+                .unwrap_or_default()
+        );
+        println!(
+            "tracking error: mean {:.3} m, max {:.3} m (time-indexed); contouring mean {:.3} m, max {:.3} m",
+            report.mean_err_m,
+            report.max_err_m,
+            report.mean_contour_err_m,
+            report.max_contour_err_m
+        );
+        println!(
+            "flown {:.2} s of a {:.2} s plan",
+            report.flown_time_s, report.planned_time_s
+        );
+    }
+    Ok(())
+}
