@@ -38,6 +38,8 @@ pub struct MpctcSettings {
     pub search_window: usize,
     /// Standard time-indexed MPC instead of MPCTC.
     pub baseline: bool,
+    /// First-order motor time constant [s] the commands compensate (default 0: none).
+    pub motor_time_constant: f64,
     pub qp: QpSettings,
 }
 
@@ -56,6 +58,7 @@ impl Default for MpctcSettings {
             min_speed: 0.5,
             search_window: 100,
             baseline: false,
+            motor_time_constant: 0.0,
             qp: QpSettings {
                 max_iterations: 30,
                 tolerance: 1e-6,
@@ -68,7 +71,11 @@ impl Default for MpctcSettings {
 /// What one tick produced.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Command {
+    /// Rotor thrusts to command [N].
     pub rotor_thrusts: Vector4<f64>,
+    /// Where the motors will be at the next tick (the thrusts to put in the next state
+    /// estimate; equal to `rotor_thrusts` without a motor model).
+    pub expected_thrusts: Vector4<f64>,
     pub body_rates: Vector3<f64>,
     pub collective: f64,
     pub lag_error: f64,
@@ -138,6 +145,7 @@ impl Mpctc {
         let hover = self.vehicle.hover_thrusts().unwrap_or_else(Vector4::zeros);
         let mut c = self.last.unwrap_or(Command {
             rotor_thrusts: hover,
+            expected_thrusts: hover,
             body_rates: Vector3::zeros(),
             collective: hover.sum(),
             lag_error: 0.0,
@@ -239,15 +247,26 @@ impl Mpctc {
         let u0 = self.qp.u()[0];
         let f = x.fixed_rows::<4>(idx::F).into_owned();
         let period = s.period.min(s.dt);
-        let thrusts =
-            (f + u0 * period).map(|v| v.clamp(self.vehicle.thrust_min, self.vehicle.thrust_max));
+        let wanted = f + u0 * period;
+        // With first-order motors, command the thrust that brings the (lagging) motors to the
+        // wanted thrust within one period, and predict where they will be.
+        let (thrusts, expected) = if s.motor_time_constant > 0.0 {
+            let reach = 1.0 - (-period / s.motor_time_constant).exp();
+            let command = (f + (wanted - f) / reach)
+                .map(|v| v.clamp(self.vehicle.thrust_min, self.vehicle.thrust_max));
+            (command, f + (command - f) * reach)
+        } else {
+            let command = wanted.map(|v| v.clamp(self.vehicle.thrust_min, self.vehicle.thrust_max));
+            (command, command)
+        };
         let w0 = x.fixed_rows::<3>(idx::W).into_owned();
         let w1 = self.qp.x()[1].fixed_rows::<3>(idx::W).into_owned();
         let rates = w0 + (w1 - w0) * (period / s.dt);
         let cmd = Command {
             rotor_thrusts: thrusts,
+            expected_thrusts: expected,
             body_rates: rates,
-            collective: thrusts.sum(),
+            collective: expected.sum(),
             lag_error: err.lag.norm(),
             contour_error: err.contour.norm(),
             status,

@@ -117,10 +117,13 @@ pub fn run(args: &FlyArgs) -> Result<()> {
     // Start in the air at the trajectory's first state (take-off belongs to the daemon).
     hal.sim.physics.set_state(&traj.samples[0].state, false);
     let baseline = args.baseline.is_some();
+    // The motors' time constant is a property of the vehicle the controller is told about.
+    let motor_time_constant = hal.sim.settings.motor_time_constant;
     let mut law = Mpctc::new(
         &v,
         MpctcSettings {
             baseline,
+            motor_time_constant,
             ..MpctcSettings::default()
         },
     );
@@ -140,7 +143,7 @@ pub fn run(args: &FlyArgs) -> Result<()> {
         }
         .to_vector();
         let cmd = law.step(&x, &traj, tick as f64 * 0.01);
-        f = cmd.rotor_thrusts;
+        f = cmd.expected_thrusts;
         hal.send(&Command::RotorThrusts(cmd.rotor_thrusts))?;
         let p = hal.sim.physics.state().p;
         let r = traj.samples[(tick + 1).min(traj.samples.len() - 1)].state.p;
