@@ -160,3 +160,107 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
     }
     Ok(())
 }
+
+#[derive(clap::Args, Debug)]
+pub struct BenchControllerArgs {
+    /// Ticks to time (default 10 000).
+    #[arg(long, default_value_t = 10_000)]
+    pub ticks: usize,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Serialize)]
+struct ControllerBench {
+    tick_median_ms: f64,
+    tick_p99_ms: f64,
+    tick_max_ms: f64,
+    allocations_after_init: u64,
+    ticks: usize,
+    baseline_rk4_step_us: f64,
+}
+
+/// MPCTC ticks along a split_s TOGT trajectory (RPG), closed loop on the model, flown again
+/// from the start whenever it ends; the process allocator counts allocations after start-up.
+pub fn controller(args: &BenchControllerArgs) -> Result<()> {
+    use controller::mpctc::{Mpctc, MpctcSettings};
+    use model::dynamics::{Dynamics, Input};
+    use model::state::idx;
+    anyhow::ensure!(args.ticks >= 100, "--ticks must be at least 100");
+    let v = config::load_vehicle(Path::new("configs/vehicles/rpg.toml"))?;
+    let track = config::load_track(Path::new("configs/tracks/split_s.toml"))?;
+    let planning = model::Vehicle {
+        collision_radius: v.collision_radius + 0.1,
+        ..v.clone()
+    };
+    let planned = planner_worker::poly::planner::plan(
+        &planning,
+        &track,
+        model::track::Mode::Togt,
+        &PolySettings {
+            margin: 0.15,
+            ..PolySettings::default()
+        },
+    )?;
+    let traj = planned.stage2.sample(&v, planned.yaw, 0.01);
+    let dyn_ = Dynamics::new(v.clone());
+    let mut law = Mpctc::new(&v, MpctcSettings::default());
+    let mut x = traj.samples[0].state.to_vector();
+    let mut times = Vec::with_capacity(args.ticks);
+    let laps = traj.samples.len() - 1;
+    let mut counted = 0u64;
+    for tick in 0..args.ticks + 100 {
+        let local = tick % laps;
+        if local == 0 {
+            x = traj.samples[0].state.to_vector();
+            law.reset();
+        }
+        let before = crate::alloc_count::allocations();
+        let t = std::time::Instant::now();
+        let cmd = law.step(&x, &traj, local as f64 * 0.01);
+        let elapsed = t.elapsed().as_secs_f64();
+        let after = crate::alloc_count::allocations();
+        if tick >= 100 {
+            times.push(elapsed);
+            counted += after - before;
+        }
+        let u = (cmd.expected_thrusts - x.fixed_rows::<4>(idx::F)) / 0.01;
+        for _ in 0..10 {
+            x = dyn_.rk4(&x, &u, 0.001);
+        }
+    }
+    let mut rk = Vec::with_capacity(10_000);
+    let mut y = x;
+    for _ in 0..10_000 {
+        let t = std::time::Instant::now();
+        y = dyn_.rk4(&y, &Input::zeros(), 1e-4);
+        rk.push(t.elapsed().as_secs_f64());
+    }
+    std::hint::black_box(y);
+    let q = |v: &mut Vec<f64>, p: f64| {
+        v.sort_by(|a, b| a.total_cmp(b));
+        v[((v.len() - 1) as f64 * p).round() as usize]
+    };
+    let r = ControllerBench {
+        tick_median_ms: q(&mut times, 0.5) * 1e3,
+        tick_p99_ms: q(&mut times, 0.99) * 1e3,
+        tick_max_ms: q(&mut times, 1.0) * 1e3,
+        allocations_after_init: counted,
+        ticks: args.ticks,
+        baseline_rk4_step_us: q(&mut rk, 0.5) * 1e6,
+    };
+    if args.json {
+        println!("{}", serde_json::to_string(&r)?);
+    } else {
+        println!(
+            "MPCTC tick (N = 20) along split_s, {} ticks: median {:.3} ms, p99 {:.3} ms, max {:.3} ms; {} allocations after start-up",
+            r.ticks, r.tick_median_ms, r.tick_p99_ms, r.tick_max_ms, r.allocations_after_init
+        );
+        println!(
+            "baseline: one RK4 step of the model {:.2} µs (tick / step = {:.0})",
+            r.baseline_rk4_step_us,
+            r.tick_median_ms * 1e3 / r.baseline_rk4_step_us
+        );
+    }
+    Ok(())
+}

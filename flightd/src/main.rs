@@ -3,6 +3,7 @@
 //! Subcommands only parse arguments, read files and print; the work is done by the
 //! libraries (`model`, and later the planner, controller and simulator).
 
+mod alloc_count;
 mod bench;
 mod check;
 mod fly;
@@ -11,6 +12,9 @@ mod plan;
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
+
+#[global_allocator]
+static ALLOCATOR: alloc_count::Counting = alloc_count::Counting;
 
 #[derive(Parser)]
 #[command(
@@ -56,6 +60,8 @@ enum Command {
 enum BenchWhat {
     /// The polynomial planner (stages 1–2) on the reference tracks.
     Plan(bench::BenchPlanArgs),
+    /// The controller tick along a split_s trajectory, and allocations in the loop.
+    Controller(bench::BenchControllerArgs),
 }
 
 #[derive(Subcommand)]
@@ -73,6 +79,15 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Command::Check { files } => check::run(&files),
+        Command::Bench {
+            what: BenchWhat::Controller(args),
+        } => match bench::controller(&args) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::from(2)
+            }
+        },
         Command::Bench {
             what: BenchWhat::Plan(args),
         } => match bench::run(&args) {
