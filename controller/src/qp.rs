@@ -101,6 +101,50 @@ struct BlockStep<'a, const D: usize> {
     hi: &'a SVector<f64, D>,
 }
 
+/// All bounded blocks of one kind — the inputs of stages 0..N, or the states of nodes 1..=N —
+/// with the Newton point `zn`, so every per-block sweep of the interior point is one loop.
+struct Family<'a, const D: usize> {
+    z: &'a [SVector<f64, D>],
+    zn: &'a [SVector<f64, D>],
+    lo: &'a [SVector<f64, D>],
+    hi: &'a [SVector<f64, D>],
+}
+
+impl<'a, const D: usize> Family<'a, D> {
+    fn block(&self, k: usize) -> BlockStep<'a, D> {
+        BlockStep {
+            z: &self.z[k],
+            dz: self.zn[k] - self.z[k],
+            lo: &self.lo[k],
+            hi: &self.hi[k],
+        }
+    }
+}
+
+/// The input family and the state family (x0 is fixed and carries no bounds).
+fn families<'a, const NX: usize, const NU: usize>(
+    u: &'a [SVector<f64, NU>],
+    un: &'a [SVector<f64, NU>],
+    x: &'a [SVector<f64, NX>],
+    xn: &'a [SVector<f64, NX>],
+    d: &'a QpData<NX, NU>,
+) -> (Family<'a, NU>, Family<'a, NX>) {
+    (
+        Family {
+            z: u,
+            zn: un,
+            lo: &d.u_lo,
+            hi: &d.u_hi,
+        },
+        Family {
+            z: &x[1..],
+            zn: &xn[1..],
+            lo: &d.x_lo[1..],
+            hi: &d.x_hi[1..],
+        },
+    )
+}
+
 impl<const D: usize> BoxDuals<D> {
     fn new() -> Self {
         let z = SVector::zeros();
@@ -471,112 +515,66 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
 
     /// Predictor targets (`None`: all 0) or corrector targets from the current directions.
     fn set_targets(&mut self, corrector: Option<f64>) {
-        let d = &self.data;
-        for k in 0..N {
-            let st = BlockStep {
-                z: &self.u[k],
-                dz: self.un[k] - self.u[k],
-                lo: &d.u_lo[k],
-                hi: &d.u_hi[k],
-            };
-            match corrector {
-                Some(smu) => self.ud[k].set_corrector(&st, smu),
-                None => {
-                    self.ud[k].tgt_lo.fill(0.0);
-                    self.ud[k].tgt_hi.fill(0.0);
+        let (uf, xf) = families(&self.u, &self.un, &self.x, &self.xn, &self.data);
+        fn set<const D: usize>(f: &Family<D>, duals: &mut [BoxDuals<D>], corrector: Option<f64>) {
+            for (k, d) in duals.iter_mut().enumerate() {
+                match corrector {
+                    Some(smu) => d.set_corrector(&f.block(k), smu),
+                    None => {
+                        d.tgt_lo.fill(0.0);
+                        d.tgt_hi.fill(0.0);
+                    }
                 }
             }
         }
-        for k in 1..=N {
-            let st = BlockStep {
-                z: &self.x[k],
-                dz: self.xn[k] - self.x[k],
-                lo: &d.x_lo[k],
-                hi: &d.x_hi[k],
-            };
-            match corrector {
-                Some(smu) => self.xd[k].set_corrector(&st, smu),
-                None => {
-                    self.xd[k].tgt_lo.fill(0.0);
-                    self.xd[k].tgt_hi.fill(0.0);
-                }
-            }
-        }
+        set(&uf, &mut self.ud, corrector);
+        set(&xf, &mut self.xd[1..], corrector);
     }
 
     /// Primal and dual step lengths of the current directions (fraction to the boundary τ).
     fn step_lengths(&self, tau: f64) -> (f64, f64) {
-        let d = &self.data;
+        let (uf, xf) = families(&self.u, &self.un, &self.x, &self.xn, &self.data);
         let (mut a_p, mut a_d) = (1.0f64, 1.0f64);
-        for k in 0..N {
-            let st = BlockStep {
-                z: &self.u[k],
-                dz: self.un[k] - self.u[k],
-                lo: &d.u_lo[k],
-                hi: &d.u_hi[k],
-            };
-            self.ud[k].limit_steps(&st, tau, &mut a_p, &mut a_d);
+        for (k, d) in self.ud.iter().enumerate() {
+            d.limit_steps(&uf.block(k), tau, &mut a_p, &mut a_d);
         }
-        for k in 1..=N {
-            let st = BlockStep {
-                z: &self.x[k],
-                dz: self.xn[k] - self.x[k],
-                lo: &d.x_lo[k],
-                hi: &d.x_hi[k],
-            };
-            self.xd[k].limit_steps(&st, tau, &mut a_p, &mut a_d);
+        for (k, d) in self.xd[1..].iter().enumerate() {
+            d.limit_steps(&xf.block(k), tau, &mut a_p, &mut a_d);
         }
         (a_p, a_d)
     }
 
     /// Σ of the complementarity products after a step of length `a`.
     fn complementarity_after(&self, a: f64) -> f64 {
-        let d = &self.data;
-        let mut sum = 0.0;
-        for k in 0..N {
-            let st = BlockStep {
-                z: &self.u[k],
-                dz: self.un[k] - self.u[k],
-                lo: &d.u_lo[k],
-                hi: &d.u_hi[k],
-            };
-            sum += self.ud[k].complementarity_after(&st, a);
-        }
-        for k in 1..=N {
-            let st = BlockStep {
-                z: &self.x[k],
-                dz: self.xn[k] - self.x[k],
-                lo: &d.x_lo[k],
-                hi: &d.x_hi[k],
-            };
-            sum += self.xd[k].complementarity_after(&st, a);
-        }
-        sum
+        let (uf, xf) = families(&self.u, &self.un, &self.x, &self.xn, &self.data);
+        let su: f64 = self
+            .ud
+            .iter()
+            .enumerate()
+            .map(|(k, d)| d.complementarity_after(&uf.block(k), a))
+            .sum();
+        let sx: f64 = self.xd[1..]
+            .iter()
+            .enumerate()
+            .map(|(k, d)| d.complementarity_after(&xf.block(k), a))
+            .sum();
+        su + sx
     }
 
     /// Move primal, slack and dual variables by `a` along the current directions.
     fn apply_step(&mut self, a: f64) {
-        for k in 0..N {
-            let du = self.un[k] - self.u[k];
-            let st = BlockStep {
-                z: &self.u[k],
-                dz: du,
-                lo: &self.data.u_lo[k],
-                hi: &self.data.u_hi[k],
-            };
-            self.ud[k].apply(&st, a, a);
-            self.u[k] += du * a;
+        let (uf, xf) = families(&self.u, &self.un, &self.x, &self.xn, &self.data);
+        for (k, d) in self.ud.iter_mut().enumerate() {
+            d.apply(&uf.block(k), a, a);
         }
-        for k in 1..=N {
-            let dx = self.xn[k] - self.x[k];
-            let st = BlockStep {
-                z: &self.x[k],
-                dz: dx,
-                lo: &self.data.x_lo[k],
-                hi: &self.data.x_hi[k],
-            };
-            self.xd[k].apply(&st, a, a);
-            self.x[k] += dx * a;
+        for (k, d) in self.xd[1..].iter_mut().enumerate() {
+            d.apply(&xf.block(k), a, a);
+        }
+        for (u, un) in self.u.iter_mut().zip(&self.un) {
+            *u += (un - *u) * a;
+        }
+        for (x, xn) in self.x.iter_mut().zip(&self.xn).skip(1) {
+            *x += (xn - *x) * a;
         }
     }
 
