@@ -7,6 +7,7 @@
 //! The control law (reference selection, contouring errors, real-time iteration) and the
 //! 100 Hz process arrive with the rest of the controller issue.
 
+pub mod alloc_count;
 pub mod mpctc;
 pub mod qp;
 pub mod reference;

@@ -1,34 +1,14 @@
 //! The control law allocates nothing after start-up: a counting global allocator (it works in
 //! release builds, unlike assert_no_alloc's default) around 10 000 closed-loop ticks.
 
+use controller::alloc_count::{Counting, allocations};
 use controller::mpctc::{Mpctc, MpctcSettings};
 use model::config;
 use model::dynamics::Dynamics;
 use model::state::{State, idx};
 use model::trajectory::{Trajectory, TrajectorySample};
 use nalgebra::{Vector3, Vector4};
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::Path;
-use std::sync::atomic::{AtomicU64, Ordering};
-
-struct Counting;
-
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
-// SAFETY: forwards to the system allocator, only counting calls.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
@@ -75,9 +55,9 @@ fn ten_thousand_ticks_allocate_nothing() {
         }
     };
     run(0..50, &mut x);
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    let before = allocations();
     run(50..10_050, &mut x);
-    let after = ALLOCATIONS.load(Ordering::Relaxed);
+    let after = allocations();
     assert_eq!(
         after - before,
         0,

@@ -215,11 +215,11 @@ pub fn controller(args: &BenchControllerArgs) -> Result<()> {
             x = traj.samples[0].state.to_vector();
             law.reset();
         }
-        let before = crate::alloc_count::allocations();
+        let before = controller::alloc_count::allocations();
         let t = std::time::Instant::now();
         let cmd = law.step(&x, &traj, local as f64 * 0.01);
         let elapsed = t.elapsed().as_secs_f64();
-        let after = crate::alloc_count::allocations();
+        let after = controller::alloc_count::allocations();
         if tick >= 100 {
             times.push(elapsed);
             counted += after - before;

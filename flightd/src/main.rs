@@ -3,7 +3,6 @@
 //! Subcommands only parse arguments, read files and print; the work is done by the
 //! libraries (`model`, and later the planner, controller and simulator).
 
-mod alloc_count;
 mod bench;
 mod check;
 mod fly;
@@ -14,7 +13,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[global_allocator]
-static ALLOCATOR: alloc_count::Counting = alloc_count::Counting;
+static ALLOCATOR: controller::alloc_count::Counting = controller::alloc_count::Counting;
 
 #[derive(Parser)]
 #[command(

@@ -1,5 +1,6 @@
-//! A counting global allocator, so `flightd bench controller` can report allocations in the
-//! control loop (it forwards to the system allocator; one relaxed atomic add per call).
+//! A counting global allocator: install it with `#[global_allocator]` in a binary or test to
+//! prove the control loop allocates nothing (it forwards to the system allocator; one relaxed
+//! atomic add per call, so it also works in release builds).
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicU64, Ordering};
