@@ -280,10 +280,16 @@ impl Mpctc {
     /// Eq. (60): quadratic tracking costs around the reference nodes.
     #[allow(clippy::needless_range_loop)] // k indexes the references and three QP arrays alike
     fn build_cost(&mut self) {
-        let s = self.settings.clone();
-        let refs = self.refs;
-        let tangent = self.tangent;
-        let d = self.qp.data_mut();
+        // Disjoint borrows: no per-tick copies of the settings or the reference nodes.
+        let Mpctc {
+            settings: s,
+            refs,
+            tangent,
+            qp,
+            ..
+        } = self;
+        let tangent = *tangent;
+        let d = qp.data_mut();
         for k in 0..=HORIZON {
             let r = &refs[k].state;
             // Position: progress along the tangent, contouring across it (the baseline weighs
