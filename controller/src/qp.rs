@@ -547,18 +547,15 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
     /// Σ of the complementarity products after a step of length `a`.
     fn complementarity_after(&self, a: f64) -> f64 {
         let (uf, xf) = families(&self.u, &self.un, &self.x, &self.xn, &self.data);
-        let su: f64 = self
-            .ud
-            .iter()
-            .enumerate()
-            .map(|(k, d)| d.complementarity_after(&uf.block(k), a))
-            .sum();
-        let sx: f64 = self.xd[1..]
-            .iter()
-            .enumerate()
-            .map(|(k, d)| d.complementarity_after(&xf.block(k), a))
-            .sum();
-        su + sx
+        // One running sum, u blocks first: the order the iterates depend on.
+        let mut sum = 0.0;
+        for (k, d) in self.ud.iter().enumerate() {
+            sum += d.complementarity_after(&uf.block(k), a);
+        }
+        for (k, d) in self.xd[1..].iter().enumerate() {
+            sum += d.complementarity_after(&xf.block(k), a);
+        }
+        sum
     }
 
     /// Move primal, slack and dual variables by `a` along the current directions.
