@@ -5,8 +5,9 @@
 //! time-indexed MPC (isotropic position weight, reference at the clock time) is the switchable
 //! baseline. All storage is allocated in `new`; `step` allocates nothing.
 
+use crate::estimator::{EstimatorSettings, ParameterEstimator};
 use crate::qp::{Mpc, QpSettings, QpStatus};
-use crate::reference::{ClosestPoint, contouring_error, reference_nodes};
+use crate::reference::{ClosestPoint, closest_time, contouring_error, reference_nodes};
 use model::Vehicle;
 use model::dynamics::{Dynamics, Input, StateVector};
 use model::state::{NU as MODEL_NU, NX as MODEL_NX, idx};
@@ -40,6 +41,10 @@ pub struct MpctcSettings {
     pub baseline: bool,
     /// First-order motor time constant [s] the commands compensate (default 0: none).
     pub motor_time_constant: f64,
+    /// Estimate the thrust-to-mass ratio and the drag scale online and predict with them
+    /// (default on; see [`crate::estimator`]).
+    pub adapt: bool,
+    pub estimator: EstimatorSettings,
     pub qp: QpSettings,
 }
 
@@ -59,6 +64,8 @@ impl Default for MpctcSettings {
             search_window: 100,
             baseline: false,
             motor_time_constant: 0.0,
+            adapt: true,
+            estimator: EstimatorSettings::default(),
             qp: QpSettings {
                 max_iterations: 30,
                 tolerance: 1e-6,
@@ -96,6 +103,9 @@ pub struct Mpctc {
     tangent: Vector3<f64>,
     last: Option<Command>,
     warm: bool,
+    estimator: ParameterEstimator,
+    /// The previous tick's state estimate and clock time (for the estimator).
+    previous: Option<(StateVector, f64)>,
 }
 
 impl Mpctc {
@@ -123,7 +133,7 @@ impl Mpctc {
             input: Vector4::zeros(),
         };
         Mpctc {
-            settings,
+            settings: settings.clone(),
             dynamics,
             vehicle: vehicle.clone(),
             qp,
@@ -132,6 +142,8 @@ impl Mpctc {
             tangent: Vector3::x(),
             last: None,
             warm: false,
+            estimator: ParameterEstimator::new(vehicle, settings.estimator),
+            previous: None,
         }
     }
 
@@ -139,6 +151,11 @@ impl Mpctc {
     pub fn reset(&mut self) {
         self.closest.reset(0);
         self.warm = false;
+    }
+
+    /// The online parameter estimate: (mass the model uses [kg], drag scale).
+    pub fn estimated_parameters(&self) -> (f64, f64) {
+        (self.estimator.mass(), self.estimator.drag_scale())
     }
 
     fn hold(&self) -> Command {
@@ -165,12 +182,21 @@ impl Mpctc {
             return self.hold();
         }
         let s = self.settings.clone();
+        if s.adapt {
+            if let Some((previous, t_previous)) = self.previous
+                && self.estimator.update(&previous, x, t_now - t_previous)
+            {
+                self.dynamics
+                    .set_mass_and_drag(self.estimator.mass(), self.estimator.drag());
+            }
+            self.previous = Some((*x, t_now));
+        }
         let p = x.fixed_rows::<3>(idx::P).into_owned();
         let t0 = if s.baseline {
             t_now
         } else {
             let i = self.closest.update(&traj.samples, &p, s.search_window);
-            traj.samples[i].t
+            closest_time(&traj.samples, i, &p)
         };
         reference_nodes(traj, t0, s.dt, &mut self.refs);
         let err = contouring_error(

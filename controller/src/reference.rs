@@ -60,7 +60,34 @@ impl ClosestPoint {
     }
 }
 
-/// Eq. (55): the reference samples at `t0 + k dt` for the N + 1 nodes (clamped at the end).
+/// Eq. (50) between samples: the time of the point closest to `p` on the polyline through
+/// the samples next to the closest sample `i` (the vehicle is rarely exactly at a sample).
+pub fn closest_time(samples: &[TrajectorySample], i: usize, p: &Vector3<f64>) -> f64 {
+    let Some(at) = samples.get(i) else {
+        return 0.0;
+    };
+    let mut best = (f64::INFINITY, at.t);
+    for (a, b) in [(i.wrapping_sub(1), i), (i, i + 1)] {
+        let (Some(a), Some(b)) = (samples.get(a), samples.get(b)) else {
+            continue;
+        };
+        let d = b.state.p - a.state.p;
+        let len2 = d.norm_squared();
+        let w = if len2 > 0.0 {
+            ((p - a.state.p).dot(&d) / len2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let dist = (a.state.p + d * w - p).norm_squared();
+        if dist < best.0 {
+            best = (dist, a.t + w * (b.t - a.t));
+        }
+    }
+    best.1
+}
+
+/// Eq. (55): the reference at `t0 + k dt` for the N + 1 nodes, interpolated between samples
+/// (clamped at the end).
 pub fn reference_nodes<const M: usize>(
     traj: &Trajectory,
     t0: f64,
@@ -68,8 +95,8 @@ pub fn reference_nodes<const M: usize>(
     out: &mut [TrajectorySample; M],
 ) {
     for (k, o) in out.iter_mut().enumerate() {
-        if let Some(s) = traj.sample_at(t0 + k as f64 * dt) {
-            *o = *s;
+        if let Some(s) = traj.interpolate(t0 + k as f64 * dt) {
+            *o = s;
         }
     }
 }
@@ -166,6 +193,17 @@ mod tests {
             100,
         );
         assert_eq!(i, 750);
+    }
+
+    #[test]
+    fn closest_time_lies_between_samples() {
+        let traj = circle();
+        for t in [3.0041f64, 3.0068, 0.0003, 12.561] {
+            let p = Vector3::new(5.1 * t.cos(), 5.1 * t.sin(), 2.0);
+            let i = (t / 0.01).round() as usize;
+            let found = closest_time(&traj.samples, i, &p);
+            assert!((found - t).abs() < 2e-4, "{t}: found {found}");
+        }
     }
 
     #[test]

@@ -6,6 +6,8 @@ use controller::mpctc::{Mpctc, MpctcSettings};
 use hal::{Command, Hal};
 use model::config;
 use model::track::Mode;
+use model::trajectory::Trajectory;
+use nalgebra::Vector3;
 use planner_worker::poly::planner::{PolySettings, plan};
 use serde::Serialize;
 use sim::lockstep::LockstepHal;
@@ -38,9 +40,20 @@ pub struct FlyArgs {
     pub ideal: bool,
     #[arg(long, default_value_t = 7)]
     pub seed: u64,
+    /// Fraction of the rotor thrust and body-rate limits the plan keeps in reserve for the
+    /// controller (0.08: the standard MPC still gets round, MPCTC has room to correct).
+    #[arg(long, default_value_t = 0.08)]
+    pub margin: f64,
+    /// Clearance [m] beyond the collision radius the plan keeps from every gate frame.
+    #[arg(long, default_value_t = 0.1)]
+    pub gate_clearance: f64,
     /// Write the flown and planned positions as CSV.
     #[arg(long)]
     pub log: Option<PathBuf>,
+    /// Fly both MPCTC and the standard MPC on the same plan and seed and draw their paths
+    /// over the plan, top view (PNG).
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
     #[arg(long)]
     pub json: bool,
 }
@@ -61,6 +74,14 @@ pub struct FlyReport {
     pub planned_time_s: f64,
     pub controller: String,
     pub crash: Option<String>,
+    /// Thrust and rate margin the plan kept (fraction of the limits).
+    pub margin: f64,
+    /// Smallest distance between the vehicle's collision ball and any gate frame [m]
+    /// (negative: it touched).
+    pub min_frame_clearance_m: f64,
+    /// The controller's online estimates at the end of the flight.
+    pub estimated_mass_kg: f64,
+    pub estimated_drag_scale: f64,
 }
 
 /// The mismatch of the controller issue: mass +10%, drag ×1.5, 30 ms motor lag, noise.
@@ -78,30 +99,28 @@ pub fn mismatch(seed: u64) -> SimSettings {
     }
 }
 
+/// One flight: the flown positions next to the reference's at the same tick.
+pub struct Flight {
+    pub report: FlyReport,
+    /// (t, flown position, time-indexed reference position).
+    pub path: Vec<(f64, Vector3<f64>, Vector3<f64>)>,
+}
+
 pub fn run(args: &FlyArgs) -> Result<()> {
     let v = config::load_vehicle(&args.vehicle)?;
     let track = config::load_track(&args.track)?;
-    // Planned with a 15% thrust and rate margin and the gates shrunk by 0.1 m more than the
-    // vehicle's radius: a trajectory at the limits leaves the controller nothing to correct with.
-    let planning = model::Vehicle {
-        collision_radius: v.collision_radius + 0.1,
-        ..v.clone()
-    };
+    if !(0.0..0.9).contains(&args.margin) || !(0.0..f64::INFINITY).contains(&args.gate_clearance) {
+        anyhow::bail!(
+            "--margin must be in [0, 0.9) and --gate-clearance non-negative (got {} and {})",
+            args.margin,
+            args.gate_clearance
+        );
+    }
     let mode = match args.mode {
         crate::plan::ModeArg::Towp => Mode::Towp,
         crate::plan::ModeArg::Togt => Mode::Togt,
     };
-    let planned = plan(
-        &planning,
-        &track,
-        mode,
-        &PolySettings {
-            margin: 0.15,
-            ..PolySettings::default()
-        },
-    )
-    .with_context(|| format!("planning {}", track.name))?;
-    let traj = planned.stage2.sample(&v, planned.yaw, 0.01);
+    let traj = plan_for_flight(&v, &track, mode, args.margin, args.gate_clearance)?;
     let settings = if args.ideal {
         SimSettings {
             seed: args.seed,
@@ -111,16 +130,79 @@ pub fn run(args: &FlyArgs) -> Result<()> {
     } else {
         mismatch(args.seed)
     };
-    let mut hal = LockstepHal::new(Sim::new(&v, Some(&track), settings), 0.01, v.thrust_max);
+    let baseline = args.baseline.is_some();
+    let flight = fly_plan(&v, &track, &traj, settings.clone(), baseline, args.margin)?;
+    if let Some(path) = &args.log {
+        let mut log = String::from("t,px,py,pz,rx,ry,rz\n");
+        for (t, p, r) in &flight.path {
+            log.push_str(&format!(
+                "{t:.2},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}\n",
+                p.x, p.y, p.z, r.x, r.y, r.z
+            ));
+        }
+        std::fs::write(path, log).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    if let Some(path) = &args.plot {
+        let other = fly_plan(&v, &track, &traj, settings, !baseline, args.margin)?;
+        let (mpctc, mpc) = if baseline {
+            (&other, &flight)
+        } else {
+            (&flight, &other)
+        };
+        crate::plot::corner_cutting(path, &track, &traj, mpctc, mpc)
+            .with_context(|| format!("cannot draw {}", path.display()))?;
+    }
+    print_report(&flight.report, &track.name, args.json)
+}
+
+/// The plan a flight tracks: stage 2 with a thrust and rate `margin` for the controller, and
+/// the gates shrunk (and their frames cleared) by `gate_clearance` more than the vehicle's
+/// radius: a trajectory at the limits leaves the controller nothing to correct with.
+pub fn plan_for_flight(
+    v: &model::Vehicle,
+    track: &model::Track,
+    mode: Mode,
+    margin: f64,
+    gate_clearance: f64,
+) -> Result<Trajectory> {
+    let planning = model::Vehicle {
+        collision_radius: v.collision_radius + gate_clearance,
+        ..v.clone()
+    };
+    let planned = plan(
+        &planning,
+        &track.with_frame_clearance(planning.collision_radius),
+        mode,
+        &PolySettings {
+            margin,
+            ..PolySettings::default()
+        },
+    )
+    .with_context(|| format!("planning {}", track.name))?;
+    Ok(planned.stage2.sample(v, planned.yaw, 0.01))
+}
+
+/// Fly `traj` in the lockstep simulator with MPCTC (or the standard MPC), from its first
+/// state, for its duration.
+pub fn fly_plan(
+    v: &model::Vehicle,
+    track: &model::Track,
+    traj: &Trajectory,
+    settings: SimSettings,
+    baseline: bool,
+    margin: f64,
+) -> Result<Flight> {
+    let mut hal = LockstepHal::new(Sim::new(v, Some(track), settings), 0.01, v.thrust_max);
     let hover = v.hover_thrusts().context("the vehicle cannot hover")?;
     hal.handshake(&Command::RotorThrusts(hover))?;
     // Start in the air at the trajectory's first state (take-off belongs to the daemon).
     hal.sim.physics.set_state(&traj.samples[0].state, false);
-    let baseline = args.baseline.is_some();
+    // The report sampled before the move would otherwise be the first measurement.
+    hal.sim.sample_report();
     // The motors' time constant is a property of the vehicle the controller is told about.
     let motor_time_constant = hal.sim.settings.motor_time_constant;
     let mut law = Mpctc::new(
-        &v,
+        v,
         MpctcSettings {
             baseline,
             motor_time_constant,
@@ -129,7 +211,8 @@ pub fn run(args: &FlyArgs) -> Result<()> {
     );
     let mut f = traj.samples[0].state.f;
     let (mut sum, mut max, mut csum, mut cmax, mut n) = (0.0, 0.0f64, 0.0, 0.0f64, 0usize);
-    let mut log = String::from("t,px,py,pz,rx,ry,rz\n");
+    let mut clearance = f64::INFINITY;
+    let mut path = Vec::new();
     let ticks = (traj.duration() / 0.01).round() as usize;
     for tick in 0..ticks {
         let Some(s) = hal.state() else { break };
@@ -142,7 +225,7 @@ pub fn run(args: &FlyArgs) -> Result<()> {
             f,
         }
         .to_vector();
-        let cmd = law.step(&x, &traj, tick as f64 * 0.01);
+        let cmd = law.step(&x, traj, tick as f64 * 0.01);
         f = cmd.expected_thrusts;
         hal.send(&Command::RotorThrusts(cmd.rotor_thrusts))?;
         let p = hal.sim.physics.state().p;
@@ -153,25 +236,15 @@ pub fn run(args: &FlyArgs) -> Result<()> {
         csum += cmd.contour_error;
         cmax = cmax.max(cmd.contour_error);
         n += 1;
-        if args.log.is_some() {
-            log.push_str(&format!(
-                "{:.2},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}\n",
-                tick as f64 * 0.01,
-                p.x,
-                p.y,
-                p.z,
-                r.x,
-                r.y,
-                r.z
-            ));
+        if let Some((_, d)) = hal.sim.physics.nearest_frame(&p) {
+            clearance = clearance.min(d - v.collision_radius);
         }
+        path.push(((tick + 1) as f64 * 0.01, p, r));
         if hal.sim.physics.crash().is_some() {
             break;
         }
     }
-    if let Some(path) = &args.log {
-        std::fs::write(path, log).with_context(|| format!("cannot write {}", path.display()))?;
-    }
+    let (mass, drag_scale) = law.estimated_parameters();
     let report = FlyReport {
         gates_passed: hal.sim.physics.gates_passed().len(),
         gates_total: hal.sim.physics.gates_total(),
@@ -188,33 +261,42 @@ pub fn run(args: &FlyArgs) -> Result<()> {
             "mpctc".into()
         },
         crash: hal.sim.physics.crash().map(|c| c.to_string()),
+        margin,
+        min_frame_clearance_m: clearance,
+        estimated_mass_kg: mass,
+        estimated_drag_scale: drag_scale,
     };
-    if args.json {
-        println!("{}", serde_json::to_string(&report)?);
-    } else {
-        println!(
-            "{} on {}: {}/{} gates{}",
-            report.controller,
-            track.name,
-            report.gates_passed,
-            report.gates_total,
-            report
-                .crash
-                .as_ref()
-                .map(|c| format!(", crashed: {c}"))
-                .unwrap_or_default()
-        );
-        println!(
-            "tracking error: mean {:.3} m, max {:.3} m (time-indexed); contouring mean {:.3} m, max {:.3} m",
-            report.mean_err_m,
-            report.max_err_m,
-            report.mean_contour_err_m,
-            report.max_contour_err_m
-        );
-        println!(
-            "flown {:.2} s of a {:.2} s plan",
-            report.flown_time_s, report.planned_time_s
-        );
+    Ok(Flight { report, path })
+}
+
+fn print_report(report: &FlyReport, track: &str, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(report)?);
+        return Ok(());
     }
+    println!(
+        "{} on {track}: {}/{} gates{}",
+        report.controller,
+        report.gates_passed,
+        report.gates_total,
+        report
+            .crash
+            .as_ref()
+            .map(|c| format!(", crashed: {c}"))
+            .unwrap_or_default()
+    );
+    println!(
+        "tracking error: mean {:.3} m, max {:.3} m (time-indexed); contouring mean {:.3} m, max {:.3} m",
+        report.mean_err_m, report.max_err_m, report.mean_contour_err_m, report.max_contour_err_m
+    );
+    println!(
+        "flown {:.2} s of a {:.2} s plan (margin {:.0}%), closest to a frame {:.3} m, estimated mass {:.3} kg, drag ×{:.2}",
+        report.flown_time_s,
+        report.planned_time_s,
+        report.margin * 100.0,
+        report.min_frame_clearance_m,
+        report.estimated_mass_kg,
+        report.estimated_drag_scale
+    );
     Ok(())
 }

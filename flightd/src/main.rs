@@ -7,6 +7,7 @@ mod bench;
 mod check;
 mod fly;
 mod plan;
+mod plot;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;

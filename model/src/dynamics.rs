@@ -46,6 +46,14 @@ impl Dynamics {
         }
     }
 
+    /// Replace the mass and the drag coefficients (an adaptive controller's estimates); the
+    /// inertia and the allocation stay. Allocation-free, for use in a control loop.
+    pub fn set_mass_and_drag(&mut self, mass: f64, drag: Vector3<f64>) {
+        self.vehicle.mass = mass;
+        self.vehicle.drag = drag;
+        self.drag = Matrix3::from_diagonal(&drag);
+    }
+
     /// ẋ = f(x, u), eq. (3).
     pub fn derivative(&self, x: &StateVector, u: &Input) -> StateVector {
         self.derivative_in_wind(x, u, &Vector3::zeros())

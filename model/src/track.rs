@@ -215,6 +215,29 @@ impl Track {
         Ok(out)
     }
 
+    /// The track as a planner should see it when the vehicle must clear the gates' solid
+    /// frames, not only cross the opening: every framed polygon gate becomes a tunnel that
+    /// extends `clearance` beyond the frame's depth on both sides.
+    ///
+    /// Why: in TOGT the traversal point is constrained only in the gate plane, so a path that
+    /// crosses it obliquely near an edge can pass a ball of the collision radius through the
+    /// frame just before or after the plane (seen in flight on Split-S). Constraining the
+    /// entry and exit faces of the slab in which a ball can touch the frame, and the convex
+    /// set between them, keeps the whole crossing clear. Peers' figures assume planar gates,
+    /// so the planner benchmarks do not use this.
+    pub fn with_frame_clearance(&self, clearance: f64) -> Track {
+        let mut track = self.clone();
+        for gate in &mut track.gates {
+            if gate.frame_width <= 0.0 {
+                continue;
+            }
+            if let GateShape::Polygon { length, .. } = &mut gate.shape {
+                *length = length.max(0.0) + gate.frame_depth + 2.0 * clearance;
+            }
+        }
+        track
+    }
+
     /// Landmarks of one lap (the same physical gates are flown every lap).
     pub fn landmarks(&self) -> Vec<Landmark> {
         self.gates
@@ -269,6 +292,40 @@ mod tests {
         for (s, p) in sets.iter().zip(&guesses) {
             assert!(s.contains(p, 1e-9));
         }
+    }
+
+    #[test]
+    fn frame_clearance_turns_a_framed_plane_gate_into_a_slab_around_its_frame() {
+        let plane = Gate {
+            shape: GateShape::Polygon {
+                vertices: regular_polygon(4, 1.0, 0.0),
+                length: 0.0,
+                midpoints: 0,
+            },
+            ..tunnel()
+        };
+        let track = Track {
+            name: "t".into(),
+            start: TrackState::at_rest(Vector3::zeros()),
+            end: TrackState::at_rest(Vector3::new(20.0, 0.0, 2.0)),
+            gates: vec![
+                plane.clone(),
+                Gate {
+                    frame_width: 0.0,
+                    ..plane
+                },
+            ],
+            laps: 1,
+            waypoint_tolerance: 0.3,
+        };
+        let cleared = track.with_frame_clearance(0.3);
+        let sets = cleared.gates[0].traversal_sets();
+        assert_eq!(sets.len(), 2, "entry and exit faces");
+        let guesses = cleared.gates[0].traversal_guesses();
+        assert!((guesses[0].x - (5.0 - 0.325)).abs() < 1e-12);
+        assert!((guesses[1].x - (5.0 + 0.325)).abs() < 1e-12);
+        // A gate without a frame is left planar.
+        assert_eq!(cleared.gates[1], track.gates[1]);
     }
 
     #[test]

@@ -51,6 +51,41 @@ impl Trajectory {
         self.samples.get(i)
     }
 
+    /// The trajectory at time `t` (clamped to its span), linearly interpolated between the two
+    /// neighbouring samples, quaternion renormalised. Unlike [`Self::sample_at`] it does not
+    /// quantise time to the sample spacing: a controller that re-anchors its reference every
+    /// tick would otherwise see the reference jump by whole samples (0.15 m at 15 m/s).
+    pub fn interpolate(&self, t: f64) -> Option<TrajectorySample> {
+        let n = self.samples.len();
+        if n == 0 || self.dt <= 0.0 || !t.is_finite() {
+            return None;
+        }
+        if n == 1 {
+            return Some(self.samples[0]);
+        }
+        let u = ((t - self.samples[0].t) / self.dt).clamp(0.0, (n - 1) as f64);
+        let i = (u.floor() as usize).min(n - 2);
+        let w = u - i as f64;
+        let (a, b) = (&self.samples[i], &self.samples[i + 1]);
+        let (xa, mut xb) = (a.state.to_vector(), b.state.to_vector());
+        // q and −q are one attitude: blend the representatives on the same side.
+        if xa.fixed_rows::<4>(3).dot(&xb.fixed_rows::<4>(3)) < 0.0 {
+            let neg = -xb.fixed_rows::<4>(3).into_owned();
+            xb.fixed_rows_mut::<4>(3).copy_from(&neg);
+        }
+        let mut x = xa * (1.0 - w) + xb * w;
+        let qn = x.fixed_rows::<4>(3).norm();
+        if qn > 0.0 {
+            let q = x.fixed_rows::<4>(3) / qn;
+            x.fixed_rows_mut::<4>(3).copy_from(&q);
+        }
+        Some(TrajectorySample {
+            t: a.t + w * (b.t - a.t),
+            state: State::from_vector(&x),
+            input: a.input * (1.0 - w) + b.input * w,
+        })
+    }
+
     pub fn to_csv(&self) -> String {
         let mut out = String::with_capacity(self.samples.len() * 200);
         out.push_str(CSV_HEADER);
@@ -137,5 +172,28 @@ mod tests {
         assert!((back.samples[4].state.p.x - 4.0).abs() < 1e-9);
         assert!((back.length() - 4.0).abs() < 1e-9);
         assert!(Trajectory::from_csv("t,x\n1,2\n").is_err());
+    }
+
+    #[test]
+    fn interpolation_is_continuous_in_time_and_clamped_at_the_ends() {
+        let samples = (0..5)
+            .map(|i| TrajectorySample {
+                t: i as f64 * 0.01,
+                state: State::at_rest(Vector3::new(i as f64, 0.0, 1.0), Vector4::repeat(1.0)),
+                input: Vector4::repeat(i as f64),
+            })
+            .collect();
+        let t = Trajectory {
+            samples,
+            dt: 0.01,
+            ..Trajectory::default()
+        };
+        let mid = t.interpolate(0.025).unwrap();
+        assert!((mid.state.p.x - 2.5).abs() < 1e-12);
+        assert!((mid.input[0] - 2.5).abs() < 1e-12);
+        assert!((mid.state.q.norm() - 1.0).abs() < 1e-12);
+        assert_eq!(t.interpolate(-1.0).unwrap().state.p.x, 0.0);
+        assert_eq!(t.interpolate(9.0).unwrap().state.p.x, 4.0);
+        assert!(t.interpolate(f64::NAN).is_none());
     }
 }

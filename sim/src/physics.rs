@@ -80,6 +80,19 @@ impl SolidGate {
         dx * dx + dd * dd < r * r
     }
 
+    /// Distance from `p` to the frame's cross-section (what `collides` compares with the
+    /// radius); infinite for balls and waypoints, which have no frame.
+    fn frame_distance(&self, p: &Vector3<f64>) -> f64 {
+        if self.radius.is_some() {
+            return f64::INFINITY;
+        }
+        let l = self.local(p);
+        let dx = (l.x.abs() - 0.5 * (self.length + self.frame_depth)).max(0.0);
+        let d = self.opening_distance(&Vector2::new(l.y, l.z));
+        let dd = (-d).max(d - self.frame_width).max(0.0);
+        (dx * dx + dd * dd).sqrt()
+    }
+
     /// Crossed the exit plane inside the opening (or came within a ball's radius).
     fn passed(&self, from: &Vector3<f64>, to: &Vector3<f64>) -> bool {
         if let Some(radius) = self.radius {
@@ -216,6 +229,16 @@ impl Physics {
 
     pub fn crash(&self) -> Option<&Crash> {
         self.crash.as_ref()
+    }
+
+    /// The nearest gate frame to the point `p` and the distance from `p` to it (the vehicle
+    /// touches it when the distance is below its collision radius); None without frames.
+    pub fn nearest_frame(&self, p: &Vector3<f64>) -> Option<(&str, f64)> {
+        self.gates
+            .iter()
+            .map(|g| (g.name.as_str(), g.frame_distance(p)))
+            .filter(|(_, d)| d.is_finite())
+            .min_by(|a, b| a.1.total_cmp(&b.1))
     }
 
     /// Gates passed so far (name, time), in flight order.

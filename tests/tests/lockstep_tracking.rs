@@ -40,3 +40,25 @@ fn mpctc_and_mpc_fly_split_s_through_every_gate_without_mismatch() {
         assert!(r["mean_contour_err_m"].as_f64().unwrap() < 0.05, "{r}");
     }
 }
+
+/// The controller issue's run: mass +10%, drag ×1.5, 30 ms motor lag and measurement noise
+/// along the stage-2 split_s TOGT plan with an 8% margin. MPCTC clears every gate and stays
+/// closer to the path than the standard MPC, which cuts the corners.
+#[test]
+fn with_model_mismatch_mpctc_clears_every_gate_and_contours_closer_than_mpc() {
+    let tc = fly(&[]);
+    let mpc = fly(&["--baseline", "mpc"]);
+    eprintln!("mpctc {tc}\nmpc {mpc}");
+    assert_eq!(tc["crashed"], false, "{tc}");
+    assert_eq!(tc["gates_passed"], tc["gates_total"], "{tc}");
+    assert!(tc["min_frame_clearance_m"].as_f64().unwrap() > 0.0, "{tc}");
+    let (c_tc, c_mpc) = (
+        tc["mean_contour_err_m"].as_f64().unwrap(),
+        mpc["mean_contour_err_m"].as_f64().unwrap(),
+    );
+    assert!(c_tc < 0.07, "{tc}");
+    assert!(c_tc < c_mpc, "MPCTC {c_tc} m vs MPC {c_mpc} m");
+    // The adaptive model found the heavier, draggier vehicle (0.7 kg × 1.1).
+    let mass = tc["estimated_mass_kg"].as_f64().unwrap();
+    assert!((mass - 0.77).abs() < 0.02, "{tc}");
+}
