@@ -8,6 +8,7 @@
 //! 100 Hz process arrive with the rest of the controller issue.
 
 pub mod alloc_count;
+pub mod discretize;
 pub mod estimator;
 pub mod mpctc;
 pub mod qp;

@@ -5,6 +5,7 @@
 //! time-indexed MPC (isotropic position weight, reference at the clock time) is the switchable
 //! baseline. All storage is allocated in `new`; `step` allocates nothing.
 
+use crate::discretize::discretize;
 use crate::estimator::{EstimatorSettings, ParameterEstimator};
 use crate::qp::{Mpc, QpSettings, QpStatus};
 use crate::reference::{ClosestPoint, closest_time, contouring_error, reference_nodes};
@@ -67,7 +68,7 @@ impl Default for MpctcSettings {
             adapt: true,
             estimator: EstimatorSettings::default(),
             qp: QpSettings {
-                max_iterations: 30,
+                max_iterations: 10,
                 tolerance: 1e-6,
                 ..QpSettings::default()
             },
@@ -217,20 +218,10 @@ impl Mpctc {
             } else {
                 Input::from(self.refs[k].input)
             };
-            let (a, b) = self.dynamics.jacobians(&xbar, &ubar);
-            // Discrete sensitivities by the matrix exponential's series to fifth order (the
-            // thrust → rate → attitude → velocity → position chain is four integrators deep);
-            // the nominal prediction is the exact RK4 step.
-            let ah = a * h;
-            let mut term = SMatrix::<f64, NX, NX>::identity();
-            let mut ad = term;
-            let mut phi = term * h; // Σ (A h)^n h / (n + 1)!
-            for n in 1..=5 {
-                term = term * ah / n as f64;
-                ad += term;
-                phi += term * (h / (n + 1) as f64);
-            }
-            let bd = phi * b;
+            let (a, _) = self.dynamics.jacobians(&xbar, &ubar);
+            // Sensitivities by the exponential's series (see `discretize`); the nominal
+            // prediction is the exact RK4 step.
+            let (ad, bd) = discretize(&a, h);
             let next = self.dynamics.rk4(&xbar, &ubar, h);
             let d = self.qp.data_mut();
             d.a[k] = ad;
@@ -254,9 +245,9 @@ impl Mpctc {
                 );
             }
         }
+        // x0 first: the cost picks the reference quaternion's sign nearest to it.
+        self.qp.data_mut().x0 = *x;
         self.build_cost();
-        let d = self.qp.data_mut();
-        d.x0 = *x;
         if self.qp.check().is_err() {
             return self.hold();
         }
@@ -331,7 +322,9 @@ impl Mpctc {
                 t * t.transpose() * s.q_lag
                     + (Matrix3::identity() - t * t.transpose()) * s.q_contour
             };
-            let mut q = SMatrix::<f64, NX, NX>::zeros();
+            // Written in place: the QP's 17 × 17 blocks are too big to build and copy per node.
+            let q = &mut d.q[k];
+            q.fill(0.0);
             q.fixed_view_mut::<3, 3>(idx::P, idx::P).copy_from(&w_pos);
             for i in 0..4 {
                 q[(idx::Q + i, idx::Q + i)] = s.q_attitude;
@@ -352,8 +345,7 @@ impl Mpctc {
                 let neg = -xr.fixed_rows::<4>(idx::Q).into_owned();
                 xr.fixed_rows_mut::<4>(idx::Q).copy_from(&neg);
             }
-            d.q[k] = q;
-            d.qv[k] = -(q * xr);
+            d.qv[k] = -(d.q[k] * xr);
             if k < HORIZON {
                 d.r[k] = SMatrix::identity() * s.q_input;
                 d.rv[k] = -(refs[k].input * s.q_input);

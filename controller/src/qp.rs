@@ -12,7 +12,7 @@
 //! step), so one iteration costs O(N (NX + NU)³). The iteration count is capped, `solve`
 //! cannot fail and says what happened in a [`QpStatus`]; set-up rejects non-finite data.
 
-use nalgebra::{Cholesky, SMatrix, SVector};
+use nalgebra::{Cholesky, Const, SMatrix, SVector};
 
 /// What the solver found.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -245,13 +245,19 @@ pub struct Mpc<const NX: usize, const NU: usize, const N: usize> {
     pv: Vec<SVector<f64, NX>>,
     k: Vec<SMatrix<f64, NU, NX>>,
     kv: Vec<SVector<f64, NU>>,
+    /// Per stage: Cholesky factor of the reduced Hessian H_k and the cross term G_k, kept so
+    /// the corrector re-uses the predictor's factorisation (only the right-hand side changes).
+    chol: Vec<Cholesky<f64, Const<NU>>>,
+    g: Vec<SMatrix<f64, NU, NX>>,
     xn: Vec<SVector<f64, NX>>,
     un: Vec<SVector<f64, NU>>,
     last_iterations: usize,
 }
 
+/// All entries finite. Branch-free so it vectorises (it runs over every QP matrix every
+/// tick): `v · 0` is 0 for finite v and NaN for ±∞ or NaN, and NaN survives the sum.
 fn finite<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> bool {
-    m.iter().all(|v| v.is_finite())
+    !m.iter().fold(0.0, |acc, v| acc + v * 0.0).is_nan()
 }
 
 impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
@@ -287,6 +293,12 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
             pv: vec![zx; N + 1],
             k: vec![SMatrix::zeros(); N],
             kv: vec![zu; N],
+            chol: vec![
+                Cholesky::new(SMatrix::<f64, NU, NU>::identity())
+                    .expect("the identity is positive definite");
+                N
+            ],
+            g: vec![SMatrix::zeros(); N],
             xn: vec![zx; N + 1],
             un: vec![zu; N],
             last_iterations: 0,
@@ -469,41 +481,63 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
     /// One Riccati solve of the barrier-augmented LQ problem, writing the new primal point
     /// into `xn`, `un`. False if a reduced Hessian is not positive definite.
     fn newton(&mut self) -> bool {
+        self.factor() && self.solve_rhs()
+    }
+
+    /// The matrix half of the Riccati recursion: cost-to-go Hessians P_k, reduced Hessians
+    /// H_k = R_k + Σ_u + Bᵀ P B (factorised), G_k = S + Bᵀ P A and gains K_k. Depends on the
+    /// iterate through the barrier diagonals only, so one factorisation serves the predictor
+    /// and the corrector of an iteration.
+    fn factor(&mut self) -> bool {
         let d = &self.data;
-        // Terminal stage.
-        let (sig, lin) = Self::barrier(&self.x[N], &d.x_lo[N], &d.x_hi[N], &self.xd[N]);
+        let (sig, _) = Self::barrier(&self.x[N], &d.x_lo[N], &d.x_hi[N], &self.xd[N]);
         self.p[N] = d.q[N] + SMatrix::from_diagonal(&sig);
-        self.pv[N] = d.qv[N] + lin - sig.component_mul(&self.x[N]);
         for k in (0..N).rev() {
-            let (qk, qvk) = if k == 0 {
-                (d.q[0], d.qv[0])
+            let qk = if k == 0 {
+                d.q[0]
             } else {
-                let (sig, lin) = Self::barrier(&self.x[k], &d.x_lo[k], &d.x_hi[k], &self.xd[k]);
-                (
-                    d.q[k] + SMatrix::from_diagonal(&sig),
-                    d.qv[k] + lin - sig.component_mul(&self.x[k]),
-                )
+                let (sig, _) = Self::barrier(&self.x[k], &d.x_lo[k], &d.x_hi[k], &self.xd[k]);
+                d.q[k] + SMatrix::from_diagonal(&sig)
             };
-            let (usig, ulin) = Self::barrier(&self.u[k], &d.u_lo[k], &d.u_hi[k], &self.ud[k]);
+            let (usig, _) = Self::barrier(&self.u[k], &d.u_lo[k], &d.u_hi[k], &self.ud[k]);
             let rk = d.r[k] + SMatrix::from_diagonal(&usig);
-            let rvk = d.rv[k] + ulin - usig.component_mul(&self.u[k]);
             let pn = &self.p[k + 1];
             let pb = pn * d.b[k];
             let h = rk + d.b[k].transpose() * pb;
             let g = d.s[k] + pb.transpose() * d.a[k];
-            let hv = rvk + d.b[k].transpose() * (pn * d.c[k] + self.pv[k + 1]);
             let Some(chol) = Cholesky::new(h) else {
                 return false;
             };
             self.k[k] = -chol.solve(&g);
-            self.kv[k] = -chol.solve(&hv);
             let pa = pn * d.a[k];
             let mut p = qk + d.a[k].transpose() * pa + g.transpose() * self.k[k];
             p = (p + p.transpose()) * 0.5;
-            self.pv[k] = qvk
-                + d.a[k].transpose() * (pn * d.c[k] + self.pv[k + 1])
-                + g.transpose() * self.kv[k];
             self.p[k] = p;
+            self.chol[k] = chol;
+            self.g[k] = g;
+        }
+        true
+    }
+
+    /// The vector half: cost-to-go gradients and feed-forward terms for the current barrier
+    /// targets on the factorisation of [`Self::factor`], then the forward rollout.
+    fn solve_rhs(&mut self) -> bool {
+        let d = &self.data;
+        let (sig, lin) = Self::barrier(&self.x[N], &d.x_lo[N], &d.x_hi[N], &self.xd[N]);
+        self.pv[N] = d.qv[N] + lin - sig.component_mul(&self.x[N]);
+        for k in (0..N).rev() {
+            let qvk = if k == 0 {
+                d.qv[0]
+            } else {
+                let (sig, lin) = Self::barrier(&self.x[k], &d.x_lo[k], &d.x_hi[k], &self.xd[k]);
+                d.qv[k] + lin - sig.component_mul(&self.x[k])
+            };
+            let (usig, ulin) = Self::barrier(&self.u[k], &d.u_lo[k], &d.u_hi[k], &self.ud[k]);
+            let rvk = d.rv[k] + ulin - usig.component_mul(&self.u[k]);
+            let next = self.p[k + 1] * d.c[k] + self.pv[k + 1];
+            let hv = rvk + d.b[k].transpose() * next;
+            self.kv[k] = -self.chol[k].solve(&hv);
+            self.pv[k] = qvk + d.a[k].transpose() * next + self.g[k].transpose() * self.kv[k];
         }
         self.xn[0] = d.x0;
         for k in 0..N {
@@ -678,7 +712,7 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
                 .powi(3)
                 .clamp(self.settings.centering * 1e-3, 1.0);
             self.set_targets(Some(sigma * mu));
-            if !self.newton() {
+            if !self.solve_rhs() {
                 return self.finish(QpStatus::NumericalError, it + 1);
             }
             last_step = 0.0;

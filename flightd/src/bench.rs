@@ -176,6 +176,8 @@ struct ControllerBench {
     tick_p99_ms: f64,
     tick_max_ms: f64,
     allocations_after_init: u64,
+    qp_iterations_median: f64,
+    qp_iterations_p99: f64,
     ticks: usize,
     baseline_rk4_step_us: f64,
 }
@@ -207,6 +209,7 @@ pub fn controller(args: &BenchControllerArgs) -> Result<()> {
     let mut law = Mpctc::new(&v, MpctcSettings::default());
     let mut x = traj.samples[0].state.to_vector();
     let mut times = Vec::with_capacity(args.ticks);
+    let mut iterations = Vec::with_capacity(args.ticks);
     let laps = traj.samples.len() - 1;
     let mut counted = 0u64;
     for tick in 0..args.ticks + 100 {
@@ -222,6 +225,7 @@ pub fn controller(args: &BenchControllerArgs) -> Result<()> {
         let after = controller::alloc_count::allocations();
         if tick >= 100 {
             times.push(elapsed);
+            iterations.push(cmd.iterations as f64);
             counted += after - before;
         }
         let u = (cmd.expected_thrusts - x.fixed_rows::<4>(idx::F)) / 0.01;
@@ -246,6 +250,8 @@ pub fn controller(args: &BenchControllerArgs) -> Result<()> {
         tick_p99_ms: q(&mut times, 0.99) * 1e3,
         tick_max_ms: q(&mut times, 1.0) * 1e3,
         allocations_after_init: counted,
+        qp_iterations_median: q(&mut iterations, 0.5),
+        qp_iterations_p99: q(&mut iterations, 0.99),
         ticks: args.ticks,
         baseline_rk4_step_us: q(&mut rk, 0.5) * 1e6,
     };
