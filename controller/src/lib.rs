@@ -3,13 +3,18 @@
 //! - [`qp`]: the optimal-control QP solver — a Riccati recursion inside a primal-dual interior
 //!   point for box constraints, all sizes fixed at compile time, workspace allocated once.
 //! - [`reference`]: closest-point search, reference nodes and the contouring / progress split.
-//!
-//! The control law (reference selection, contouring errors, real-time iteration) and the
-//! 100 Hz process arrive with the rest of the controller issue.
+//! - [`mpctc`]: the law (eq. 60) as a real-time iteration, with [`discretize`] for the
+//!   interval sensitivities and [`estimator`] for the online mass / drag estimate.
+//! - [`mission`]: take-off, hover, race, hover as one reference trajectory.
+//! - [`runner`]: the loop around the law (timing books, held commands) over a clock trait;
+//!   [`realtime`]: the Linux clock, SCHED_FIFO and mlockall for the `controller` binary.
 
 pub mod alloc_count;
 pub mod discretize;
 pub mod estimator;
+pub mod mission;
 pub mod mpctc;
 pub mod qp;
+pub mod realtime;
 pub mod reference;
+pub mod runner;

@@ -42,6 +42,10 @@ pub struct MpctcSettings {
     pub baseline: bool,
     /// First-order motor time constant [s] the commands compensate (default 0: none).
     pub motor_time_constant: f64,
+    /// How far ahead along the prediction the body-rate command is taken [s] (default 0.05:
+    /// a PX4-like P rate loop at 60 1/s behind 20–30 ms motors; with 0.01 the rate-mode
+    /// flight of split_s crashed, with 0.03 it contoured 0.06 m, with 0.05 0.013 m).
+    pub rate_lead: f64,
     /// Estimate the thrust-to-mass ratio and the drag scale online and predict with them
     /// (default on; see [`crate::estimator`]).
     pub adapt: bool,
@@ -65,6 +69,7 @@ impl Default for MpctcSettings {
             search_window: 100,
             baseline: false,
             motor_time_constant: 0.0,
+            rate_lead: 0.05,
             adapt: true,
             estimator: EstimatorSettings::default(),
             qp: QpSettings {
@@ -197,7 +202,18 @@ impl Mpctc {
             t_now
         } else {
             let i = self.closest.update(&traj.samples, &p, s.search_window);
-            closest_time(&traj.samples, i, &p)
+            let t = closest_time(&traj.samples, i, &p);
+            // Where the reference stands still (hover before a race, a pause) every sample is
+            // equally close and the search cannot advance: follow the clock there, so the
+            // reference moves on when the trajectory does.
+            if traj.samples[i].state.v.norm() < s.min_speed && t_now > t {
+                let t = t_now.min(traj.duration());
+                self.closest
+                    .reset(((t / traj.dt) as usize).min(traj.samples.len() - 1));
+                t
+            } else {
+                t
+            }
         };
         reference_nodes(traj, t0, s.dt, &mut self.refs);
         let err = contouring_error(
@@ -276,9 +292,13 @@ impl Mpctc {
             let command = wanted.map(|v| v.clamp(self.vehicle.thrust_min, self.vehicle.thrust_max));
             (command, command)
         };
-        let w0 = x.fixed_rows::<3>(idx::W).into_owned();
-        let w1 = self.qp.x()[1].fixed_rows::<3>(idx::W).into_owned();
-        let rates = w0 + (w1 - w0) * (period / s.dt);
+        // The body rates the plan reaches `rate_lead` ahead (node 0 is the measured state): a
+        // flight controller's rate loop and motors lag its setpoint, so it must lead.
+        let lead = (s.rate_lead / s.dt).clamp(0.0, HORIZON as f64);
+        let i = (lead.floor() as usize).min(HORIZON - 1);
+        let wa = self.qp.x()[i].fixed_rows::<3>(idx::W).into_owned();
+        let wb = self.qp.x()[i + 1].fixed_rows::<3>(idx::W).into_owned();
+        let rates = wa + (wb - wa) * (lead - i as f64);
         let cmd = Command {
             rotor_thrusts: thrusts,
             expected_thrusts: expected,

@@ -8,6 +8,7 @@ mod check;
 mod fly;
 mod plan;
 mod plot;
+mod sitl;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -44,6 +45,9 @@ enum Command {
     Fly(fly::FlyArgs),
     /// Plan a time-optimal trajectory through a track and print its figures.
     Plan(plan::PlanArgs),
+    /// The full software-in-the-loop flight: plan, start `sim` and `controller`, take off,
+    /// race, land, report.
+    Sim(sitl::SimArgs),
     /// Benchmarks that print medians over several runs against a baseline from the same run.
     Bench {
         #[command(subcommand)]
@@ -98,6 +102,13 @@ fn main() -> ExitCode {
             }
         },
         Command::Fly(args) => match fly::run(&args) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::from(2)
+            }
+        },
+        Command::Sim(args) => match sitl::run(&args) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("error: {e:#}");

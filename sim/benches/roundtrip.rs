@@ -81,6 +81,7 @@ fn with_sim(lockstep: bool, body: impl FnOnce(&mut MavlinkHal)) {
     let mut link = transport::open(&format!("udpin:127.0.0.1:{port}")).unwrap();
     let stop = Arc::new(AtomicBool::new(false));
     let opts = ServeOptions {
+        until_disarmed: false,
         lockstep,
         duration: None,
         stop: Some(stop.clone()),

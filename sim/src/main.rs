@@ -60,6 +60,12 @@ struct Cli {
     /// Stop after this much simulated time [s] (default: run until killed).
     #[arg(long)]
     duration: Option<f64>,
+    /// Stop once the vehicle has flown (armed) and is disarmed again.
+    #[arg(long)]
+    until_disarmed: bool,
+    /// At exit, print one JSON object with the flight's outcome (gates, crash, time).
+    #[arg(long)]
+    json: bool,
     /// Exit when the parent process dies (test harnesses; Linux only).
     #[arg(long, hide = true)]
     exit_with_parent: bool,
@@ -140,9 +146,23 @@ fn main() -> Result<()> {
             lockstep: cli.lockstep,
             duration: cli.duration,
             stop: None,
+            until_disarmed: cli.until_disarmed,
         },
     );
     let passed = sim.physics.gates_passed().len();
+    if cli.json {
+        let outcome = serde_json::json!({
+            "gates_passed": passed,
+            "gates_total": sim.physics.gates_total(),
+            "crashed": sim.physics.crash().is_some(),
+            "crash": sim.physics.crash().map(|c| c.to_string()),
+            "sim_time_s": sim.time(),
+            "gates": sim.physics.gates_passed().iter()
+                .map(|(name, t)| serde_json::json!({"gate": name, "t": t}))
+                .collect::<Vec<_>>(),
+        });
+        println!("{outcome}");
+    }
     tracing::info!(
         time = sim.time(),
         gates_passed = passed,

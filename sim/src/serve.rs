@@ -13,6 +13,8 @@ pub struct ServeOptions {
     pub duration: Option<f64>,
     /// Stop when set (benchmarks and tests that host the loop in a thread).
     pub stop: Option<Arc<AtomicBool>>,
+    /// Stop once the vehicle has been armed and is disarmed again (a flight is over).
+    pub until_disarmed: bool,
 }
 
 /// Serve until the duration is reached or `stop` is set.
@@ -23,8 +25,12 @@ pub fn run(sim: &mut Sim, link: &mut dyn Transport, opts: &ServeOptions) {
     let mut last_log = 0.0;
     let mut last_announce = Instant::now();
     let step = sim.settings.lockstep_step;
+    let mut was_armed = false;
     loop {
+        was_armed |= sim.fc.armed();
         if opts.duration.is_some_and(|d| sim.time() >= d)
+            || (opts.until_disarmed
+                && ((was_armed && !sim.fc.armed()) || sim.physics.crash().is_some()))
             || opts
                 .stop
                 .as_ref()

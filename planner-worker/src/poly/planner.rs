@@ -141,8 +141,10 @@ impl PolyTrajectory {
         let mut samples = Vec::with_capacity(n + 1);
         let mut last_q: Option<nalgebra::Vector4<f64>> = None;
         for k in 0..=n {
-            let t = (k as f64 * dt).min(total);
-            let Ok(fs) = flat_to_state(vehicle, &self.flat_output(t, yaw)) else {
+            // Evenly spaced (a `Trajectory`'s contract): the last sample, up to dt past the
+            // end, holds the final state (the tracks end at rest).
+            let t = k as f64 * dt;
+            let Ok(fs) = flat_to_state(vehicle, &self.flat_output(t.min(total), yaw)) else {
                 continue;
             };
             let mut state = fs.state;

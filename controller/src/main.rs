@@ -1,0 +1,333 @@
+//! `controller`: the 100 Hz flight process. It reads `flightd.toml`, opens the MAVLink link
+//! to the flight controller (or `sim`), takes off, flies a race trajectory with the MPCTC,
+//! hovers, and hands over to the flight controller's landing. The law and the loop are the
+//! library's; this file only wires them: configuration, link, real-time setup, reporting.
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use controller::alloc_count::{Counting, allocations};
+use controller::mission::{MissionSettings, mission};
+use controller::mpctc::{Mpctc, MpctcSettings};
+use controller::realtime::{MonotonicClock, enable};
+use controller::runner::{Clock, CommandKind, ControlLoop, LoopSettings, MockClock};
+use hal::messages::px4;
+use hal::{Command, Hal, HalSettings, MavlinkHal};
+use model::config;
+use model::math::rotation;
+use model::trajectory::Trajectory;
+use nalgebra::{Vector3, Vector4};
+use serde::Serialize;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+#[global_allocator]
+static ALLOCATOR: Counting = Counting;
+
+#[derive(Parser, Debug)]
+#[command(
+    version,
+    about = "MPCTC flight process: take off, race a trajectory, land"
+)]
+struct Cli {
+    /// The daemon configuration (vehicle, link, controller settings).
+    #[arg(long, default_value = "configs/flightd.toml")]
+    config: PathBuf,
+    /// The race trajectory (CSV from `flightd plan --out`), starting and ending at rest.
+    #[arg(long)]
+    trajectory: PathBuf,
+    /// MAVLink address of the flight controller (overrides `flightd.link.address`).
+    #[arg(long)]
+    mavlink: Option<String>,
+    /// The simulator advances only on setpoints: pace by its clock, not the wall clock.
+    #[arg(long)]
+    lockstep: bool,
+    /// First-order motor time constant [s] the commands compensate (0: none).
+    #[arg(long, default_value_t = 0.0)]
+    motor_time_constant: f64,
+    /// Print one JSON object with the flight's figures at the end.
+    #[arg(long)]
+    json: bool,
+    /// Die with the parent process (for supervisors and tests).
+    #[arg(long, hide = true)]
+    exit_with_parent: bool,
+}
+
+/// The figures printed at the end (JSON field names are a contract).
+#[derive(Serialize, Debug)]
+struct FlightSummary {
+    ticks: u64,
+    deadline_misses: u64,
+    held_commands: u64,
+    qp_not_converged: u64,
+    tick_compute_median_ms: f64,
+    tick_compute_p99_ms: f64,
+    tick_compute_max_ms: f64,
+    max_lateness_ms: f64,
+    mean_contour_err_m: f64,
+    max_contour_err_m: f64,
+    race_time_s: f64,
+    flight_time_s: f64,
+    landed: bool,
+    /// Heap allocations per tick of the whole loop (law + link); the law itself allocates
+    /// none (controller/tests/no_allocation.rs); the MAVLink link encodes each frame into a
+    /// fresh buffer.
+    loop_allocations_per_tick: f64,
+    realtime: String,
+}
+
+fn main() {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    if let Err(e) = run(Cli::parse()) {
+        eprintln!("controller: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    if cli.exit_with_parent {
+        // SAFETY: prctl with PR_SET_PDEATHSIG takes a signal number and has no memory effects.
+        unsafe {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+        }
+    }
+    if !(cli.motor_time_constant.is_finite() && cli.motor_time_constant >= 0.0) {
+        bail!("--motor-time-constant must be a non-negative number of seconds");
+    }
+    let cfg = config::load_daemon(&cli.config)?;
+    let text = std::fs::read_to_string(&cli.trajectory)
+        .with_context(|| format!("cannot read {}", cli.trajectory.display()))?;
+    let race = Trajectory::from_csv(&text)
+        .map_err(anyhow::Error::msg)
+        .with_context(|| format!("{}", cli.trajectory.display()))?;
+    let vehicle = cfg.vehicle.clone();
+    let kind = match cfg.controller.command.as_str() {
+        "rotor_thrusts" => CommandKind::RotorThrusts,
+        _ => CommandKind::Rates,
+    };
+    let neutral = match kind {
+        CommandKind::Rates => Command::RatesThrust {
+            rates: Vector3::zeros(),
+            collective: 0.0,
+        },
+        CommandKind::RotorThrusts => Command::RotorThrusts(Vector4::zeros()),
+    };
+    let address = cli.mavlink.clone().unwrap_or(cfg.link.address.clone());
+    let mut hal = MavlinkHal::open(
+        &address,
+        HalSettings {
+            system_id: cfg.link.system_id,
+            component_id: cfg.link.component_id,
+            target_system: cfg.link.target_system_id,
+            timeout: Duration::from_secs_f64(cfg.link.timeout_s),
+            ..HalSettings::default()
+        },
+        &vehicle,
+    )?;
+    let realtime = if cfg.controller.realtime && !cli.lockstep {
+        let r = enable(i32::from(cfg.controller.priority));
+        let mut notes = Vec::new();
+        match &r.fifo {
+            Ok(p) => notes.push(format!("SCHED_FIFO {p}")),
+            Err(e) => {
+                tracing::warn!("{e}");
+                notes.push("no SCHED_FIFO".into());
+            }
+        }
+        match &r.memory_locked {
+            Ok(()) => notes.push("memory locked".into()),
+            Err(e) => {
+                tracing::warn!("{e}");
+                notes.push("memory not locked".into());
+            }
+        }
+        notes.join(", ")
+    } else {
+        "not requested".into()
+    };
+    hal.handshake(&neutral, Duration::from_secs(20))
+        .context("handshake with the flight controller")?;
+    let ground = hal
+        .wait_state(-1.0, Duration::from_secs(5))
+        .context("no state from the flight controller after arming")?;
+    let r = rotation(&ground.q);
+    let ground_yaw = r[(1, 0)].atan2(r[(0, 0)]);
+    let m = mission(
+        &vehicle,
+        ground.p,
+        ground_yaw,
+        &race,
+        &MissionSettings::default(),
+    )?;
+    tracing::info!(
+        race_start = m.race_start,
+        race_end = m.race_end,
+        "taking off; the race starts {:.1} s from now",
+        m.race_start
+    );
+    let law = Mpctc::new(
+        &vehicle,
+        MpctcSettings {
+            period: 1.0 / cfg.controller.rate_hz,
+            motor_time_constant: cli.motor_time_constant,
+            ..MpctcSettings::default()
+        },
+    );
+    let settings = LoopSettings {
+        period: 1.0 / cfg.controller.rate_hz,
+        command: kind,
+        ..LoopSettings::default()
+    };
+    let summary = if cli.lockstep {
+        fly(
+            &mut hal,
+            ControlLoop::new(
+                settings,
+                MockClock::default(),
+                law,
+                m.trajectory.clone(),
+                neutral,
+            ),
+            &m,
+            true,
+        )?
+    } else {
+        fly(
+            &mut hal,
+            ControlLoop::new(
+                settings,
+                MonotonicClock::new(),
+                law,
+                m.trajectory.clone(),
+                neutral,
+            ),
+            &m,
+            false,
+        )?
+    };
+    let summary = FlightSummary {
+        realtime,
+        ..summary
+    };
+    if cli.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        println!(
+            "flight: {:.1} s ({:.2} s race), landed: {}; contouring error mean {:.3} m, max {:.3} m",
+            summary.flight_time_s,
+            summary.race_time_s,
+            summary.landed,
+            summary.mean_contour_err_m,
+            summary.max_contour_err_m
+        );
+        println!(
+            "{} ticks: compute median {:.3} ms, p99 {:.3} ms, max {:.3} ms; {} deadline misses (latest {:.1} ms), {} held; real time: {}",
+            summary.ticks,
+            summary.tick_compute_median_ms,
+            summary.tick_compute_p99_ms,
+            summary.tick_compute_max_ms,
+            summary.deadline_misses,
+            summary.max_lateness_ms,
+            summary.held_commands,
+            summary.realtime
+        );
+    }
+    Ok(())
+}
+
+/// Fly the mission, then switch the flight controller to landing and keep the setpoint
+/// stream (a lockstep simulator's clock) going until it disarms.
+fn fly<C: Clock>(
+    hal: &mut MavlinkHal,
+    mut control: ControlLoop<C>,
+    m: &controller::mission::Mission,
+    lockstep: bool,
+) -> Result<FlightSummary> {
+    let started = Instant::now();
+    let end = m.trajectory.duration();
+    let mut last_time = -1.0;
+    let mut race_reported = false;
+    let alloc_before = allocations();
+    let mut ticks_in_flight = 0u64;
+    let mut silent_since: Option<Instant> = None;
+    while control.reference_time() < end {
+        if lockstep {
+            // One setpoint advances the simulator one period: wait for the state it produced.
+            match hal.wait_state(last_time, Duration::from_secs(2)) {
+                Some(s) => last_time = s.time,
+                None => bail!("the simulator stopped answering at t = {last_time:.2} s"),
+            }
+        }
+        let tick = control.wait_and_tick(hal)?;
+        // Without a link the commands still go out every tick (held); after a few seconds of
+        // silence there is nobody left to fly.
+        if hal.link().connected {
+            silent_since = None;
+        } else if silent_since.get_or_insert_with(Instant::now).elapsed() > Duration::from_secs(3) {
+            bail!("lost the flight controller for 3 s at t = {:.2} s", tick.t);
+        }
+        ticks_in_flight += 1;
+        if !race_reported && tick.t >= m.race_start {
+            race_reported = true;
+            tracing::info!("race started");
+        }
+        let link = hal.link();
+        if link.connected && !link.armed && tick.t > 1.0 {
+            bail!(
+                "the flight controller disarmed in flight (mode {:?}) at t = {:.2} s",
+                link.mode,
+                tick.t
+            );
+        }
+    }
+    let loop_allocations = allocations() - alloc_before;
+    tracing::info!("race finished; landing");
+    hal.set_mode(px4::MAIN_AUTO, px4::SUB_AUTO_LAND, "the switch to landing")?;
+    let hold = Command::RatesThrust {
+        rates: Vector3::zeros(),
+        collective: 0.0,
+    };
+    let land_deadline = Instant::now() + Duration::from_secs(if lockstep { 120 } else { 30 });
+    let mut landed = false;
+    while Instant::now() < land_deadline {
+        if lockstep {
+            if let Some(s) = hal.wait_state(last_time, Duration::from_secs(2)) {
+                last_time = s.time;
+            }
+        } else {
+            hal.poll(Duration::from_millis(10))?;
+        }
+        // Ignored outside offboard mode; keeps a lockstep simulator's clock running.
+        hal.send(&hold)?;
+        if !hal.link().armed {
+            landed = true;
+            break;
+        }
+    }
+    let s = &control.stats;
+    Ok(FlightSummary {
+        ticks: s.ticks,
+        deadline_misses: s.deadline_misses,
+        held_commands: s.held_commands,
+        qp_not_converged: s.qp_not_converged,
+        tick_compute_median_ms: s.compute_quantile(0.5) * 1e3,
+        tick_compute_p99_ms: s.compute_quantile(0.99) * 1e3,
+        tick_compute_max_ms: s.max_compute_s * 1e3,
+        max_lateness_ms: s.max_lateness_s * 1e3,
+        mean_contour_err_m: control.mean_contour_error(),
+        max_contour_err_m: s.contour_max,
+        race_time_s: m.race_end - m.race_start,
+        flight_time_s: if lockstep {
+            last_time
+        } else {
+            started.elapsed().as_secs_f64()
+        },
+        landed,
+        loop_allocations_per_tick: loop_allocations as f64 / ticks_in_flight.max(1) as f64,
+        realtime: String::new(),
+    })
+}

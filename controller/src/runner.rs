@@ -1,0 +1,409 @@
+//! The control loop around the law, without I/O of its own: it reads the state from a
+//! [`Hal`], asks the MPCTC for a command, sends it, and keeps the timing books. The clock is
+//! a trait so that a mock clock makes a run reproducible (the determinism test) and a real
+//! one paces the process at 100 Hz with absolute deadlines ([`crate::realtime`]).
+//!
+//! What a late or bad tick does: the reference is always indexed by the clock's *actual*
+//! time (never by the tick count), so a late tick is a larger step, not a skipped one; a
+//! missing, stale or non-finite state holds the last command (and sends it: the flight
+//! controller's offboard failsafe must not see the stream stop); a missed deadline is
+//! counted and the schedule restarts from now instead of bursting to catch up.
+
+use crate::mpctc::{Command as LawCommand, Mpctc};
+use crate::qp::QpStatus;
+use hal::{Command, Hal, HalError};
+use model::state::State;
+use model::trajectory::Trajectory;
+use nalgebra::Vector4;
+
+/// Time source of the loop.
+pub trait Clock {
+    /// Seconds since an arbitrary origin, monotonic.
+    fn now(&mut self) -> f64;
+    /// Block until `deadline` (same time base). Returns immediately if it has passed.
+    fn sleep_until(&mut self, deadline: f64);
+}
+
+/// A clock that advances by exactly the period on every sleep and never blocks: runs against
+/// a lockstep simulator are then a pure function of their inputs.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct MockClock {
+    pub time: f64,
+}
+
+impl Clock for MockClock {
+    fn now(&mut self) -> f64 {
+        self.time
+    }
+    fn sleep_until(&mut self, deadline: f64) {
+        self.time = self.time.max(deadline);
+    }
+}
+
+/// What the flight controller is sent.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CommandKind {
+    /// Body rates + collective thrust (PX4's rate setpoint).
+    Rates,
+    /// Four rotor thrusts.
+    RotorThrusts,
+}
+
+/// Loop timing, with defaults.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LoopSettings {
+    /// Control period [s] (default 0.01: 100 Hz).
+    pub period: f64,
+    /// A state older than this (by the flight controller's clock, against the loop's) is
+    /// treated as missing [s] (default 0.1).
+    pub state_timeout: f64,
+    pub command: CommandKind,
+}
+
+impl Default for LoopSettings {
+    fn default() -> Self {
+        LoopSettings {
+            period: 0.01,
+            state_timeout: 0.1,
+            command: CommandKind::Rates,
+        }
+    }
+}
+
+/// Fixed-size timing statistics (no allocation in the loop): counts, a histogram of the
+/// computation time in 10 µs bins up to 10 ms, and the extremes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LoopStats {
+    pub ticks: u64,
+    pub deadline_misses: u64,
+    pub held_commands: u64,
+    pub max_lateness_s: f64,
+    pub max_compute_s: f64,
+    compute_histogram: [u32; 1000],
+    pub contour_sum: f64,
+    pub contour_max: f64,
+    pub qp_not_converged: u64,
+}
+
+impl Default for LoopStats {
+    fn default() -> Self {
+        LoopStats {
+            ticks: 0,
+            deadline_misses: 0,
+            held_commands: 0,
+            max_lateness_s: 0.0,
+            max_compute_s: 0.0,
+            compute_histogram: [0; 1000],
+            contour_sum: 0.0,
+            contour_max: 0.0,
+            qp_not_converged: 0,
+        }
+    }
+}
+
+impl LoopStats {
+    /// Quantile of the computation time [s] (bin upper edge; 10 µs resolution).
+    pub fn compute_quantile(&self, q: f64) -> f64 {
+        let total: u64 = self.compute_histogram.iter().map(|&c| u64::from(c)).sum();
+        if total == 0 {
+            return 0.0;
+        }
+        let target = (q.clamp(0.0, 1.0) * total as f64).ceil().max(1.0) as u64;
+        let mut seen = 0u64;
+        for (i, &c) in self.compute_histogram.iter().enumerate() {
+            seen += u64::from(c);
+            if seen >= target {
+                return (i + 1) as f64 * 1e-5;
+            }
+        }
+        self.max_compute_s
+    }
+
+    fn record_compute(&mut self, seconds: f64) {
+        let bin = ((seconds / 1e-5) as usize).min(self.compute_histogram.len() - 1);
+        self.compute_histogram[bin] += 1;
+        self.max_compute_s = self.max_compute_s.max(seconds);
+    }
+}
+
+/// One tick's outcome.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Tick {
+    /// Reference time used [s].
+    pub t: f64,
+    pub command: Command,
+    pub law: Option<LawCommand>,
+    pub held: bool,
+}
+
+pub struct ControlLoop<C: Clock> {
+    pub settings: LoopSettings,
+    pub clock: C,
+    pub law: Mpctc,
+    pub trajectory: Trajectory,
+    pub stats: LoopStats,
+    /// Clock time at which the trajectory's t = 0 is (or was) due.
+    start: f64,
+    next_deadline: f64,
+    /// The thrusts the motors deliver (the law's expectation; rotor thrusts are not measured).
+    thrusts: Vector4<f64>,
+    last_command: Command,
+}
+
+impl<C: Clock> ControlLoop<C> {
+    /// Fly `trajectory` starting now; `neutral` is sent until the first good command.
+    pub fn new(
+        settings: LoopSettings,
+        mut clock: C,
+        law: Mpctc,
+        trajectory: Trajectory,
+        neutral: Command,
+    ) -> ControlLoop<C> {
+        let now = clock.now();
+        let thrusts = trajectory
+            .samples
+            .first()
+            .map_or(Vector4::zeros(), |s| s.state.f);
+        ControlLoop {
+            settings,
+            clock,
+            law,
+            trajectory,
+            stats: LoopStats::default(),
+            start: now,
+            next_deadline: now,
+            thrusts,
+            last_command: neutral,
+        }
+    }
+
+    /// Reference time now [s].
+    pub fn reference_time(&mut self) -> f64 {
+        self.clock.now() - self.start
+    }
+
+    /// Sleep to the next deadline, then tick. A deadline already past by more than a period
+    /// counts as a miss and the schedule restarts from now.
+    pub fn wait_and_tick<H: Hal>(&mut self, hal: &mut H) -> Result<Tick, HalError> {
+        self.next_deadline += self.settings.period;
+        self.clock.sleep_until(self.next_deadline);
+        let now = self.clock.now();
+        let late = now - self.next_deadline;
+        self.stats.max_lateness_s = self.stats.max_lateness_s.max(late);
+        if late > self.settings.period {
+            self.stats.deadline_misses += 1;
+            self.next_deadline = now;
+        }
+        self.tick(hal)
+    }
+
+    /// Read, compute, send. Always sends something.
+    pub fn tick<H: Hal>(&mut self, hal: &mut H) -> Result<Tick, HalError> {
+        // Computation is timed on the wall clock whatever the loop's clock is (a mock clock
+        // makes the commands reproducible, not the time they take).
+        let wall = std::time::Instant::now();
+        let t = self.clock.now() - self.start;
+        let state = hal.state().filter(|s| {
+            s.p.iter()
+                .chain(s.q.iter())
+                .chain(s.v.iter())
+                .chain(s.w.iter())
+                .all(|v| v.is_finite())
+        });
+        let fresh = state.is_some_and(|_| {
+            hal.link()
+                .state_age
+                .is_none_or(|age| age.as_secs_f64() <= self.settings.state_timeout)
+        });
+        let mut law = None;
+        let command = match state {
+            Some(s) if fresh => {
+                let x = State {
+                    p: s.p,
+                    q: s.q,
+                    v: s.v,
+                    w: s.w,
+                    f: self.thrusts,
+                }
+                .to_vector();
+                let c = self.law.step(&x, &self.trajectory, t);
+                law = Some(c);
+                if c.fresh {
+                    self.thrusts = c.expected_thrusts;
+                    self.stats.contour_sum += c.contour_error;
+                    self.stats.contour_max = self.stats.contour_max.max(c.contour_error);
+                    if c.status != QpStatus::Converged {
+                        self.stats.qp_not_converged += 1;
+                    }
+                    Some(match self.settings.command {
+                        CommandKind::Rates => Command::RatesThrust {
+                            rates: c.body_rates,
+                            collective: c.collective,
+                        },
+                        CommandKind::RotorThrusts => Command::RotorThrusts(c.rotor_thrusts),
+                    })
+                } else {
+                    None
+                }
+            }
+            _ => None,
+        };
+        let held = command.is_none();
+        let command = command.unwrap_or(self.last_command);
+        if held {
+            self.stats.held_commands += 1;
+        }
+        self.last_command = command;
+        self.stats.ticks += 1;
+        self.stats.record_compute(wall.elapsed().as_secs_f64());
+        hal.send(&command)?;
+        Ok(Tick {
+            t,
+            command,
+            law,
+            held,
+        })
+    }
+
+    /// Mean contouring error over the ticks so far [m].
+    pub fn mean_contour_error(&self) -> f64 {
+        let n = self
+            .stats
+            .ticks
+            .saturating_sub(self.stats.held_commands)
+            .max(1);
+        self.stats.contour_sum / n as f64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mpctc::MpctcSettings;
+    use hal::messages::ReportedState;
+    use hal::{FcMode, LinkStatus};
+    use model::config;
+    use model::trajectory::TrajectorySample;
+    use nalgebra::Vector3;
+    use std::path::Path;
+    use std::time::Duration;
+
+    /// A HAL that reports a fixed hover state (or nothing, or NaN) and records commands.
+    struct ScriptedHal {
+        state: Option<ReportedState>,
+        sent: Vec<Command>,
+    }
+
+    impl Hal for ScriptedHal {
+        fn state(&mut self) -> Option<ReportedState> {
+            self.state
+        }
+        fn send(&mut self, command: &Command) -> Result<(), HalError> {
+            self.sent.push(*command);
+            Ok(())
+        }
+        fn link(&self) -> LinkStatus {
+            LinkStatus {
+                connected: true,
+                armed: true,
+                mode: FcMode::Offboard,
+                state_age: Some(Duration::ZERO),
+                ..LinkStatus::default()
+            }
+        }
+    }
+
+    fn hover_setup() -> (ControlLoop<MockClock>, ScriptedHal) {
+        let v = config::load_vehicle(
+            &Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/vehicles/rpg.toml"),
+        )
+        .unwrap();
+        let hover = v.hover_thrusts().unwrap();
+        let p = Vector3::new(0.0, 0.0, 1.0);
+        let traj = Trajectory {
+            samples: (0..=300)
+                .map(|k| TrajectorySample {
+                    t: k as f64 * 0.01,
+                    state: State::at_rest(p, hover),
+                    input: Vector4::zeros(),
+                })
+                .collect(),
+            dt: 0.01,
+            ..Trajectory::default()
+        };
+        let neutral = Command::RatesThrust {
+            rates: Vector3::zeros(),
+            collective: 0.0,
+        };
+        let l = ControlLoop::new(
+            LoopSettings::default(),
+            MockClock::default(),
+            Mpctc::new(&v, MpctcSettings::default()),
+            traj,
+            neutral,
+        );
+        let hal = ScriptedHal {
+            state: Some(ReportedState {
+                time: 0.0,
+                p,
+                q: nalgebra::Vector4::new(1.0, 0.0, 0.0, 0.0),
+                v: Vector3::zeros(),
+                w: Vector3::zeros(),
+            }),
+            sent: Vec::new(),
+        };
+        (l, hal)
+    }
+
+    #[test]
+    fn every_tick_sends_a_command_even_without_a_usable_state() {
+        let (mut l, mut hal) = hover_setup();
+        for _ in 0..5 {
+            l.wait_and_tick(&mut hal).unwrap();
+        }
+        let good = *hal.sent.last().unwrap();
+        hal.state = None;
+        let t = l.wait_and_tick(&mut hal).unwrap();
+        assert!(t.held);
+        hal.state = hal.state.or(Some(ReportedState {
+            time: 0.0,
+            p: Vector3::new(f64::NAN, 0.0, 1.0),
+            q: nalgebra::Vector4::new(1.0, 0.0, 0.0, 0.0),
+            v: Vector3::zeros(),
+            w: Vector3::zeros(),
+        }));
+        let t = l.wait_and_tick(&mut hal).unwrap();
+        assert!(t.held);
+        assert_eq!(hal.sent.len(), 7, "one command per tick");
+        assert_eq!(hal.sent[5], good);
+        assert_eq!(hal.sent[6], good);
+        assert_eq!(l.stats.held_commands, 2);
+    }
+
+    #[test]
+    fn a_late_tick_uses_the_actual_time_and_counts_a_miss() {
+        let (mut l, mut hal) = hover_setup();
+        let a = l.wait_and_tick(&mut hal).unwrap();
+        assert!((a.t - 0.01).abs() < 1e-12);
+        // The process was descheduled for 35 ms.
+        l.clock.time += 0.035;
+        let b = l.wait_and_tick(&mut hal).unwrap();
+        assert!((b.t - 0.045).abs() < 1e-12, "{}", b.t);
+        assert_eq!(l.stats.deadline_misses, 1);
+        // The schedule restarts from the late tick instead of bursting.
+        let c = l.wait_and_tick(&mut hal).unwrap();
+        assert!((c.t - 0.055).abs() < 1e-12, "{}", c.t);
+        assert!(!b.held && !c.held);
+    }
+
+    #[test]
+    fn compute_quantiles_come_from_the_histogram() {
+        let mut s = LoopStats::default();
+        for i in 0..100 {
+            s.record_compute(i as f64 * 1e-5 + 5e-6);
+        }
+        assert!((s.compute_quantile(0.5) - 50e-5).abs() < 1e-12);
+        assert!((s.compute_quantile(0.99) - 99e-5).abs() < 1e-12);
+        assert!((s.compute_quantile(1.0) - 100e-5).abs() < 1e-12);
+    }
+}

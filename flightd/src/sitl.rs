@@ -1,0 +1,283 @@
+//! `flightd sim`: the whole flight in software in the loop. Plan the configured track, start
+//! the `sim` process (built-in physics behind a PX4-like flight controller, MAVLink over UDP)
+//! and the `controller` process (MPCTC at 100 Hz over the same MAVLink a real flight
+//! controller speaks), let it take off, race, hover and land, and report both sides.
+
+use crate::fly::plan_for_flight;
+use anyhow::{Context, Result, bail};
+use model::config;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+#[derive(clap::Args, Debug)]
+pub struct SimArgs {
+    /// The daemon configuration: vehicle, track, mode, link and controller settings.
+    #[arg(long, default_value = "configs/flightd.toml")]
+    pub config: PathBuf,
+    /// Lockstep: the simulator advances one control period per setpoint (as fast as the
+    /// machine allows, reproducible); default real time.
+    #[arg(long)]
+    pub lockstep: bool,
+    /// Fly with the controller issue's model mismatch (mass +10%, drag ×1.5, 30 ms motors,
+    /// measurement noise) instead of the nominal vehicle with 20 ms motors.
+    #[arg(long)]
+    pub mismatch: bool,
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
+    /// Thrust and rate margin of the plan (fraction of the limits).
+    #[arg(long, default_value_t = 0.08)]
+    pub margin: f64,
+    /// Clearance [m] beyond the collision radius the plan keeps from gate frames.
+    #[arg(long, default_value_t = 0.1)]
+    pub gate_clearance: f64,
+    /// Keep the planned trajectory and the processes' logs in this directory.
+    #[arg(long)]
+    pub keep: Option<PathBuf>,
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The figures `flightd sim` prints (JSON field names are a contract).
+#[derive(Serialize, Debug)]
+pub struct SitlReport {
+    pub gates_passed: u64,
+    pub gates_total: u64,
+    pub crashed: bool,
+    pub crash: Option<String>,
+    pub landed: bool,
+    pub planned_race_time_s: f64,
+    /// Time between the first and the last gate as the simulator saw it.
+    pub first_to_last_gate_s: Option<f64>,
+    pub flight_time_s: f64,
+    pub mean_contour_err_m: f64,
+    pub max_contour_err_m: f64,
+    pub tick_compute_median_ms: f64,
+    pub tick_compute_p99_ms: f64,
+    pub deadline_misses: u64,
+    pub held_commands: u64,
+    pub loop_allocations_per_tick: f64,
+    pub lockstep: bool,
+    pub mismatch: bool,
+    /// Why the controller process stopped early, if it did (its last log line).
+    pub controller_error: Option<String>,
+}
+
+/// A sibling binary of this one (cargo puts all of a workspace's binaries side by side).
+fn sibling(name: &str) -> Result<PathBuf> {
+    let exe = std::env::current_exe().context("cannot find this executable")?;
+    let path = exe.with_file_name(name);
+    if !path.exists() {
+        bail!(
+            "{} is missing next to {}: build the workspace (`cargo build --release`)",
+            name,
+            exe.display()
+        );
+    }
+    Ok(path)
+}
+
+fn free_udp_port() -> Result<u16> {
+    let s = std::net::UdpSocket::bind("127.0.0.1:0").context("no free UDP port")?;
+    Ok(s.local_addr()?.port())
+}
+
+/// Kill the child if we leave early (error or panic).
+struct Guard(Option<Child>);
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        if let Some(c) = &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn json_of(stdout: &[u8], who: &str, log: &Path) -> Result<serde_json::Value> {
+    let text = String::from_utf8_lossy(stdout);
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.trim_start().starts_with('{'))
+        .with_context(|| format!("{who} printed no summary (its log: {})", log.display()))?;
+    serde_json::from_str(line).with_context(|| format!("{who}'s summary is not JSON"))
+}
+
+pub fn run(args: &SimArgs) -> Result<()> {
+    let cfg = config::load_daemon(&args.config)?;
+    let traj = plan_for_flight(
+        &cfg.vehicle,
+        &cfg.track,
+        cfg.mode,
+        args.margin,
+        args.gate_clearance,
+    )?;
+    let dir = match &args.keep {
+        Some(d) => d.clone(),
+        None => std::env::temp_dir().join(format!("flightd-sim-{}", std::process::id())),
+    };
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let race = dir.join("race.csv");
+    std::fs::write(&race, traj.to_csv())
+        .with_context(|| format!("cannot write {}", race.display()))?;
+    let port = free_udp_port()?;
+    let motor_time_constant = if args.mismatch { 0.03 } else { 0.02 };
+    let (sim_log, ctl_log) = (dir.join("sim.log"), dir.join("controller.log"));
+
+    let mut sim = Command::new(sibling("sim")?);
+    sim.arg("--vehicle")
+        .arg(&cfg.vehicle_path)
+        .arg("--track")
+        .arg(&cfg.track_path)
+        .arg("--mavlink")
+        .arg(format!("udpin:127.0.0.1:{port}"))
+        .args(["--seed", &args.seed.to_string()])
+        .args(["--motor-time-constant", &motor_time_constant.to_string()])
+        .args(["--until-disarmed", "--json", "--exit-with-parent"]);
+    if args.mismatch {
+        sim.args(["--mass-scale", "1.1", "--drag-scale", "1.5"])
+            .args(["--position-noise", "0.005"]);
+    }
+    if args.lockstep {
+        sim.arg("--lockstep");
+    }
+    let sim = sim
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(&sim_log)?)
+        .spawn()
+        .context("cannot start sim")?;
+    let mut sim = Guard(Some(sim));
+
+    let mut ctl = Command::new(sibling("controller")?);
+    ctl.arg("--config")
+        .arg(&args.config)
+        .arg("--trajectory")
+        .arg(&race)
+        .arg("--mavlink")
+        .arg(format!("udpout:127.0.0.1:{port}"))
+        .args(["--motor-time-constant", &motor_time_constant.to_string()])
+        .args(["--json", "--exit-with-parent"]);
+    if args.lockstep {
+        ctl.arg("--lockstep");
+    }
+    if !args.json {
+        eprintln!(
+            "flying {} ({:.2} s race) in {} SITL; logs in {}",
+            cfg.track.name,
+            traj.duration(),
+            if args.lockstep {
+                "lockstep"
+            } else {
+                "real-time"
+            },
+            dir.display()
+        );
+    }
+    let ctl = ctl
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(&ctl_log)?)
+        .spawn()
+        .context("cannot start controller")?;
+    let ctl_out = ctl
+        .wait_with_output()
+        .context("waiting for the controller")?;
+    // A failed controller (it names why on its last log line) still leaves the simulator's
+    // account of what happened, which is reported with it.
+    let (controller, controller_error) = if ctl_out.status.success() {
+        (json_of(&ctl_out.stdout, "the controller", &ctl_log)?, None)
+    } else {
+        let log = std::fs::read_to_string(&ctl_log).unwrap_or_default();
+        let last = log.lines().last().unwrap_or("").to_string();
+        (serde_json::Value::Null, Some(last))
+    };
+    // The simulator stops by itself once the vehicle is disarmed on the ground.
+    let mut child = sim.0.take().context("sim already gone")?;
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while child.try_wait()?.is_none() {
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let sim_out = child.wait_with_output()?;
+    let outcome = json_of(&sim_out.stdout, "the simulator", &sim_log)?;
+
+    let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    let u = |v: &serde_json::Value, k: &str| v[k].as_u64().unwrap_or(0);
+    let gates = outcome["gates"].as_array().cloned().unwrap_or_default();
+    let gate_time = |g: Option<&serde_json::Value>| g.and_then(|g| g["t"].as_f64());
+    let report = SitlReport {
+        gates_passed: u(&outcome, "gates_passed"),
+        gates_total: u(&outcome, "gates_total"),
+        crashed: outcome["crashed"].as_bool().unwrap_or(true),
+        crash: outcome["crash"].as_str().map(String::from),
+        landed: controller["landed"].as_bool().unwrap_or(false),
+        planned_race_time_s: traj.duration(),
+        first_to_last_gate_s: gate_time(gates.last())
+            .zip(gate_time(gates.first()))
+            .map(|(b, a)| b - a),
+        flight_time_s: f(&controller, "flight_time_s"),
+        mean_contour_err_m: f(&controller, "mean_contour_err_m"),
+        max_contour_err_m: f(&controller, "max_contour_err_m"),
+        tick_compute_median_ms: f(&controller, "tick_compute_median_ms"),
+        tick_compute_p99_ms: f(&controller, "tick_compute_p99_ms"),
+        deadline_misses: u(&controller, "deadline_misses"),
+        held_commands: u(&controller, "held_commands"),
+        loop_allocations_per_tick: f(&controller, "loop_allocations_per_tick"),
+        lockstep: args.lockstep,
+        mismatch: args.mismatch,
+        controller_error,
+    };
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!(
+            "{}: {}/{} gates{}, {}; race {:.2} s planned{}",
+            cfg.track.name,
+            report.gates_passed,
+            report.gates_total,
+            report
+                .crash
+                .as_ref()
+                .map(|c| format!(", crashed: {c}"))
+                .unwrap_or_default(),
+            if report.landed {
+                "landed"
+            } else {
+                "NOT landed"
+            },
+            report.planned_race_time_s,
+            report
+                .first_to_last_gate_s
+                .map(|t| format!(", first to last gate {t:.2} s"))
+                .unwrap_or_default()
+        );
+        println!(
+            "contouring error mean {:.3} m, max {:.3} m; tick compute median {:.3} ms, p99 {:.3} ms; {} deadline misses, {} held commands",
+            report.mean_contour_err_m,
+            report.max_contour_err_m,
+            report.tick_compute_median_ms,
+            report.tick_compute_p99_ms,
+            report.deadline_misses,
+            report.held_commands
+        );
+    }
+    if let Some(e) = &report.controller_error {
+        eprintln!(
+            "the controller stopped early: {e} (logs in {})",
+            dir.display()
+        );
+    }
+    let failed = report.crashed || report.gates_passed < report.gates_total || !report.landed;
+    // A failed flight keeps its logs for the post-mortem.
+    if args.keep.is_none() && !failed {
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    if failed {
+        std::process::exit(3);
+    }
+    Ok(())
+}
