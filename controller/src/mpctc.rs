@@ -159,6 +159,13 @@ impl Mpctc {
         self.warm = false;
     }
 
+    /// Fly a new trajectory that continues the current one (a replan): the closest-point
+    /// search restarts at its start, the QP stays warm (its previous plan is still the best
+    /// linearisation point), so the command does not jump.
+    pub fn retarget(&mut self) {
+        self.closest.reset(0);
+    }
+
     /// The online parameter estimate: (mass the model uses [kg], drag scale).
     pub fn estimated_parameters(&self) -> (f64, f64) {
         (self.estimator.mass(), self.estimator.drag_scale())

@@ -40,6 +40,28 @@ impl Clock for MockClock {
     }
 }
 
+/// A new trajectory and the loop's reference time at which it takes over (its t = 0).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrajectorySwitch {
+    pub trajectory: Trajectory,
+    pub at: f64,
+}
+
+/// Where new trajectories come from (a replanning worker over IPC, a test script). Polled
+/// once per tick; receiving may allocate, the loop itself does not.
+pub trait TrajectorySource {
+    fn poll(&mut self) -> Option<TrajectorySwitch>;
+}
+
+/// No replanning: the loop flies the trajectory it was given.
+pub struct FixedTrajectory;
+
+impl TrajectorySource for FixedTrajectory {
+    fn poll(&mut self) -> Option<TrajectorySwitch> {
+        None
+    }
+}
+
 /// What the flight controller is sent.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum CommandKind {
@@ -148,6 +170,8 @@ pub struct ControlLoop<C: Clock> {
     /// The thrusts the motors deliver (the law's expectation; rotor thrusts are not measured).
     thrusts: Vector4<f64>,
     last_command: Command,
+    pending: Option<TrajectorySwitch>,
+    pub switches: u64,
 }
 
 impl<C: Clock> ControlLoop<C> {
@@ -174,6 +198,8 @@ impl<C: Clock> ControlLoop<C> {
             next_deadline: now,
             thrusts,
             last_command: neutral,
+            pending: None,
+            switches: 0,
         }
     }
 
@@ -197,12 +223,48 @@ impl<C: Clock> ControlLoop<C> {
         self.tick(hal)
     }
 
+    /// Take a trajectory that replaces the current one at its switch time (a later offer
+    /// supersedes an earlier one that has not taken over yet).
+    pub fn offer(&mut self, switch: TrajectorySwitch) {
+        self.pending = Some(switch);
+    }
+
+    /// [`Self::wait_and_tick`] after polling `source` for a new trajectory.
+    pub fn wait_and_tick_with<H: Hal, S: TrajectorySource>(
+        &mut self,
+        hal: &mut H,
+        source: &mut S,
+    ) -> Result<Tick, HalError> {
+        if let Some(switch) = source.poll() {
+            self.offer(switch);
+        }
+        self.wait_and_tick(hal)
+    }
+
+    /// Swap in a pending trajectory whose time has come: the reference clock moves so that
+    /// the new trajectory's t = 0 is its switch time; the law searches it from its start, warm.
+    fn switch_if_due(&mut self, t: f64) -> f64 {
+        match &self.pending {
+            Some(p) if p.at <= t && !p.trajectory.samples.is_empty() => {}
+            _ => return t,
+        }
+        let Some(mut p) = self.pending.take() else {
+            return t;
+        };
+        std::mem::swap(&mut self.trajectory, &mut p.trajectory);
+        self.start += p.at;
+        self.law.retarget();
+        self.switches += 1;
+        t - p.at
+    }
+
     /// Read, compute, send. Always sends something.
     pub fn tick<H: Hal>(&mut self, hal: &mut H) -> Result<Tick, HalError> {
         // Computation is timed on the wall clock whatever the loop's clock is (a mock clock
         // makes the commands reproducible, not the time they take).
         let wall = std::time::Instant::now();
         let t = self.clock.now() - self.start;
+        let t = self.switch_if_due(t);
         let state = hal.state().filter(|s| {
             s.p.iter()
                 .chain(s.q.iter())
@@ -394,6 +456,51 @@ mod tests {
         let c = l.wait_and_tick(&mut hal).unwrap();
         assert!((c.t - 0.055).abs() < 1e-12, "{}", c.t);
         assert!(!b.held && !c.held);
+    }
+
+    #[test]
+    fn a_switch_takes_over_at_its_time_without_a_jump_in_the_command() {
+        let (mut l, mut hal) = hover_setup();
+        for _ in 0..50 {
+            l.wait_and_tick(&mut hal).unwrap();
+        }
+        // The replacement is the same hover from 0.7 s on, taking over at t = 0.7.
+        let mut next = l.trajectory.clone();
+        next.samples.truncate(200);
+        for (k, s) in next.samples.iter_mut().enumerate() {
+            s.t = k as f64 * 0.01;
+        }
+        struct Once(Option<TrajectorySwitch>);
+        impl TrajectorySource for Once {
+            fn poll(&mut self) -> Option<TrajectorySwitch> {
+                self.0.take()
+            }
+        }
+        let mut source = Once(Some(TrajectorySwitch {
+            trajectory: next,
+            at: 0.7,
+        }));
+        let mut before = None;
+        for _ in 0..30 {
+            let tick = l.wait_and_tick_with(&mut hal, &mut source).unwrap();
+            if l.switches == 0 {
+                before = Some(tick.command);
+                assert!(tick.t < 0.7 + 1e-9);
+            } else {
+                // Reference time restarts at the new trajectory's zero.
+                assert!(tick.t < 0.25, "{}", tick.t);
+            }
+        }
+        assert_eq!(l.switches, 1);
+        assert_eq!(l.trajectory.samples.len(), 200);
+        let (
+            Some(Command::RatesThrust { collective: a, .. }),
+            Command::RatesThrust { collective: b, .. },
+        ) = (before, *hal.sent.last().unwrap())
+        else {
+            panic!("rate commands expected")
+        };
+        assert!((a - b).abs() < 0.05 * a, "collective {a} → {b}");
     }
 
     #[test]
