@@ -64,6 +64,7 @@ struct Row {
     track: String,
     vehicle: String,
     mode: String,
+    profile: String,
     total_time_s: f64,
     compute_time_median_s: f64,
     stage1_compute_median_s: f64,
@@ -84,18 +85,20 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
         return random_tracks(n, args.json);
     }
     let root = Path::new("configs");
+    use crate::plan::ProfileArg::{Fast, Quality};
     let cases = [
-        ("multishape_7g", "cpc", ModeArg::Togt),
-        ("cpc_19wp", "cpc", ModeArg::Towp),
-        ("uzh_19g", "cpc", ModeArg::Togt),
-        ("split_s", "rpg", ModeArg::Towp),
-        ("split_s", "rpg", ModeArg::Togt),
+        ("multishape_7g", "cpc", ModeArg::Togt, Quality),
+        ("cpc_19wp", "cpc", ModeArg::Towp, Quality),
+        ("uzh_19g", "cpc", ModeArg::Togt, Quality),
+        ("split_s", "rpg", ModeArg::Towp, Quality),
+        ("split_s", "rpg", ModeArg::Togt, Quality),
+        ("multishape_7g", "cpc", ModeArg::Togt, Fast),
     ];
     let mut rows = Vec::new();
-    for (track, vehicle, mode) in cases {
+    for (track, vehicle, mode, profile) in cases {
         let v = config::load_vehicle(&root.join(format!("vehicles/{vehicle}.toml")))?;
         let t = config::load_track(&root.join(format!("tracks/{track}.toml")))?;
-        let full = PolySettings::default();
+        let full = profile.settings();
         let stage1 = PolySettings {
             pieces_stage2: 1,
             escalations: 0,
@@ -116,6 +119,7 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
             track: track.into(),
             vehicle: vehicle.into(),
             mode: format!("{mode:?}").to_lowercase(),
+            profile: format!("{profile:?}").to_lowercase(),
             total_time_s: r.total_time_s,
             compute_time_median_s: m,
             stage1_compute_median_s: b,
@@ -132,10 +136,11 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
             args.runs
         );
         println!(
-            "{:<14} {:<4} {:<5} {:>9} {:>11} {:>13} {:>7} {:>7} {:>7}",
+            "{:<14} {:<4} {:<5} {:<8} {:>9} {:>11} {:>13} {:>7} {:>7} {:>7}",
             "track",
             "veh",
             "mode",
+            "profile",
             "time [s]",
             "compute [s]",
             "stage 1 [s]",
@@ -145,10 +150,11 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
         );
         for r in &rows {
             println!(
-                "{:<14} {:<4} {:<5} {:>9.3} {:>11.3} {:>13.3} {:>7.2} {:>6.1}% {:>6.1}%",
+                "{:<14} {:<4} {:<5} {:<8} {:>9.3} {:>11.3} {:>13.3} {:>7.2} {:>6.1}% {:>6.1}%",
                 r.track,
                 r.vehicle,
                 r.mode,
+                r.profile,
                 r.total_time_s,
                 r.compute_time_median_s,
                 r.stage1_compute_median_s,

@@ -38,6 +38,25 @@ pub struct PlanArgs {
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
+    /// `quality` (default: iterate to convergence or 600 + 5000 iterations) or `fast`
+    /// (300 + 200 iterations: bounded effort for replanning in flight).
+    #[arg(long, value_enum, default_value = "quality")]
+    pub profile: ProfileArg,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ProfileArg {
+    Quality,
+    Fast,
+}
+
+impl ProfileArg {
+    pub fn settings(self) -> PolySettings {
+        match self {
+            ProfileArg::Quality => PolySettings::default(),
+            ProfileArg::Fast => PolySettings::fast(),
+        }
+    }
 }
 
 /// The figures `flightd plan` reports (the JSON field names are a contract).
@@ -102,7 +121,7 @@ pub fn run(args: &PlanArgs) -> Result<()> {
     );
     let vehicle = config::load_vehicle(&args.vehicle)?;
     let track = config::load_track(&args.track)?;
-    let (report, result) = plan_and_report(&vehicle, &track, args.mode, &PolySettings::default())?;
+    let (report, result) = plan_and_report(&vehicle, &track, args.mode, &args.profile.settings())?;
     if let Some(out) = &args.out {
         let traj = result.stage2.sample(&vehicle, result.yaw, args.dt);
         std::fs::write(out, traj.to_csv())

@@ -68,8 +68,19 @@ pub struct LbfgsResult {
     pub cost: f64,
 }
 
+/// Four partial sums: the two-loop recursion is 2 × memory dot products per iteration, a
+/// quarter of stage 2's time with one serial sum (which cannot vectorise).
 fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+    let mut acc = [0.0; 4];
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..4 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
 fn inf_norm(a: &[f64]) -> f64 {
@@ -132,8 +143,10 @@ pub fn minimize(
         let (mut lo, mut hi) = (0.0, f64::INFINITY);
         let mut accepted = None;
         for _ in 0..s.max_line_search {
-            for i in 0..n {
-                x_new[i] = x[i] + step * d[i];
+            // Element-wise loops over zipped slices: no bounds checks, so they vectorise
+            // (same arithmetic per element, so the same results).
+            for ((xn, xi), di) in x_new.iter_mut().zip(x.iter()).zip(&d) {
+                *xn = xi + step * di;
             }
             let f_new = f(&x_new, &mut g_new);
             evaluations += 1;
@@ -164,9 +177,11 @@ pub fn minimize(
         };
         // Curvature pair.
         let slot = head;
-        for i in 0..n {
-            s_hist[slot][i] = x_new[i] - x[i];
-            y_hist[slot][i] = g_new[i] - g[i];
+        for (si, (xn, xi)) in s_hist[slot].iter_mut().zip(x_new.iter().zip(x.iter())) {
+            *si = xn - xi;
+        }
+        for (yi, (gn, gi)) in y_hist[slot].iter_mut().zip(g_new.iter().zip(g.iter())) {
+            *yi = gn - gi;
         }
         let ys = dot(&y_hist[slot], &s_hist[slot]);
         let yy = dot(&y_hist[slot], &y_hist[slot]);
@@ -195,8 +210,9 @@ pub fn minimize(
         for k in 0..stored {
             let j = (head + m - 1 - k) % m;
             alpha[j] = rho[j] * dot(&s_hist[j], &d);
-            for i in 0..n {
-                d[i] -= alpha[j] * y_hist[j][i];
+            let a = alpha[j];
+            for (di, yi) in d.iter_mut().zip(&y_hist[j]) {
+                *di -= a * yi;
             }
         }
         if stored > 0 {
@@ -207,8 +223,9 @@ pub fn minimize(
         for k in (0..stored).rev() {
             let j = (head + m - 1 - k) % m;
             let beta = rho[j] * dot(&y_hist[j], &d);
-            for i in 0..n {
-                d[i] += (alpha[j] - beta) * s_hist[j][i];
+            let c = alpha[j] - beta;
+            for (di, si) in d.iter_mut().zip(&s_hist[j]) {
+                *di += c * si;
             }
         }
     }

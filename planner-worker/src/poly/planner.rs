@@ -43,6 +43,15 @@ pub struct PolySettings {
     pub escalations: usize,
     /// The 1 ms check accepts limits exceeded by at most this fraction (default 0.01).
     pub check_tolerance: f64,
+    /// Iteration cap of stage 1 (default 4500; stage 2's is `lbfgs.max_iterations`, 5000).
+    /// Stage 1 only warm-starts stage 2, but a low cap can cost a lot: on the flight plan of
+    /// split_s (gates as clearance slabs) a cap of 600 gave 14.1 s instead of 11.6 s.
+    pub stage1_max_iterations: usize,
+    /// Stage 1 also stops once its cost fell by less than `stage1_delta` (relative) over the
+    /// last `stage1_window` iterations (defaults 1e-4 over 100): past that point a warm start
+    /// gains nothing, while a hard low cap can leave stage 2 in a worse basin.
+    pub stage1_window: usize,
+    pub stage1_delta: f64,
     pub lbfgs: LbfgsSettings,
 }
 
@@ -65,12 +74,29 @@ impl Default for PolySettings {
             yaw: 0.0,
             escalations: 3,
             check_tolerance: 0.01,
+            stage1_max_iterations: 4500,
+            stage1_window: 100,
+            stage1_delta: 1e-4,
             lbfgs: LbfgsSettings {
-                max_iterations: 4500,
+                max_iterations: 5000,
                 delta: 1e-9,
                 ..LbfgsSettings::default()
             },
         }
+    }
+}
+
+impl PolySettings {
+    /// Bounded effort for replanning in flight: 300 stage-1 and 200 stage-2 iterations
+    /// (multishape_7g: 8.04 s in 0.07 s here, against 7.26 s in 0.9 s by default). The 1 ms
+    /// limit check and its escalations are the same, so the result is as safe, only slower.
+    pub fn fast() -> PolySettings {
+        let mut s = PolySettings {
+            stage1_max_iterations: 300,
+            ..PolySettings::default()
+        };
+        s.lbfgs.max_iterations = 200;
+        s
     }
 }
 
@@ -305,7 +331,18 @@ fn run_stage(
         samples,
         penalties(settings, round),
     );
-    let result = minimize(x, |x, g| prob.evaluate(x, g), &settings.lbfgs);
+    let warm_start_only = pieces == 1 && settings.pieces_stage2 > 1;
+    let lbfgs = if warm_start_only {
+        LbfgsSettings {
+            max_iterations: settings.stage1_max_iterations,
+            past: settings.stage1_window,
+            delta: settings.stage1_delta,
+            ..settings.lbfgs.clone()
+        }
+    } else {
+        settings.lbfgs.clone()
+    };
+    let result = minimize(x, |x, g| prob.evaluate(x, g), &lbfgs);
     if result.status == LbfgsStatus::NonFinite {
         return Err(PlanError::Numerical(
             result.status,
