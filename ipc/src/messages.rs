@@ -1,0 +1,303 @@
+//! Payloads. Field order puts 8-byte fields first so `#[repr(C)]` adds no hidden padding
+//! that would differ between compilers.
+
+use iceoryx2::prelude::ZeroCopySend;
+use model::state::{NU, NX};
+use model::trajectory::{Trajectory, TrajectorySample};
+
+/// Bumped whenever a payload's layout or meaning changes.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// Samples one trajectory message holds: 60 s at the controller's 100 Hz (several laps).
+pub const MAX_SAMPLES: usize = 6000;
+
+/// Values per sample: t, the 17 states, the 4 inputs.
+pub const SAMPLE_WIDTH: usize = 1 + NX + NU;
+
+/// Bytes of a text field (error messages, track names), NUL-padded UTF-8.
+pub const TEXT: usize = 256;
+
+/// Planning modes on the wire.
+pub const MODE_TOWP: u8 = 0;
+pub const MODE_TOGT: u8 = 1;
+
+/// Planner effort on the wire.
+pub const PROFILE_QUALITY: u8 = 0;
+pub const PROFILE_FAST: u8 = 1;
+
+/// Ask the planner worker for a trajectory through the configured track.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("flightd::PlanRequest")]
+#[repr(C)]
+pub struct PlanRequest {
+    /// Increasing per request; a newer request supersedes an older one still being planned.
+    pub id: u64,
+    /// Fraction of the thrust and rate limits kept in reserve for the controller.
+    pub margin: f64,
+    /// Clearance [m] beyond the collision radius kept from gate frames.
+    pub gate_clearance: f64,
+    /// Output sample spacing [s].
+    pub dt: f64,
+    pub version: u32,
+    pub mode: u8,
+    pub profile: u8,
+    pub _reserved: [u8; 2],
+}
+
+/// Outcome of a plan request.
+pub const PLAN_OK: u32 = 0;
+pub const PLAN_FAILED: u32 = 1;
+
+/// A planned trajectory (or why there is none).
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("flightd::PlanResult")]
+#[repr(C)]
+pub struct PlanResult {
+    /// The request this answers.
+    pub id: u64,
+    pub total_time_s: f64,
+    pub compute_time_s: f64,
+    pub dt: f64,
+    pub samples: [[f64; SAMPLE_WIDTH]; MAX_SAMPLES],
+    pub version: u32,
+    pub status: u32,
+    pub sample_count: u32,
+    pub _reserved: u32,
+    /// On failure: what went wrong (names the gate where the planner does).
+    pub error: [u8; TEXT],
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MessageError {
+    #[error(
+        "protocol version {got}, this build speaks {PROTOCOL_VERSION}: rebuild all processes together"
+    )]
+    Version { got: u32 },
+    #[error("the trajectory has {0} samples, a message holds at most {MAX_SAMPLES}")]
+    TooLong(usize),
+    #[error("the trajectory message is inconsistent: {0}")]
+    Malformed(&'static str),
+    #[error("planning failed: {0}")]
+    PlanFailed(String),
+}
+
+/// Copy text into a fixed field (cut at a character boundary).
+pub fn write_text(field: &mut [u8; TEXT], text: &str) {
+    *field = [0; TEXT];
+    let mut end = text.len().min(TEXT - 1);
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    field[..end].copy_from_slice(&text.as_bytes()[..end]);
+}
+
+pub fn read_text(field: &[u8; TEXT]) -> String {
+    let end = field.iter().position(|&b| b == 0).unwrap_or(TEXT);
+    String::from_utf8_lossy(&field[..end]).into_owned()
+}
+
+impl PlanRequest {
+    pub fn new(id: u64, mode: u8, profile: u8, margin: f64, gate_clearance: f64) -> PlanRequest {
+        PlanRequest {
+            id,
+            margin,
+            gate_clearance,
+            dt: 0.01,
+            version: PROTOCOL_VERSION,
+            mode,
+            profile,
+            _reserved: [0; 2],
+        }
+    }
+
+    pub fn check(&self) -> Result<(), MessageError> {
+        if self.version != PROTOCOL_VERSION {
+            return Err(MessageError::Version { got: self.version });
+        }
+        if self.mode > MODE_TOGT || self.profile > PROFILE_FAST {
+            return Err(MessageError::Malformed("unknown mode or profile"));
+        }
+        if !(self.margin.is_finite() && (0.0..0.9).contains(&self.margin))
+            || !(self.gate_clearance.is_finite() && self.gate_clearance >= 0.0)
+            || !(self.dt.is_finite() && self.dt > 0.0 && self.dt <= 1.0)
+        {
+            return Err(MessageError::Malformed(
+                "margin, clearance or dt out of range",
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl PlanResult {
+    /// Fill a result in place. `out` must point at writable memory for one `PlanResult`
+    /// (a loaned iceoryx2 sample); it is zeroed first, so every field is initialised.
+    ///
+    /// # Safety
+    /// `out` must be valid for writes of `size_of::<PlanResult>()` bytes and aligned.
+    pub unsafe fn write_into(
+        out: *mut PlanResult,
+        id: u64,
+        outcome: Result<(&Trajectory, f64, f64), &str>,
+    ) -> Result<(), MessageError> {
+        // SAFETY (caller): `out` is valid and aligned; all-zero bytes are a valid PlanResult.
+        let r = unsafe {
+            std::ptr::write_bytes(out, 0, 1);
+            &mut *out
+        };
+        r.version = PROTOCOL_VERSION;
+        r.id = id;
+        match outcome {
+            Ok((traj, total_time, compute_time)) => {
+                if traj.samples.len() > MAX_SAMPLES {
+                    r.status = PLAN_FAILED;
+                    let e = MessageError::TooLong(traj.samples.len());
+                    write_text(&mut r.error, &e.to_string());
+                    return Err(e);
+                }
+                r.status = PLAN_OK;
+                r.total_time_s = total_time;
+                r.compute_time_s = compute_time;
+                r.dt = traj.dt;
+                r.sample_count = traj.samples.len() as u32;
+                for (row, s) in r.samples.iter_mut().zip(&traj.samples) {
+                    row[0] = s.t;
+                    let x = s.state.to_vector();
+                    row[1..=NX].copy_from_slice(x.as_slice());
+                    row[1 + NX..].copy_from_slice(s.input.as_slice());
+                }
+            }
+            Err(why) => {
+                r.status = PLAN_FAILED;
+                write_text(&mut r.error, why);
+            }
+        }
+        Ok(())
+    }
+
+    /// The trajectory this message carries (allocates: done once per plan, off the
+    /// control path).
+    pub fn to_trajectory(&self) -> Result<Trajectory, MessageError> {
+        if self.version != PROTOCOL_VERSION {
+            return Err(MessageError::Version { got: self.version });
+        }
+        if self.status != PLAN_OK {
+            return Err(MessageError::PlanFailed(read_text(&self.error)));
+        }
+        let n = self.sample_count as usize;
+        if !(2..=MAX_SAMPLES).contains(&n) || !(self.dt > 0.0 && self.dt.is_finite()) {
+            return Err(MessageError::Malformed("sample count or spacing"));
+        }
+        let samples: Vec<TrajectorySample> = self.samples[..n]
+            .iter()
+            .map(|row| {
+                let x = model::dynamics::StateVector::from_column_slice(&row[1..=NX]);
+                TrajectorySample {
+                    t: row[0],
+                    state: model::State::from_vector(&x),
+                    input: model::dynamics::Input::from_column_slice(&row[1 + NX..]),
+                }
+            })
+            .collect();
+        if samples
+            .iter()
+            .any(|s| !s.t.is_finite() || !s.state.to_vector().iter().all(|v| v.is_finite()))
+        {
+            return Err(MessageError::Malformed("non-finite sample"));
+        }
+        Ok(Trajectory {
+            samples,
+            dt: self.dt,
+            ..Trajectory::default()
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use model::dynamics::Input;
+    use model::state::State;
+    use nalgebra::{Vector3, Vector4};
+
+    fn traj(n: usize) -> Trajectory {
+        Trajectory {
+            samples: (0..n)
+                .map(|k| {
+                    let mut s = State::at_rest(
+                        Vector3::new(k as f64, 1.0, 2.0),
+                        Vector4::new(1.0, 2.0, 3.0, 4.0),
+                    );
+                    s.v.x = 0.5;
+                    TrajectorySample {
+                        t: k as f64 * 0.01,
+                        state: s,
+                        input: Input::new(1.0, -1.0, 0.5, 0.0),
+                    }
+                })
+                .collect(),
+            dt: 0.01,
+            ..Trajectory::default()
+        }
+    }
+
+    #[test]
+    fn a_trajectory_survives_the_round_trip_through_a_message() {
+        let t = traj(300);
+        let mut msg = Box::<PlanResult>::new_uninit();
+        unsafe { PlanResult::write_into(msg.as_mut_ptr(), 7, Ok((&t, 3.0, 0.5))).unwrap() };
+        let msg = unsafe { msg.assume_init() };
+        assert_eq!(msg.id, 7);
+        let back = msg.to_trajectory().unwrap();
+        assert_eq!(back.samples, t.samples);
+        assert_eq!(back.dt, 0.01);
+    }
+
+    #[test]
+    fn failures_versions_and_overlong_trajectories_are_named() {
+        let mut msg = Box::<PlanResult>::new_uninit();
+        unsafe { PlanResult::write_into(msg.as_mut_ptr(), 1, Err("gate g3: too tight")).unwrap() };
+        let mut msg = unsafe { msg.assume_init() };
+        assert_eq!(
+            msg.to_trajectory().unwrap_err(),
+            MessageError::PlanFailed("gate g3: too tight".into())
+        );
+        msg.version = 99;
+        assert!(matches!(
+            msg.to_trajectory(),
+            Err(MessageError::Version { got: 99 })
+        ));
+        let mut big = Box::<PlanResult>::new_uninit();
+        let long = traj(MAX_SAMPLES + 1);
+        let r = unsafe { PlanResult::write_into(big.as_mut_ptr(), 2, Ok((&long, 1.0, 1.0))) };
+        assert_eq!(r, Err(MessageError::TooLong(MAX_SAMPLES + 1)));
+        let big = unsafe { big.assume_init() };
+        assert_eq!(big.status, PLAN_FAILED);
+    }
+
+    #[test]
+    fn requests_out_of_range_are_rejected() {
+        assert!(
+            PlanRequest::new(1, MODE_TOGT, PROFILE_QUALITY, 0.08, 0.1)
+                .check()
+                .is_ok()
+        );
+        let mut r = PlanRequest::new(1, 5, PROFILE_QUALITY, 0.08, 0.1);
+        assert!(r.check().is_err());
+        r.mode = MODE_TOWP;
+        r.margin = f64::NAN;
+        assert!(r.check().is_err());
+        r.margin = 0.1;
+        r.version = 0;
+        assert!(matches!(r.check(), Err(MessageError::Version { got: 0 })));
+    }
+
+    #[test]
+    fn text_fields_cut_at_character_boundaries() {
+        let mut f = [0u8; TEXT];
+        let long = "é".repeat(200);
+        write_text(&mut f, &long);
+        let back = read_text(&f);
+        assert!(back.len() < TEXT && back.chars().all(|c| c == 'é'));
+    }
+}

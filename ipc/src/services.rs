@@ -1,0 +1,207 @@
+//! The iceoryx2 services, opened the same way by every process (an opener asking for other
+//! settings than the creator's would be refused).
+//!
+//! Names are `flightd/<instance>/<service>`: one instance per flight stack, so tests and a
+//! second stack on the same machine do not see each other.
+
+use crate::messages::{PlanRequest, PlanResult};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+pub use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+
+#[derive(Debug, thiserror::Error)]
+pub enum IpcError {
+    #[error("iceoryx2 {what}: {detail}")]
+    Iceoryx { what: &'static str, detail: String },
+    #[error("`{0}` is not a valid instance name (letters, digits, '-', '_')")]
+    Instance(String),
+}
+
+fn err<E: core::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> IpcError {
+    move |e| IpcError::Iceoryx {
+        what,
+        detail: format!("{e:?}"),
+    }
+}
+
+pub type Node = iceoryx2::node::Node<ipc::Service>;
+pub type RequestPublisher = Publisher<ipc::Service, PlanRequest, ()>;
+pub type RequestSubscriber = Subscriber<ipc::Service, PlanRequest, ()>;
+pub type ResultPublisher = Publisher<ipc::Service, PlanResult, ()>;
+pub type ResultSubscriber = Subscriber<ipc::Service, PlanResult, ()>;
+
+/// A node for this process, after removing what crashed processes left behind.
+pub fn node(process: &str) -> Result<Node, IpcError> {
+    // iceoryx2 logs to the console; only its errors belong in a flight process's log
+    // (IOX2_LOG_LEVEL overrides).
+    set_log_level_from_env_or(LogLevel::Error);
+    let name: NodeName = process.try_into().map_err(err("node name"))?;
+    let node = NodeBuilder::new()
+        .name(&name)
+        .create::<ipc::Service>()
+        .map_err(err("node"))?;
+    // Stale ports and segments of dead nodes would otherwise count against the limits.
+    let _ = node.try_cleanup_dead_nodes();
+    Ok(node)
+}
+
+fn service_name(instance: &str, service: &str) -> Result<ServiceName, IpcError> {
+    if instance.is_empty()
+        || !instance
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+    {
+        return Err(IpcError::Instance(instance.to_string()));
+    }
+    format!("flightd/{instance}/{service}")
+        .as_str()
+        .try_into()
+        .map_err(err("service name"))
+}
+
+/// Plan requests: flightd (and tests) publish, the planner worker subscribes. The last
+/// request is kept for a late subscriber.
+pub fn plan_requests(
+    node: &Node,
+    instance: &str,
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, PlanRequest, ()>,
+    IpcError,
+> {
+    node.service_builder(&service_name(instance, "plan_request")?)
+        .publish_subscribe::<PlanRequest>()
+        .history_size(1)
+        .subscriber_max_buffer_size(4)
+        .max_publishers(4)
+        .max_subscribers(4)
+        .open_or_create()
+        .map_err(err("plan request service"))
+}
+
+/// Plan results: the planner worker publishes, the controller and flightd subscribe. The
+/// last result is kept for a late subscriber (the controller may start after the plan); it
+/// is delivered when the publisher next calls `update_connections`, so publishers do that
+/// every cycle.
+pub fn plan_results(
+    node: &Node,
+    instance: &str,
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, PlanResult, ()>,
+    IpcError,
+> {
+    node.service_builder(&service_name(instance, "plan_result")?)
+        .publish_subscribe::<PlanResult>()
+        .history_size(1)
+        .subscriber_max_buffer_size(2)
+        .max_publishers(2)
+        .max_subscribers(4)
+        .open_or_create()
+        .map_err(err("plan result service"))
+}
+
+pub fn request_publisher(node: &Node, instance: &str) -> Result<RequestPublisher, IpcError> {
+    plan_requests(node, instance)?
+        .publisher_builder()
+        .create()
+        .map_err(err("plan request publisher"))
+}
+
+pub fn request_subscriber(node: &Node, instance: &str) -> Result<RequestSubscriber, IpcError> {
+    plan_requests(node, instance)?
+        .subscriber_builder()
+        .create()
+        .map_err(err("plan request subscriber"))
+}
+
+pub fn result_publisher(node: &Node, instance: &str) -> Result<ResultPublisher, IpcError> {
+    plan_results(node, instance)?
+        .publisher_builder()
+        .create()
+        .map_err(err("plan result publisher"))
+}
+
+pub fn result_subscriber(node: &Node, instance: &str) -> Result<ResultSubscriber, IpcError> {
+    plan_results(node, instance)?
+        .subscriber_builder()
+        .create()
+        .map_err(err("plan result subscriber"))
+}
+
+/// Publish one request.
+pub fn send_request(publisher: &RequestPublisher, request: PlanRequest) -> Result<(), IpcError> {
+    let sample = publisher.loan_uninit().map_err(err("loan"))?;
+    sample.write_payload(request).send().map_err(err("send"))?;
+    Ok(())
+}
+
+/// Publish a result written in place into the loaned shared memory (about a megabyte:
+/// never built on the stack).
+pub fn send_result(
+    publisher: &ResultPublisher,
+    id: u64,
+    outcome: Result<(&model::trajectory::Trajectory, f64, f64), &str>,
+) -> Result<(), IpcError> {
+    let mut sample = publisher.loan_uninit().map_err(err("loan"))?;
+    // SAFETY: the loaned payload is valid, aligned memory for one PlanResult.
+    let written = unsafe { PlanResult::write_into(sample.payload_mut().as_mut_ptr(), id, outcome) };
+    // SAFETY: write_into initialised every byte (it zeroes first), also on its error path.
+    let sample = unsafe { sample.assume_init() };
+    sample.send().map_err(err("send"))?;
+    written.map_err(|e| IpcError::Iceoryx {
+        what: "plan result",
+        detail: e.to_string(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::messages::*;
+    use model::state::State;
+    use model::trajectory::{Trajectory, TrajectorySample};
+    use nalgebra::{Vector3, Vector4};
+
+    #[test]
+    fn a_request_and_a_result_cross_shared_memory_between_nodes() {
+        let instance = format!("test-{}", std::process::id());
+        let a = node("test-publisher").unwrap();
+        let b = node("test-subscriber").unwrap();
+        let req_pub = request_publisher(&a, &instance).unwrap();
+        let req_sub = request_subscriber(&b, &instance).unwrap();
+        send_request(
+            &req_pub,
+            PlanRequest::new(3, MODE_TOGT, PROFILE_FAST, 0.08, 0.1),
+        )
+        .unwrap();
+        let got = req_sub.receive().unwrap().expect("a request");
+        assert_eq!(got.id, 3);
+        assert!(got.check().is_ok());
+
+        let res_pub = result_publisher(&b, &instance).unwrap();
+        let traj = Trajectory {
+            samples: (0..500)
+                .map(|k| TrajectorySample {
+                    t: k as f64 * 0.01,
+                    state: State::at_rest(Vector3::new(0.0, 0.0, 1.0), Vector4::repeat(1.7)),
+                    input: Vector4::zeros(),
+                })
+                .collect(),
+            dt: 0.01,
+            ..Trajectory::default()
+        };
+        send_result(&res_pub, 3, Ok((&traj, 5.0, 0.2))).unwrap();
+        // A subscriber that arrives after the result still gets it (history 1).
+        let res_sub = result_subscriber(&a, &instance).unwrap();
+        // iceoryx2 hands the history to new subscribers when the publisher next updates its
+        // connections (the planner worker does so every cycle).
+        res_pub.update_connections().unwrap();
+        let msg = res_sub.receive().unwrap().expect("the kept result");
+        assert_eq!(msg.id, 3);
+        assert_eq!(msg.to_trajectory().unwrap().samples, traj.samples);
+        assert!(matches!(
+            service_name("bad/name", "x"),
+            Err(IpcError::Instance(_))
+        ));
+    }
+}
