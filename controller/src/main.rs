@@ -33,8 +33,19 @@ struct Cli {
     #[arg(long, default_value = "configs/flightd.toml")]
     config: PathBuf,
     /// The race trajectory (CSV from `flightd plan --out`), starting and ending at rest.
+    #[arg(
+        long,
+        required_unless_present = "ipc_instance",
+        conflicts_with = "ipc_instance"
+    )]
+    trajectory: Option<PathBuf>,
+    /// Take the race trajectory from the planner worker of this flight-stack instance
+    /// (iceoryx2 plan-result service) instead of a file.
     #[arg(long)]
-    trajectory: PathBuf,
+    ipc_instance: Option<String>,
+    /// How long to wait for the planner worker's trajectory [s].
+    #[arg(long, default_value_t = 60.0)]
+    plan_timeout: f64,
     /// MAVLink address of the flight controller (overrides `flightd.link.address`).
     #[arg(long)]
     mavlink: Option<String>,
@@ -99,11 +110,17 @@ fn run(cli: Cli) -> Result<()> {
         bail!("--motor-time-constant must be a non-negative number of seconds");
     }
     let cfg = config::load_daemon(&cli.config)?;
-    let text = std::fs::read_to_string(&cli.trajectory)
-        .with_context(|| format!("cannot read {}", cli.trajectory.display()))?;
-    let race = Trajectory::from_csv(&text)
-        .map_err(anyhow::Error::msg)
-        .with_context(|| format!("{}", cli.trajectory.display()))?;
+    let race = match (&cli.trajectory, &cli.ipc_instance) {
+        (Some(path), _) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read {}", path.display()))?;
+            Trajectory::from_csv(&text)
+                .map_err(anyhow::Error::msg)
+                .with_context(|| format!("{}", path.display()))?
+        }
+        (None, Some(instance)) => trajectory_from_worker(instance, cli.plan_timeout)?,
+        (None, None) => bail!("give --trajectory FILE or --ipc-instance NAME"),
+    };
     let vehicle = cfg.vehicle.clone();
     let kind = match cfg.controller.command.as_str() {
         "rotor_thrusts" => CommandKind::RotorThrusts,
@@ -237,6 +254,32 @@ fn run(cli: Cli) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// The newest plan result of the instance's planner worker (kept by the service for late
+/// subscribers), waiting up to `timeout` seconds.
+fn trajectory_from_worker(instance: &str, timeout: f64) -> Result<Trajectory> {
+    let node = ipc::node("controller")?;
+    let results = ipc::result_subscriber(&node, instance)?;
+    let deadline = Instant::now() + Duration::from_secs_f64(timeout.max(0.0));
+    loop {
+        let mut newest = None;
+        while let Some(sample) = results.receive().context("receiving plan results")? {
+            // Converted right away: the sample is shared memory lent by the worker.
+            newest = Some(sample.to_trajectory());
+        }
+        if let Some(t) = newest {
+            return t.context("the planner worker's trajectory");
+        }
+        if Instant::now() > deadline {
+            bail!(
+                "no trajectory from the planner worker of instance `{instance}` within {timeout} s"
+            );
+        }
+        if node.wait(Duration::from_millis(20)).is_err() {
+            bail!("interrupted while waiting for a trajectory");
+        }
+    }
 }
 
 /// Fly the mission, then switch the flight controller to landing and keep the setpoint

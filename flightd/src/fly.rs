@@ -8,7 +8,7 @@ use model::config;
 use model::track::Mode;
 use model::trajectory::Trajectory;
 use nalgebra::Vector3;
-use planner_worker::poly::planner::{PolySettings, plan};
+use planner_worker::flight::FlightPlanSettings;
 use serde::Serialize;
 use sim::lockstep::LockstepHal;
 use sim::{Sim, SimSettings};
@@ -155,9 +155,8 @@ pub fn run(args: &FlyArgs) -> Result<()> {
     print_report(&flight.report, &track.name, args.json)
 }
 
-/// The plan a flight tracks: stage 2 with a thrust and rate `margin` for the controller, and
-/// the gates shrunk (and their frames cleared) by `gate_clearance` more than the vehicle's
-/// radius: a trajectory at the limits leaves the controller nothing to correct with.
+/// The plan a flight tracks (`planner_worker::flight`): stage 2 with a thrust and rate
+/// `margin`, gates shrunk and frames cleared by `gate_clearance` beyond the radius.
 pub fn plan_for_flight(
     v: &model::Vehicle,
     track: &model::Track,
@@ -165,21 +164,16 @@ pub fn plan_for_flight(
     margin: f64,
     gate_clearance: f64,
 ) -> Result<Trajectory> {
-    let planning = model::Vehicle {
-        collision_radius: v.collision_radius + gate_clearance,
-        ..v.clone()
+    let settings = FlightPlanSettings {
+        margin,
+        gate_clearance,
+        ..FlightPlanSettings::default()
     };
-    let planned = plan(
-        &planning,
-        &track.with_frame_clearance(planning.collision_radius),
-        mode,
-        &PolySettings {
-            margin,
-            ..PolySettings::default()
-        },
+    Ok(
+        planner_worker::flight::plan_for_flight(v, track, mode, &settings)
+            .with_context(|| format!("planning {}", track.name))?
+            .trajectory,
     )
-    .with_context(|| format!("planning {}", track.name))?;
-    Ok(planned.stage2.sample(v, planned.yaw, 0.01))
 }
 
 /// Fly `traj` in the lockstep simulator with MPCTC (or the standard MPC), from its first

@@ -3,9 +3,11 @@
 //! and the `controller` process (MPCTC at 100 Hz over the same MAVLink a real flight
 //! controller speaks), let it take off, race, hover and land, and report both sides.
 
-use crate::fly::plan_for_flight;
 use anyhow::{Context, Result, bail};
+use ipc::{MODE_TOGT, MODE_TOWP, PROFILE_QUALITY, PlanRequest, UpdateConnections};
 use model::config;
+use model::track::Mode;
+use model::trajectory::Trajectory;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -83,15 +85,28 @@ fn free_udp_port() -> Result<u16> {
     Ok(s.local_addr()?.port())
 }
 
-/// Kill the child if we leave early (error or panic).
+/// Stop the child when we leave (done, error or panic): SIGTERM first so it can shut down
+/// cleanly (iceoryx2 removes its ports), SIGKILL after a second.
 struct Guard(Option<Child>);
 
 impl Drop for Guard {
     fn drop(&mut self) {
-        if let Some(c) = &mut self.0 {
-            let _ = c.kill();
-            let _ = c.wait();
+        let Some(c) = &mut self.0 else { return };
+        if let Ok(pid) = i32::try_from(c.id()) {
+            // SAFETY: kill sends a signal to our own child; no memory is involved.
+            unsafe {
+                libc::kill(pid, libc::SIGTERM);
+            }
+            let deadline = Instant::now() + Duration::from_secs(1);
+            while Instant::now() < deadline {
+                if matches!(c.try_wait(), Ok(Some(_))) {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(10));
+            }
         }
+        let _ = c.kill();
+        let _ = c.wait();
     }
 }
 
@@ -105,20 +120,81 @@ fn json_of(stdout: &[u8], who: &str, log: &Path) -> Result<serde_json::Value> {
     serde_json::from_str(line).with_context(|| format!("{who}'s summary is not JSON"))
 }
 
+/// Ask the instance's planner worker for the flight plan and wait for its answer.
+fn plan_with_worker(
+    instance: &str,
+    mode: Mode,
+    args: &SimArgs,
+    worker: &mut Child,
+    log: &Path,
+) -> Result<Trajectory> {
+    let node = ipc::node("flightd")?;
+    let requests = ipc::request_publisher(&node, instance)?;
+    let results = ipc::result_subscriber(&node, instance)?;
+    let mode = match mode {
+        Mode::Towp => MODE_TOWP,
+        Mode::Togt => MODE_TOGT,
+    };
+    let id = 1;
+    ipc::send_request(
+        &requests,
+        PlanRequest::new(id, mode, PROFILE_QUALITY, args.margin, args.gate_clearance),
+    )?;
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        // The request is kept for the worker until it subscribes; this delivers it then.
+        requests.update_connections()?;
+        while let Some(sample) = results.receive()? {
+            if sample.id == id {
+                return sample
+                    .to_trajectory()
+                    .with_context(|| format!("the planner worker (log: {})", log.display()));
+            }
+        }
+        if let Some(status) = worker.try_wait()? {
+            bail!(
+                "the planner worker exited ({status}) before answering (log: {})",
+                log.display()
+            );
+        }
+        if Instant::now() > deadline {
+            bail!(
+                "no plan from the planner worker within 120 s (log: {})",
+                log.display()
+            );
+        }
+        if node.wait(Duration::from_millis(10)).is_err() {
+            bail!("interrupted while planning");
+        }
+    }
+}
+
 pub fn run(args: &SimArgs) -> Result<()> {
     let cfg = config::load_daemon(&args.config)?;
-    let traj = plan_for_flight(
-        &cfg.vehicle,
-        &cfg.track,
-        cfg.mode,
-        args.margin,
-        args.gate_clearance,
-    )?;
     let dir = match &args.keep {
         Some(d) => d.clone(),
         None => std::env::temp_dir().join(format!("flightd-sim-{}", std::process::id())),
     };
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    // One service instance per run: parallel runs (tests) do not see each other.
+    let instance = format!("sim-{}", std::process::id());
+    let worker_log = dir.join("planner-worker.log");
+    let worker = Command::new(sibling("planner-worker")?)
+        .arg("--config")
+        .arg(&args.config)
+        .args(["--instance", &instance, "--exit-with-parent"])
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&worker_log)?)
+        .spawn()
+        .context("cannot start planner-worker")?;
+    let mut worker = Guard(Some(worker));
+    let traj = plan_with_worker(
+        &instance,
+        cfg.mode,
+        args,
+        worker.0.as_mut().context("planner worker gone")?,
+        &worker_log,
+    )?;
     let race = dir.join("race.csv");
     std::fs::write(&race, traj.to_csv())
         .with_context(|| format!("cannot write {}", race.display()))?;
@@ -151,10 +227,11 @@ pub fn run(args: &SimArgs) -> Result<()> {
     let mut sim = Guard(Some(sim));
 
     let mut ctl = Command::new(sibling("controller")?);
+    // The controller takes the trajectory from the worker over shared memory (race.csv is
+    // the same trajectory, kept for the post-mortem).
     ctl.arg("--config")
         .arg(&args.config)
-        .arg("--trajectory")
-        .arg(&race)
+        .args(["--ipc-instance", &instance])
         .arg("--mavlink")
         .arg(format!("udpout:127.0.0.1:{port}"))
         .args(["--motor-time-constant", &motor_time_constant.to_string()])

@@ -117,10 +117,11 @@ impl PlanRequest {
         if self.mode > MODE_TOGT || self.profile > PROFILE_FAST {
             return Err(MessageError::Malformed("unknown mode or profile"));
         }
-        if !(self.margin.is_finite() && (0.0..0.9).contains(&self.margin))
-            || !(self.gate_clearance.is_finite() && self.gate_clearance >= 0.0)
-            || !(self.dt.is_finite() && self.dt > 0.0 && self.dt <= 1.0)
-        {
+        let in_range = (0.0..0.9).contains(&self.margin)
+            && (0.0..f64::INFINITY).contains(&self.gate_clearance)
+            && self.dt > 0.0
+            && self.dt <= 1.0;
+        if !in_range {
             return Err(MessageError::Malformed(
                 "margin, clearance or dt out of range",
             ));
@@ -185,7 +186,7 @@ impl PlanResult {
             return Err(MessageError::PlanFailed(read_text(&self.error)));
         }
         let n = self.sample_count as usize;
-        if !(2..=MAX_SAMPLES).contains(&n) || !(self.dt > 0.0 && self.dt.is_finite()) {
+        if !((2..=MAX_SAMPLES).contains(&n) && self.dt > 0.0 && self.dt.is_finite()) {
             return Err(MessageError::Malformed("sample count or spacing"));
         }
         let samples: Vec<TrajectorySample> = self.samples[..n]

@@ -4,9 +4,10 @@ use tests::binary;
 
 /// Run `flightd sim --json` with extra flags and parse its one JSON object.
 pub fn sitl(extra: &[&str]) -> serde_json::Value {
-    // flightd finds `sim` and `controller` next to itself: build them first.
+    // flightd finds `sim`, `controller` and `planner-worker` next to itself: build them.
     let _ = binary("sim", "sim");
     let _ = binary("controller", "controller");
+    let _ = binary("planner-worker", "planner-worker");
     let out = binary("flightd", "flightd")
         .args(["sim", "--json"])
         .args(extra)

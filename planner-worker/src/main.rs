@@ -1,0 +1,111 @@
+//! `planner-worker`: the planning process. It waits on the plan-request service, plans the
+//! configured track (the newest request wins: older ones still queued are dropped), and
+//! publishes the trajectory, or the planner's error naming the gate, on the plan-result
+//! service. It stops cleanly on SIGINT / SIGTERM (iceoryx2's `node.wait` returns an error).
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use ipc::{MODE_TOWP, PROFILE_FAST, UpdateConnections};
+use model::config;
+use model::track::Mode;
+use planner_worker::flight::{FlightPlanSettings, plan_for_flight};
+use planner_worker::poly::planner::PolySettings;
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[derive(Parser, Debug)]
+#[command(
+    version,
+    about = "Planner worker: plan requests in, trajectories out (iceoryx2)"
+)]
+struct Cli {
+    /// The daemon configuration (vehicle and track).
+    #[arg(long, default_value = "configs/flightd.toml")]
+    config: PathBuf,
+    /// Instance name of the flight stack's services.
+    #[arg(long, default_value = "main")]
+    instance: String,
+    /// Die with the parent process (for supervisors and tests).
+    #[arg(long, hide = true)]
+    exit_with_parent: bool,
+}
+
+fn main() {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    if let Err(e) = run(Cli::parse()) {
+        eprintln!("planner-worker: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    if cli.exit_with_parent {
+        // SAFETY: prctl with PR_SET_PDEATHSIG takes a signal number and has no memory effects.
+        unsafe {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+        }
+    }
+    let cfg = config::load_daemon(&cli.config)?;
+    let node = ipc::node("planner-worker")?;
+    let requests = ipc::request_subscriber(&node, &cli.instance)?;
+    let results = ipc::result_publisher(&node, &cli.instance)?;
+    tracing::info!(instance = cli.instance, track = cfg.track.name, "ready");
+    while node.wait(Duration::from_millis(10)).is_ok() {
+        // Hands the kept result to subscribers that arrived since.
+        results
+            .update_connections()
+            .context("updating the result service's connections")?;
+        let mut newest = None;
+        while let Some(sample) = requests.receive().context("receiving plan requests")? {
+            newest = Some(*sample);
+        }
+        let Some(request) = newest else { continue };
+        if let Err(e) = request.check() {
+            tracing::warn!(id = request.id, "refused plan request: {e}");
+            ipc::send_result(&results, request.id, Err(&e.to_string()))?;
+            continue;
+        }
+        let mode = if request.mode == MODE_TOWP {
+            Mode::Towp
+        } else {
+            Mode::Togt
+        };
+        let settings = FlightPlanSettings {
+            margin: request.margin,
+            gate_clearance: request.gate_clearance,
+            dt: request.dt,
+            poly: if request.profile == PROFILE_FAST {
+                PolySettings::fast()
+            } else {
+                PolySettings::default()
+            },
+        };
+        tracing::info!(id = request.id, ?mode, "planning");
+        match plan_for_flight(&cfg.vehicle, &cfg.track, mode, &settings) {
+            Ok(plan) => {
+                tracing::info!(
+                    id = request.id,
+                    total_time = plan.total_time,
+                    compute_time = plan.compute_time,
+                    "plan ready"
+                );
+                ipc::send_result(
+                    &results,
+                    request.id,
+                    Ok((&plan.trajectory, plan.total_time, plan.compute_time)),
+                )?;
+            }
+            Err(e) => {
+                tracing::warn!(id = request.id, "planning failed: {e}");
+                ipc::send_result(&results, request.id, Err(&e.to_string()))?;
+            }
+        }
+    }
+    tracing::info!("stopping");
+    Ok(())
+}
