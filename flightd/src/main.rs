@@ -5,6 +5,7 @@
 
 mod bench;
 mod check;
+mod daemon;
 mod fly;
 mod plan;
 mod plot;
@@ -45,6 +46,9 @@ enum Command {
     Fly(fly::FlyArgs),
     /// Plan a time-optimal trajectory through a track and print its figures.
     Plan(plan::PlanArgs),
+    /// The daemon: supervise the planner worker (and with --fly the controller), notify
+    /// systemd, stop cleanly on SIGTERM.
+    Run(daemon::RunArgs),
     /// The full software-in-the-loop flight: plan, start `sim` and `controller`, take off,
     /// race, land, report.
     Sim(sitl::SimArgs),
@@ -80,6 +84,12 @@ enum ImportAction {
 }
 
 fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
     let cli = Cli::parse();
     match cli.command {
         Command::Check { files } => check::run(&files),
@@ -102,6 +112,13 @@ fn main() -> ExitCode {
             }
         },
         Command::Fly(args) => match fly::run(&args) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::from(2)
+            }
+        },
+        Command::Run(args) => match daemon::run(&args) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("error: {e:#}");

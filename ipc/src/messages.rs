@@ -67,6 +67,40 @@ pub struct PlanResult {
     pub error: [u8; TEXT],
 }
 
+/// Which process a heartbeat comes from.
+pub const PROCESS_PLANNER_WORKER: u32 = 1;
+pub const PROCESS_CONTROLLER: u32 = 2;
+
+/// "Still alive and working", from every supervised process (10 Hz). The supervisor restarts
+/// a process whose heartbeats stop.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("flightd::Heartbeat")]
+#[repr(C)]
+pub struct Heartbeat {
+    /// Increments with every beat.
+    pub counter: u64,
+    /// Seconds since the process started.
+    pub uptime_s: f64,
+    pub version: u32,
+    pub process: u32,
+    pub pid: u32,
+    /// Process-specific state (planner worker: 1 while planning).
+    pub busy: u32,
+}
+
+impl Heartbeat {
+    pub fn new(process: u32, counter: u64, uptime_s: f64, busy: bool) -> Heartbeat {
+        Heartbeat {
+            counter,
+            uptime_s,
+            version: PROTOCOL_VERSION,
+            process,
+            pid: std::process::id(),
+            busy: u32::from(busy),
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum MessageError {
     #[error(

@@ -4,7 +4,7 @@
 //! Names are `flightd/<instance>/<service>`: one instance per flight stack, so tests and a
 //! second stack on the same machine do not see each other.
 
-use crate::messages::{PlanRequest, PlanResult};
+use crate::messages::{Heartbeat, PlanRequest, PlanResult};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 pub use iceoryx2::port::update_connections::UpdateConnections;
@@ -30,6 +30,45 @@ pub type RequestPublisher = Publisher<ipc::Service, PlanRequest, ()>;
 pub type RequestSubscriber = Subscriber<ipc::Service, PlanRequest, ()>;
 pub type ResultPublisher = Publisher<ipc::Service, PlanResult, ()>;
 pub type ResultSubscriber = Subscriber<ipc::Service, PlanResult, ()>;
+pub type HeartbeatPublisher = Publisher<ipc::Service, Heartbeat, ()>;
+pub type HeartbeatSubscriber = Subscriber<ipc::Service, Heartbeat, ()>;
+
+/// Heartbeats of all supervised processes on one service (the payload says who).
+fn heartbeats(
+    node: &Node,
+    instance: &str,
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, Heartbeat, ()>,
+    IpcError,
+> {
+    node.service_builder(&service_name(instance, "heartbeat")?)
+        .publish_subscribe::<Heartbeat>()
+        .history_size(0)
+        .subscriber_max_buffer_size(64)
+        .max_publishers(8)
+        .max_subscribers(4)
+        .open_or_create()
+        .map_err(err("heartbeat service"))
+}
+
+pub fn heartbeat_publisher(node: &Node, instance: &str) -> Result<HeartbeatPublisher, IpcError> {
+    heartbeats(node, instance)?
+        .publisher_builder()
+        .create()
+        .map_err(err("heartbeat publisher"))
+}
+
+pub fn heartbeat_subscriber(node: &Node, instance: &str) -> Result<HeartbeatSubscriber, IpcError> {
+    heartbeats(node, instance)?
+        .subscriber_builder()
+        .create()
+        .map_err(err("heartbeat subscriber"))
+}
+
+pub fn send_heartbeat(publisher: &HeartbeatPublisher, beat: Heartbeat) -> Result<(), IpcError> {
+    publisher.send_copy(beat).map_err(err("send"))?;
+    Ok(())
+}
 
 /// A node for this process, after removing what crashed processes left behind.
 pub fn node(process: &str) -> Result<Node, IpcError> {

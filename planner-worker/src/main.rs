@@ -11,7 +11,9 @@ use model::track::Mode;
 use planner_worker::flight::{FlightPlanSettings, plan_for_flight};
 use planner_worker::poly::planner::PolySettings;
 use std::path::PathBuf;
-use std::time::Duration;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -43,6 +45,46 @@ fn main() {
     }
 }
 
+/// Beat at 10 Hz on the instance's heartbeat service until the process ends.
+fn spawn_heartbeat(instance: String, busy: Arc<AtomicBool>) -> Result<()> {
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    std::thread::Builder::new()
+        .name("heartbeat".into())
+        .spawn(move || {
+            let setup = ipc::node("planner-worker-heartbeat")
+                .and_then(|n| ipc::heartbeat_publisher(&n, &instance).map(|p| (n, p)));
+            let (node, publisher) = match setup {
+                Ok(v) => {
+                    let _ = ready_tx.send(Ok(()));
+                    v
+                }
+                Err(e) => {
+                    let _ = ready_tx.send(Err(e));
+                    return;
+                }
+            };
+            let started = Instant::now();
+            let mut counter = 0u64;
+            while node.wait(Duration::from_millis(100)).is_ok() {
+                counter += 1;
+                let beat = ipc::Heartbeat::new(
+                    ipc::PROCESS_PLANNER_WORKER,
+                    counter,
+                    started.elapsed().as_secs_f64(),
+                    busy.load(Ordering::Relaxed),
+                );
+                if let Err(e) = ipc::send_heartbeat(&publisher, beat) {
+                    tracing::warn!("heartbeat: {e}");
+                }
+            }
+        })
+        .context("cannot start the heartbeat thread")?;
+    ready_rx
+        .recv()
+        .context("the heartbeat thread died")?
+        .context("heartbeat service")
+}
+
 fn run(cli: Cli) -> Result<()> {
     if cli.exit_with_parent {
         // SAFETY: prctl with PR_SET_PDEATHSIG takes a signal number and has no memory effects.
@@ -54,6 +96,10 @@ fn run(cli: Cli) -> Result<()> {
     let node = ipc::node("planner-worker")?;
     let requests = ipc::request_subscriber(&node, &cli.instance)?;
     let results = ipc::result_publisher(&node, &cli.instance)?;
+    // Heartbeats come from a thread of their own: a plan takes seconds, and the supervisor
+    // must not take a busy worker for a hung one (the planner's iterations are capped).
+    let busy = Arc::new(AtomicBool::new(false));
+    spawn_heartbeat(cli.instance.clone(), busy.clone())?;
     tracing::info!(instance = cli.instance, track = cfg.track.name, "ready");
     while node.wait(Duration::from_millis(10)).is_ok() {
         // Hands the kept result to subscribers that arrived since.
@@ -86,7 +132,10 @@ fn run(cli: Cli) -> Result<()> {
             },
         };
         tracing::info!(id = request.id, ?mode, "planning");
-        match plan_for_flight(&cfg.vehicle, &cfg.track, mode, &settings) {
+        busy.store(true, Ordering::Relaxed);
+        let outcome = plan_for_flight(&cfg.vehicle, &cfg.track, mode, &settings);
+        busy.store(false, Ordering::Relaxed);
+        match outcome {
             Ok(plan) => {
                 tracing::info!(
                     id = request.id,

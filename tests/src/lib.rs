@@ -29,6 +29,13 @@ pub fn reference(rel: &str) -> Option<PathBuf> {
 
 /// A command for a workspace binary, built on first use (same profile as the tests).
 pub fn binary(package: &str, bin: &str) -> Command {
+    let mut cmd = Command::new(binary_path(package, bin));
+    cmd.current_dir(workspace());
+    cmd
+}
+
+/// The path of a workspace binary, built on first use.
+pub fn binary_path(package: &str, bin: &str) -> PathBuf {
     static BUILT: OnceLock<Mutex<std::collections::HashMap<String, PathBuf>>> = OnceLock::new();
     let map = BUILT.get_or_init(Default::default);
     let mut guard = map.lock().unwrap_or_else(|e| e.into_inner());
@@ -49,9 +56,7 @@ pub fn binary(package: &str, bin: &str) -> Command {
                 .to_path_buf()
         })
         .clone();
-    let mut cmd = Command::new(path);
-    cmd.current_dir(workspace());
-    cmd
+    path
 }
 
 /// A free UDP port on the loopback interface.

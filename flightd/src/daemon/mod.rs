@@ -1,0 +1,239 @@
+//! `flightd run`: the daemon. It supervises the planner worker (restart with backoff when it
+//! exits or its heartbeats stop), tells systemd when it is ready and pets the watchdog while
+//! the worker is healthy, and with `--fly` requests the plan and starts the controller,
+//! which takes the trajectory from the worker and flies it over the configured link.
+//! SIGTERM / Ctrl-C stop the children cleanly.
+
+pub mod backoff;
+pub mod notify;
+
+use anyhow::{Context, Result};
+use backoff::Backoff;
+use ipc::{MODE_TOGT, MODE_TOWP, PROFILE_QUALITY, PlanRequest, UpdateConnections};
+use model::config::{self, DaemonConfig};
+use model::track::Mode;
+use notify::Notifier;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+use tokio::process::{Child, Command};
+use tokio::signal::unix::{SignalKind, signal};
+
+#[derive(clap::Args, Debug)]
+pub struct RunArgs {
+    #[arg(long, default_value = "configs/flightd.toml")]
+    pub config: PathBuf,
+    /// Instance name of the shared-memory services (one per flight stack on a machine).
+    #[arg(long, default_value = "main")]
+    pub instance: String,
+    /// Once the worker is up, plan the configured track and start the controller to fly it.
+    #[arg(long)]
+    pub fly: bool,
+    /// MAVLink address for the controller (overrides `flightd.link.address`).
+    #[arg(long)]
+    pub mavlink: Option<String>,
+}
+
+fn sibling(name: &str) -> Result<PathBuf> {
+    let exe = std::env::current_exe().context("cannot find this executable")?;
+    let path = exe.with_file_name(name);
+    anyhow::ensure!(
+        path.exists(),
+        "{name} is missing next to {}: build the workspace",
+        exe.display()
+    );
+    Ok(path)
+}
+
+fn spawn_worker(args: &RunArgs) -> Result<Child> {
+    Command::new(sibling("planner-worker")?)
+        .arg("--config")
+        .arg(&args.config)
+        .args(["--instance", &args.instance, "--exit-with-parent"])
+        .kill_on_drop(true)
+        .spawn()
+        .context("cannot start planner-worker")
+}
+
+/// SIGTERM, a second to finish, then SIGKILL.
+async fn stop(child: &mut Child) {
+    if let Some(pid) = child.id().and_then(|p| i32::try_from(p).ok()) {
+        // SAFETY: kill signals our own child; no memory is involved.
+        unsafe {
+            libc::kill(pid, libc::SIGTERM);
+        }
+        if tokio::time::timeout(Duration::from_secs(1), child.wait())
+            .await
+            .is_ok()
+        {
+            return;
+        }
+    }
+    let _ = child.kill().await;
+}
+
+/// Heartbeats from shared memory, forwarded to the async supervisor (iceoryx2 ports stay on
+/// this thread).
+fn listen_heartbeats(instance: String) -> Result<tokio::sync::mpsc::Receiver<ipc::Heartbeat>> {
+    let (tx, rx) = tokio::sync::mpsc::channel(256);
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    std::thread::Builder::new()
+        .name("heartbeats".into())
+        .spawn(move || {
+            let setup = ipc::node("flightd-heartbeats")
+                .and_then(|n| ipc::heartbeat_subscriber(&n, &instance).map(|s| (n, s)));
+            let (node, subscriber) = match setup {
+                Ok(v) => {
+                    let _ = ready_tx.send(Ok(()));
+                    v
+                }
+                Err(e) => {
+                    let _ = ready_tx.send(Err(e));
+                    return;
+                }
+            };
+            while node.wait(Duration::from_millis(20)).is_ok() {
+                loop {
+                    match subscriber.receive() {
+                        Ok(Some(beat)) => {
+                            if tx.blocking_send(*beat).is_err() {
+                                return;
+                            }
+                        }
+                        Ok(None) => break,
+                        Err(e) => {
+                            tracing::warn!("heartbeats: {e:?}");
+                            break;
+                        }
+                    }
+                }
+            }
+        })
+        .context("cannot start the heartbeat listener")?;
+    ready_rx
+        .recv()
+        .context("the heartbeat listener died")?
+        .context("heartbeat service")?;
+    Ok(rx)
+}
+
+pub fn run(args: &RunArgs) -> Result<()> {
+    let cfg = config::load_daemon(&args.config)?;
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")?
+        .block_on(supervise(args, &cfg))
+}
+
+async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
+    let notifier = Notifier::from_env().context("NOTIFY_SOCKET")?;
+    let sup = &cfg.supervisor;
+    let heartbeat_timeout = Duration::from_secs_f64(sup.heartbeat_timeout_s);
+    // A starting worker gets longer for its first beat (loading, shared-memory set-up).
+    let first_beat_timeout = heartbeat_timeout * 5;
+    let mut backoff = Backoff::new(
+        Duration::from_secs_f64(sup.restart_backoff_initial_s),
+        Duration::from_secs_f64(sup.restart_backoff_max_s),
+    );
+    let mut beats = listen_heartbeats(args.instance.clone())?;
+    let node = ipc::node("flightd")?;
+    let requests = ipc::request_publisher(&node, &args.instance)?;
+    let mut sigterm = signal(SignalKind::terminate()).context("SIGTERM handler")?;
+    let mut sigint = signal(SignalKind::interrupt()).context("SIGINT handler")?;
+    let mut tick = tokio::time::interval(Duration::from_millis(100));
+
+    let mut worker = spawn_worker(args)?;
+    let mut started = Instant::now();
+    let mut last_beat: Option<Instant> = None;
+    let mut ready = false;
+    let mut last_watchdog = Instant::now();
+    let mut controller: Option<Child> = None;
+    tracing::info!(instance = args.instance, "supervising the planner worker");
+    loop {
+        tokio::select! {
+            _ = sigterm.recv() => break,
+            _ = sigint.recv() => break,
+            status = worker.wait() => {
+                let ran = started.elapsed();
+                let delay = backoff.on_failure(ran);
+                tracing::warn!(
+                    "the planner worker exited ({}) after {:.1} s; restart {} in {:.1} s",
+                    status.map(|s| s.to_string()).unwrap_or_else(|e| e.to_string()),
+                    ran.as_secs_f64(),
+                    backoff.failures,
+                    delay.as_secs_f64()
+                );
+                tokio::time::sleep(delay).await;
+                worker = spawn_worker(args)?;
+                started = Instant::now();
+                last_beat = None;
+            }
+            Some(beat) = beats.recv() => {
+                if beat.process == ipc::PROCESS_PLANNER_WORKER && Some(beat.pid) == worker.id() {
+                    last_beat = Some(Instant::now());
+                    if !ready {
+                        ready = true;
+                        notifier.notify("READY=1");
+                        tracing::info!(pid = beat.pid, "planner worker up; ready");
+                        if args.fly {
+                            let mode = if cfg.mode == Mode::Towp { MODE_TOWP } else { MODE_TOGT };
+                            ipc::send_request(
+                                &requests,
+                                PlanRequest::new(1, mode, PROFILE_QUALITY, 0.08, 0.1),
+                            )?;
+                            controller = Some(spawn_controller(args)?);
+                        }
+                    }
+                }
+            }
+            _ = tick.tick() => {
+                requests.update_connections()?;
+                let silent = match last_beat {
+                    Some(t) => t.elapsed() > heartbeat_timeout,
+                    None => started.elapsed() > first_beat_timeout,
+                };
+                if silent {
+                    tracing::warn!("no heartbeat from the planner worker: restarting it");
+                    let _ = worker.start_kill();
+                }
+                if let Some(interval) = notifier.watchdog_interval
+                    && !silent
+                    && last_watchdog.elapsed() >= interval
+                {
+                    notifier.notify("WATCHDOG=1");
+                    last_watchdog = Instant::now();
+                }
+                if let Some(c) = &mut controller
+                    && let Ok(Some(status)) = c.try_wait()
+                {
+                    // Not restarted: a controller that stopped mid-flight must not take off
+                    // again on its own; the flight controller's failsafe has the vehicle.
+                    tracing::info!("the controller finished ({status})");
+                    controller = None;
+                }
+            }
+        }
+    }
+    tracing::info!("stopping");
+    notifier.notify("STOPPING=1");
+    if let Some(c) = &mut controller {
+        stop(c).await;
+    }
+    stop(&mut worker).await;
+    Ok(())
+}
+
+fn spawn_controller(args: &RunArgs) -> Result<Child> {
+    let mut c = Command::new(sibling("controller")?);
+    c.arg("--config").arg(&args.config).args([
+        "--ipc-instance",
+        &args.instance,
+        "--exit-with-parent",
+    ]);
+    if let Some(m) = &args.mavlink {
+        c.args(["--mavlink", m]);
+    }
+    c.kill_on_drop(true)
+        .spawn()
+        .context("cannot start the controller")
+}

@@ -1,0 +1,123 @@
+//! `flightd run` as systemd runs it: readiness and watchdog notifications on NOTIFY_SOCKET,
+//! a killed planner worker restarted, a clean stop on SIGTERM; and the shipped unit file
+//! passes `systemd-analyze verify`.
+
+use std::os::unix::net::UnixDatagram;
+use std::process::Command;
+use std::time::{Duration, Instant};
+use tests::{ChildGuard, binary, binary_path, workspace};
+
+/// Notifications received until `want` arrives (or the timeout).
+fn wait_for(socket: &UnixDatagram, want: &str, timeout: Duration, seen: &mut Vec<String>) {
+    let deadline = Instant::now() + timeout;
+    let mut buf = [0u8; 256];
+    while Instant::now() < deadline {
+        if let Ok(n) = socket.recv(&mut buf) {
+            let msg = String::from_utf8_lossy(&buf[..n]).to_string();
+            let done = msg.contains(want);
+            seen.push(msg);
+            if done {
+                return;
+            }
+        }
+    }
+    panic!("no {want} within {timeout:?}; got {seen:?}");
+}
+
+fn worker_pid(instance: &str, not: Option<u32>) -> u32 {
+    let node = ipc::node("test-heartbeats").unwrap();
+    let beats = ipc::heartbeat_subscriber(&node, instance).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while Instant::now() < deadline {
+        while let Some(b) = beats.receive().unwrap() {
+            if b.process == ipc::PROCESS_PLANNER_WORKER && Some(b.pid) != not {
+                return b.pid;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    panic!("no heartbeat from a (new) planner worker");
+}
+
+fn alive(pid: u32) -> bool {
+    // SAFETY: signal 0 only checks that the process exists.
+    unsafe { libc::kill(pid as i32, 0) == 0 }
+}
+
+#[test]
+fn daemon_notifies_systemd_restarts_a_killed_worker_and_stops_on_sigterm() {
+    let _ = binary("planner-worker", "planner-worker");
+    let dir = std::env::temp_dir().join(format!("flightd-notify-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("notify.sock");
+    let _ = std::fs::remove_file(&path);
+    let socket = UnixDatagram::bind(&path).unwrap();
+    socket
+        .set_read_timeout(Some(Duration::from_millis(100)))
+        .unwrap();
+    let instance = format!("test-daemon-{}", std::process::id());
+    let mut daemon = ChildGuard(
+        binary("flightd", "flightd")
+            .args(["run", "--instance", &instance])
+            .env("NOTIFY_SOCKET", &path)
+            .env("WATCHDOG_USEC", "400000")
+            .spawn()
+            .unwrap(),
+    );
+    let mut seen = Vec::new();
+    wait_for(&socket, "READY=1", Duration::from_secs(10), &mut seen);
+    wait_for(&socket, "WATCHDOG=1", Duration::from_secs(3), &mut seen);
+
+    let first = worker_pid(&instance, None);
+    // SAFETY: SIGKILL to the worker the daemon started for this test.
+    unsafe {
+        libc::kill(first as i32, libc::SIGKILL);
+    }
+    let second = worker_pid(&instance, Some(first));
+    assert_ne!(first, second);
+
+    // SAFETY: SIGTERM to our own child.
+    unsafe {
+        libc::kill(daemon.0.id() as i32, libc::SIGTERM);
+    }
+    wait_for(&socket, "STOPPING=1", Duration::from_secs(3), &mut seen);
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let status = loop {
+        if let Some(s) = daemon.0.try_wait().unwrap() {
+            break s;
+        }
+        assert!(Instant::now() < deadline, "the daemon did not stop");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(status.success(), "{status}");
+    std::thread::sleep(Duration::from_millis(200));
+    assert!(!alive(second), "the worker outlived the daemon");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_shipped_unit_file_passes_systemd_analyze_verify() {
+    let unit =
+        std::fs::read_to_string(workspace().join("configs/systemd/flightd.service")).unwrap();
+    assert!(unit.contains("Type=notify") && unit.contains("WatchdogSec="));
+    // Verify against the binary we built (the unit names the installed path).
+    let flightd = binary_path("flightd", "flightd");
+    let dir = std::env::temp_dir().join(format!("flightd-unit-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let copy = dir.join("flightd.service");
+    std::fs::write(
+        &copy,
+        unit.replace("/usr/local/bin/flightd", &flightd.to_string_lossy()),
+    )
+    .unwrap();
+    let out = Command::new("systemd-analyze")
+        .arg("verify")
+        .arg(&copy)
+        .output()
+        .expect("systemd-analyze is installed (CI needs it)");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    // It only warns about unknown keys and values: any output is a finding.
+    assert!(stderr.trim().is_empty(), "{stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
