@@ -39,7 +39,7 @@ pub fn binary_path(package: &str, bin: &str) -> PathBuf {
     static BUILT: OnceLock<Mutex<std::collections::HashMap<String, PathBuf>>> = OnceLock::new();
     let map = BUILT.get_or_init(Default::default);
     let mut guard = map.lock().unwrap_or_else(|e| e.into_inner());
-    let path = guard
+    guard
         .entry(format!("{package}/{bin}"))
         .or_insert_with(|| {
             let mut build = escargot::CargoBuild::new()
@@ -55,8 +55,7 @@ pub fn binary_path(package: &str, bin: &str) -> PathBuf {
                 .path()
                 .to_path_buf()
         })
-        .clone();
-    path
+        .clone()
 }
 
 /// A free UDP port on the loopback interface.
