@@ -199,6 +199,16 @@ fn run(cli: Cli) -> Result<()> {
         command: kind,
         ..LoopSettings::default()
     };
+    // With a flight-stack instance, the status goes to the daemon (and its ground station).
+    let status_node = match &cli.ipc_instance {
+        Some(instance) => {
+            let node = ipc::node("controller-status")?;
+            let publisher = ipc::status_publisher(&node, instance)?;
+            Some((node, publisher))
+        }
+        None => None,
+    };
+    let status = status_node.as_ref().map(|(_, p)| p);
     let summary = if cli.lockstep {
         fly(
             &mut hal,
@@ -211,6 +221,7 @@ fn run(cli: Cli) -> Result<()> {
             ),
             &m,
             true,
+            status,
         )?
     } else {
         fly(
@@ -224,6 +235,7 @@ fn run(cli: Cli) -> Result<()> {
             ),
             &m,
             false,
+            status,
         )?
     };
     let summary = FlightSummary {
@@ -254,6 +266,42 @@ fn run(cli: Cli) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// 10 Hz status for the daemon. A failure to publish is logged, never allowed to stop the
+/// flight.
+fn publish_status<C: Clock>(
+    publisher: &ipc::StatusPublisher,
+    hal: &mut MavlinkHal,
+    control: &ControlLoop<C>,
+    tick: &controller::runner::Tick,
+    m: &controller::mission::Mission,
+) {
+    let Some(s) = hal.state() else { return };
+    let law = tick.law;
+    let status = ipc::ControllerStatus {
+        time_s: tick.t,
+        position: [s.p.x, s.p.y, s.p.z],
+        attitude: [s.q[0], s.q[1], s.q[2], s.q[3]],
+        velocity: [s.v.x, s.v.y, s.v.z],
+        contour_error_m: law.map_or(f64::NAN, |c| c.contour_error),
+        lag_error_m: law.map_or(f64::NAN, |c| c.lag_error),
+        solve_ms: control.stats.last_compute_s * 1e3,
+        ticks: control.stats.ticks,
+        deadline_misses: control.stats.deadline_misses,
+        held_commands: control.stats.held_commands,
+        version: ipc::PROTOCOL_VERSION,
+        phase: if tick.t < m.race_start {
+            ipc::PHASE_TAKEOFF
+        } else {
+            ipc::PHASE_RACE
+        },
+        pid: std::process::id(),
+        _reserved: 0,
+    };
+    if let Err(e) = ipc::send_status(publisher, status) {
+        tracing::warn!("controller status: {e}");
+    }
 }
 
 /// The newest plan result of the instance's planner worker (kept by the service for late
@@ -289,6 +337,7 @@ fn fly<C: Clock>(
     mut control: ControlLoop<C>,
     m: &controller::mission::Mission,
     lockstep: bool,
+    status: Option<&ipc::StatusPublisher>,
 ) -> Result<FlightSummary> {
     let started = Instant::now();
     let end = m.trajectory.duration();
@@ -314,6 +363,11 @@ fn fly<C: Clock>(
             bail!("lost the flight controller for 3 s at t = {:.2} s", tick.t);
         }
         ticks_in_flight += 1;
+        if let Some(publisher) = status
+            && ticks_in_flight % 10 == 0
+        {
+            publish_status(publisher, hal, &control, &tick, m);
+        }
         if !race_reported && tick.t >= m.race_start {
             race_reported = true;
             tracing::info!("race started");

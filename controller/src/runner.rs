@@ -101,6 +101,8 @@ pub struct LoopStats {
     pub held_commands: u64,
     pub max_lateness_s: f64,
     pub max_compute_s: f64,
+    /// Computation of the latest tick [s].
+    pub last_compute_s: f64,
     compute_histogram: [u32; 1000],
     pub contour_sum: f64,
     pub contour_max: f64,
@@ -115,6 +117,7 @@ impl Default for LoopStats {
             held_commands: 0,
             max_lateness_s: 0.0,
             max_compute_s: 0.0,
+            last_compute_s: 0.0,
             compute_histogram: [0; 1000],
             contour_sum: 0.0,
             contour_max: 0.0,
@@ -145,6 +148,7 @@ impl LoopStats {
         let bin = ((seconds / 1e-5) as usize).min(self.compute_histogram.len() - 1);
         self.compute_histogram[bin] += 1;
         self.max_compute_s = self.max_compute_s.max(seconds);
+        self.last_compute_s = seconds;
     }
 }
 

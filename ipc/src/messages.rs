@@ -101,6 +101,35 @@ impl Heartbeat {
     }
 }
 
+/// Flight phases in [`ControllerStatus::phase`].
+pub const PHASE_TAKEOFF: u32 = 0;
+pub const PHASE_RACE: u32 = 1;
+pub const PHASE_LANDING: u32 = 2;
+
+/// What the controller is doing, at 10 Hz, for the daemon and the ground station.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("flightd::ControllerStatus")]
+#[repr(C)]
+pub struct ControllerStatus {
+    /// Reference time of the flight [s].
+    pub time_s: f64,
+    /// State estimate: world position (z up), attitude [w, x, y, z], velocity.
+    pub position: [f64; 3],
+    pub attitude: [f64; 4],
+    pub velocity: [f64; 3],
+    pub contour_error_m: f64,
+    pub lag_error_m: f64,
+    /// Computation of the last tick [ms].
+    pub solve_ms: f64,
+    pub ticks: u64,
+    pub deadline_misses: u64,
+    pub held_commands: u64,
+    pub version: u32,
+    pub phase: u32,
+    pub pid: u32,
+    pub _reserved: u32,
+}
+
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum MessageError {
     #[error(

@@ -4,7 +4,7 @@
 //! Names are `flightd/<instance>/<service>`: one instance per flight stack, so tests and a
 //! second stack on the same machine do not see each other.
 
-use crate::messages::{Heartbeat, PlanRequest, PlanResult};
+use crate::messages::{ControllerStatus, Heartbeat, PlanRequest, PlanResult};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 pub use iceoryx2::port::update_connections::UpdateConnections;
@@ -63,6 +63,49 @@ pub fn heartbeat_subscriber(node: &Node, instance: &str) -> Result<HeartbeatSubs
         .subscriber_builder()
         .create()
         .map_err(err("heartbeat subscriber"))
+}
+
+pub type StatusPublisher = Publisher<ipc::Service, ControllerStatus, ()>;
+pub type StatusSubscriber = Subscriber<ipc::Service, ControllerStatus, ()>;
+
+fn controller_status(
+    node: &Node,
+    instance: &str,
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+        ipc::Service,
+        ControllerStatus,
+        (),
+    >,
+    IpcError,
+> {
+    node.service_builder(&service_name(instance, "controller_status")?)
+        .publish_subscribe::<ControllerStatus>()
+        .history_size(1)
+        .subscriber_max_buffer_size(16)
+        .max_publishers(2)
+        .max_subscribers(4)
+        .open_or_create()
+        .map_err(err("controller status service"))
+}
+
+pub fn status_publisher(node: &Node, instance: &str) -> Result<StatusPublisher, IpcError> {
+    controller_status(node, instance)?
+        .publisher_builder()
+        .create()
+        .map_err(err("controller status publisher"))
+}
+
+pub fn status_subscriber(node: &Node, instance: &str) -> Result<StatusSubscriber, IpcError> {
+    controller_status(node, instance)?
+        .subscriber_builder()
+        .create()
+        .map_err(err("controller status subscriber"))
+}
+
+pub fn send_status(publisher: &StatusPublisher, status: ControllerStatus) -> Result<(), IpcError> {
+    publisher.send_copy(status).map_err(err("send"))?;
+    Ok(())
 }
 
 pub fn send_heartbeat(publisher: &HeartbeatPublisher, beat: Heartbeat) -> Result<(), IpcError> {

@@ -5,11 +5,14 @@
 //! SIGTERM / Ctrl-C stop the children cleanly.
 
 pub mod backoff;
+pub mod ground;
 pub mod notify;
 
 use anyhow::{Context, Result};
 use backoff::Backoff;
+use ground::GroundStation;
 use ipc::{MODE_TOGT, MODE_TOWP, PROFILE_QUALITY, PlanRequest, UpdateConnections};
+use mavlink::dialects::common::MavSeverity;
 use model::config::{self, DaemonConfig};
 use model::track::Mode;
 use notify::Notifier;
@@ -31,6 +34,18 @@ pub struct RunArgs {
     /// MAVLink address for the controller (overrides `flightd.link.address`).
     #[arg(long)]
     pub mavlink: Option<String>,
+    /// The controller paces by a lockstep simulator (SITL tests).
+    #[arg(long)]
+    pub lockstep: bool,
+    /// Ground-station address (overrides `flightd.ground_station.address`).
+    #[arg(long)]
+    pub ground_station: Option<String>,
+}
+
+/// What the shared-memory listener thread forwards.
+enum Event {
+    Beat(ipc::Heartbeat),
+    Status(ipc::ControllerStatus),
 }
 
 fn sibling(name: &str) -> Result<PathBuf> {
@@ -73,15 +88,18 @@ async fn stop(child: &mut Child) {
 
 /// Heartbeats from shared memory, forwarded to the async supervisor (iceoryx2 ports stay on
 /// this thread).
-fn listen_heartbeats(instance: String) -> Result<tokio::sync::mpsc::Receiver<ipc::Heartbeat>> {
+fn listen(instance: String) -> Result<tokio::sync::mpsc::Receiver<Event>> {
     let (tx, rx) = tokio::sync::mpsc::channel(256);
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     std::thread::Builder::new()
         .name("heartbeats".into())
         .spawn(move || {
-            let setup = ipc::node("flightd-heartbeats")
-                .and_then(|n| ipc::heartbeat_subscriber(&n, &instance).map(|s| (n, s)));
-            let (node, subscriber) = match setup {
+            let setup = ipc::node("flightd-listener").and_then(|n| {
+                let beats = ipc::heartbeat_subscriber(&n, &instance)?;
+                let status = ipc::status_subscriber(&n, &instance)?;
+                Ok((n, (beats, status)))
+            });
+            let (node, (subscriber, status)) = match setup {
                 Ok(v) => {
                     let _ = ready_tx.send(Ok(()));
                     v
@@ -92,10 +110,15 @@ fn listen_heartbeats(instance: String) -> Result<tokio::sync::mpsc::Receiver<ipc
                 }
             };
             while node.wait(Duration::from_millis(20)).is_ok() {
+                while let Ok(Some(s)) = status.receive() {
+                    if tx.blocking_send(Event::Status(*s)).is_err() {
+                        return;
+                    }
+                }
                 loop {
                     match subscriber.receive() {
                         Ok(Some(beat)) => {
-                            if tx.blocking_send(*beat).is_err() {
+                            if tx.blocking_send(Event::Beat(*beat)).is_err() {
                                 return;
                             }
                         }
@@ -135,7 +158,15 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
         Duration::from_secs_f64(sup.restart_backoff_initial_s),
         Duration::from_secs_f64(sup.restart_backoff_max_s),
     );
-    let mut beats = listen_heartbeats(args.instance.clone())?;
+    let mut events = listen(args.instance.clone())?;
+    let gs = &cfg.ground_station;
+    let gs_address = args.ground_station.clone().unwrap_or(gs.address.clone());
+    let mut ground = GroundStation::open(&gs_address, cfg.link.system_id, cfg.link.component_id)
+        .with_context(|| format!("ground station link `{gs_address}`"))?;
+    let boot = Instant::now();
+    let mut telemetry = tokio::time::interval(Duration::from_secs_f64(1.0 / gs.telemetry_hz));
+    let mut once_a_second = tokio::time::interval(Duration::from_secs(1));
+    let mut last_status: Option<ipc::ControllerStatus> = None;
     let node = ipc::node("flightd")?;
     let requests = ipc::request_publisher(&node, &args.instance)?;
     let mut sigterm = signal(SignalKind::terminate()).context("SIGTERM handler")?;
@@ -156,6 +187,7 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
             status = worker.wait() => {
                 let ran = started.elapsed();
                 let delay = backoff.on_failure(ran);
+                ground.text(MavSeverity::MAV_SEVERITY_WARNING, "planner worker exited: restarting");
                 tracing::warn!(
                     "the planner worker exited ({}) after {:.1} s; restart {} in {:.1} s",
                     status.map(|s| s.to_string()).unwrap_or_else(|e| e.to_string()),
@@ -168,24 +200,40 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                 started = Instant::now();
                 last_beat = None;
             }
-            Some(beat) = beats.recv() => {
-                if beat.process == ipc::PROCESS_PLANNER_WORKER && Some(beat.pid) == worker.id() {
-                    last_beat = Some(Instant::now());
-                    if !ready {
-                        ready = true;
-                        notifier.notify("READY=1");
-                        tracing::info!(pid = beat.pid, "planner worker up; ready");
-                        if args.fly {
-                            let mode = if cfg.mode == Mode::Towp { MODE_TOWP } else { MODE_TOGT };
-                            ipc::send_request(
-                                &requests,
-                                PlanRequest::new(1, mode, PROFILE_QUALITY, 0.08, 0.1),
-                            )?;
-                            controller = Some(spawn_controller(args)?);
-                        }
-                    }
+            _ = telemetry.tick() => {
+                if let Some(s) = &last_status {
+                    ground.state(s, boot.elapsed().as_millis() as u32);
                 }
             }
+            _ = once_a_second.tick() => {
+                let healthy = last_beat.is_some_and(|t| t.elapsed() <= heartbeat_timeout);
+                ground.heartbeat(controller.is_some());
+                let load = last_status.map_or(0.0, |s| s.solve_ms / 10.0 * 1000.0);
+                ground.sys_status(healthy, load.clamp(0.0, 1000.0) as u16);
+            }
+            Some(event) = events.recv() => match event {
+                Event::Status(s) => last_status = Some(s),
+                Event::Beat(beat) => {
+                    if beat.process == ipc::PROCESS_PLANNER_WORKER && Some(beat.pid) == worker.id() {
+                        last_beat = Some(Instant::now());
+                        if !ready {
+                            ready = true;
+                            notifier.notify("READY=1");
+                            ground.text(MavSeverity::MAV_SEVERITY_INFO, "flightd ready: planner worker up");
+                            tracing::info!(pid = beat.pid, "planner worker up; ready");
+                            if args.fly {
+                                let mode = if cfg.mode == Mode::Towp { MODE_TOWP } else { MODE_TOGT };
+                                ipc::send_request(
+                                    &requests,
+                                    PlanRequest::new(1, mode, PROFILE_QUALITY, 0.08, 0.1),
+                                )?;
+                                controller = Some(spawn_controller(args)?);
+                            }
+                        }
+                    }
+
+                }
+            },
             _ = tick.tick() => {
                 requests.update_connections()?;
                 let silent = match last_beat {
@@ -209,6 +257,12 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                     // Not restarted: a controller that stopped mid-flight must not take off
                     // again on its own; the flight controller's failsafe has the vehicle.
                     tracing::info!("the controller finished ({status})");
+                    let (severity, text) = if status.success() {
+                        (MavSeverity::MAV_SEVERITY_INFO, "flight finished: landed")
+                    } else {
+                        (MavSeverity::MAV_SEVERITY_CRITICAL, "controller stopped: flight controller failsafe")
+                    };
+                    ground.text(severity, text);
                     controller = None;
                 }
             }
@@ -232,6 +286,9 @@ fn spawn_controller(args: &RunArgs) -> Result<Child> {
     ]);
     if let Some(m) = &args.mavlink {
         c.args(["--mavlink", m]);
+    }
+    if args.lockstep {
+        c.arg("--lockstep");
     }
     c.kill_on_drop(true)
         .spawn()

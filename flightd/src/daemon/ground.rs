@@ -1,0 +1,133 @@
+//! The ground-station link (QGroundControl, MAVProxy): MAVLink 2 over the configured
+//! transport, as the companion computer's component (MAV_COMP_ID_ONBOARD_COMPUTER by
+//! default). HEARTBEAT and SYS_STATUS at 1 Hz, ATTITUDE, LOCAL_POSITION_NED and
+//! NAMED_VALUE_FLOAT (`contour_m`, `solve_ms`) at the telemetry rate from the controller's
+//! status, STATUSTEXT for events. Frames and quaternions leave our z-up world through
+//! `hal::frames`, the one place that knows NED.
+
+use hal::frames::{flip, flip_quaternion};
+use hal::transport::{self, Transport};
+use hal::wire;
+use mavlink::MavHeader;
+use mavlink::dialects::common::*;
+use nalgebra::{Vector3, Vector4};
+
+pub struct GroundStation {
+    link: Box<dyn Transport>,
+    system_id: u8,
+    component_id: u8,
+    sequence: u8,
+    buffer: Vec<u8>,
+    send_errors: u64,
+}
+
+impl GroundStation {
+    pub fn open(address: &str, system_id: u8, component_id: u8) -> std::io::Result<Self> {
+        Ok(GroundStation {
+            link: transport::open(address)?,
+            system_id,
+            component_id,
+            sequence: 0,
+            buffer: Vec::with_capacity(300),
+            send_errors: 0,
+        })
+    }
+
+    fn send(&mut self, message: &MavMessage) {
+        self.sequence = self.sequence.wrapping_add(1);
+        let header = MavHeader {
+            system_id: self.system_id.into(),
+            component_id: self.component_id,
+            sequence: self.sequence,
+        };
+        self.buffer.clear();
+        wire::encode(header, message, &mut self.buffer);
+        // A ground station that is not listening is not a fault of ours: count, warn once.
+        if let Err(e) = self.link.send(&self.buffer) {
+            if self.send_errors == 0 {
+                tracing::warn!("ground station link: {e}");
+            }
+            self.send_errors += 1;
+        }
+    }
+
+    pub fn heartbeat(&mut self, active: bool) {
+        self.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: if active {
+                MavState::MAV_STATE_ACTIVE
+            } else {
+                MavState::MAV_STATE_STANDBY
+            },
+            mavlink_version: 3,
+        }));
+    }
+
+    /// Health: the planner worker as a sensor-like subsystem, load from the controller's
+    /// tick time against its period.
+    pub fn sys_status(&mut self, worker_healthy: bool, load_permille: u16) {
+        let present = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL;
+        let health = if worker_healthy {
+            present
+        } else {
+            MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+        };
+        self.send(&MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+            onboard_control_sensors_present: present,
+            onboard_control_sensors_enabled: present,
+            onboard_control_sensors_health: health,
+            load: load_permille,
+            voltage_battery: u16::MAX,
+            current_battery: -1,
+            battery_remaining: -1,
+            ..Default::default()
+        }));
+    }
+
+    /// The controller's view of the vehicle.
+    pub fn state(&mut self, s: &ipc::ControllerStatus, boot_ms: u32) {
+        let p = flip(&Vector3::from(s.position));
+        let v = flip(&Vector3::from(s.velocity));
+        let q = flip_quaternion(&Vector4::from(s.attitude));
+        let (w, x, y, z) = (q[0], q[1], q[2], q[3]);
+        let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
+        let pitch = (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin();
+        let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
+        self.send(&MavMessage::ATTITUDE(ATTITUDE_DATA {
+            time_boot_ms: boot_ms,
+            roll: roll as f32,
+            pitch: pitch as f32,
+            yaw: yaw as f32,
+            ..Default::default()
+        }));
+        self.send(&MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+            time_boot_ms: boot_ms,
+            x: p.x as f32,
+            y: p.y as f32,
+            z: p.z as f32,
+            vx: v.x as f32,
+            vy: v.y as f32,
+            vz: v.z as f32,
+        }));
+        for (name, value) in [("contour_m", s.contour_error_m), ("solve_ms", s.solve_ms)] {
+            self.send(&MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
+                time_boot_ms: boot_ms,
+                value: value as f32,
+                name: name.into(),
+            }));
+        }
+    }
+
+    pub fn text(&mut self, severity: MavSeverity, text: &str) {
+        self.send(&MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity,
+            text: text.into(),
+            id: 0,
+            chunk_seq: 0,
+        }));
+    }
+}

@@ -1,0 +1,90 @@
+//! `flightd run --fly` end to end in lockstep SITL: the daemon starts the planner worker, the
+//! plan goes to the controller over shared memory, the controller flies split_s against
+//! `sim`, and a ground station listening on UDP sees the daemon's heartbeat, events, the
+//! vehicle's attitude and position, and the tracking error.
+
+use hal::wire::{self, RxStats};
+use mavlink::dialects::common::MavMessage;
+use std::net::UdpSocket;
+use std::time::{Duration, Instant};
+use tests::{ChildGuard, binary, config, free_udp_port, spawn_sim};
+
+#[test]
+fn daemon_flies_split_s_and_a_ground_station_sees_it() {
+    let _ = binary("planner-worker", "planner-worker");
+    let _ = binary("controller", "controller");
+    let ground = UdpSocket::bind("127.0.0.1:0").unwrap();
+    ground
+        .set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let gs_port = ground.local_addr().unwrap().port();
+    let port = free_udp_port();
+    let track = config("tracks/split_s.toml");
+    let _sim = spawn_sim(
+        port,
+        &[
+            "--track",
+            track.to_str().unwrap(),
+            "--lockstep",
+            "--until-disarmed",
+        ],
+    );
+    let instance = format!("test-flight-{}", std::process::id());
+    let _daemon = ChildGuard(
+        binary("flightd", "flightd")
+            .args(["run", "--fly", "--lockstep", "--instance", &instance])
+            .args(["--mavlink", &format!("udpout:127.0.0.1:{port}")])
+            .args(["--ground-station", &format!("udpout:127.0.0.1:{gs_port}")])
+            .spawn()
+            .unwrap(),
+    );
+    let (mut heartbeat, mut attitude, mut position, mut contour) = (0, 0, 0, 0);
+    let mut texts = Vec::new();
+    let mut max_altitude = 0.0f32;
+    let mut stats = RxStats::default();
+    let mut frames = Vec::new();
+    let mut buf = [0u8; 2048];
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while Instant::now() < deadline
+        && !texts
+            .iter()
+            .any(|t: &String| t.starts_with("flight finished"))
+    {
+        let Ok(n) = ground.recv(&mut buf) else {
+            continue;
+        };
+        frames.clear();
+        wire::decode(&buf[..n], false, &mut stats, &mut frames);
+        for f in &frames {
+            match &f.message {
+                MavMessage::HEARTBEAT(_) => heartbeat += 1,
+                MavMessage::ATTITUDE(_) => attitude += 1,
+                MavMessage::LOCAL_POSITION_NED(p) => {
+                    position += 1;
+                    max_altitude = max_altitude.max(-p.z);
+                }
+                MavMessage::NAMED_VALUE_FLOAT(v)
+                    if v.name.to_str().unwrap_or("") == "contour_m" =>
+                {
+                    contour += 1;
+                }
+                MavMessage::STATUSTEXT(t) => {
+                    texts.push(t.text.to_str().unwrap_or("").to_string());
+                }
+                _ => {}
+            }
+        }
+    }
+    eprintln!(
+        "heartbeats {heartbeat}, attitude {attitude}, position {position}, contour {contour}, texts {texts:?}"
+    );
+    assert!(texts.iter().any(|t| t.contains("ready")), "{texts:?}");
+    assert!(
+        texts.iter().any(|t| t == "flight finished: landed"),
+        "{texts:?}"
+    );
+    assert!(heartbeat >= 1 && attitude > 10 && position > 10 && contour > 10);
+    // It flew the track (split_s flies between 1 and 4 m), not a hover on the ground.
+    assert!(max_altitude > 2.0, "highest {max_altitude} m");
+    assert_eq!(stats.errors(), 0, "{stats:?}");
+}
