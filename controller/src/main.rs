@@ -364,7 +364,7 @@ fn fly<C: Clock>(
         }
         ticks_in_flight += 1;
         if let Some(publisher) = status
-            && ticks_in_flight % 10 == 0
+            && ticks_in_flight.is_multiple_of(10)
         {
             publish_status(publisher, hal, &control, &tick, m);
         }
