@@ -121,3 +121,91 @@ fn the_shipped_unit_file_passes_systemd_analyze_verify() {
     assert!(stderr.trim().is_empty(), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Commands from the ground station: only from listed system ids, always answered.
+#[test]
+fn ground_station_commands_are_acknowledged_and_unlisted_senders_refused() {
+    use hal::wire;
+    use mavlink::MavHeader;
+    use mavlink::dialects::common::*;
+    let _ = binary("planner-worker", "planner-worker");
+    let ground = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    ground
+        .set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let gs_port = ground.local_addr().unwrap().port();
+    let instance = format!("test-gs-{}", std::process::id());
+    let _daemon = ChildGuard(
+        binary("flightd", "flightd")
+            .args(["run", "--instance", &instance])
+            .args(["--ground-station", &format!("udpout:127.0.0.1:{gs_port}")])
+            .spawn()
+            .unwrap(),
+    );
+    let mut stats = wire::RxStats::default();
+    let mut buf = [0u8; 2048];
+    // Wait until the daemon is ready (its STATUSTEXT) and learn its address.
+    let deadline = Instant::now() + Duration::from_secs(15);
+    let daemon_addr = loop {
+        assert!(Instant::now() < deadline, "no ready message");
+        let Ok((n, from)) = ground.recv_from(&mut buf) else {
+            continue;
+        };
+        let mut frames = Vec::new();
+        wire::decode(&buf[..n], false, &mut stats, &mut frames);
+        if frames.iter().any(|f| matches!(&f.message, MavMessage::STATUSTEXT(t) if t.text.to_str().unwrap_or("").contains("ready"))) {
+            break from;
+        }
+    };
+    let send = |system_id: u8, command: MavCmd| {
+        let mut out = Vec::new();
+        let header = MavHeader {
+            system_id: system_id.into(),
+            component_id: 190,
+            sequence: 0,
+        };
+        let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            target_system: 1,
+            target_component: 191,
+            command,
+            ..Default::default()
+        });
+        wire::encode(header, &msg, &mut out);
+        ground.send_to(&out, daemon_addr).unwrap();
+    };
+    let ack = |command: MavCmd| -> (MavResult, u8) {
+        let deadline = Instant::now() + Duration::from_secs(5);
+        let mut stats = wire::RxStats::default();
+        let mut buf = [0u8; 2048];
+        while Instant::now() < deadline {
+            let Ok(n) = ground.recv(&mut buf) else {
+                continue;
+            };
+            let mut frames = Vec::new();
+            wire::decode(&buf[..n], false, &mut stats, &mut frames);
+            for f in frames {
+                if let MavMessage::COMMAND_ACK(a) = f.message
+                    && a.command == command
+                {
+                    return (a.result, a.target_system);
+                }
+            }
+        }
+        panic!("no COMMAND_ACK for {command:?}");
+    };
+    send(42, MavCmd::MAV_CMD_USER_1);
+    assert_eq!(
+        ack(MavCmd::MAV_CMD_USER_1),
+        (MavResult::MAV_RESULT_DENIED, 42)
+    );
+    send(255, MavCmd::MAV_CMD_USER_1);
+    assert_eq!(
+        ack(MavCmd::MAV_CMD_USER_1),
+        (MavResult::MAV_RESULT_ACCEPTED, 255)
+    );
+    send(255, MavCmd::MAV_CMD_NAV_LAND);
+    assert_eq!(
+        ack(MavCmd::MAV_CMD_NAV_LAND),
+        (MavResult::MAV_RESULT_UNSUPPORTED, 255)
+    );
+}

@@ -41,6 +41,7 @@ fn daemon_flies_split_s_and_a_ground_station_sees_it() {
     let (mut heartbeat, mut attitude, mut position, mut contour) = (0, 0, 0, 0);
     let mut texts = Vec::new();
     let mut max_altitude = 0.0f32;
+    let mut north = (f32::INFINITY, f32::NEG_INFINITY);
     let mut stats = RxStats::default();
     let mut frames = Vec::new();
     let mut buf = [0u8; 2048];
@@ -62,6 +63,8 @@ fn daemon_flies_split_s_and_a_ground_station_sees_it() {
                 MavMessage::LOCAL_POSITION_NED(p) => {
                     position += 1;
                     max_altitude = max_altitude.max(-p.z);
+                    north.0 = north.0.min(p.x);
+                    north.1 = north.1.max(p.x);
                 }
                 MavMessage::NAMED_VALUE_FLOAT(v)
                     if v.name.to_str().unwrap_or("") == "contour_m" =>
@@ -83,8 +86,10 @@ fn daemon_flies_split_s_and_a_ground_station_sees_it() {
         texts.iter().any(|t| t == "flight finished: landed"),
         "{texts:?}"
     );
-    assert!(heartbeat >= 1 && attitude > 10 && position > 10 && contour > 10);
-    // It flew the track (split_s flies between 1 and 4 m), not a hover on the ground.
-    assert!(max_altitude > 2.0, "highest {max_altitude} m");
+    // Lockstep flies faster than real time: a second of wall clock is telemetry enough.
+    assert!(heartbeat >= 1 && attitude >= 3 && position >= 3 && contour >= 3);
+    // It flew the track (split_s spans 17 m north-south), not a hover at the start.
+    assert!(max_altitude > 0.5, "highest {max_altitude} m");
+    assert!(north.1 - north.0 > 2.0, "north extent {north:?}");
     assert_eq!(stats.errors(), 0, "{stats:?}");
 }

@@ -12,8 +12,17 @@ use mavlink::MavHeader;
 use mavlink::dialects::common::*;
 use nalgebra::{Vector3, Vector4};
 
+/// A command from an allowed ground station.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GroundCommand {
+    pub from: (u8, u8),
+    pub command: MavCmd,
+}
+
 pub struct GroundStation {
     link: Box<dyn Transport>,
+    /// Bad frames from the ground station, counted (never acted on).
+    pub rx: wire::RxStats,
     system_id: u8,
     component_id: u8,
     sequence: u8,
@@ -25,6 +34,7 @@ impl GroundStation {
     pub fn open(address: &str, system_id: u8, component_id: u8) -> std::io::Result<Self> {
         Ok(GroundStation {
             link: transport::open(address)?,
+            rx: wire::RxStats::default(),
             system_id,
             component_id,
             sequence: 0,
@@ -120,6 +130,51 @@ impl GroundStation {
                 name: name.into(),
             }));
         }
+    }
+
+    /// Commands that arrived (COMMAND_LONG for us), non-blocking. Commands from system ids
+    /// not in `allowed` are answered MAV_RESULT_DENIED here and not returned; bad frames are
+    /// counted by the decoder and dropped.
+    pub fn poll_commands(&mut self, allowed: &[u8]) -> Vec<GroundCommand> {
+        let mut buf = [0u8; 2048];
+        let mut out = Vec::new();
+        while let Ok(n) = self.link.recv(&mut buf, std::time::Duration::ZERO) {
+            if n == 0 {
+                break;
+            }
+            let mut frames = Vec::new();
+            wire::decode(&buf[..n], false, &mut self.rx, &mut frames);
+            for f in frames {
+                let MavMessage::COMMAND_LONG(c) = &f.message else {
+                    continue;
+                };
+                if c.target_system != 0 && c.target_system != self.system_id {
+                    continue;
+                }
+                let from = (f.header.system_id as u8, f.header.component_id);
+                if !allowed.contains(&from.0) {
+                    tracing::warn!(system_id = from.0, command = ?c.command, "command from an unlisted system id refused");
+                    self.ack(from, c.command, MavResult::MAV_RESULT_DENIED);
+                    continue;
+                }
+                out.push(GroundCommand {
+                    from,
+                    command: c.command,
+                });
+            }
+        }
+        out
+    }
+
+    pub fn ack(&mut self, to: (u8, u8), command: MavCmd, result: MavResult) {
+        self.send(&MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command,
+            result,
+            progress: 0,
+            result_param2: 0,
+            target_system: to.0,
+            target_component: to.1,
+        }));
     }
 
     pub fn text(&mut self, severity: MavSeverity, text: &str) {

@@ -12,7 +12,7 @@ use anyhow::{Context, Result};
 use backoff::Backoff;
 use ground::GroundStation;
 use ipc::{MODE_TOGT, MODE_TOWP, PROFILE_QUALITY, PlanRequest, UpdateConnections};
-use mavlink::dialects::common::MavSeverity;
+use mavlink::dialects::common::{MavCmd, MavResult, MavSeverity};
 use model::config::{self, DaemonConfig};
 use model::track::Mode;
 use notify::Notifier;
@@ -179,6 +179,7 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
     let mut ready = false;
     let mut last_watchdog = Instant::now();
     let mut controller: Option<Child> = None;
+    let mut plan_id = 0u64;
     tracing::info!(instance = args.instance, "supervising the planner worker");
     loop {
         tokio::select! {
@@ -221,21 +222,43 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                             notifier.notify("READY=1");
                             ground.text(MavSeverity::MAV_SEVERITY_INFO, "flightd ready: planner worker up");
                             tracing::info!(pid = beat.pid, "planner worker up; ready");
+                            // The plan is made as soon as the worker is up; the controller
+                            // takes the kept result whenever the race starts.
+                            plan_id += 1;
+                            ipc::send_request(&requests, plan_request(cfg, plan_id))?;
                             if args.fly {
-                                let mode = if cfg.mode == Mode::Towp { MODE_TOWP } else { MODE_TOGT };
-                                ipc::send_request(
-                                    &requests,
-                                    PlanRequest::new(1, mode, PROFILE_QUALITY, 0.08, 0.1),
-                                )?;
                                 controller = Some(spawn_controller(args)?);
                             }
                         }
                     }
-
                 }
             },
             _ = tick.tick() => {
                 requests.update_connections()?;
+                for cmd in ground.poll_commands(&gs.allowed_system_ids) {
+                    let result = match cmd.command {
+                        // Start the race: fly the prepared plan.
+                        MavCmd::MAV_CMD_MISSION_START if ready && controller.is_none() => {
+                            controller = Some(spawn_controller(args)?);
+                            ground.text(MavSeverity::MAV_SEVERITY_INFO, "race started");
+                            MavResult::MAV_RESULT_ACCEPTED
+                        }
+                        MavCmd::MAV_CMD_MISSION_START => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                        // Replan: a fresh plan for the next start (a flying controller keeps
+                        // its trajectory; in-flight switching is not wired to the daemon yet).
+                        MavCmd::MAV_CMD_USER_1 if ready => {
+                            plan_id += 1;
+                            ipc::send_request(&requests, plan_request(cfg, plan_id))?;
+                            ground.text(MavSeverity::MAV_SEVERITY_INFO, "replanning");
+                            MavResult::MAV_RESULT_ACCEPTED
+                        }
+                        MavCmd::MAV_CMD_USER_1 => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                        // Arming and landing belong to the flight controller's own link.
+                        _ => MavResult::MAV_RESULT_UNSUPPORTED,
+                    };
+                    tracing::info!(command = ?cmd.command, from = cmd.from.0, ?result, "ground station command");
+                    ground.ack(cmd.from, cmd.command, result);
+                }
                 let silent = match last_beat {
                     Some(t) => t.elapsed() > heartbeat_timeout,
                     None => started.elapsed() > first_beat_timeout,
@@ -275,6 +298,15 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
     }
     stop(&mut worker).await;
     Ok(())
+}
+
+fn plan_request(cfg: &DaemonConfig, id: u64) -> PlanRequest {
+    let mode = if cfg.mode == Mode::Towp {
+        MODE_TOWP
+    } else {
+        MODE_TOGT
+    };
+    PlanRequest::new(id, mode, PROFILE_QUALITY, 0.08, 0.1)
 }
 
 fn spawn_controller(args: &RunArgs) -> Result<Child> {
