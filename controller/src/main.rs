@@ -9,7 +9,9 @@ use controller::alloc_count::{Counting, allocations};
 use controller::mission::{MissionSettings, mission};
 use controller::mpctc::{Mpctc, MpctcSettings};
 use controller::realtime::{MonotonicClock, enable};
-use controller::runner::{Clock, CommandKind, ControlLoop, LoopSettings, MockClock};
+use controller::runner::{
+    Clock, CommandKind, ControlLoop, LoopSettings, MockClock, TrajectorySource,
+};
 use hal::messages::px4;
 use hal::{Command, Hal, HalSettings, MavlinkHal};
 use model::config;
@@ -19,6 +21,8 @@ use nalgebra::{Vector3, Vector4};
 use serde::Serialize;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
+
+mod plans;
 
 #[global_allocator]
 static ALLOCATOR: Counting = Counting;
@@ -110,6 +114,7 @@ fn run(cli: Cli) -> Result<()> {
         bail!("--motor-time-constant must be a non-negative number of seconds");
     }
     let cfg = config::load_daemon(&cli.config)?;
+    let mut plan_source: Option<plans::IpcPlans> = None;
     let race = match (&cli.trajectory, &cli.ipc_instance) {
         (Some(path), _) => {
             let text = std::fs::read_to_string(path)
@@ -118,7 +123,11 @@ fn run(cli: Cli) -> Result<()> {
                 .map_err(anyhow::Error::msg)
                 .with_context(|| format!("{}", path.display()))?
         }
-        (None, Some(instance)) => trajectory_from_worker(instance, cli.plan_timeout)?,
+        (None, Some(instance)) => {
+            let (source, race) = plans::IpcPlans::first(instance, cli.plan_timeout)?;
+            plan_source = Some(source);
+            race
+        }
         (None, None) => bail!("give --trajectory FILE or --ipc-instance NAME"),
     };
     let vehicle = cfg.vehicle.clone();
@@ -222,6 +231,7 @@ fn run(cli: Cli) -> Result<()> {
             &m,
             true,
             status,
+            plan_source.as_mut(),
         )?
     } else {
         fly(
@@ -236,6 +246,7 @@ fn run(cli: Cli) -> Result<()> {
             &m,
             false,
             status,
+            plan_source.as_mut(),
         )?
     };
     let summary = FlightSummary {
@@ -276,6 +287,7 @@ fn publish_status<C: Clock>(
     control: &ControlLoop<C>,
     tick: &controller::runner::Tick,
     m: &controller::mission::Mission,
+    flown: (u64, f64),
 ) {
     let Some(s) = hal.state() else { return };
     let law = tick.law;
@@ -291,42 +303,18 @@ fn publish_status<C: Clock>(
         deadline_misses: control.stats.deadline_misses,
         held_commands: control.stats.held_commands,
         version: ipc::PROTOCOL_VERSION,
-        phase: if tick.t < m.race_start {
+        phase: if tick.t < m.race_start && flown.1 > 0.0 {
             ipc::PHASE_TAKEOFF
         } else {
             ipc::PHASE_RACE
         },
+        plan_id: flown.0,
+        plan_time_s: tick.t - flown.1,
         pid: std::process::id(),
         _reserved: 0,
     };
     if let Err(e) = ipc::send_status(publisher, status) {
         tracing::warn!("controller status: {e}");
-    }
-}
-
-/// The newest plan result of the instance's planner worker (kept by the service for late
-/// subscribers), waiting up to `timeout` seconds.
-fn trajectory_from_worker(instance: &str, timeout: f64) -> Result<Trajectory> {
-    let node = ipc::node("controller")?;
-    let results = ipc::result_subscriber(&node, instance)?;
-    let deadline = Instant::now() + Duration::from_secs_f64(timeout.max(0.0));
-    loop {
-        let mut newest = None;
-        while let Some(sample) = results.receive().context("receiving plan results")? {
-            // Converted right away: the sample is shared memory lent by the worker.
-            newest = Some(sample.to_trajectory());
-        }
-        if let Some(t) = newest {
-            return t.context("the planner worker's trajectory");
-        }
-        if Instant::now() > deadline {
-            bail!(
-                "no trajectory from the planner worker of instance `{instance}` within {timeout} s"
-            );
-        }
-        if node.wait(Duration::from_millis(20)).is_err() {
-            bail!("interrupted while waiting for a trajectory");
-        }
     }
 }
 
@@ -338,15 +326,29 @@ fn fly<C: Clock>(
     m: &controller::mission::Mission,
     lockstep: bool,
     status: Option<&ipc::StatusPublisher>,
+    mut plans: Option<&mut plans::IpcPlans>,
 ) -> Result<FlightSummary> {
     let started = Instant::now();
-    let end = m.trajectory.duration();
+    if let Some(p) = plans.as_deref_mut() {
+        p.race_starts_at(m.race_start);
+    }
+    // The plan being flown and the loop time of its t = 0 (replans move both).
+    let mut flown = (plans.as_ref().map_or(0, |p| p.current), m.race_start);
+    let mut offered = flown;
+    let mut switches = 0;
     let mut last_time = -1.0;
     let mut race_reported = false;
     let alloc_before = allocations();
     let mut ticks_in_flight = 0u64;
     let mut silent_since: Option<Instant> = None;
-    while control.reference_time() < end {
+    // The end moves with replans: fly until the current trajectory (with its hover) ends.
+    while control.reference_time() < control.trajectory.duration() {
+        if let Some(p) = plans.as_deref_mut()
+            && let Some(switch) = p.poll()
+        {
+            offered = (p.current, 0.0);
+            control.offer(switch);
+        }
         if lockstep {
             // One setpoint advances the simulator one period: wait for the state it produced.
             match hal.wait_state(last_time, Duration::from_secs(2)) {
@@ -363,10 +365,15 @@ fn fly<C: Clock>(
             bail!("lost the flight controller for 3 s at t = {:.2} s", tick.t);
         }
         ticks_in_flight += 1;
+        if control.switches != switches {
+            switches = control.switches;
+            flown = offered;
+            tracing::info!(plan = flown.0, "switched to the replanned trajectory");
+        }
         if let Some(publisher) = status
             && ticks_in_flight.is_multiple_of(10)
         {
-            publish_status(publisher, hal, &control, &tick, m);
+            publish_status(publisher, hal, &control, &tick, m, flown);
         }
         if !race_reported && tick.t >= m.race_start {
             race_reported = true;

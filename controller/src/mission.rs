@@ -115,6 +115,25 @@ pub fn transfer(
         .collect()
 }
 
+/// `traj` followed by `seconds` of hover at its last state (a replan ends like the race).
+pub fn with_hover(traj: &Trajectory, seconds: f64) -> Trajectory {
+    let mut out = traj.clone();
+    let (Some(last), true) = (traj.samples.last(), traj.dt > 0.0) else {
+        return out;
+    };
+    let mut s = *last;
+    s.state.v = Vector3::zeros();
+    s.state.w = Vector3::zeros();
+    s.input = nalgebra::Vector4::zeros();
+    for k in 1..=(seconds / traj.dt).round() as usize {
+        out.samples.push(TrajectorySample {
+            t: last.t + k as f64 * traj.dt,
+            ..s
+        });
+    }
+    out
+}
+
 /// Take-off from `ground` (the vehicle standing level with yaw `ground_yaw`), hover, the
 /// race, hover at its end.
 pub fn mission(

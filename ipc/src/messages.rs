@@ -6,7 +6,7 @@ use model::state::{NU, NX};
 use model::trajectory::{Trajectory, TrajectorySample};
 
 /// Bumped whenever a payload's layout or meaning changes.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// Samples one trajectory message holds: 60 s at the controller's 100 Hz (several laps).
 pub const MAX_SAMPLES: usize = 6000;
@@ -38,6 +38,10 @@ pub struct PlanRequest {
     pub gate_clearance: f64,
     /// Output sample spacing [s].
     pub dt: f64,
+    /// 0: plan the track from its start. Otherwise replan the rest of this earlier plan from
+    /// its state at `from_time_s` (its own clock).
+    pub replan_of: u64,
+    pub from_time_s: f64,
     pub version: u32,
     pub mode: u8,
     pub profile: u8,
@@ -58,6 +62,10 @@ pub struct PlanResult {
     pub total_time_s: f64,
     pub compute_time_s: f64,
     pub dt: f64,
+    /// For a replan: the plan it continues and the time on that plan's clock at which this
+    /// one's t = 0 is (0 and 0 for a plan from the track's start).
+    pub replan_of: u64,
+    pub switch_at_s: f64,
     pub samples: [[f64; SAMPLE_WIDTH]; MAX_SAMPLES],
     pub version: u32,
     pub status: u32,
@@ -124,6 +132,9 @@ pub struct ControllerStatus {
     pub ticks: u64,
     pub deadline_misses: u64,
     pub held_commands: u64,
+    /// The plan being flown and the time on its own clock (what a replan request names).
+    pub plan_id: u64,
+    pub plan_time_s: f64,
     pub version: u32,
     pub phase: u32,
     pub pid: u32,
@@ -166,10 +177,21 @@ impl PlanRequest {
             margin,
             gate_clearance,
             dt: 0.01,
+            replan_of: 0,
+            from_time_s: 0.0,
             version: PROTOCOL_VERSION,
             mode,
             profile,
             _reserved: [0; 2],
+        }
+    }
+
+    /// A replan of plan `of` from its time `from` (the switch time).
+    pub fn replan(id: u64, of: u64, from: f64, mode: u8, margin: f64, gate_clearance: f64) -> Self {
+        PlanRequest {
+            replan_of: of,
+            from_time_s: from,
+            ..PlanRequest::new(id, mode, PROFILE_FAST, margin, gate_clearance)
         }
     }
 
@@ -183,7 +205,8 @@ impl PlanRequest {
         let in_range = (0.0..0.9).contains(&self.margin)
             && (0.0..f64::INFINITY).contains(&self.gate_clearance)
             && self.dt > 0.0
-            && self.dt <= 1.0;
+            && self.dt <= 1.0
+            && self.from_time_s.is_finite();
         if !in_range {
             return Err(MessageError::Malformed(
                 "margin, clearance or dt out of range",

@@ -218,15 +218,25 @@ pub fn send_request(publisher: &RequestPublisher, request: PlanRequest) -> Resul
 }
 
 /// Publish a result written in place into the loaned shared memory (about a megabyte:
-/// never built on the stack).
+/// never built on the stack). `continues`: for a replan, the plan it continues and the
+/// switch time on that plan's clock.
 pub fn send_result(
     publisher: &ResultPublisher,
     id: u64,
+    continues: Option<(u64, f64)>,
     outcome: Result<(&model::trajectory::Trajectory, f64, f64), &str>,
 ) -> Result<(), IpcError> {
     let mut sample = publisher.loan_uninit().map_err(err("loan"))?;
+    let out = sample.payload_mut().as_mut_ptr();
     // SAFETY: the loaned payload is valid, aligned memory for one PlanResult.
-    let written = unsafe { PlanResult::write_into(sample.payload_mut().as_mut_ptr(), id, outcome) };
+    let written = unsafe { PlanResult::write_into(out, id, outcome) };
+    if let Some((of, at)) = continues {
+        // SAFETY: initialised by write_into just above.
+        unsafe {
+            (*out).replan_of = of;
+            (*out).switch_at_s = at;
+        }
+    }
     // SAFETY: write_into initialised every byte (it zeroes first), also on its error path.
     let sample = unsafe { sample.assume_init() };
     sample.send().map_err(err("send"))?;
@@ -272,7 +282,7 @@ mod tests {
             dt: 0.01,
             ..Trajectory::default()
         };
-        send_result(&res_pub, 3, Ok((&traj, 5.0, 0.2))).unwrap();
+        send_result(&res_pub, 3, None, Ok((&traj, 5.0, 0.2))).unwrap();
         // A subscriber that arrives after the result still gets it (history 1).
         let res_sub = result_subscriber(&a, &instance).unwrap();
         // iceoryx2 hands the history to new subscribers when the publisher next updates its

@@ -67,6 +67,10 @@ pub struct TrackState {
     /// Attitude `[w, x, y, z]` (start only; the end attitude is free unless at rest).
     pub attitude: Vector4<f64>,
     pub body_rates: Vector3<f64>,
+    /// Acceleration and jerk of the flat output (zero at rest; a replan from a flying state
+    /// carries them so the new trajectory joins the old one with continuous thrust).
+    pub acceleration: Vector3<f64>,
+    pub jerk: Vector3<f64>,
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -98,6 +102,8 @@ impl TrackState {
             velocity: Vector3::zeros(),
             attitude: Vector4::new(1.0, 0.0, 0.0, 0.0),
             body_rates: Vector3::zeros(),
+            acceleration: Vector3::zeros(),
+            jerk: Vector3::zeros(),
         }
     }
 }

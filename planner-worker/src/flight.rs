@@ -4,8 +4,9 @@
 //! controller nothing to correct with; one that only crosses the gate planes can clip a frame
 //! just before or after (`Track::with_frame_clearance`).
 
-use crate::poly::planner::{PlanError, PolySettings, plan};
+use crate::poly::planner::{PlanError, PolySettings, PolyTrajectory, plan};
 use model::Vehicle;
+use model::track::TrackState;
 use model::track::{Mode, Track};
 use model::trajectory::Trajectory;
 
@@ -32,12 +33,19 @@ impl Default for FlightPlanSettings {
     }
 }
 
-/// A planned flight: the sampled trajectory, its duration and the computation time.
+/// A planned flight: the sampled trajectory, its duration and the computation time, and
+/// what a replan from it needs (the polynomial and the flown gate of each segment's end).
 #[derive(Clone, Debug)]
 pub struct FlightPlan {
     pub trajectory: Trajectory,
     pub total_time: f64,
     pub compute_time: f64,
+    pub poly: PolyTrajectory,
+    pub yaw: f64,
+    /// The gates still to fly when this plan starts (its track's sequence, laps unrolled).
+    pub gates: Vec<model::track::Gate>,
+    /// Per segment end (traversal set), the index into `gates` it belongs to.
+    pub set_gates: Vec<usize>,
 }
 
 pub fn plan_for_flight(
@@ -50,18 +58,144 @@ pub fn plan_for_flight(
         collision_radius: vehicle.collision_radius + settings.gate_clearance,
         ..vehicle.clone()
     };
+    let cleared = track.with_frame_clearance(planning.collision_radius);
     let planned = plan(
         &planning,
-        &track.with_frame_clearance(planning.collision_radius),
+        &cleared,
         mode,
         &PolySettings {
             margin: settings.margin,
             ..settings.poly.clone()
         },
     )?;
+    let set_gates = cleared
+        .traversal_sets(mode, planning.collision_radius)
+        .map_err(|(gate, e)| PlanError::Gate {
+            gate,
+            reason: e.to_string(),
+        })?
+        .iter()
+        .map(|s| s.sequence_index)
+        .collect();
     Ok(FlightPlan {
         trajectory: planned.stage2.sample(vehicle, planned.yaw, settings.dt),
         total_time: planned.stage2.duration(),
         compute_time: planned.compute_time,
+        poly: planned.stage2,
+        yaw: planned.yaw,
+        gates: track.sequence().cloned().collect(),
+        set_gates,
     })
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ReplanError {
+    #[error("the switch time {0:.2} s is not within the plan (it lasts {1:.2} s)")]
+    OutOfPlan(f64, f64),
+    #[error("no gate left after {0:.2} s: nothing to replan")]
+    NothingLeft(f64),
+    #[error(transparent)]
+    Plan(#[from] PlanError),
+}
+
+/// Replan the rest of `previous` from its state at time `at` (the switch time): the flat
+/// output there (position to jerk) is the new start, so the new trajectory joins the old one
+/// with continuous thrust; the gates not yet reached are the new track. A switch inside a
+/// gate's slab is moved to where the slab ends (its exit must still be met). Returns the
+/// plan and the switch time actually used (on `previous`'s clock).
+pub fn replan(
+    vehicle: &Vehicle,
+    track: &Track,
+    mode: Mode,
+    settings: &FlightPlanSettings,
+    previous: &FlightPlan,
+    at: f64,
+) -> Result<(FlightPlan, f64), ReplanError> {
+    let total = previous.poly.duration();
+    if !(at.is_finite() && at >= 0.0 && at < total) {
+        return Err(ReplanError::OutOfPlan(at, total));
+    }
+    let mut ends = Vec::with_capacity(previous.set_gates.len());
+    let mut t = 0.0;
+    for d in previous.poly.segment_durations() {
+        t += d;
+        ends.push(t);
+    }
+    // The first segment end still ahead; if it is not its gate's first set, we are inside
+    // that gate: switch once its last set is passed.
+    let mut at = at;
+    let Some(mut k) = ends.iter().position(|&e| e > at + 1e-3) else {
+        return Err(ReplanError::NothingLeft(at));
+    };
+    while k < previous.set_gates.len()
+        && k > 0
+        && previous.set_gates[k - 1] == previous.set_gates[k]
+    {
+        at = ends[k] + 1e-3;
+        k += 1;
+    }
+    let Some(&next_gate) = previous.set_gates.get(k) else {
+        return Err(ReplanError::NothingLeft(at));
+    };
+    let y = previous.poly.flat_output(at, previous.yaw);
+    let rest = Track {
+        start: TrackState {
+            position: y.p,
+            velocity: y.v,
+            acceleration: y.a,
+            jerk: y.jerk,
+            ..track.start.clone()
+        },
+        gates: previous.gates[next_gate..].to_vec(),
+        laps: 1,
+        ..track.clone()
+    };
+    let plan = plan_for_flight(vehicle, &rest, mode, settings)?;
+    Ok((plan, at))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use model::config;
+    use std::path::Path;
+
+    #[test]
+    fn a_replan_starts_where_the_old_plan_is_at_the_switch_time_and_skips_passed_gates() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+        let v = config::load_vehicle(&root.join("vehicles/rpg.toml")).unwrap();
+        let track = config::load_track(&root.join("tracks/split_s.toml")).unwrap();
+        let settings = FlightPlanSettings {
+            poly: PolySettings::fast(),
+            ..FlightPlanSettings::default()
+        };
+        let first = plan_for_flight(&v, &track, Mode::Togt, &settings).unwrap();
+        let (second, at) = replan(&v, &track, Mode::Togt, &settings, &first, 3.0).unwrap();
+        assert!(at >= 3.0 && at < 4.0, "switch at {at}");
+        let old = first.poly.flat_output(at, first.yaw);
+        let new = second.poly.flat_output(0.0, second.yaw);
+        assert!((old.p - new.p).norm() < 1e-6, "position jump");
+        assert!((old.v - new.v).norm() < 1e-6, "velocity jump");
+        assert!((old.a - new.a).norm() < 1e-6, "acceleration (thrust) jump");
+        assert!(second.gates.len() < first.gates.len());
+        assert!(second.gates.len() >= first.gates.len() - 5);
+        // The rest of the race takes about as long as the old plan had left.
+        let left = first.total_time - at;
+        assert!(
+            (second.total_time - left).abs() < 0.25 * left,
+            "{} vs {left}",
+            second.total_time
+        );
+        assert!(matches!(
+            replan(
+                &v,
+                &track,
+                Mode::Togt,
+                &settings,
+                &first,
+                first.total_time + 1.0
+            ),
+            Err(ReplanError::OutOfPlan(..))
+        ));
+    }
 }

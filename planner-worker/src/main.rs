@@ -8,7 +8,10 @@ use clap::Parser;
 use ipc::{MODE_TOWP, PROFILE_FAST, UpdateConnections};
 use model::config;
 use model::track::Mode;
-use planner_worker::flight::{FlightPlanSettings, plan_for_flight};
+use planner_worker::flight::{FlightPlanSettings, plan_for_flight, replan};
+
+/// Plans kept for replanning.
+const KEPT_PLANS: usize = 4;
 use planner_worker::poly::planner::PolySettings;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -101,6 +104,8 @@ fn run(cli: Cli) -> Result<()> {
     let busy = Arc::new(AtomicBool::new(false));
     spawn_heartbeat(cli.instance.clone(), busy.clone())?;
     tracing::info!(instance = cli.instance, track = cfg.track.name, "ready");
+    // The recent plans, for replans of them (a replan names the plan it continues).
+    let mut plans: Vec<(u64, planner_worker::flight::FlightPlan)> = Vec::new();
     while node.wait(Duration::from_millis(10)).is_ok() {
         // Hands the kept result to subscribers that arrived since.
         results
@@ -113,7 +118,7 @@ fn run(cli: Cli) -> Result<()> {
         let Some(request) = newest else { continue };
         if let Err(e) = request.check() {
             tracing::warn!(id = request.id, "refused plan request: {e}");
-            ipc::send_result(&results, request.id, Err(&e.to_string()))?;
+            ipc::send_result(&results, request.id, None, Err(&e.to_string()))?;
             continue;
         }
         let mode = if request.mode == MODE_TOWP {
@@ -131,27 +136,59 @@ fn run(cli: Cli) -> Result<()> {
                 PolySettings::default()
             },
         };
-        tracing::info!(id = request.id, ?mode, "planning");
+        tracing::info!(
+            id = request.id,
+            ?mode,
+            replan_of = request.replan_of,
+            "planning"
+        );
         busy.store(true, Ordering::Relaxed);
-        let outcome = plan_for_flight(&cfg.vehicle, &cfg.track, mode, &settings);
+        let outcome = if request.replan_of == 0 {
+            plan_for_flight(&cfg.vehicle, &cfg.track, mode, &settings)
+                .map(|p| (p, None))
+                .map_err(|e| e.to_string())
+        } else {
+            match plans.iter().find(|(id, _)| *id == request.replan_of) {
+                Some((_, previous)) => replan(
+                    &cfg.vehicle,
+                    &cfg.track,
+                    mode,
+                    &settings,
+                    previous,
+                    request.from_time_s,
+                )
+                .map(|(p, at)| (p, Some((request.replan_of, at))))
+                .map_err(|e| e.to_string()),
+                None => Err(format!(
+                    "no plan {} to replan (this worker keeps its last {KEPT_PLANS})",
+                    request.replan_of
+                )),
+            }
+        };
         busy.store(false, Ordering::Relaxed);
         match outcome {
-            Ok(plan) => {
+            Ok((plan, continues)) => {
                 tracing::info!(
                     id = request.id,
                     total_time = plan.total_time,
                     compute_time = plan.compute_time,
+                    switch_at = continues.map(|c| c.1),
                     "plan ready"
                 );
                 ipc::send_result(
                     &results,
                     request.id,
+                    continues,
                     Ok((&plan.trajectory, plan.total_time, plan.compute_time)),
                 )?;
+                plans.push((request.id, plan));
+                if plans.len() > KEPT_PLANS {
+                    plans.remove(0);
+                }
             }
             Err(e) => {
                 tracing::warn!(id = request.id, "planning failed: {e}");
-                ipc::send_result(&results, request.id, Err(&e.to_string()))?;
+                ipc::send_result(&results, request.id, None, Err(&e))?;
             }
         }
     }

@@ -5,9 +5,130 @@
 mod common;
 use common::{assert_clean_race, sitl};
 
+/// One real-time flight at a time: two at once on 2 cores starve each other.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[test]
 fn real_time_flight_passes_every_gate_and_lands() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let r = sitl(&[]);
     assert_clean_race(&r);
     assert_eq!(r["lockstep"], false);
+}
+
+/// In-flight replanning, as a ground station asks for it: `flightd run --fly` in real time,
+/// MAV_CMD_USER_1 a few seconds into the race; the worker replans the rest of the track from
+/// the state half a second ahead, the controller switches at that time stamp, and the flight
+/// still passes every gate and lands.
+#[test]
+fn a_replan_requested_in_flight_takes_over_and_the_race_is_finished() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    use hal::wire::{self, RxStats};
+    use mavlink::MavHeader;
+    use mavlink::dialects::common::*;
+    use std::net::UdpSocket;
+    use std::time::{Duration, Instant};
+    use tests::{ChildGuard, binary, config, free_udp_port};
+
+    let _ = binary("planner-worker", "planner-worker");
+    let _ = binary("controller", "controller");
+    let ground = UdpSocket::bind("127.0.0.1:0").unwrap();
+    ground
+        .set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let gs_port = ground.local_addr().unwrap().port();
+    let port = free_udp_port();
+    let dir = std::env::temp_dir().join(format!("flightd-replan-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let sim_out = std::fs::File::create(dir.join("sim.json")).unwrap();
+    let mut sim = ChildGuard(
+        binary("sim", "sim")
+            .arg("--vehicle")
+            .arg(config("vehicles/rpg.toml"))
+            .arg("--track")
+            .arg(config("tracks/split_s.toml"))
+            .args(["--mavlink", &format!("udpin:127.0.0.1:{port}")])
+            .args(["--until-disarmed", "--json", "--exit-with-parent"])
+            .env("RUST_LOG", "warn")
+            .stdout(sim_out)
+            .spawn()
+            .unwrap(),
+    );
+    let instance = format!("test-replan-{}", std::process::id());
+    let _daemon = ChildGuard(
+        binary("flightd", "flightd")
+            .args(["run", "--fly", "--instance", &instance])
+            .args(["--mavlink", &format!("udpout:127.0.0.1:{port}")])
+            .args(["--ground-station", &format!("udpout:127.0.0.1:{gs_port}")])
+            .spawn()
+            .unwrap(),
+    );
+    let (mut contour, mut sent, mut accepted) = (0, false, false);
+    let mut texts: Vec<String> = Vec::new();
+    let mut stats = RxStats::default();
+    let mut buf = [0u8; 2048];
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while Instant::now() < deadline
+        && !texts
+            .iter()
+            .any(|t| t.starts_with("flight finished") || t.starts_with("controller stopped"))
+    {
+        let Ok((n, from)) = ground.recv_from(&mut buf) else {
+            continue;
+        };
+        let mut frames = Vec::new();
+        wire::decode(&buf[..n], false, &mut stats, &mut frames);
+        for f in frames {
+            match f.message {
+                MavMessage::NAMED_VALUE_FLOAT(v)
+                    if v.name.to_str().unwrap_or("") == "contour_m" =>
+                {
+                    contour += 1;
+                    // About 3.5 s into the race (take-off and hover take 3.5 s).
+                    if contour == 70 && !sent {
+                        sent = true;
+                        let mut out = Vec::new();
+                        let header = MavHeader {
+                            system_id: 255,
+                            component_id: 190,
+                            sequence: 0,
+                        };
+                        let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                            target_system: 1,
+                            target_component: 191,
+                            command: MavCmd::MAV_CMD_USER_1,
+                            ..Default::default()
+                        });
+                        wire::encode(header, &msg, &mut out);
+                        ground.send_to(&out, from).unwrap();
+                    }
+                }
+                MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_USER_1 => {
+                    accepted = a.result == MavResult::MAV_RESULT_ACCEPTED;
+                }
+                MavMessage::STATUSTEXT(t) => texts.push(t.text.to_str().unwrap_or("").to_string()),
+                _ => {}
+            }
+        }
+    }
+    eprintln!("{texts:?}");
+    assert!(sent && accepted, "replan not accepted: {texts:?}");
+    assert!(texts.iter().any(|t| t == "flying plan 2"), "{texts:?}");
+    assert!(
+        texts.iter().any(|t| t == "flight finished: landed"),
+        "{texts:?}"
+    );
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while sim.0.try_wait().unwrap().is_none() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let outcome: serde_json::Value = serde_json::from_str(
+        std::fs::read_to_string(dir.join("sim.json"))
+            .unwrap()
+            .trim(),
+    )
+    .unwrap();
+    assert_eq!(outcome["crashed"], false, "{outcome}");
+    assert_eq!(outcome["gates_passed"], 14, "{outcome}");
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -180,6 +180,8 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
     let mut last_watchdog = Instant::now();
     let mut controller: Option<Child> = None;
     let mut plan_id = 0u64;
+    let mut replan_sent: Option<Instant> = None;
+    let mut error_since: Option<Instant> = None;
     tracing::info!(instance = args.instance, "supervising the planner worker");
     loop {
         tokio::select! {
@@ -213,7 +215,37 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                 ground.sys_status(healthy, load.clamp(0.0, 1000.0) as u16);
             }
             Some(event) = events.recv() => match event {
-                Event::Status(s) => last_status = Some(s),
+                Event::Status(s) => {
+                    if last_status.is_some_and(|l| l.plan_id != s.plan_id) && s.plan_id > 0 {
+                        ground.text(
+                            MavSeverity::MAV_SEVERITY_INFO,
+                            &format!("flying plan {}", s.plan_id),
+                        );
+                        replan_sent = None;
+                    }
+                    // Automatic replan when the tracking error stays above the bound.
+                    let above = s.phase == ipc::PHASE_RACE
+                        && s.contour_error_m > sup.replan_error_bound_m;
+                    if !above {
+                        error_since = None;
+                    } else if error_since
+                        .get_or_insert_with(Instant::now)
+                        .elapsed()
+                        .as_secs_f64()
+                        >= sup.replan_error_duration_s
+                        && replan_sent.is_none_or(|t| t.elapsed() > Duration::from_secs(3))
+                    {
+                        plan_id += 1;
+                        ipc::send_request(&requests, replan_request(cfg, plan_id, &s))?;
+                        replan_sent = Some(Instant::now());
+                        error_since = None;
+                        ground.text(
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            &format!("tracking error {:.2} m: replanning", s.contour_error_m),
+                        );
+                    }
+                    last_status = Some(s);
+                }
                 Event::Beat(beat) => {
                     if beat.process == ipc::PROCESS_PLANNER_WORKER && Some(beat.pid) == worker.id() {
                         last_beat = Some(Instant::now());
@@ -244,11 +276,18 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                             MavResult::MAV_RESULT_ACCEPTED
                         }
                         MavCmd::MAV_CMD_MISSION_START => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-                        // Replan: a fresh plan for the next start (a flying controller keeps
-                        // its trajectory; in-flight switching is not wired to the daemon yet).
+                        // Replan: in flight, the rest of the track from the state predicted
+                        // `replan_switch_ahead_s` ahead; on the ground, a fresh plan.
                         MavCmd::MAV_CMD_USER_1 if ready => {
                             plan_id += 1;
-                            ipc::send_request(&requests, plan_request(cfg, plan_id))?;
+                            let request = match (&controller, &last_status) {
+                                (Some(_), Some(s)) if s.plan_id > 0 => {
+                                    replan_sent = Some(Instant::now());
+                                    replan_request(cfg, plan_id, s)
+                                }
+                                _ => plan_request(cfg, plan_id),
+                            };
+                            ipc::send_request(&requests, request)?;
                             ground.text(MavSeverity::MAV_SEVERITY_INFO, "replanning");
                             MavResult::MAV_RESULT_ACCEPTED
                         }
@@ -307,6 +346,19 @@ fn plan_request(cfg: &DaemonConfig, id: u64) -> PlanRequest {
         MODE_TOGT
     };
     PlanRequest::new(id, mode, PROFILE_QUALITY, 0.08, 0.1)
+}
+
+/// Replan the rest of the flown plan from its state `replan_switch_ahead_s` from now.
+fn replan_request(cfg: &DaemonConfig, id: u64, s: &ipc::ControllerStatus) -> PlanRequest {
+    let base = plan_request(cfg, id);
+    PlanRequest::replan(
+        id,
+        s.plan_id,
+        s.plan_time_s.max(0.0) + cfg.supervisor.replan_switch_ahead_s,
+        base.mode,
+        base.margin,
+        base.gate_clearance,
+    )
 }
 
 fn spawn_controller(args: &RunArgs) -> Result<Child> {

@@ -134,6 +134,8 @@ fn boundary(v: &Validator, path: &KeyPath, b: &BoundarySection) -> Result<TrackS
         velocity: v.vec3(&path.key("velocity"), b.velocity)?,
         attitude,
         body_rates: v.vec3(&path.key("body_rates"), b.body_rates)?,
+        acceleration: nalgebra::Vector3::zeros(),
+        jerk: nalgebra::Vector3::zeros(),
     })
 }
 

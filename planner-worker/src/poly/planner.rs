@@ -275,7 +275,12 @@ fn setup(vehicle: &Vehicle, track: &Track, mode: Mode) -> Result<Setup, PlanErro
             ),
         })?;
     let z = Vector3::zeros();
-    let head = [track.start.position, track.start.velocity, z, z];
+    let head = [
+        track.start.position,
+        track.start.velocity,
+        track.start.acceleration,
+        track.start.jerk,
+    ];
     let tail = [track.end.position, track.end.velocity, z, z];
     let mut guesses = Vec::new();
     for g in track.sequence() {

@@ -1,0 +1,99 @@
+//! The controller binary's trajectory source over shared memory: the planner worker's
+//! results. The first is the race; later ones that continue the plan being flown are
+//! replans, offered to the loop to take over at their switch time.
+
+use anyhow::{Context, Result, bail};
+use controller::mission;
+use controller::runner::{TrajectorySource, TrajectorySwitch};
+use model::trajectory::Trajectory;
+use std::time::{Duration, Instant};
+
+pub struct IpcPlans {
+    // The node outlives the port made from it.
+    results: ipc::ResultSubscriber,
+    _node: ipc::Node,
+    /// The plan whose replans are accepted (the newest one offered or flown).
+    pub current: u64,
+    /// Loop reference time of `current`'s t = 0, until a switch resets the loop's clock.
+    offset: f64,
+    hover_after: f64,
+    pub replans: u64,
+}
+
+impl IpcPlans {
+    /// Wait for the first plan (a plan from the track's start, not a replan).
+    pub fn first(instance: &str, timeout: f64) -> Result<(IpcPlans, Trajectory)> {
+        let node = ipc::node("controller")?;
+        let results = ipc::result_subscriber(&node, instance)?;
+        let deadline = Instant::now() + Duration::from_secs_f64(timeout.max(0.0));
+        loop {
+            let mut newest = None;
+            while let Some(sample) = results.receive().context("receiving plan results")? {
+                if sample.replan_of == 0 {
+                    // Converted right away: the sample is shared memory lent by the worker.
+                    newest = Some((sample.id, sample.to_trajectory()));
+                }
+            }
+            if let Some((id, t)) = newest {
+                let t = t.context("the planner worker's trajectory")?;
+                let plans = IpcPlans {
+                    results,
+                    _node: node,
+                    current: id,
+                    offset: 0.0,
+                    hover_after: mission::MissionSettings::default().hover_after,
+                    replans: 0,
+                };
+                return Ok((plans, t));
+            }
+            if Instant::now() > deadline {
+                bail!(
+                    "no trajectory from the planner worker of instance `{instance}` within {timeout} s"
+                );
+            }
+            if node.wait(Duration::from_millis(20)).is_err() {
+                bail!("interrupted while waiting for a trajectory");
+            }
+        }
+    }
+
+    /// Where the race sits in the mission: replans of the first plan are timed on its clock.
+    pub fn race_starts_at(&mut self, t: f64) {
+        self.offset = t;
+    }
+}
+
+impl TrajectorySource for IpcPlans {
+    fn poll(&mut self) -> Option<TrajectorySwitch> {
+        let mut offer = None;
+        loop {
+            let sample = match self.results.receive() {
+                Ok(Some(s)) => s,
+                Ok(None) => break,
+                Err(e) => {
+                    tracing::warn!("plan results: {e:?}");
+                    break;
+                }
+            };
+            if sample.replan_of != self.current || sample.replan_of == 0 {
+                continue;
+            }
+            match sample.to_trajectory() {
+                Ok(t) => {
+                    let at = self.offset + sample.switch_at_s;
+                    tracing::info!(id = sample.id, at, "replan received");
+                    self.current = sample.id;
+                    // The new trajectory's t = 0 becomes the loop's zero when it takes over.
+                    self.offset = 0.0;
+                    self.replans += 1;
+                    offer = Some(TrajectorySwitch {
+                        trajectory: mission::with_hover(&t, self.hover_after),
+                        at,
+                    });
+                }
+                Err(e) => tracing::warn!(id = sample.id, "replan refused: {e}"),
+            }
+        }
+        offer
+    }
+}
