@@ -171,7 +171,7 @@ mod tests {
         };
         let first = plan_for_flight(&v, &track, Mode::Togt, &settings).unwrap();
         let (second, at) = replan(&v, &track, Mode::Togt, &settings, &first, 3.0).unwrap();
-        assert!(at >= 3.0 && at < 4.0, "switch at {at}");
+        assert!((3.0..4.0).contains(&at), "switch at {at}");
         let old = first.poly.flat_output(at, first.yaw);
         let new = second.poly.flat_output(0.0, second.yaw);
         assert!((old.p - new.p).norm() < 1e-6, "position jump");
