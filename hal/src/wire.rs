@@ -51,6 +51,9 @@ pub struct Frame {
     pub message: MavMessage,
     /// Signature bytes of a signed v2 frame (checked by the receiver when signing is on).
     pub signed: bool,
+    /// Where the frame's bytes are in the buffer given to [`decode`] (start, length): what a
+    /// signature check needs, without copying every frame.
+    pub span: (usize, usize),
 }
 
 /// Split `bytes` into frames, appending the good ones to `out` and counting everything.
@@ -66,7 +69,8 @@ pub fn decode(bytes: &[u8], accept_v1: bool, stats: &mut RxStats, out: &mut Vec<
             continue;
         }
         match decode_one(&bytes[i..], stats) {
-            Ok((frame, used)) => {
+            Ok((mut frame, used)) => {
+                frame.span = (i, used);
                 if frame.version == MavlinkVersion::V1 && !accept_v1 {
                     stats.v1_rejected += 1;
                 } else {
@@ -149,6 +153,7 @@ fn decode_one(b: &[u8], _stats: &mut RxStats) -> Result<(Frame, usize), FrameErr
             version,
             message,
             signed,
+            span: (0, total),
         },
         total,
     ))

@@ -34,3 +34,61 @@ fn pymavlink_reads_heartbeat_and_position_arms_and_switches_mode() {
     assert!(out.status.success(), "pymavlink interop failed:\n{stdout}");
     assert!(stdout.contains("all checks passed"));
 }
+
+/// flightd's ground-station link with MAVLink 2 signing on: pymavlink verifies what flightd
+/// sends, flightd accepts pymavlink's signed command and ignores the same command unsigned.
+#[test]
+fn pymavlink_verifies_flightd_signatures_and_flightd_only_obeys_signed_commands() {
+    if !pymavlink_available() {
+        assert!(
+            std::env::var("CI").is_err(),
+            "pymavlink must be installed in CI (pip install pymavlink)"
+        );
+        eprintln!("skipped: pymavlink is not installed (pip install pymavlink)");
+        return;
+    }
+    let _ = tests::binary("planner-worker", "planner-worker");
+    let key = "5a".repeat(32);
+    let dir = std::env::temp_dir().join(format!("flightd-signing-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let configs = workspace().join("configs");
+    let config = dir.join("flightd.toml");
+    let text = std::fs::read_to_string(configs.join("flightd.toml"))
+        .unwrap()
+        .replace("\"vehicles/", &format!("\"{}/vehicles/", configs.display()))
+        .replace("\"cameras/", &format!("\"{}/cameras/", configs.display()))
+        .replace("\"tracks/", &format!("\"{}/tracks/", configs.display()))
+        .replace(
+            "signing_key_hex = \"\"",
+            &format!("signing_key_hex = \"{key}\""),
+        );
+    std::fs::write(&config, text).unwrap();
+    let port = free_udp_port();
+    let script = Command::new("python3")
+        .arg(workspace().join("tests/python/gs_signing.py"))
+        .args([&port.to_string(), &key])
+        .env("MAVLINK20", "1")
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("python3 runs");
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    let _daemon = tests::ChildGuard(
+        tests::binary("flightd", "flightd")
+            .arg("run")
+            .arg("--config")
+            .arg(&config)
+            .args([
+                "--instance",
+                &format!("test-signing-{}", std::process::id()),
+            ])
+            .args(["--ground-station", &format!("udpout:127.0.0.1:{port}")])
+            .spawn()
+            .unwrap(),
+    );
+    let out = script.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    eprintln!("{stdout}");
+    assert!(out.status.success(), "signing interop failed:\n{stdout}");
+    assert!(stdout.contains("all checks passed"));
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -6,6 +6,7 @@
 //! `hal::frames`, the one place that knows NED.
 
 use hal::frames::{flip, flip_quaternion};
+use hal::signing::{Signer, SigningKey, Verifier};
 use hal::transport::{self, Transport};
 use hal::wire;
 use mavlink::MavHeader;
@@ -28,11 +29,30 @@ pub struct GroundStation {
     sequence: u8,
     buffer: Vec<u8>,
     send_errors: u64,
+    /// MAVLink 2 signing, when a key is configured: everything sent is signed, and commands
+    /// are accepted only signed with that key (and not replayed).
+    signing: Option<(Signer, Verifier)>,
+    /// Commands refused for a missing or bad signature.
+    pub unsigned_refused: u64,
 }
 
 impl GroundStation {
-    pub fn open(address: &str, system_id: u8, component_id: u8) -> std::io::Result<Self> {
+    /// `signing_key_hex`: 64 hex characters, or empty for no signing.
+    pub fn open(
+        address: &str,
+        system_id: u8,
+        component_id: u8,
+        signing_key_hex: &str,
+    ) -> anyhow::Result<Self> {
+        let signing = if signing_key_hex.trim().is_empty() {
+            None
+        } else {
+            let key = SigningKey::from_hex(signing_key_hex)?;
+            Some((Signer::new(key.clone(), 0), Verifier::new(key)))
+        };
         Ok(GroundStation {
+            signing,
+            unsigned_refused: 0,
             link: transport::open(address)?,
             rx: wire::RxStats::default(),
             system_id,
@@ -52,6 +72,9 @@ impl GroundStation {
         };
         self.buffer.clear();
         wire::encode(header, message, &mut self.buffer);
+        if let Some((signer, _)) = &mut self.signing {
+            signer.sign(&mut self.buffer);
+        }
         // A ground station that is not listening is not a fault of ours: count, warn once.
         if let Err(e) = self.link.send(&self.buffer) {
             if self.send_errors == 0 {
@@ -148,6 +171,13 @@ impl GroundStation {
                 let MavMessage::COMMAND_LONG(c) = &f.message else {
                     continue;
                 };
+                if let Some((_, verifier)) = &mut self.signing
+                    && let Err(e) = verifier.verify(&f, &buf[..n])
+                {
+                    self.unsigned_refused += 1;
+                    tracing::warn!(system_id = f.header.system_id, "command refused: {e}");
+                    continue;
+                }
                 if c.target_system != 0 && c.target_system != self.system_id {
                     continue;
                 }

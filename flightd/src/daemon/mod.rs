@@ -161,8 +161,13 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
     let mut events = listen(args.instance.clone())?;
     let gs = &cfg.ground_station;
     let gs_address = args.ground_station.clone().unwrap_or(gs.address.clone());
-    let mut ground = GroundStation::open(&gs_address, cfg.link.system_id, cfg.link.component_id)
-        .with_context(|| format!("ground station link `{gs_address}`"))?;
+    let mut ground = GroundStation::open(
+        &gs_address,
+        cfg.link.system_id,
+        cfg.link.component_id,
+        &gs.signing_key_hex,
+    )
+    .with_context(|| format!("ground station link `{gs_address}`"))?;
     let boot = Instant::now();
     let mut telemetry = tokio::time::interval(Duration::from_secs_f64(1.0 / gs.telemetry_hz));
     let mut once_a_second = tokio::time::interval(Duration::from_secs(1));
