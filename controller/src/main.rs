@@ -397,7 +397,36 @@ fn fly<C: Clock>(
     };
     let land_deadline = Instant::now() + Duration::from_secs(if lockstep { 120 } else { 30 });
     let mut landed = false;
+    let mut last_status = Instant::now();
     while Instant::now() < land_deadline {
+        // The daemon takes a silent controller for a hung one: keep reporting.
+        if let Some(publisher) = status
+            && last_status.elapsed() >= Duration::from_millis(100)
+            && let Some(s) = hal.state()
+        {
+            last_status = Instant::now();
+            let report = ipc::ControllerStatus {
+                time_s: control.reference_time(),
+                position: [s.p.x, s.p.y, s.p.z],
+                attitude: [s.q[0], s.q[1], s.q[2], s.q[3]],
+                velocity: [s.v.x, s.v.y, s.v.z],
+                contour_error_m: f64::NAN,
+                lag_error_m: f64::NAN,
+                solve_ms: 0.0,
+                ticks: control.stats.ticks,
+                deadline_misses: control.stats.deadline_misses,
+                held_commands: control.stats.held_commands,
+                plan_id: flown.0,
+                plan_time_s: control.reference_time() - flown.1,
+                version: ipc::PROTOCOL_VERSION,
+                phase: ipc::PHASE_LANDING,
+                pid: std::process::id(),
+                _reserved: 0,
+            };
+            if let Err(e) = ipc::send_status(publisher, report) {
+                tracing::warn!("controller status: {e}");
+            }
+        }
         if lockstep {
             if let Some(s) = hal.wait_state(last_time, Duration::from_secs(2)) {
                 last_time = s.time;

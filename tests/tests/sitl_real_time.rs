@@ -132,3 +132,109 @@ fn a_replan_requested_in_flight_takes_over_and_the_race_is_finished() {
     assert_eq!(outcome["gates_passed"], 14, "{outcome}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A hung controller (SIGSTOP mid-flight): the daemon notices its status has stopped, stops
+/// it and tells the ground station; the flight controller's failsafe lands the vehicle
+/// (holds, then lands and disarms) instead of it falling.
+#[test]
+fn a_hung_controller_is_stopped_and_the_flight_controller_lands_the_vehicle() {
+    use hal::wire::{self, RxStats};
+    use mavlink::dialects::common::*;
+    use std::net::UdpSocket;
+    use std::time::{Duration, Instant};
+    use tests::{ChildGuard, binary, config, free_udp_port};
+
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _ = binary("planner-worker", "planner-worker");
+    let _ = binary("controller", "controller");
+    let ground = UdpSocket::bind("127.0.0.1:0").unwrap();
+    ground
+        .set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let gs_port = ground.local_addr().unwrap().port();
+    let port = free_udp_port();
+    let dir = std::env::temp_dir().join(format!("flightd-hung-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut sim = ChildGuard(
+        binary("sim", "sim")
+            .arg("--vehicle")
+            .arg(config("vehicles/rpg.toml"))
+            .arg("--track")
+            .arg(config("tracks/split_s.toml"))
+            .args(["--mavlink", &format!("udpin:127.0.0.1:{port}")])
+            .args(["--until-disarmed", "--json", "--exit-with-parent"])
+            .env("RUST_LOG", "warn")
+            .stdout(std::fs::File::create(dir.join("sim.json")).unwrap())
+            .spawn()
+            .unwrap(),
+    );
+    let instance = format!("test-hung-{}", std::process::id());
+    let _daemon = ChildGuard(
+        binary("flightd", "flightd")
+            .args(["run", "--fly", "--instance", &instance])
+            .args(["--mavlink", &format!("udpout:127.0.0.1:{port}")])
+            .args(["--ground-station", &format!("udpout:127.0.0.1:{gs_port}")])
+            .spawn()
+            .unwrap(),
+    );
+    let mut contour = 0;
+    let mut stopped_pid = None;
+    let mut texts: Vec<String> = Vec::new();
+    let mut stats = RxStats::default();
+    let mut buf = [0u8; 2048];
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while Instant::now() < deadline && !texts.iter().any(|t| t.starts_with("controller stopped")) {
+        let Ok(n) = ground.recv(&mut buf) else {
+            continue;
+        };
+        let mut frames = Vec::new();
+        wire::decode(&buf[..n], false, &mut stats, &mut frames);
+        for f in frames {
+            match f.message {
+                MavMessage::NAMED_VALUE_FLOAT(v)
+                    if v.name.to_str().unwrap_or("") == "contour_m" =>
+                {
+                    contour += 1;
+                    // In the take-off climb: freeze the controller.
+                    if contour == 15 && stopped_pid.is_none() {
+                        let out = std::process::Command::new("pgrep")
+                            .args(["-f", &format!("controller.*--ipc-instance {instance}")])
+                            .output()
+                            .unwrap();
+                        let pid: i32 = String::from_utf8_lossy(&out.stdout)
+                            .lines()
+                            .next()
+                            .and_then(|l| l.trim().parse().ok())
+                            .expect("the controller runs");
+                        // SAFETY: SIGSTOP to the controller this test's daemon started.
+                        unsafe {
+                            libc::kill(pid, libc::SIGSTOP);
+                        }
+                        stopped_pid = Some(pid);
+                    }
+                }
+                MavMessage::STATUSTEXT(t) => texts.push(t.text.to_str().unwrap_or("").to_string()),
+                _ => {}
+            }
+        }
+    }
+    eprintln!("{texts:?}");
+    assert!(stopped_pid.is_some(), "never froze the controller");
+    assert!(
+        texts.iter().any(|t| t.starts_with("controller silent")),
+        "{texts:?}"
+    );
+    // The simulated PX4 holds, lands and disarms; the simulator then stops by itself.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while sim.0.try_wait().unwrap().is_none() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let outcome: serde_json::Value = serde_json::from_str(
+        std::fs::read_to_string(dir.join("sim.json"))
+            .unwrap()
+            .trim(),
+    )
+    .expect("the simulator stopped after the landing and reported");
+    assert_eq!(outcome["crashed"], false, "{outcome}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -186,6 +186,7 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
     let mut controller: Option<Child> = None;
     let mut plan_id = 0u64;
     let mut replan_sent: Option<Instant> = None;
+    let mut last_status_at: Option<Instant> = None;
     let mut error_since: Option<Instant> = None;
     tracing::info!(instance = args.instance, "supervising the planner worker");
     loop {
@@ -221,6 +222,7 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
             }
             Some(event) = events.recv() => match event {
                 Event::Status(s) => {
+                    last_status_at = Some(Instant::now());
                     if last_status.is_some_and(|l| l.plan_id != s.plan_id) && s.plan_id > 0 {
                         ground.text(
                             MavSeverity::MAV_SEVERITY_INFO,
@@ -318,6 +320,21 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                     notifier.notify("WATCHDOG=1");
                     last_watchdog = Instant::now();
                 }
+                // A controller whose status stops while it runs is hung: its setpoints have
+                // stopped too and the flight controller's failsafe has the vehicle. Stop it
+                // (it is not restarted) and say so.
+                if let (Some(c), Some(at)) = (&mut controller, last_status_at)
+                    && at.elapsed() > heartbeat_timeout
+                    && matches!(c.try_wait(), Ok(None))
+                {
+                    tracing::error!("the controller is silent: stopping it");
+                    ground.text(
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        "controller silent: stopped; flight controller failsafe",
+                    );
+                    let _ = c.start_kill();
+                    last_status_at = None;
+                }
                 if let Some(c) = &mut controller
                     && let Ok(Some(status)) = c.try_wait()
                 {
@@ -331,6 +348,7 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                     };
                     ground.text(severity, text);
                     controller = None;
+                    last_status_at = None;
                 }
             }
         }
