@@ -8,7 +8,7 @@ use clap::Parser;
 use ipc::{MODE_TOWP, PROFILE_FAST, UpdateConnections};
 use model::config;
 use model::track::Mode;
-use planner_worker::flight::{FlightPlanSettings, plan_for_flight, replan};
+use planner_worker::flight::{FlightPlan, FlightPlanSettings, plan_for_flight, replan};
 
 /// Plans kept for replanning.
 const KEPT_PLANS: usize = 4;
@@ -88,6 +88,86 @@ fn spawn_heartbeat(instance: String, busy: Arc<AtomicBool>) -> Result<()> {
         .context("heartbeat service")
 }
 
+type Outcome = std::result::Result<(FlightPlan, Option<(u64, f64)>), String>;
+
+/// A plan in progress on its thread.
+struct Running {
+    id: u64,
+    cancel: Arc<AtomicBool>,
+    thread: std::thread::JoinHandle<Outcome>,
+}
+
+/// Start planning `request` (a replan starts from a copy of the plan it continues).
+fn start(
+    cfg: &model::config::DaemonConfig,
+    request: ipc::PlanRequest,
+    plans: &[(u64, FlightPlan)],
+) -> Result<Running> {
+    let mode = if request.mode == MODE_TOWP {
+        Mode::Towp
+    } else {
+        Mode::Togt
+    };
+    let cancel = Arc::new(AtomicBool::new(false));
+    let mut poly = if request.profile == PROFILE_FAST {
+        PolySettings::fast()
+    } else {
+        PolySettings::default()
+    };
+    poly.lbfgs.cancel = Some(cancel.clone());
+    let settings = FlightPlanSettings {
+        margin: request.margin,
+        gate_clearance: request.gate_clearance,
+        dt: request.dt,
+        poly,
+    };
+    let previous = match request.replan_of {
+        0 => None,
+        of => Some(
+            plans
+                .iter()
+                .find(|(id, _)| *id == of)
+                .map(|(_, p)| p.clone())
+                .ok_or(of),
+        ),
+    };
+    let (vehicle, track) = (cfg.vehicle.clone(), cfg.track.clone());
+    tracing::info!(
+        id = request.id,
+        ?mode,
+        replan_of = request.replan_of,
+        "planning"
+    );
+    let thread = std::thread::Builder::new()
+        .name(format!("plan-{}", request.id))
+        .spawn(move || -> Outcome {
+            match previous {
+                None => plan_for_flight(&vehicle, &track, mode, &settings)
+                    .map(|p| (p, None))
+                    .map_err(|e| e.to_string()),
+                Some(Ok(previous)) => replan(
+                    &vehicle,
+                    &track,
+                    mode,
+                    &settings,
+                    &previous,
+                    request.from_time_s,
+                )
+                .map(|(p, at)| (p, Some((request.replan_of, at))))
+                .map_err(|e| e.to_string()),
+                Some(Err(of)) => Err(format!(
+                    "no plan {of} to replan (this worker keeps its last {KEPT_PLANS})"
+                )),
+            }
+        })
+        .context("cannot start a planning thread")?;
+    Ok(Running {
+        id: request.id,
+        cancel,
+        thread,
+    })
+}
+
 fn run(cli: Cli) -> Result<()> {
     if cli.exit_with_parent {
         // SAFETY: prctl with PR_SET_PDEATHSIG takes a signal number and has no memory effects.
@@ -106,91 +186,73 @@ fn run(cli: Cli) -> Result<()> {
     tracing::info!(instance = cli.instance, track = cfg.track.name, "ready");
     // The recent plans, for replans of them (a replan names the plan it continues).
     let mut plans: Vec<(u64, planner_worker::flight::FlightPlan)> = Vec::new();
+    // Planning runs on a thread of its own so this loop keeps reading requests: a newer one
+    // cancels the plan in progress (checked every optimiser iteration) and runs next.
+    let mut running: Option<Running> = None;
+    let mut queued: Option<ipc::PlanRequest> = None;
     while node.wait(Duration::from_millis(10)).is_ok() {
         // Hands the kept result to subscribers that arrived since.
         results
             .update_connections()
             .context("updating the result service's connections")?;
-        let mut newest = None;
         while let Some(sample) = requests.receive().context("receiving plan requests")? {
-            newest = Some(*sample);
-        }
-        let Some(request) = newest else { continue };
-        if let Err(e) = request.check() {
-            tracing::warn!(id = request.id, "refused plan request: {e}");
-            ipc::send_result(&results, request.id, None, Err(&e.to_string()))?;
-            continue;
-        }
-        let mode = if request.mode == MODE_TOWP {
-            Mode::Towp
-        } else {
-            Mode::Togt
-        };
-        let settings = FlightPlanSettings {
-            margin: request.margin,
-            gate_clearance: request.gate_clearance,
-            dt: request.dt,
-            poly: if request.profile == PROFILE_FAST {
-                PolySettings::fast()
-            } else {
-                PolySettings::default()
-            },
-        };
-        tracing::info!(
-            id = request.id,
-            ?mode,
-            replan_of = request.replan_of,
-            "planning"
-        );
-        busy.store(true, Ordering::Relaxed);
-        let outcome = if request.replan_of == 0 {
-            plan_for_flight(&cfg.vehicle, &cfg.track, mode, &settings)
-                .map(|p| (p, None))
-                .map_err(|e| e.to_string())
-        } else {
-            match plans.iter().find(|(id, _)| *id == request.replan_of) {
-                Some((_, previous)) => replan(
-                    &cfg.vehicle,
-                    &cfg.track,
-                    mode,
-                    &settings,
-                    previous,
-                    request.from_time_s,
-                )
-                .map(|(p, at)| (p, Some((request.replan_of, at))))
-                .map_err(|e| e.to_string()),
-                None => Err(format!(
-                    "no plan {} to replan (this worker keeps its last {KEPT_PLANS})",
-                    request.replan_of
-                )),
+            let request = *sample;
+            if let Err(e) = request.check() {
+                tracing::warn!(id = request.id, "refused plan request: {e}");
+                ipc::send_result(&results, request.id, None, Err(&e.to_string()))?;
+                continue;
             }
-        };
-        busy.store(false, Ordering::Relaxed);
-        match outcome {
-            Ok((plan, continues)) => {
-                tracing::info!(
-                    id = request.id,
-                    total_time = plan.total_time,
-                    compute_time = plan.compute_time,
-                    switch_at = continues.map(|c| c.1),
-                    "plan ready"
-                );
-                ipc::send_result(
-                    &results,
-                    request.id,
-                    continues,
-                    Ok((&plan.trajectory, plan.total_time, plan.compute_time)),
-                )?;
-                plans.push((request.id, plan));
-                if plans.len() > KEPT_PLANS {
-                    plans.remove(0);
+            if let Some(r) = &running {
+                tracing::info!(id = r.id, by = request.id, "superseded: cancelling");
+                r.cancel.store(true, Ordering::Relaxed);
+            }
+            queued = Some(request);
+        }
+        if running.as_ref().is_some_and(|r| r.thread.is_finished())
+            && let Some(r) = running.take()
+        {
+            let id = r.id;
+            let outcome = r
+                .thread
+                .join()
+                .unwrap_or_else(|_| Err("the planner panicked".to_string()));
+            busy.store(false, Ordering::Relaxed);
+            match outcome {
+                Ok((plan, continues)) => {
+                    tracing::info!(
+                        id,
+                        total_time = plan.total_time,
+                        compute_time = plan.compute_time,
+                        switch_at = continues.map(|c| c.1),
+                        "plan ready"
+                    );
+                    ipc::send_result(
+                        &results,
+                        id,
+                        continues,
+                        Ok((&plan.trajectory, plan.total_time, plan.compute_time)),
+                    )?;
+                    plans.push((id, plan));
+                    if plans.len() > KEPT_PLANS {
+                        plans.remove(0);
+                    }
+                }
+                Err(e) => {
+                    tracing::warn!(id, "planning failed: {e}");
+                    ipc::send_result(&results, id, None, Err(&e))?;
                 }
             }
-            Err(e) => {
-                tracing::warn!(id = request.id, "planning failed: {e}");
-                ipc::send_result(&results, request.id, None, Err(&e))?;
-            }
         }
+        if running.is_none()
+            && let Some(request) = queued.take()
+        {
+            busy.store(true, Ordering::Relaxed);
+            running = Some(start(&cfg, request, &plans)?);
+        }
+    }
+    if let Some(r) = running {
+        r.cancel.store(true, Ordering::Relaxed);
+        let _ = r.thread.join();
     }
     tracing::info!("stopping");
     Ok(())

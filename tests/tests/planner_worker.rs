@@ -68,6 +68,26 @@ fn worker_plans_refuses_bad_requests_and_survives_a_crashed_predecessor() {
     let err = answer(&requests, &results, 3).unwrap_err();
     assert!(err.to_string().contains("gate g"), "{err}");
 
+    // A newer request supersedes the plan in progress: the slow one is cancelled, the new
+    // one answered.
+    send_request(
+        &requests,
+        PlanRequest::new(10, MODE_TOGT, ipc::PROFILE_QUALITY, 0.08, 0.1),
+    )
+    .unwrap();
+    std::thread::sleep(Duration::from_millis(100));
+    send_request(
+        &requests,
+        PlanRequest::new(11, MODE_TOGT, PROFILE_FAST, 0.08, 0.1),
+    )
+    .unwrap();
+    let superseded = answer(&requests, &results, 10).unwrap_err();
+    assert!(
+        superseded.to_string().contains("superseded"),
+        "{superseded}"
+    );
+    assert!(answer(&requests, &results, 11).is_ok());
+
     // Killed without a chance to clean up; the next worker removes its stale resources.
     worker.0.kill().unwrap();
     worker.0.wait().unwrap();

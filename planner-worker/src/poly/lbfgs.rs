@@ -23,6 +23,9 @@ pub struct LbfgsSettings {
     pub max_line_search: usize,
     pub c1: f64,
     pub c2: f64,
+    /// Checked every iteration: once set, the run stops with `Cancelled` (a newer request
+    /// superseded this plan). None by default.
+    pub cancel: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
 }
 
 impl Default for LbfgsSettings {
@@ -36,6 +39,7 @@ impl Default for LbfgsSettings {
             max_line_search: 64,
             c1: 1e-4,
             c2: 0.9,
+            cancel: None,
         }
     }
 }
@@ -52,6 +56,8 @@ pub enum LbfgsStatus {
     LineSearchFailed,
     /// The cost or gradient became non-finite at the start.
     NonFinite,
+    /// Stopped through `LbfgsSettings::cancel`.
+    Cancelled,
 }
 
 impl LbfgsStatus {
@@ -118,6 +124,17 @@ pub fn minimize(
     let mut first = true;
 
     for iter in 1..=s.max_iterations {
+        if s.cancel
+            .as_ref()
+            .is_some_and(|c| c.load(std::sync::atomic::Ordering::Relaxed))
+        {
+            return LbfgsResult {
+                status: LbfgsStatus::Cancelled,
+                iterations: iter - 1,
+                evaluations,
+                cost: fx,
+            };
+        }
         if inf_norm(&g) <= s.g_epsilon * inf_norm(x).max(1.0) {
             return LbfgsResult {
                 status: LbfgsStatus::Converged,

@@ -117,6 +117,8 @@ pub enum PlanError {
     Vehicle(String),
     #[error("the optimiser failed numerically ({0:?}) before gate {1}")]
     Numerical(LbfgsStatus, String),
+    #[error("cancelled: a newer request superseded this plan")]
+    Cancelled,
 }
 
 /// A piecewise polynomial result with its bookkeeping.
@@ -348,6 +350,9 @@ fn run_stage(
         settings.lbfgs.clone()
     };
     let result = minimize(x, |x, g| prob.evaluate(x, g), &lbfgs);
+    if result.status == LbfgsStatus::Cancelled {
+        return Err(PlanError::Cancelled);
+    }
     if result.status == LbfgsStatus::NonFinite {
         return Err(PlanError::Numerical(
             result.status,
