@@ -173,17 +173,10 @@ impl ParameterEstimator {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use model::config;
     use model::dynamics::{Dynamics, Input};
     use model::rng::Rng;
-    use std::path::Path;
 
-    fn rpg() -> Vehicle {
-        config::load_vehicle(
-            &Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/vehicles/rpg.toml"),
-        )
-        .unwrap()
-    }
+    use crate::test_support::rpg;
 
     /// Fly a tilted, accelerating vehicle whose true mass and drag differ from the nominal
     /// ones and feed the estimator noisy velocities.

@@ -18,3 +18,17 @@ pub mod qp;
 pub mod realtime;
 pub mod reference;
 pub mod runner;
+
+/// Shared by the unit tests: the RPG vehicle of the shipped configs.
+#[cfg(test)]
+pub(crate) mod test_support {
+    use model::Vehicle;
+    use std::path::Path;
+
+    pub fn rpg() -> Vehicle {
+        model::config::load_vehicle(
+            &Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/vehicles/rpg.toml"),
+        )
+        .expect("the shipped RPG vehicle loads")
+    }
+}

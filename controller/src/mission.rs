@@ -201,16 +201,9 @@ pub fn mission(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use model::config;
     use model::dynamics::Dynamics;
-    use std::path::Path;
 
-    fn rpg() -> Vehicle {
-        config::load_vehicle(
-            &Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/vehicles/rpg.toml"),
-        )
-        .unwrap()
-    }
+    use crate::test_support::rpg;
 
     #[test]
     fn profile_derivatives_match_finite_differences_and_vanish_at_the_ends() {

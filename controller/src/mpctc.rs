@@ -385,17 +385,10 @@ impl Mpctc {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use model::config;
     use model::state::State;
     use model::trajectory::Trajectory;
-    use std::path::Path;
 
-    fn rpg() -> Vehicle {
-        config::load_vehicle(
-            &Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/vehicles/rpg.toml"),
-        )
-        .unwrap()
-    }
+    use crate::test_support::rpg;
 
     fn hover_reference(v: &Vehicle, p: Vector3<f64>, seconds: f64) -> Trajectory {
         let hover = v.hover_thrusts().unwrap();
