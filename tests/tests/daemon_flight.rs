@@ -5,39 +5,14 @@
 
 use hal::wire::{self, RxStats};
 use mavlink::dialects::common::MavMessage;
-use std::net::UdpSocket;
 use std::time::{Duration, Instant};
-use tests::{ChildGuard, binary, config, free_udp_port, spawn_sim};
+
+mod common;
 
 #[test]
 fn daemon_flies_split_s_and_a_ground_station_sees_it() {
-    let _ = binary("planner-worker", "planner-worker");
-    let _ = binary("controller", "controller");
-    let ground = UdpSocket::bind("127.0.0.1:0").unwrap();
-    ground
-        .set_read_timeout(Some(Duration::from_millis(200)))
-        .unwrap();
-    let gs_port = ground.local_addr().unwrap().port();
-    let port = free_udp_port();
-    let track = config("tracks/split_s.toml");
-    let _sim = spawn_sim(
-        port,
-        &[
-            "--track",
-            track.to_str().unwrap(),
-            "--lockstep",
-            "--until-disarmed",
-        ],
-    );
-    let instance = format!("test-flight-{}", std::process::id());
-    let _daemon = ChildGuard(
-        binary("flightd", "flightd")
-            .args(["run", "--fly", "--lockstep", "--instance", &instance])
-            .args(["--mavlink", &format!("udpout:127.0.0.1:{port}")])
-            .args(["--ground-station", &format!("udpout:127.0.0.1:{gs_port}")])
-            .spawn()
-            .unwrap(),
-    );
+    let flight = common::DaemonFlight::start("flight", true);
+    let ground = &flight.ground;
     let (mut heartbeat, mut attitude, mut position, mut contour) = (0, 0, 0, 0);
     let mut texts = Vec::new();
     let mut max_altitude = 0.0f32;

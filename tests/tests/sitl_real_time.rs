@@ -26,43 +26,10 @@ fn a_replan_requested_in_flight_takes_over_and_the_race_is_finished() {
     use hal::wire::{self, RxStats};
     use mavlink::MavHeader;
     use mavlink::dialects::common::*;
-    use std::net::UdpSocket;
     use std::time::{Duration, Instant};
-    use tests::{ChildGuard, binary, config, free_udp_port};
 
-    let _ = binary("planner-worker", "planner-worker");
-    let _ = binary("controller", "controller");
-    let ground = UdpSocket::bind("127.0.0.1:0").unwrap();
-    ground
-        .set_read_timeout(Some(Duration::from_millis(200)))
-        .unwrap();
-    let gs_port = ground.local_addr().unwrap().port();
-    let port = free_udp_port();
-    let dir = std::env::temp_dir().join(format!("flightd-replan-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let sim_out = std::fs::File::create(dir.join("sim.json")).unwrap();
-    let mut sim = ChildGuard(
-        binary("sim", "sim")
-            .arg("--vehicle")
-            .arg(config("vehicles/rpg.toml"))
-            .arg("--track")
-            .arg(config("tracks/split_s.toml"))
-            .args(["--mavlink", &format!("udpin:127.0.0.1:{port}")])
-            .args(["--until-disarmed", "--json", "--exit-with-parent"])
-            .env("RUST_LOG", "warn")
-            .stdout(sim_out)
-            .spawn()
-            .unwrap(),
-    );
-    let instance = format!("test-replan-{}", std::process::id());
-    let _daemon = ChildGuard(
-        binary("flightd", "flightd")
-            .args(["run", "--fly", "--instance", &instance])
-            .args(["--mavlink", &format!("udpout:127.0.0.1:{port}")])
-            .args(["--ground-station", &format!("udpout:127.0.0.1:{gs_port}")])
-            .spawn()
-            .unwrap(),
-    );
+    let mut flight = common::DaemonFlight::start("replan", false);
+    let ground = &flight.ground;
     let (mut contour, mut sent, mut accepted) = (0, false, false);
     let mut texts: Vec<String> = Vec::new();
     let mut stats = RxStats::default();
@@ -118,19 +85,9 @@ fn a_replan_requested_in_flight_takes_over_and_the_race_is_finished() {
         texts.iter().any(|t| t == "flight finished: landed"),
         "{texts:?}"
     );
-    let deadline = Instant::now() + Duration::from_secs(10);
-    while sim.0.try_wait().unwrap().is_none() && Instant::now() < deadline {
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    let outcome: serde_json::Value = serde_json::from_str(
-        std::fs::read_to_string(dir.join("sim.json"))
-            .unwrap()
-            .trim(),
-    )
-    .unwrap();
+    let outcome = flight.outcome();
     assert_eq!(outcome["crashed"], false, "{outcome}");
     assert_eq!(outcome["gates_passed"], 14, "{outcome}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A hung controller (SIGSTOP mid-flight): the daemon notices its status has stopped, stops
@@ -140,43 +97,12 @@ fn a_replan_requested_in_flight_takes_over_and_the_race_is_finished() {
 fn a_hung_controller_is_stopped_and_the_flight_controller_lands_the_vehicle() {
     use hal::wire::{self, RxStats};
     use mavlink::dialects::common::*;
-    use std::net::UdpSocket;
     use std::time::{Duration, Instant};
-    use tests::{ChildGuard, binary, config, free_udp_port};
 
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let _ = binary("planner-worker", "planner-worker");
-    let _ = binary("controller", "controller");
-    let ground = UdpSocket::bind("127.0.0.1:0").unwrap();
-    ground
-        .set_read_timeout(Some(Duration::from_millis(200)))
-        .unwrap();
-    let gs_port = ground.local_addr().unwrap().port();
-    let port = free_udp_port();
-    let dir = std::env::temp_dir().join(format!("flightd-hung-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let mut sim = ChildGuard(
-        binary("sim", "sim")
-            .arg("--vehicle")
-            .arg(config("vehicles/rpg.toml"))
-            .arg("--track")
-            .arg(config("tracks/split_s.toml"))
-            .args(["--mavlink", &format!("udpin:127.0.0.1:{port}")])
-            .args(["--until-disarmed", "--json", "--exit-with-parent"])
-            .env("RUST_LOG", "warn")
-            .stdout(std::fs::File::create(dir.join("sim.json")).unwrap())
-            .spawn()
-            .unwrap(),
-    );
-    let instance = format!("test-hung-{}", std::process::id());
-    let _daemon = ChildGuard(
-        binary("flightd", "flightd")
-            .args(["run", "--fly", "--instance", &instance])
-            .args(["--mavlink", &format!("udpout:127.0.0.1:{port}")])
-            .args(["--ground-station", &format!("udpout:127.0.0.1:{gs_port}")])
-            .spawn()
-            .unwrap(),
-    );
+    let mut flight = common::DaemonFlight::start("hung", false);
+    let ground = &flight.ground;
+    let instance = flight.instance.clone();
     let mut contour = 0;
     let mut stopped_pid = None;
     let mut texts: Vec<String> = Vec::new();
@@ -225,16 +151,6 @@ fn a_hung_controller_is_stopped_and_the_flight_controller_lands_the_vehicle() {
         "{texts:?}"
     );
     // The simulated PX4 holds, lands and disarms; the simulator then stops by itself.
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while sim.0.try_wait().unwrap().is_none() && Instant::now() < deadline {
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    let outcome: serde_json::Value = serde_json::from_str(
-        std::fs::read_to_string(dir.join("sim.json"))
-            .unwrap()
-            .trim(),
-    )
-    .expect("the simulator stopped after the landing and reported");
+    let outcome = flight.outcome();
     assert_eq!(outcome["crashed"], false, "{outcome}");
-    let _ = std::fs::remove_dir_all(&dir);
 }

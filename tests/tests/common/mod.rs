@@ -3,6 +3,7 @@
 use tests::binary;
 
 /// Run `flightd sim --json` with extra flags and parse its one JSON object.
+#[allow(dead_code)] // not every test binary that includes this module uses it
 pub fn sitl(extra: &[&str]) -> serde_json::Value {
     // flightd finds `sim`, `controller` and `planner-worker` next to itself: build them.
     let _ = binary("sim", "sim");
@@ -23,6 +24,7 @@ pub fn sitl(extra: &[&str]) -> serde_json::Value {
     serde_json::from_str(stdout.trim()).expect("one JSON object")
 }
 
+#[allow(dead_code)]
 pub fn assert_clean_race(r: &serde_json::Value) {
     eprintln!("{r}");
     assert_eq!(r["crashed"], false, "{r}");
@@ -36,4 +38,81 @@ pub fn assert_clean_race(r: &serde_json::Value) {
         flown > 5.0 && flown < r["planned_race_time_s"].as_f64().unwrap(),
         "{r}"
     );
+}
+
+/// A daemon flight as the tests stage it: `sim` on split_s (real time unless `lockstep`)
+/// reporting its outcome to `dir/sim.json`, `flightd run --fly`, and a ground-station UDP
+/// socket the daemon sends to.
+#[allow(dead_code)] // not every test binary that includes this module flies
+pub struct DaemonFlight {
+    pub sim: tests::ChildGuard,
+    pub daemon: tests::ChildGuard,
+    pub ground: std::net::UdpSocket,
+    pub instance: String,
+    pub dir: std::path::PathBuf,
+}
+
+#[allow(dead_code)]
+impl DaemonFlight {
+    pub fn start(name: &str, lockstep: bool) -> DaemonFlight {
+        use std::time::Duration;
+        use tests::{ChildGuard, config, free_udp_port};
+        let _ = binary("planner-worker", "planner-worker");
+        let _ = binary("controller", "controller");
+        let ground = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        ground
+            .set_read_timeout(Some(Duration::from_millis(200)))
+            .unwrap();
+        let gs_port = ground.local_addr().unwrap().port();
+        let port = free_udp_port();
+        let dir = std::env::temp_dir().join(format!("flightd-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut sim = binary("sim", "sim");
+        sim.arg("--vehicle")
+            .arg(config("vehicles/rpg.toml"))
+            .arg("--track")
+            .arg(config("tracks/split_s.toml"))
+            .args(["--mavlink", &format!("udpin:127.0.0.1:{port}")])
+            .args(["--until-disarmed", "--json", "--exit-with-parent"])
+            .env("RUST_LOG", "warn")
+            .stdout(std::fs::File::create(dir.join("sim.json")).unwrap());
+        if lockstep {
+            sim.arg("--lockstep");
+        }
+        let sim = ChildGuard(sim.spawn().unwrap());
+        let instance = format!("test-{name}-{}", std::process::id());
+        let mut daemon = binary("flightd", "flightd");
+        daemon
+            .args(["run", "--fly", "--instance", &instance])
+            .args(["--mavlink", &format!("udpout:127.0.0.1:{port}")])
+            .args(["--ground-station", &format!("udpout:127.0.0.1:{gs_port}")]);
+        if lockstep {
+            daemon.arg("--lockstep");
+        }
+        let daemon = ChildGuard(daemon.spawn().unwrap());
+        DaemonFlight {
+            sim,
+            daemon,
+            ground,
+            instance,
+            dir,
+        }
+    }
+
+    /// The simulator's outcome once it has stopped by itself (vehicle disarmed or crashed).
+    pub fn outcome(&mut self) -> serde_json::Value {
+        use std::time::{Duration, Instant};
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while self.sim.0.try_wait().unwrap().is_none() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let text = std::fs::read_to_string(self.dir.join("sim.json")).unwrap();
+        serde_json::from_str(text.trim()).expect("the simulator stopped and reported")
+    }
+}
+
+impl Drop for DaemonFlight {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
 }
