@@ -18,6 +18,22 @@ use model::state::{NX, idx};
 use nalgebra::SMatrix;
 
 pub type Square = SMatrix<f64, NX, NX>;
+
+/// The skyline of `A_d` (leading nonzero rows per column) that follows from the pattern:
+/// position feeds nothing; attitude feeds position, attitude and velocity; velocity feeds
+/// position and velocity; body rates feed all but the thrusts; thrusts feed everything.
+pub fn skyline() -> [usize; NX] {
+    let mut rows = [NX; NX];
+    for (j, r) in rows.iter_mut().enumerate() {
+        *r = match j {
+            j if j < idx::Q => idx::Q,
+            j if j < idx::W => idx::W,
+            j if j < idx::F => idx::F,
+            _ => NX,
+        };
+    }
+    rows
+}
 pub type InputMatrix = SMatrix<f64, NX, 4>;
 
 /// `m · a` for an `a` with the block pattern of the model's Jacobian (entries outside the
@@ -98,6 +114,12 @@ mod tests {
             phi += term * (h / (n + 1) as f64);
         }
         assert!((ad - ad_dense).amax() < 1e-9);
+        // Zero below the skyline, exactly (the QP skips those entries).
+        for (j, &r) in skyline().iter().enumerate() {
+            for i in r..NX {
+                assert_eq!(ad[(i, j)], 0.0, "A_d[{i}, {j}]");
+            }
+        }
         assert!((bd - phi * b).amax() < 1e-12);
     }
 }

@@ -119,6 +119,7 @@ impl Mpctc {
         let dynamics = Dynamics::new(vehicle.clone());
         let mut qp = Mpc::new(settings.qp);
         let d = qp.data_mut();
+        d.a_rows = crate::discretize::skyline();
         for k in 0..HORIZON {
             d.u_lo[k] = SVector::repeat(-vehicle.thrust_rate_max);
             d.u_hi[k] = SVector::repeat(vehicle.thrust_rate_max);

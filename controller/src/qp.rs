@@ -31,6 +31,8 @@ pub enum QpError {
     NonFinite(&'static str),
     #[error("lower bound above upper bound in {0}")]
     EmptyBounds(&'static str),
+    #[error("a dynamics matrix has a nonzero outside the declared skyline (`a_rows`)")]
+    Skyline,
 }
 
 /// Solver settings with documented defaults.
@@ -76,6 +78,9 @@ pub struct QpData<const NX: usize, const NU: usize> {
     pub x_lo: Vec<SVector<f64, NX>>,
     pub x_hi: Vec<SVector<f64, NX>>,
     pub x0: SVector<f64, NX>,
+    /// Skyline of every A_k: in column j only rows below `a_rows[j]` may be nonzero (default
+    /// NX: dense). The Riccati products skip the rest; `check` rejects an A that breaks it.
+    pub a_rows: [usize; NX],
 }
 
 /// Slack and dual pairs of one box constraint block.
@@ -281,6 +286,7 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
             x_lo: vec![-inf_x; N + 1],
             x_hi: vec![inf_x; N + 1],
             x0: zx,
+            a_rows: [NX; NX],
         };
         Mpc {
             settings,
@@ -319,6 +325,12 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
         let d = &self.data;
         if !finite(&d.x0) {
             return Err(QpError::NonFinite("x0"));
+        }
+        let skyline_ok = d.a.iter().all(|a| {
+            (0..NX).all(|j| d.a_rows[j] <= NX && (d.a_rows[j]..NX).all(|i| a[(i, j)] == 0.0))
+        });
+        if !skyline_ok {
+            return Err(QpError::Skyline);
         }
         for k in 0..N {
             if !(finite(&d.a[k]) && finite(&d.b[k]) && finite(&d.c[k])) {
@@ -509,15 +521,27 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
                 return false;
             };
             self.k[k] = -chol.solve(&g);
-            let pa = pn * d.a[k];
-            // P_k = Q + Aᵀ P A + Gᵀ K is symmetric: form the upper triangle of Aᵀ (P A) by
-            // column dot products (3% fewer instructions per tick than the full product and
-            // a symmetrisation) and mirror it.
+            // P A over A's skyline only (column j of A has a_rows[j] leading nonzeros).
+            let a = &d.a[k];
+            let mut pa = SMatrix::<f64, NX, NX>::zeros();
+            for j in 0..NX {
+                let mut col = pa.column_mut(j);
+                for l in 0..d.a_rows[j] {
+                    let alj = a[(l, j)];
+                    if alj != 0.0 {
+                        col.axpy(alj, &pn.column(l), 1.0);
+                    }
+                }
+            }
+            // P_k = Q + Aᵀ P A + Gᵀ K is symmetric: its upper triangle by column dot products
+            // (each as long as A's column), mirrored.
             let gk = g.transpose() * self.k[k];
             let p = &mut self.p[k];
             for j in 0..NX {
                 for i in 0..=j {
-                    let v = qk[(i, j)] + d.a[k].column(i).dot(&pa.column(j)) + gk[(i, j)];
+                    let r = d.a_rows[i];
+                    let dot = a.column(i).rows(0, r).dot(&pa.column(j).rows(0, r));
+                    let v = qk[(i, j)] + dot + gk[(i, j)];
                     p[(i, j)] = v;
                     p[(j, i)] = v;
                 }

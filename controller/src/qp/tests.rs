@@ -277,3 +277,27 @@ fn warm_start_reaches_the_same_optimum_in_fewer_iterations() {
         cold_iterations
     );
 }
+
+#[test]
+fn a_declared_skyline_gives_the_dense_solution_and_a_broken_one_is_rejected() {
+    let mut dense = random_problem(21, true);
+    for a in dense.data_mut().a.iter_mut() {
+        a[(1, 0)] = 0.0;
+        a[(2, 0)] = 0.0;
+        a[(2, 1)] = 0.0;
+    }
+    let mut sky = random_problem(21, true);
+    {
+        let d = sky.data_mut();
+        d.a.clone_from(&dense.data().a);
+        d.a_rows = [1, 2, NX];
+    }
+    assert_eq!(sky.check(), Ok(()));
+    assert_eq!(dense.solve(), QpStatus::Converged);
+    assert_eq!(sky.solve(), QpStatus::Converged);
+    for (a, b) in dense.x().iter().zip(sky.x()) {
+        assert!((a - b).amax() < 1e-9, "{a} vs {b}");
+    }
+    sky.data_mut().a[3][(2, 0)] = 0.5;
+    assert_eq!(sky.check(), Err(QpError::Skyline));
+}
