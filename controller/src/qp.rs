@@ -262,7 +262,17 @@ pub struct Mpc<const NX: usize, const NU: usize, const N: usize> {
 /// All entries finite. Branch-free so it vectorises (it runs over every QP matrix every
 /// tick): `v · 0` is 0 for finite v and NaN for ±∞ or NaN, and NaN survives the sum.
 fn finite<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> bool {
-    !m.iter().fold(0.0, |acc, v| acc + v * 0.0).is_nan()
+    // Four independent sums: a single one is a serial chain the compiler may not reorder.
+    let data = m.as_slice();
+    let mut acc = [0.0f64; 4];
+    let chunks = data.chunks_exact(4);
+    let tail = chunks.remainder().iter().fold(0.0, |a, v| a + v * 0.0);
+    for c in chunks {
+        for k in 0..4 {
+            acc[k] += c[k] * 0.0;
+        }
+    }
+    !(acc[0] + acc[1] + acc[2] + acc[3] + tail).is_nan()
 }
 
 impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
@@ -505,11 +515,12 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
         let (sig, _) = Self::barrier(&self.x[N], &d.x_lo[N], &d.x_hi[N], &self.xd[N]);
         self.p[N] = d.q[N] + SMatrix::from_diagonal(&sig);
         for k in (0..N).rev() {
-            let qk = if k == 0 {
-                d.q[0]
+            // Q_k + Σ_k without forming (copying) the sum: Σ is added on the diagonal below.
+            let qk = &d.q[k];
+            let qsig = if k == 0 {
+                SVector::<f64, NX>::zeros()
             } else {
-                let (sig, _) = Self::barrier(&self.x[k], &d.x_lo[k], &d.x_hi[k], &self.xd[k]);
-                d.q[k] + SMatrix::from_diagonal(&sig)
+                Self::barrier(&self.x[k], &d.x_lo[k], &d.x_hi[k], &self.xd[k]).0
             };
             let (usig, _) = Self::barrier(&self.u[k], &d.u_lo[k], &d.u_hi[k], &self.ud[k]);
             let rk = d.r[k] + SMatrix::from_diagonal(&usig);
@@ -541,7 +552,10 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
                 for i in 0..=j {
                     let r = d.a_rows[i];
                     let dot = a.column(i).rows(0, r).dot(&pa.column(j).rows(0, r));
-                    let v = qk[(i, j)] + dot + gk[(i, j)];
+                    let mut v = qk[(i, j)] + dot + gk[(i, j)];
+                    if i == j {
+                        v += qsig[i];
+                    }
                     p[(i, j)] = v;
                     p[(j, i)] = v;
                 }
