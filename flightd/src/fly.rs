@@ -40,13 +40,8 @@ pub struct FlyArgs {
     pub ideal: bool,
     #[arg(long, default_value_t = 7)]
     pub seed: u64,
-    /// Fraction of the rotor thrust and body-rate limits the plan keeps in reserve for the
-    /// controller (0.08: the standard MPC still gets round, MPCTC has room to correct).
-    #[arg(long, default_value_t = 0.08)]
-    pub margin: f64,
-    /// Clearance [m] beyond the collision radius the plan keeps from every gate frame.
-    #[arg(long, default_value_t = 0.1)]
-    pub gate_clearance: f64,
+    #[command(flatten)]
+    pub plan: FlightPlanArgs,
     /// Write the flown and planned positions as CSV.
     #[arg(long)]
     pub log: Option<PathBuf>,
@@ -56,6 +51,33 @@ pub struct FlyArgs {
     pub plot: Option<PathBuf>,
     #[arg(long)]
     pub json: bool,
+}
+
+/// How a flight plan leaves the controller room (`fly`, `sim`).
+#[derive(clap::Args, Debug, Clone, Copy)]
+pub struct FlightPlanArgs {
+    /// Fraction of the rotor thrust and body-rate limits the plan keeps in reserve for the
+    /// controller (0.08: the standard MPC still gets round, MPCTC has room to correct).
+    #[arg(long, default_value_t = planner_worker::flight::DEFAULT_MARGIN)]
+    pub margin: f64,
+    /// Clearance [m] beyond the collision radius the plan keeps from every gate frame.
+    #[arg(long, default_value_t = planner_worker::flight::DEFAULT_GATE_CLEARANCE)]
+    pub gate_clearance: f64,
+}
+
+impl FlightPlanArgs {
+    pub fn check(&self) -> Result<()> {
+        if !(0.0..0.9).contains(&self.margin)
+            || !(0.0..f64::INFINITY).contains(&self.gate_clearance)
+        {
+            anyhow::bail!(
+                "--margin must be in [0, 0.9) and --gate-clearance non-negative (got {} and {})",
+                self.margin,
+                self.gate_clearance
+            );
+        }
+        Ok(())
+    }
 }
 
 /// The figures `flightd fly` reports (JSON field names are a contract).
@@ -109,18 +131,12 @@ pub struct Flight {
 pub fn run(args: &FlyArgs) -> Result<()> {
     let v = config::load_vehicle(&args.vehicle)?;
     let track = config::load_track(&args.track)?;
-    if !(0.0..0.9).contains(&args.margin) || !(0.0..f64::INFINITY).contains(&args.gate_clearance) {
-        anyhow::bail!(
-            "--margin must be in [0, 0.9) and --gate-clearance non-negative (got {} and {})",
-            args.margin,
-            args.gate_clearance
-        );
-    }
+    args.plan.check()?;
     let mode = match args.mode {
         crate::plan::ModeArg::Towp => Mode::Towp,
         crate::plan::ModeArg::Togt => Mode::Togt,
     };
-    let traj = plan_for_flight(&v, &track, mode, args.margin, args.gate_clearance)?;
+    let traj = plan_for_flight(&v, &track, mode, args.plan.margin, args.plan.gate_clearance)?;
     let settings = if args.ideal {
         SimSettings {
             seed: args.seed,
@@ -131,7 +147,14 @@ pub fn run(args: &FlyArgs) -> Result<()> {
         mismatch(args.seed)
     };
     let baseline = args.baseline.is_some();
-    let flight = fly_plan(&v, &track, &traj, settings.clone(), baseline, args.margin)?;
+    let flight = fly_plan(
+        &v,
+        &track,
+        &traj,
+        settings.clone(),
+        baseline,
+        args.plan.margin,
+    )?;
     if let Some(path) = &args.log {
         let mut log = String::from("t,px,py,pz,rx,ry,rz\n");
         for (t, p, r) in &flight.path {
@@ -143,7 +166,7 @@ pub fn run(args: &FlyArgs) -> Result<()> {
         std::fs::write(path, log).with_context(|| format!("cannot write {}", path.display()))?;
     }
     if let Some(path) = &args.plot {
-        let other = fly_plan(&v, &track, &traj, settings, !baseline, args.margin)?;
+        let other = fly_plan(&v, &track, &traj, settings, !baseline, args.plan.margin)?;
         let (mpctc, mpc) = if baseline {
             (&other, &flight)
         } else {

@@ -5,6 +5,7 @@
 
 mod bench;
 mod check;
+mod children;
 mod daemon;
 mod fly;
 mod plan;

@@ -3,6 +3,7 @@
 //! and the `controller` process (MPCTC at 100 Hz over the same MAVLink a real flight
 //! controller speaks), let it take off, race, hover and land, and report both sides.
 
+use crate::children::{STOP_GRACE, request_stop, sibling};
 use anyhow::{Context, Result, bail};
 use ipc::{MODE_TOGT, MODE_TOWP, PROFILE_QUALITY, PlanRequest, UpdateConnections};
 use model::config;
@@ -28,12 +29,8 @@ pub struct SimArgs {
     pub mismatch: bool,
     #[arg(long, default_value_t = 7)]
     pub seed: u64,
-    /// Thrust and rate margin of the plan (fraction of the limits).
-    #[arg(long, default_value_t = 0.08)]
-    pub margin: f64,
-    /// Clearance [m] beyond the collision radius the plan keeps from gate frames.
-    #[arg(long, default_value_t = 0.1)]
-    pub gate_clearance: f64,
+    #[command(flatten)]
+    pub plan: crate::fly::FlightPlanArgs,
     /// Keep the planned trajectory and the processes' logs in this directory.
     #[arg(long)]
     pub keep: Option<PathBuf>,
@@ -66,20 +63,6 @@ pub struct SitlReport {
     pub controller_error: Option<String>,
 }
 
-/// A sibling binary of this one (cargo puts all of a workspace's binaries side by side).
-fn sibling(name: &str) -> Result<PathBuf> {
-    let exe = std::env::current_exe().context("cannot find this executable")?;
-    let path = exe.with_file_name(name);
-    if !path.exists() {
-        bail!(
-            "{} is missing next to {}: build the workspace (`cargo build --release`)",
-            name,
-            exe.display()
-        );
-    }
-    Ok(path)
-}
-
 fn free_udp_port() -> Result<u16> {
     let s = std::net::UdpSocket::bind("127.0.0.1:0").context("no free UDP port")?;
     Ok(s.local_addr()?.port())
@@ -92,18 +75,13 @@ struct Guard(Option<Child>);
 impl Drop for Guard {
     fn drop(&mut self) {
         let Some(c) = &mut self.0 else { return };
-        if let Ok(pid) = i32::try_from(c.id()) {
-            // SAFETY: kill sends a signal to our own child; no memory is involved.
-            unsafe {
-                libc::kill(pid, libc::SIGTERM);
+        request_stop(c.id());
+        let deadline = Instant::now() + STOP_GRACE;
+        while Instant::now() < deadline {
+            if matches!(c.try_wait(), Ok(Some(_))) {
+                return;
             }
-            let deadline = Instant::now() + Duration::from_secs(1);
-            while Instant::now() < deadline {
-                if matches!(c.try_wait(), Ok(Some(_))) {
-                    return;
-                }
-                std::thread::sleep(Duration::from_millis(10));
-            }
+            std::thread::sleep(Duration::from_millis(10));
         }
         let _ = c.kill();
         let _ = c.wait();
@@ -138,7 +116,13 @@ fn plan_with_worker(
     let id = 1;
     ipc::send_request(
         &requests,
-        PlanRequest::new(id, mode, PROFILE_QUALITY, args.margin, args.gate_clearance),
+        PlanRequest::new(
+            id,
+            mode,
+            PROFILE_QUALITY,
+            args.plan.margin,
+            args.plan.gate_clearance,
+        ),
     )?;
     let deadline = Instant::now() + Duration::from_secs(120);
     loop {
@@ -170,6 +154,7 @@ fn plan_with_worker(
 }
 
 pub fn run(args: &SimArgs) -> Result<()> {
+    args.plan.check()?;
     let cfg = config::load_daemon(&args.config)?;
     let dir = match &args.keep {
         Some(d) => d.clone(),

@@ -10,6 +10,12 @@ use model::track::TrackState;
 use model::track::{Mode, Track};
 use model::trajectory::Trajectory;
 
+/// Default thrust and rate reserve of a flight plan (fraction of the limits): the standard
+/// MPC still gets round split_s with it, MPCTC has room to correct.
+pub const DEFAULT_MARGIN: f64 = 0.08;
+/// Default clearance from gate frames beyond the collision radius [m].
+pub const DEFAULT_GATE_CLEARANCE: f64 = 0.1;
+
 /// How to plan for flight, with the defaults `flightd fly` and `flightd sim` use.
 #[derive(Clone, Debug)]
 pub struct FlightPlanSettings {
@@ -25,8 +31,8 @@ pub struct FlightPlanSettings {
 impl Default for FlightPlanSettings {
     fn default() -> Self {
         FlightPlanSettings {
-            margin: 0.08,
-            gate_clearance: 0.1,
+            margin: DEFAULT_MARGIN,
+            gate_clearance: DEFAULT_GATE_CLEARANCE,
             dt: 0.01,
             poly: PolySettings::default(),
         }

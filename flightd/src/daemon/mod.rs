@@ -8,6 +8,7 @@ pub mod backoff;
 pub mod ground;
 pub mod notify;
 
+use crate::children::{STOP_GRACE, request_stop, sibling};
 use anyhow::{Context, Result};
 use backoff::Backoff;
 use ground::GroundStation;
@@ -48,17 +49,6 @@ enum Event {
     Status(ipc::ControllerStatus),
 }
 
-fn sibling(name: &str) -> Result<PathBuf> {
-    let exe = std::env::current_exe().context("cannot find this executable")?;
-    let path = exe.with_file_name(name);
-    anyhow::ensure!(
-        path.exists(),
-        "{name} is missing next to {}: build the workspace",
-        exe.display()
-    );
-    Ok(path)
-}
-
 fn spawn_worker(args: &RunArgs) -> Result<Child> {
     Command::new(sibling("planner-worker")?)
         .arg("--config")
@@ -71,15 +61,9 @@ fn spawn_worker(args: &RunArgs) -> Result<Child> {
 
 /// SIGTERM, a second to finish, then SIGKILL.
 async fn stop(child: &mut Child) {
-    if let Some(pid) = child.id().and_then(|p| i32::try_from(p).ok()) {
-        // SAFETY: kill signals our own child; no memory is involved.
-        unsafe {
-            libc::kill(pid, libc::SIGTERM);
-        }
-        if tokio::time::timeout(Duration::from_secs(1), child.wait())
-            .await
-            .is_ok()
-        {
+    if let Some(pid) = child.id() {
+        request_stop(pid);
+        if tokio::time::timeout(STOP_GRACE, child.wait()).await.is_ok() {
             return;
         }
     }
@@ -368,7 +352,13 @@ fn plan_request(cfg: &DaemonConfig, id: u64) -> PlanRequest {
     } else {
         MODE_TOGT
     };
-    PlanRequest::new(id, mode, PROFILE_QUALITY, 0.08, 0.1)
+    PlanRequest::new(
+        id,
+        mode,
+        PROFILE_QUALITY,
+        planner_worker::flight::DEFAULT_MARGIN,
+        planner_worker::flight::DEFAULT_GATE_CLEARANCE,
+    )
 }
 
 /// Replan the rest of the flown plan from its state `replan_switch_ahead_s` from now.
