@@ -279,37 +279,40 @@ fn run(cli: Cli) -> Result<()> {
     Ok(())
 }
 
+/// What one status report says beyond the loop's own books.
+struct StatusReport {
+    t: f64,
+    law: Option<controller::mpctc::Command>,
+    solve_ms: f64,
+    phase: u32,
+    /// The plan being flown and the loop time of its t = 0.
+    flown: (u64, f64),
+}
+
 /// 10 Hz status for the daemon. A failure to publish is logged, never allowed to stop the
 /// flight.
 fn publish_status<C: Clock>(
     publisher: &ipc::StatusPublisher,
     hal: &mut MavlinkHal,
     control: &ControlLoop<C>,
-    tick: &controller::runner::Tick,
-    m: &controller::mission::Mission,
-    flown: (u64, f64),
+    r: StatusReport,
 ) {
     let Some(s) = hal.state() else { return };
-    let law = tick.law;
     let status = ipc::ControllerStatus {
-        time_s: tick.t,
+        time_s: r.t,
         position: [s.p.x, s.p.y, s.p.z],
         attitude: [s.q[0], s.q[1], s.q[2], s.q[3]],
         velocity: [s.v.x, s.v.y, s.v.z],
-        contour_error_m: law.map_or(f64::NAN, |c| c.contour_error),
-        lag_error_m: law.map_or(f64::NAN, |c| c.lag_error),
-        solve_ms: control.stats.last_compute_s * 1e3,
+        contour_error_m: r.law.map_or(f64::NAN, |c| c.contour_error),
+        lag_error_m: r.law.map_or(f64::NAN, |c| c.lag_error),
+        solve_ms: r.solve_ms,
         ticks: control.stats.ticks,
         deadline_misses: control.stats.deadline_misses,
         held_commands: control.stats.held_commands,
+        plan_id: r.flown.0,
+        plan_time_s: r.t - r.flown.1,
         version: ipc::PROTOCOL_VERSION,
-        phase: if tick.t < m.race_start && flown.1 > 0.0 {
-            ipc::PHASE_TAKEOFF
-        } else {
-            ipc::PHASE_RACE
-        },
-        plan_id: flown.0,
-        plan_time_s: tick.t - flown.1,
+        phase: r.phase,
         pid: std::process::id(),
         _reserved: 0,
     };
@@ -373,7 +376,19 @@ fn fly<C: Clock>(
         if let Some(publisher) = status
             && ticks_in_flight.is_multiple_of(10)
         {
-            publish_status(publisher, hal, &control, &tick, m, flown);
+            let phase = if tick.t < m.race_start && flown.1 > 0.0 {
+                ipc::PHASE_TAKEOFF
+            } else {
+                ipc::PHASE_RACE
+            };
+            let report = StatusReport {
+                t: tick.t,
+                law: tick.law,
+                solve_ms: control.stats.last_compute_s * 1e3,
+                phase,
+                flown,
+            };
+            publish_status(publisher, hal, &control, report);
         }
         if !race_reported && tick.t >= m.race_start {
             race_reported = true;
@@ -402,30 +417,16 @@ fn fly<C: Clock>(
         // The daemon takes a silent controller for a hung one: keep reporting.
         if let Some(publisher) = status
             && last_status.elapsed() >= Duration::from_millis(100)
-            && let Some(s) = hal.state()
         {
             last_status = Instant::now();
-            let report = ipc::ControllerStatus {
-                time_s: control.reference_time(),
-                position: [s.p.x, s.p.y, s.p.z],
-                attitude: [s.q[0], s.q[1], s.q[2], s.q[3]],
-                velocity: [s.v.x, s.v.y, s.v.z],
-                contour_error_m: f64::NAN,
-                lag_error_m: f64::NAN,
+            let report = StatusReport {
+                t: control.reference_time(),
+                law: None,
                 solve_ms: 0.0,
-                ticks: control.stats.ticks,
-                deadline_misses: control.stats.deadline_misses,
-                held_commands: control.stats.held_commands,
-                plan_id: flown.0,
-                plan_time_s: control.reference_time() - flown.1,
-                version: ipc::PROTOCOL_VERSION,
                 phase: ipc::PHASE_LANDING,
-                pid: std::process::id(),
-                _reserved: 0,
+                flown,
             };
-            if let Err(e) = ipc::send_status(publisher, report) {
-                tracing::warn!("controller status: {e}");
-            }
+            publish_status(publisher, hal, &control, report);
         }
         if lockstep {
             if let Some(s) = hal.wait_state(last_time, Duration::from_secs(2)) {

@@ -248,11 +248,10 @@ impl<C: Clock> ControlLoop<C> {
     /// Swap in a pending trajectory whose time has come: the reference clock moves so that
     /// the new trajectory's t = 0 is its switch time; the law searches it from its start, warm.
     fn switch_if_due(&mut self, t: f64) -> f64 {
-        match &self.pending {
-            Some(p) if p.at <= t && !p.trajectory.samples.is_empty() => {}
-            _ => return t,
-        }
-        let Some(mut p) = self.pending.take() else {
+        let Some(mut p) = self
+            .pending
+            .take_if(|p| p.at <= t && !p.trajectory.samples.is_empty())
+        else {
             return t;
         };
         std::mem::swap(&mut self.trajectory, &mut p.trajectory);
