@@ -15,7 +15,6 @@ use controller::runner::{
 use hal::messages::px4;
 use hal::{Command, Hal, HalSettings, MavlinkHal};
 use model::config;
-use model::math::rotation;
 use model::trajectory::Trajectory;
 use nalgebra::{Vector3, Vector4};
 use serde::Serialize;
@@ -180,8 +179,7 @@ fn run(cli: Cli) -> Result<()> {
     let ground = hal
         .wait_state(-1.0, Duration::from_secs(5))
         .context("no state from the flight controller after arming")?;
-    let r = rotation(&ground.q);
-    let ground_yaw = r[(1, 0)].atan2(r[(0, 0)]);
+    let ground_yaw = controller::mission::yaw_of(&ground.q);
     let m = mission(
         &vehicle,
         ground.p,

@@ -11,7 +11,6 @@
 use model::Vehicle;
 use model::flatness::{FlatOutput, FlatnessError, flat_to_state};
 use model::math::rotation;
-use model::state::State;
 use model::trajectory::{Trajectory, TrajectorySample};
 use nalgebra::Vector3;
 
@@ -72,8 +71,9 @@ fn profile(tau: f64) -> [f64; 6] {
     ]
 }
 
-fn yaw_of(state: &State) -> f64 {
-    let r = rotation(&state.q);
+/// Heading of an attitude `[w, x, y, z]`: the angle of the body x axis in the world x-y plane.
+pub fn yaw_of(q: &nalgebra::Vector4<f64>) -> f64 {
+    let r = rotation(q);
     r[(1, 0)].atan2(r[(0, 0)])
 }
 
@@ -159,7 +159,7 @@ pub fn mission(
     let mut samples = transfer(
         vehicle,
         (ground, ground_yaw),
-        (first.state.p, yaw_of(&first.state)),
+        (first.state.p, yaw_of(&first.state.q)),
         climb,
         dt,
     )?;
@@ -202,6 +202,7 @@ pub fn mission(
 mod tests {
     use super::*;
     use model::dynamics::Dynamics;
+    use model::state::State;
 
     use crate::test_support::rpg;
 
@@ -237,7 +238,7 @@ mod tests {
         let last = samples.last().unwrap();
         assert!((last.state.p - Vector3::new(1.5, 2.0, 1.2)).norm() < 1e-9);
         assert!(last.state.v.norm() < 1e-9);
-        assert!((yaw_of(&last.state) - 0.6).abs() < 1e-9);
+        assert!((yaw_of(&last.state.q) - 0.6).abs() < 1e-9);
         // From any sample, the model driven by the sampled thrust rates follows the samples
         // over the next 0.1 s (open loop it is unstable, so longer spans say little).
         let d = Dynamics::new(v.clone());

@@ -11,6 +11,7 @@ use hal::transport::{self, Transport};
 use hal::wire;
 use mavlink::MavHeader;
 use mavlink::dialects::common::*;
+use model::math::{rotation, rpy_from_rotation};
 use nalgebra::{Vector3, Vector4};
 
 /// A command from an allowed ground station.
@@ -126,10 +127,8 @@ impl GroundStation {
         let p = flip(&Vector3::from(s.position));
         let v = flip(&Vector3::from(s.velocity));
         let q = flip_quaternion(&Vector4::from(s.attitude));
-        let (w, x, y, z) = (q[0], q[1], q[2], q[3]);
-        let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
-        let pitch = (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin();
-        let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
+        let rpy = rpy_from_rotation(&rotation(&q));
+        let (roll, pitch, yaw) = (rpy.x, rpy.y, rpy.z);
         self.send(&MavMessage::ATTITUDE(ATTITUDE_DATA {
             time_boot_ms: boot_ms,
             roll: roll as f32,
