@@ -71,6 +71,8 @@ struct Cli {
 struct FlightSummary {
     ticks: u64,
     deadline_misses: u64,
+    /// Ticks whose computation exceeded the control period.
+    compute_overruns: u64,
     held_commands: u64,
     qp_not_converged: u64,
     tick_compute_median_ms: f64,
@@ -444,6 +446,7 @@ fn fly<C: Clock>(
     Ok(FlightSummary {
         ticks: s.ticks,
         deadline_misses: s.deadline_misses,
+        compute_overruns: s.compute_overruns,
         held_commands: s.held_commands,
         qp_not_converged: s.qp_not_converged,
         tick_compute_median_ms: s.compute_quantile(0.5) * 1e3,

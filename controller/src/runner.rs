@@ -98,6 +98,9 @@ impl Default for LoopSettings {
 pub struct LoopStats {
     pub ticks: u64,
     pub deadline_misses: u64,
+    /// Ticks whose computation took longer than the period (what counts in lockstep, where
+    /// the loop waits for the simulator and is never late by its clock).
+    pub compute_overruns: u64,
     pub held_commands: u64,
     pub max_lateness_s: f64,
     pub max_compute_s: f64,
@@ -114,6 +117,7 @@ impl Default for LoopStats {
         LoopStats {
             ticks: 0,
             deadline_misses: 0,
+            compute_overruns: 0,
             held_commands: 0,
             max_lateness_s: 0.0,
             max_compute_s: 0.0,
@@ -320,7 +324,11 @@ impl<C: Clock> ControlLoop<C> {
         }
         self.last_command = command;
         self.stats.ticks += 1;
-        self.stats.record_compute(wall.elapsed().as_secs_f64());
+        let compute = wall.elapsed().as_secs_f64();
+        self.stats.record_compute(compute);
+        if compute > self.settings.period {
+            self.stats.compute_overruns += 1;
+        }
         hal.send(&command)?;
         Ok(Tick {
             t,

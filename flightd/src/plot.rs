@@ -180,3 +180,95 @@ pub fn corner_cutting(
     root.present().context("writing the PNG")?;
     Ok(())
 }
+
+/// `flightd sim`'s picture: the planned and the flown path from above (left), and height
+/// over time (right). `flown` is the simulator's ground-truth log `(t, p)` from take-off to
+/// landing; the plan's clock starts at the race start, `race_start` on the flown clock.
+pub fn planned_vs_flown(
+    out: &Path,
+    track: &Track,
+    traj: &Trajectory,
+    flown: &[(f64, Vector3<f64>)],
+    race_start: f64,
+    caption: &str,
+) -> Result<()> {
+    ensure_font()?;
+    if traj.samples.is_empty() || flown.is_empty() {
+        bail!("nothing to draw: the plan or the flight log is empty");
+    }
+    let bounds = |it: &mut dyn Iterator<Item = f64>| {
+        it.fold((f64::INFINITY, f64::NEG_INFINITY), |a, v| {
+            (a.0.min(v), a.1.max(v))
+        })
+    };
+    let points = || {
+        traj.samples
+            .iter()
+            .map(|s| s.state.p)
+            .chain(flown.iter().map(|(_, p)| *p))
+    };
+    let (x0, x1) = bounds(&mut points().map(|p| p.x));
+    let (y0, y1) = bounds(&mut points().map(|p| p.y));
+    let (_, z1) = bounds(&mut points().map(|p| p.z));
+    let (t1, _) = (flown.last().map_or(1.0, |f| f.0), ());
+    let span = (x1 - x0).max(y1 - y0) * 0.55 + 1.0;
+    let (cx, cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
+
+    let root = BitMapBackend::new(out, (1600, 800)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let (left, right) = root.split_horizontally(800);
+    let mut top = ChartBuilder::on(&left)
+        .caption(caption, ("sans-serif", 20))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(45)
+        .build_cartesian_2d(cx - span..cx + span, cy - span..cy + span)?;
+    top.configure_mesh()
+        .x_desc("x [m]")
+        .y_desc("y [m]")
+        .label_style(("sans-serif", 14))
+        .draw()?;
+    for (a, b) in gate_segments(track) {
+        top.draw_series(LineSeries::new([a, b], BLACK.stroke_width(5)))?;
+    }
+    top.draw_series(LineSeries::new(
+        traj.samples.iter().map(|s| (s.state.p.x, s.state.p.y)),
+        BLACK.stroke_width(1),
+    ))?
+    .label("plan")
+    .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLACK));
+    top.draw_series(LineSeries::new(
+        flown.iter().map(|(_, p)| (p.x, p.y)),
+        BLUE.stroke_width(2),
+    ))?
+    .label("flown (simulator truth)")
+    .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLUE.stroke_width(2)));
+    top.configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 14))
+        .draw()?;
+
+    let mut side = ChartBuilder::on(&right)
+        .caption("height over time", ("sans-serif", 20))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(45)
+        .build_cartesian_2d(0.0..t1, 0.0..z1 + 0.5)?;
+    side.configure_mesh()
+        .x_desc("flight time [s]")
+        .y_desc("z [m]")
+        .label_style(("sans-serif", 14))
+        .draw()?;
+    side.draw_series(LineSeries::new(
+        traj.samples.iter().map(|s| (s.t + race_start, s.state.p.z)),
+        BLACK.stroke_width(1),
+    ))?;
+    side.draw_series(LineSeries::new(
+        flown.iter().map(|(t, p)| (*t, p.z)),
+        BLUE.stroke_width(2),
+    ))?;
+    root.present().context("writing the PNG")?;
+    Ok(())
+}

@@ -31,9 +31,14 @@ pub struct SimArgs {
     pub seed: u64,
     #[command(flatten)]
     pub plan: crate::fly::FlightPlanArgs,
-    /// Keep the planned trajectory and the processes' logs in this directory.
+    /// Keep the processes' logs in this directory (default: a temporary one, removed after
+    /// a successful flight).
     #[arg(long)]
     pub keep: Option<PathBuf>,
+    /// Write the plan (`race.csv`), the simulator's ground-truth flight log (`flight.csv`)
+    /// and the picture of planned against flown path (`flight.png`) here.
+    #[arg(long, default_value = "flightd-sim-out")]
+    pub out: PathBuf,
     #[arg(long)]
     pub json: bool,
 }
@@ -46,6 +51,18 @@ pub struct SitlReport {
     pub crashed: bool,
     pub crash: Option<String>,
     pub landed: bool,
+    /// The lap, first gate to last, as flown (the simulator's gate times) and as planned
+    /// (the plan's samples through the same gate test).
+    pub flown_time_s: Option<f64>,
+    pub planned_time_s: Option<f64>,
+    /// Contouring error (distance to the planned path), mean and max over the flight.
+    pub mean_err_m: f64,
+    pub max_err_m: f64,
+    pub tick_p99_ms: f64,
+    /// Real time: ticks that started more than a period late. Lockstep: ticks whose
+    /// computation exceeded the 10 ms period.
+    pub deadline_misses: u64,
+    /// The planned race, start to rest at the end.
     pub planned_race_time_s: f64,
     /// Time between the first and the last gate as the simulator saw it.
     pub first_to_last_gate_s: Option<f64>,
@@ -54,11 +71,16 @@ pub struct SitlReport {
     pub max_contour_err_m: f64,
     pub tick_compute_median_ms: f64,
     pub tick_compute_p99_ms: f64,
-    pub deadline_misses: u64,
+    /// Ticks whose computation exceeded the period (in either mode).
+    pub compute_overruns: u64,
     pub held_commands: u64,
     pub loop_allocations_per_tick: f64,
     pub lockstep: bool,
     pub mismatch: bool,
+    /// Real time: how long the simulated world stood still because the simulator process
+    /// woke up late (the host, not the flight), and how often.
+    pub sim_clock_slip_s: f64,
+    pub sim_clock_slips: u64,
     /// Why the controller process stopped early, if it did (its last log line).
     pub controller_error: Option<String>,
 }
@@ -96,6 +118,96 @@ fn json_of(stdout: &[u8], who: &str, log: &Path) -> Result<serde_json::Value> {
         .find(|l| l.trim_start().starts_with('{'))
         .with_context(|| format!("{who} printed no summary (its log: {})", log.display()))?;
     serde_json::from_str(line).with_context(|| format!("{who}'s summary is not JSON"))
+}
+
+/// Wait for the controller to finish; meanwhile, with `show`, draw a progress bar from its
+/// status reports (phase, mission time, contouring error). The bar goes to stderr and only
+/// to a terminal.
+fn watch_flight(instance: &str, controller: &mut Child, race: f64, show: bool) -> Result<()> {
+    use indicatif::{ProgressBar, ProgressStyle};
+    let node = ipc::node("flightd-sim")?;
+    let status = ipc::status_subscriber(&node, instance)?;
+    // Take-off and hover (3.5 s), the race, the hover at the end (2 s); landing after.
+    let mission = 3.5 + race + 2.0;
+    let bar = if show {
+        ProgressBar::new((mission * 10.0) as u64)
+    } else {
+        ProgressBar::hidden()
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{prefix:>8} [{bar:40}] {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    bar.set_prefix("waiting");
+    while controller.try_wait()?.is_none() {
+        while let Some(s) = status.receive()? {
+            let phase = match s.phase {
+                ipc::PHASE_TAKEOFF => "take-off",
+                ipc::PHASE_LANDING => "landing",
+                _ => "race",
+            };
+            bar.set_prefix(phase);
+            bar.set_position((s.time_s.max(0.0) * 10.0) as u64);
+            let err = if s.contour_error_m.is_finite() {
+                format!(", contouring error {:.3} m", s.contour_error_m)
+            } else {
+                String::new()
+            };
+            bar.set_message(format!(
+                "t {:5.1} s{err}, tick {:.2} ms, {} deadline misses",
+                s.time_s, s.solve_ms, s.deadline_misses
+            ));
+        }
+        if node.wait(Duration::from_millis(50)).is_err() {
+            bar.abandon();
+            bail!("interrupted while flying");
+        }
+    }
+    bar.finish_and_clear();
+    Ok(())
+}
+
+/// Write `race.csv`, `flight.csv` (copied from the simulator's log) and `flight.png` into
+/// `out`; returns the picture's path. `race_start` is the plan's t = 0 on the flight log's
+/// clock (from the first gate), if known.
+fn write_flight_record(
+    out: &Path,
+    track: &model::track::Track,
+    traj: &Trajectory,
+    flight_log: &Path,
+    race_start: Option<f64>,
+) -> Result<PathBuf> {
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    std::fs::write(out.join("race.csv"), traj.to_csv())?;
+    let csv = std::fs::read_to_string(flight_log).with_context(|| {
+        format!(
+            "no flight log from the simulator ({})",
+            flight_log.display()
+        )
+    })?;
+    std::fs::write(out.join("flight.csv"), &csv)?;
+    let mut flown = Vec::new();
+    for line in csv.lines().skip(1) {
+        let v: Vec<f64> = line
+            .split(',')
+            .take(4)
+            .map(|x| x.parse().unwrap_or(f64::NAN))
+            .collect();
+        if v.len() == 4 && v.iter().all(|x| x.is_finite()) {
+            flown.push((v[0], nalgebra::Vector3::new(v[1], v[2], v[3])));
+        }
+    }
+    let png = out.join("flight.png");
+    crate::plot::planned_vs_flown(
+        &png,
+        track,
+        traj,
+        &flown,
+        race_start.unwrap_or(0.0),
+        &format!("{}: plan (black) and flight (blue), top view", track.name),
+    )?;
+    Ok(png)
 }
 
 /// Ask the instance's planner worker for the flight plan and wait for its answer.
@@ -186,6 +298,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
     let port = free_udp_port()?;
     let motor_time_constant = if args.mismatch { 0.03 } else { 0.02 };
     let (sim_log, ctl_log) = (dir.join("sim.log"), dir.join("controller.log"));
+    let flight_log = dir.join("flight.csv");
 
     let mut sim = Command::new(sibling("sim")?);
     sim.arg("--vehicle")
@@ -196,6 +309,8 @@ pub fn run(args: &SimArgs) -> Result<()> {
         .arg(format!("udpin:127.0.0.1:{port}"))
         .args(["--seed", &args.seed.to_string()])
         .args(["--motor-time-constant", &motor_time_constant.to_string()])
+        .arg("--log")
+        .arg(&flight_log)
         .args(["--until-disarmed", "--json", "--exit-with-parent"]);
     if args.mismatch {
         sim.args(["--mass-scale", "1.1", "--drag-scale", "1.5"])
@@ -242,7 +357,17 @@ pub fn run(args: &SimArgs) -> Result<()> {
         .stderr(std::fs::File::create(&ctl_log)?)
         .spawn()
         .context("cannot start controller")?;
+    let mut ctl = Guard(Some(ctl));
+    watch_flight(
+        &instance,
+        ctl.0.as_mut().context("controller gone")?,
+        traj.duration(),
+        !args.json,
+    )?;
     let ctl_out = ctl
+        .0
+        .take()
+        .context("controller gone")?
         .wait_with_output()
         .context("waiting for the controller")?;
     // A failed controller (it names why on its last log line) still leaves the simulator's
@@ -271,28 +396,76 @@ pub fn run(args: &SimArgs) -> Result<()> {
     let u = |v: &serde_json::Value, k: &str| v[k].as_u64().unwrap_or(0);
     let gates = outcome["gates"].as_array().cloned().unwrap_or_default();
     let gate_time = |g: Option<&serde_json::Value>| g.and_then(|g| g["t"].as_f64());
+    let flown_lap = gate_time(gates.last())
+        .zip(gate_time(gates.first()))
+        .map(|(b, a)| b - a);
+    let planned_gates = sim::physics::Physics::new(
+        &cfg.vehicle,
+        Some(&cfg.track),
+        cfg.track.start.position,
+        &sim::SimSettings::default(),
+    )
+    .gate_times_along(
+        &traj
+            .samples
+            .iter()
+            .map(|s| (s.t, s.state.p))
+            .collect::<Vec<_>>(),
+    );
+    let planned_lap = planned_gates
+        .last()
+        .zip(planned_gates.first())
+        .map(|(b, a)| b.1 - a.1);
+    let (mean_err, max_err) = (
+        f(&controller, "mean_contour_err_m"),
+        f(&controller, "max_contour_err_m"),
+    );
+    let overruns = u(&controller, "compute_overruns");
     let report = SitlReport {
         gates_passed: u(&outcome, "gates_passed"),
         gates_total: u(&outcome, "gates_total"),
         crashed: outcome["crashed"].as_bool().unwrap_or(true),
         crash: outcome["crash"].as_str().map(String::from),
         landed: controller["landed"].as_bool().unwrap_or(false),
+        flown_time_s: flown_lap,
+        planned_time_s: planned_lap,
+        mean_err_m: mean_err,
+        max_err_m: max_err,
+        tick_p99_ms: f(&controller, "tick_compute_p99_ms"),
+        deadline_misses: if args.lockstep {
+            overruns
+        } else {
+            u(&controller, "deadline_misses")
+        },
         planned_race_time_s: traj.duration(),
-        first_to_last_gate_s: gate_time(gates.last())
-            .zip(gate_time(gates.first()))
-            .map(|(b, a)| b - a),
+        first_to_last_gate_s: flown_lap,
         flight_time_s: f(&controller, "flight_time_s"),
-        mean_contour_err_m: f(&controller, "mean_contour_err_m"),
-        max_contour_err_m: f(&controller, "max_contour_err_m"),
+        mean_contour_err_m: mean_err,
+        max_contour_err_m: max_err,
         tick_compute_median_ms: f(&controller, "tick_compute_median_ms"),
         tick_compute_p99_ms: f(&controller, "tick_compute_p99_ms"),
-        deadline_misses: u(&controller, "deadline_misses"),
+        compute_overruns: overruns,
         held_commands: u(&controller, "held_commands"),
         loop_allocations_per_tick: f(&controller, "loop_allocations_per_tick"),
         lockstep: args.lockstep,
         mismatch: args.mismatch,
+        sim_clock_slip_s: f(&outcome, "clock_slip_s"),
+        sim_clock_slips: u(&outcome, "clock_slips"),
         controller_error,
     };
+    // The flight's record for the user: plan, ground truth, and the picture of both.
+    let picture = write_flight_record(&args.out, &cfg.track, &traj, &dir.join("flight.csv"), {
+        let first = |g: Option<&serde_json::Value>| gate_time(g);
+        first(gates.first())
+            .zip(planned_gates.first())
+            .map(|(flown, planned)| flown - planned.1)
+    });
+    if let Err(e) = &picture {
+        eprintln!(
+            "flightd sim: the flight record in {}: {e:#}",
+            args.out.display()
+        );
+    }
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
@@ -312,10 +485,11 @@ pub fn run(args: &SimArgs) -> Result<()> {
                 "NOT landed"
             },
             report.planned_race_time_s,
-            report
-                .first_to_last_gate_s
-                .map(|t| format!(", first to last gate {t:.2} s"))
-                .unwrap_or_default()
+            match (report.planned_time_s, report.flown_time_s) {
+                (Some(p), Some(f)) =>
+                    format!("; lap (first to last gate) {p:.2} s planned, {f:.2} s flown"),
+                _ => String::new(),
+            }
         );
         println!(
             "contouring error mean {:.3} m, max {:.3} m; tick compute median {:.3} ms, p99 {:.3} ms; {} deadline misses, {} held commands",
@@ -326,6 +500,16 @@ pub fn run(args: &SimArgs) -> Result<()> {
             report.deadline_misses,
             report.held_commands
         );
+        if report.sim_clock_slips > 0 {
+            println!(
+                "the simulator woke up late {} times; its world stood still for {:.0} ms in all (the host, not the flight)",
+                report.sim_clock_slips,
+                report.sim_clock_slip_s * 1e3
+            );
+        }
+        if let Ok(png) = &picture {
+            println!("flight log and picture: {}", png.display());
+        }
     }
     if let Some(e) = &report.controller_error {
         eprintln!(

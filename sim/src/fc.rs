@@ -134,6 +134,11 @@ impl FlightController {
         self.landed_since = None;
     }
 
+    /// When the last setpoint arrived (simulated time), if one has.
+    pub fn last_setpoint(&self) -> Option<f64> {
+        self.last_setpoint
+    }
+
     fn setpoint_fresh(&self, now: f64) -> bool {
         self.last_setpoint
             .is_some_and(|t| now - t <= self.offboard_timeout)

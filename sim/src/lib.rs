@@ -3,6 +3,7 @@
 //! binary, and [`lockstep::LockstepHal`] drives it in-process for deterministic tests.
 
 pub mod fc;
+pub mod flight_log;
 pub mod lockstep;
 pub mod physics;
 

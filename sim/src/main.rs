@@ -63,6 +63,9 @@ struct Cli {
     /// Stop once the vehicle has flown (armed) and is disarmed again.
     #[arg(long)]
     until_disarmed: bool,
+    /// At exit, write the ground-truth flight log (CSV, 100 Hz of simulated time) here.
+    #[arg(long)]
+    log: Option<PathBuf>,
     /// At exit, print one JSON object with the flight's outcome (gates, crash, time).
     #[arg(long)]
     json: bool,
@@ -131,6 +134,9 @@ fn main() -> Result<()> {
     let mut link = transport::open(&cli.mavlink)
         .with_context(|| format!("cannot serve MAVLink on {}", cli.mavlink))?;
     let mut sim = Sim::new(&vehicle, track.as_ref(), settings);
+    if cli.log.is_some() {
+        sim.enable_log(0.01);
+    }
     tracing::info!(
         vehicle = vehicle.name,
         track = track.as_ref().map(|t| t.name.as_str()).unwrap_or("none"),
@@ -139,7 +145,7 @@ fn main() -> Result<()> {
         "sim ready"
     );
 
-    sim::serve::run(
+    let served = sim::serve::run(
         &mut sim,
         link.as_mut(),
         &sim::serve::ServeOptions {
@@ -150,6 +156,10 @@ fn main() -> Result<()> {
         },
     );
     let passed = sim.physics.gates_passed().len();
+    if let (Some(path), Some(csv)) = (&cli.log, sim.log_csv()) {
+        std::fs::write(path, csv)
+            .with_context(|| format!("cannot write the flight log {}", path.display()))?;
+    }
     if cli.json {
         let outcome = serde_json::json!({
             "gates_passed": passed,
@@ -157,6 +167,8 @@ fn main() -> Result<()> {
             "crashed": sim.physics.crash().is_some(),
             "crash": sim.physics.crash().map(|c| c.to_string()),
             "sim_time_s": sim.time(),
+            "clock_slip_s": served.clock_slip_s,
+            "clock_slips": served.clock_slips,
             "gates": sim.physics.gates_passed().iter()
                 .map(|(name, t)| serde_json::json!({"gate": name, "t": t}))
                 .collect::<Vec<_>>(),

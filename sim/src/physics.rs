@@ -241,6 +241,21 @@ impl Physics {
             .min_by(|a, b| a.1.total_cmp(&b.1))
     }
 
+    /// When a path `(t, p)` (a planned trajectory, say) passes the gates, by the same test as
+    /// the flight: the gates of the sequence in order, each passed when its exit plane is
+    /// crossed inside the opening.
+    pub fn gate_times_along(&self, path: &[(f64, Vector3<f64>)]) -> Vec<(String, f64)> {
+        let mut passed = Vec::new();
+        for w in path.windows(2) {
+            if let Some(&next) = self.sequence.get(passed.len())
+                && self.gates[next].passed(&w[0].1, &w[1].1)
+            {
+                passed.push((self.gates[next].name.clone(), w[1].0));
+            }
+        }
+        passed
+    }
+
     /// Gates passed so far (name, time), in flight order.
     pub fn gates_passed(&self) -> &[(String, f64)] {
         &self.passed
@@ -269,6 +284,11 @@ impl Physics {
                 v.thrust_min
             }
         });
+    }
+
+    /// The rotor thrusts [N] last commanded (after saturation).
+    pub fn motor_command(&self) -> Vector4<f64> {
+        self.motor_cmd
     }
 
     /// Put the vehicle somewhere (tests and resets).

@@ -17,10 +17,21 @@ pub struct ServeOptions {
     pub until_disarmed: bool,
 }
 
+/// What the service loop saw of its host.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ServeReport {
+    /// Real time: wall-clock time the world stood still because this process woke up late
+    /// (see `SimSettings::max_catch_up`), in total and how many times.
+    pub clock_slip_s: f64,
+    pub clock_slips: u64,
+}
+
 /// Serve until the duration is reached or `stop` is set.
-pub fn run(sim: &mut Sim, link: &mut dyn Transport, opts: &ServeOptions) {
+pub fn run(sim: &mut Sim, link: &mut dyn Transport, opts: &ServeOptions) -> ServeReport {
     let mut buf = vec![0u8; 4096];
     let mut out: Vec<Vec<u8>> = Vec::new();
+    let mut report = ServeReport::default();
+    // Simulated time = wall-clock time since `started` minus the total slip.
     let started = Instant::now();
     let mut last_log = 0.0;
     let mut last_announce = Instant::now();
@@ -43,7 +54,8 @@ pub fn run(sim: &mut Sim, link: &mut dyn Transport, opts: &ServeOptions) {
         } else {
             // Sleep in the socket until the next physics step is due.
             let due = sim.time() + sim.physics.dt();
-            Duration::from_secs_f64((due - started.elapsed().as_secs_f64()).max(0.0))
+            let now = started.elapsed().as_secs_f64() - report.clock_slip_s;
+            Duration::from_secs_f64((due - now).max(0.0))
         };
         let n = match link.recv(&mut buf, timeout) {
             Ok(n) => n,
@@ -68,7 +80,19 @@ pub fn run(sim: &mut Sim, link: &mut dyn Transport, opts: &ServeOptions) {
                 sim.announce(&mut out);
             }
         } else {
-            let wall = started.elapsed().as_secs_f64();
+            let mut wall = started.elapsed().as_secs_f64() - report.clock_slip_s;
+            let behind = wall - sim.time();
+            if behind > sim.settings.max_catch_up {
+                let slip = behind - sim.settings.max_catch_up;
+                report.clock_slip_s += slip;
+                report.clock_slips += 1;
+                wall -= slip;
+                tracing::warn!(
+                    time = sim.time(),
+                    behind_ms = behind * 1e3,
+                    "the simulator woke up late; the world paused for the gap"
+                );
+            }
             let mut stepped = false;
             while sim.time() + sim.physics.dt() <= wall {
                 sim.step();
@@ -97,4 +121,5 @@ pub fn run(sim: &mut Sim, link: &mut dyn Transport, opts: &ServeOptions) {
             );
         }
     }
+    report
 }

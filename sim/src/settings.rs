@@ -35,6 +35,12 @@ pub struct SimSettings {
     pub hold_before_land: f64,
     /// Lockstep: simulated time per received setpoint [s] (default 0.01, a 100 Hz client).
     pub lockstep_step: f64,
+    /// Real time: a wake-up later than this [s] behind the wall clock pauses the world for
+    /// the rest (the simulator's clock slips) instead of flying the last command blind
+    /// through the gap. The host stalling this process is not a flight event; without the
+    /// slip, a 200 ms stall of the simulator (seen on these VMs) flies the vehicle 3 m on a
+    /// stale command. Default 0.02 (two control periods).
+    pub max_catch_up: f64,
     /// Touchdown faster than this [m/s] or more tilted than `crash_tilt_deg` is a crash.
     pub crash_speed: f64,
     pub crash_tilt_deg: f64,
@@ -64,6 +70,7 @@ impl Default for SimSettings {
             offboard_timeout: 0.5,
             hold_before_land: 3.0,
             lockstep_step: 0.01,
+            max_catch_up: 0.02,
             crash_speed: 2.0,
             crash_tilt_deg: 45.0,
             system_id: 1,
@@ -96,6 +103,7 @@ impl SimSettings {
             ("gust_time_constant", self.gust_time_constant),
             ("offboard_timeout", self.offboard_timeout),
             ("lockstep_step", self.lockstep_step),
+            ("max_catch_up", self.max_catch_up),
             ("crash_speed", self.crash_speed),
             ("crash_tilt_deg", self.crash_tilt_deg),
         ];

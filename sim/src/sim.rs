@@ -36,6 +36,7 @@ pub struct Sim {
     crash_reported: bool,
     gates_reported: usize,
     reported: ReportedState,
+    log: Option<crate::flight_log::FlightLog>,
 }
 
 fn quaternion_noise(q: &Vector4<f64>, rot: &Vector3<f64>) -> Vector4<f64> {
@@ -79,6 +80,7 @@ impl Sim {
                 v: Vector3::zeros(),
                 w: Vector3::zeros(),
             },
+            log: None,
         };
         sim.sample_report();
         sim
@@ -86,6 +88,16 @@ impl Sim {
 
     pub fn time(&self) -> f64 {
         self.physics.time()
+    }
+
+    /// Keep a ground-truth flight log from now on, one row per `period` of simulated time.
+    pub fn enable_log(&mut self, period: f64) {
+        self.log = Some(crate::flight_log::FlightLog::new(period));
+    }
+
+    /// The flight log as CSV, if one is kept.
+    pub fn log_csv(&self) -> Option<&str> {
+        self.log.as_ref().map(|l| l.csv())
     }
 
     /// One physics step with the autopilot in the loop.
@@ -96,6 +108,9 @@ impl Sim {
             .update(now, &self.physics.state(), self.physics.on_ground());
         self.physics.command_motors(&cmd);
         self.physics.step();
+        if let Some(log) = &mut self.log {
+            log.record(&self.physics, &self.fc);
+        }
         for e in self.fc.take_events() {
             tracing::info!(time = now, "{e}");
             self.statustext.push(e);

@@ -174,3 +174,54 @@ fn lockstep_hal_refuses_non_finite_commands() {
     );
     assert_eq!(hal.sim.time(), t, "a refused command does not advance time");
 }
+
+/// A link that hears nothing and, once, keeps the simulator asleep for 150 ms (as these VMs
+/// do to a sleeping process).
+struct StallingLink {
+    calls: usize,
+}
+
+impl hal::transport::Transport for StallingLink {
+    fn send(&mut self, _: &[u8]) -> std::io::Result<()> {
+        Ok(())
+    }
+    fn recv(&mut self, _: &mut [u8], timeout: std::time::Duration) -> std::io::Result<usize> {
+        self.calls += 1;
+        std::thread::sleep(if self.calls == 50 {
+            std::time::Duration::from_millis(150)
+        } else {
+            timeout
+        });
+        Ok(0)
+    }
+    fn is_stream(&self) -> bool {
+        false
+    }
+    fn describe(&self) -> String {
+        "stalling test link".into()
+    }
+}
+
+#[test]
+fn a_late_wake_up_pauses_the_world_instead_of_flying_blind_through_it() {
+    let mut sim = Sim::new(&rpg(), None, SimSettings::default());
+    let started = std::time::Instant::now();
+    let report = crate::serve::run(
+        &mut sim,
+        &mut StallingLink { calls: 0 },
+        &crate::serve::ServeOptions {
+            lockstep: false,
+            duration: Some(0.3),
+            stop: None,
+            until_disarmed: false,
+        },
+    );
+    let wall = started.elapsed().as_secs_f64();
+    assert!(report.clock_slips >= 1, "{report:?}");
+    // At most `max_catch_up` of the stall was simulated; the rest stood still.
+    assert!(report.clock_slip_s >= 0.15 - 0.02 - 1e-3, "{report:?}");
+    assert!(
+        wall >= sim.time() + report.clock_slip_s - 0.005,
+        "wall {wall}, {report:?}"
+    );
+}

@@ -9,8 +9,15 @@ pub fn sitl(extra: &[&str]) -> serde_json::Value {
     let _ = binary("sim", "sim");
     let _ = binary("controller", "controller");
     let _ = binary("planner-worker", "planner-worker");
+    static RUN: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let record = std::env::temp_dir().join(format!(
+        "flightd-sim-test-{}-{}",
+        std::process::id(),
+        RUN.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+    ));
     let out = binary("flightd", "flightd")
-        .args(["sim", "--json"])
+        .args(["sim", "--json", "--out"])
+        .arg(&record)
         .args(extra)
         .output()
         .expect("flightd runs");
@@ -21,6 +28,18 @@ pub fn sitl(extra: &[&str]) -> serde_json::Value {
         String::from_utf8_lossy(&out.stderr)
     );
     assert_eq!(stdout.trim().lines().count(), 1, "{stdout}");
+    // The flight's record: the plan, the simulator's truth at 100 Hz, the picture.
+    let log = std::fs::read_to_string(record.join("flight.csv")).expect("flight.csv");
+    assert!(
+        log.starts_with("t,px,py,pz,"),
+        "{}",
+        &log[..80.min(log.len())]
+    );
+    assert!(log.lines().count() > 500, "{} rows", log.lines().count());
+    let png = std::fs::read(record.join("flight.png")).expect("flight.png");
+    assert_eq!(&png[1..4], b"PNG");
+    assert!(record.join("race.csv").exists());
+    let _ = std::fs::remove_dir_all(&record);
     serde_json::from_str(stdout.trim()).expect("one JSON object")
 }
 
@@ -32,6 +51,15 @@ pub fn assert_clean_race(r: &serde_json::Value) {
     assert_eq!(r["gates_total"], 14, "{r}");
     assert_eq!(r["landed"], true, "{r}");
     assert!(r["mean_contour_err_m"].as_f64().unwrap() < 0.1, "{r}");
+    // The field names, the same figures.
+    assert_eq!(r["mean_err_m"], r["mean_contour_err_m"], "{r}");
+    assert_eq!(r["flown_time_s"], r["first_to_last_gate_s"], "{r}");
+    let (planned, flown) = (
+        r["planned_time_s"].as_f64().unwrap(),
+        r["flown_time_s"].as_f64().unwrap(),
+    );
+    assert!((flown - planned).abs() < 0.1 * planned, "{r}");
+    assert!(r["tick_p99_ms"].as_f64().unwrap() > 0.0, "{r}");
     // The race took as long as planned (the vehicle did not stall or hover through it).
     let flown = r["first_to_last_gate_s"].as_f64().unwrap();
     assert!(
