@@ -79,6 +79,8 @@ struct FlightSummary {
     tick_compute_p99_ms: f64,
     tick_compute_max_ms: f64,
     max_lateness_ms: f64,
+    /// Real time: how long the mission clock waited for the vehicle's (a stalled simulator).
+    vehicle_clock_waits_s: f64,
     mean_contour_err_m: f64,
     max_contour_err_m: f64,
     race_time_s: f64,
@@ -206,6 +208,8 @@ fn run(cli: Cli) -> Result<()> {
     let settings = LoopSettings {
         period: 1.0 / cfg.controller.rate_hz,
         command: kind,
+        // In lockstep the loop's clock is the simulator's already.
+        follow_vehicle_clock: (!cli.lockstep).then_some(0.005),
         ..LoopSettings::default()
     };
     // With a flight-stack instance, the status goes to the daemon (and its ground station).
@@ -453,6 +457,7 @@ fn fly<C: Clock>(
         tick_compute_p99_ms: s.compute_quantile(0.99) * 1e3,
         tick_compute_max_ms: s.max_compute_s * 1e3,
         max_lateness_ms: s.max_lateness_s * 1e3,
+        vehicle_clock_waits_s: control.vehicle_clock_waits_s,
         mean_contour_err_m: control.mean_contour_error(),
         max_contour_err_m: s.contour_max,
         race_time_s: m.race_end - m.race_start,

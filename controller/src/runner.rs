@@ -80,6 +80,12 @@ pub struct LoopSettings {
     /// treated as missing [s] (default 0.1).
     pub state_timeout: f64,
     pub command: CommandKind,
+    /// Real time: when the flight controller's clock (the time stamps of its states) stands
+    /// still against ours by more than this [s], the mission's clock waits with it (None:
+    /// never; the default). A real flight controller's clock runs with ours; a simulator on
+    /// a stalled host pauses its world, and a reference that ran on would leave the vehicle
+    /// behind its own plan (and a replan's switch time ahead of the vehicle).
+    pub follow_vehicle_clock: Option<f64>,
 }
 
 impl Default for LoopSettings {
@@ -88,6 +94,7 @@ impl Default for LoopSettings {
             period: 0.01,
             state_timeout: 0.1,
             command: CommandKind::Rates,
+            follow_vehicle_clock: None,
         }
     }
 }
@@ -180,6 +187,10 @@ pub struct ControlLoop<C: Clock> {
     last_command: Command,
     pending: Option<TrajectorySwitch>,
     pub switches: u64,
+    /// Our clock minus the vehicle's, when the mission clock last moved with it.
+    vehicle_skew: Option<f64>,
+    /// Time the mission clock waited for the vehicle's [s].
+    pub vehicle_clock_waits_s: f64,
 }
 
 impl<C: Clock> ControlLoop<C> {
@@ -208,6 +219,8 @@ impl<C: Clock> ControlLoop<C> {
             last_command: neutral,
             pending: None,
             switches: 0,
+            vehicle_skew: None,
+            vehicle_clock_waits_s: 0.0,
         }
     }
 
@@ -265,11 +278,41 @@ impl<C: Clock> ControlLoop<C> {
         t - p.at
     }
 
+    /// Move the mission's t = 0 by however long the vehicle's clock stood still against ours
+    /// since the last look (beyond the tolerance: receipt jitter never accumulates).
+    fn follow_vehicle_clock<H: Hal>(&mut self, hal: &mut H) {
+        let Some(tolerance) = self.settings.follow_vehicle_clock else {
+            return;
+        };
+        let (Some(s), Some(age)) = (hal.state(), hal.link().state_age) else {
+            return;
+        };
+        // The vehicle's clock now, assuming it ran at most one period past its latest state:
+        // while its states stop coming (a paused simulator), the mission waits at once
+        // instead of running ahead and jumping back when they resume.
+        let vehicle_now = s.time + age.as_secs_f64().min(self.settings.period);
+        let skew = self.clock.now() - vehicle_now;
+        if !skew.is_finite() {
+            return;
+        }
+        match self.vehicle_skew {
+            Some(before) if skew - before > tolerance => {
+                let wait = skew - before;
+                self.start += wait;
+                self.vehicle_clock_waits_s += wait;
+                self.vehicle_skew = Some(skew);
+            }
+            Some(_) => {}
+            None => self.vehicle_skew = Some(skew),
+        }
+    }
+
     /// Read, compute, send. Always sends something.
     pub fn tick<H: Hal>(&mut self, hal: &mut H) -> Result<Tick, HalError> {
         // Computation is timed on the wall clock whatever the loop's clock is (a mock clock
         // makes the commands reproducible, not the time they take).
         let wall = std::time::Instant::now();
+        self.follow_vehicle_clock(hal);
         let t = self.clock.now() - self.start;
         let t = self.switch_if_due(t);
         let state = hal.state().filter(|s| {
@@ -384,6 +427,47 @@ mod tests {
                 ..LinkStatus::default()
             }
         }
+    }
+
+    #[test]
+    fn the_mission_clock_waits_while_the_vehicle_clock_stands_still() {
+        let (mut l, mut hal) = hover_setup();
+        l.settings.follow_vehicle_clock = Some(0.005);
+        let set_time = |hal: &mut ScriptedHal, t: f64| {
+            if let Some(s) = &mut hal.state {
+                s.time = t;
+            }
+        };
+        // Both clocks run for 0.1 s, ...
+        for k in 0..10 {
+            set_time(&mut hal, k as f64 * 0.01);
+            l.tick(&mut hal).unwrap();
+            l.clock.time += 0.01;
+        }
+        let before = l.reference_time();
+        // ... the vehicle's stands still for 0.2 s of ours (its states repeat), then resumes.
+        l.clock.time += 0.2;
+        set_time(&mut hal, 0.10);
+        let t = l.tick(&mut hal).unwrap().t;
+        assert!(
+            (t - before).abs() < 1e-9,
+            "the mission ran on: {before} → {t}"
+        );
+        assert!((l.vehicle_clock_waits_s - 0.2).abs() < 1e-9);
+        // Jitter below the tolerance never moves it.
+        l.clock.time += 0.013;
+        set_time(&mut hal, 0.11);
+        let t2 = l.tick(&mut hal).unwrap().t;
+        assert!((t2 - t - 0.013).abs() < 1e-9);
+    }
+
+    #[test]
+    fn by_default_the_mission_clock_is_the_loop_clock() {
+        let (mut l, mut hal) = hover_setup();
+        l.tick(&mut hal).unwrap();
+        l.clock.time += 0.5;
+        assert!((l.tick(&mut hal).unwrap().t - 0.5).abs() < 1e-9);
+        assert_eq!(l.vehicle_clock_waits_s, 0.0);
     }
 
     fn hover_setup() -> (ControlLoop<MockClock>, ScriptedHal) {

@@ -104,12 +104,67 @@ pub enum ReplanError {
     Plan(#[from] PlanError),
 }
 
+/// How much later each retry of a failed or poor replan switches [s], and how many retries.
+const REPLAN_RETRY_STEP: f64 = 0.1;
+const REPLAN_RETRIES: usize = 2;
+
 /// Replan the rest of `previous` from its state at time `at` (the switch time): the flat
 /// output there (position to jerk) is the new start, so the new trajectory joins the old one
 /// with continuous thrust; the gates not yet reached are the new track. A switch inside a
 /// gate's slab is moved to where the slab ends (its exit must still be met). Returns the
 /// plan and the switch time actually used (on `previous`'s clock).
+///
+/// The old plan's own remainder is a feasible answer, so a replan that fails, or takes more
+/// than 10% longer than that remainder, is a poor local optimum of the short (fast-profile)
+/// search from that start: it is tried again from a switch 0.1 s later, twice at most, and
+/// the best plan found is returned.
 pub fn replan(
+    vehicle: &Vehicle,
+    track: &Track,
+    mode: Mode,
+    settings: &FlightPlanSettings,
+    previous: &FlightPlan,
+    at: f64,
+) -> Result<(FlightPlan, f64), ReplanError> {
+    let mut best: Option<(FlightPlan, f64)> = None;
+    let mut first_error = None;
+    for retry in 0..=REPLAN_RETRIES {
+        let from = at + retry as f64 * REPLAN_RETRY_STEP;
+        match replan_once(vehicle, track, mode, settings, previous, from) {
+            Ok((plan, used)) => {
+                let left = previous.total_time - used;
+                let good = plan.total_time <= 1.1 * left;
+                if best.as_ref().is_none_or(|(b, u)| {
+                    plan.total_time - (previous.total_time - used)
+                        < b.total_time - (previous.total_time - u)
+                }) {
+                    best = Some((plan, used));
+                }
+                if good {
+                    break;
+                }
+            }
+            Err(e @ ReplanError::Plan(PlanError::Cancelled)) => return Err(e),
+            // Nothing to replan or a time outside the plan: later switches cannot help.
+            Err(e @ (ReplanError::OutOfPlan(..) | ReplanError::NothingLeft(_))) => {
+                if best.is_some() {
+                    break;
+                }
+                return Err(e);
+            }
+            Err(e) => {
+                first_error.get_or_insert(e);
+            }
+        }
+    }
+    match (best, first_error) {
+        (Some(b), _) => Ok(b),
+        (None, Some(e)) => Err(e),
+        (None, None) => Err(ReplanError::NothingLeft(at)),
+    }
+}
+
+fn replan_once(
     vehicle: &Vehicle,
     track: &Track,
     mode: Mode,
@@ -192,6 +247,18 @@ mod tests {
             "{} vs {left}",
             second.total_time
         );
+        // From anywhere in the race (the daemon asks wherever the vehicle is), within 25%.
+        for k in 0..12 {
+            let from = 0.5 + 0.8 * k as f64;
+            let (p, used) = replan(&v, &track, Mode::Togt, &settings, &first, from)
+                .unwrap_or_else(|e| panic!("replan from {from}: {e}"));
+            let left = first.total_time - used;
+            assert!(
+                p.total_time < 1.25 * left,
+                "from {from}: {} vs {left}",
+                p.total_time
+            );
+        }
         assert!(matches!(
             replan(
                 &v,
