@@ -3,6 +3,7 @@
 use anyhow::{Context, Result};
 use model::config;
 use model::track::Mode;
+use planner_worker::full::{FullPlan, FullSettings, plan_full};
 use planner_worker::poly::planner::{PolyPlan, PolySettings, plan};
 use serde::Serialize;
 use std::path::PathBuf;
@@ -17,6 +18,9 @@ pub enum ModeArg {
 pub enum StageArg {
     /// Stages 1–2: the polynomial planner.
     Poly,
+    /// Stages 1–3: then multiple shooting on the full model (falls back to stage 2, and
+    /// says why in `fallback`, when it does not converge to a verified, faster solution).
+    Full,
 }
 
 #[derive(clap::Args, Debug)]
@@ -27,7 +31,7 @@ pub struct PlanArgs {
     pub vehicle: PathBuf,
     #[arg(long, value_enum, default_value = "togt")]
     pub mode: ModeArg,
-    #[arg(long, value_enum, default_value = "poly")]
+    #[arg(long, value_enum, default_value = "full")]
     pub stage: StageArg,
     /// Write the trajectory, sampled every `--dt` seconds, as CSV.
     #[arg(long)]
@@ -74,6 +78,16 @@ pub struct PlanReport {
     pub iterations: usize,
     pub escalations: usize,
     pub segment_durations_s: Vec<f64>,
+    /// Stage 3 only: the solver's iterations are in `iterations`; these are added.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_defect_m: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stage2_time_s: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub nodes: Option<usize>,
+    /// Why the result is stage 2's although stage 3 was asked for.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fallback: Option<String>,
 }
 
 pub fn mode(m: ModeArg) -> Mode {
@@ -110,8 +124,42 @@ pub fn plan_and_report(
         iterations: result.stage1.iterations + result.stage2.iterations,
         escalations: result.escalations,
         segment_durations_s: result.stage2.segment_durations(),
+        max_defect_m: None,
+        stage2_time_s: None,
+        nodes: None,
+        fallback: None,
     };
     Ok((report, result))
+}
+
+/// Stage 3 from a stage-2 result, summarised in the same fields (and its own).
+pub fn full_and_report(
+    vehicle: &model::Vehicle,
+    track: &model::Track,
+    m: ModeArg,
+    poly: &PolyPlan,
+    mut report: PlanReport,
+    settings: &FullSettings,
+) -> Result<(PlanReport, FullPlan)> {
+    let full = plan_full(vehicle, track, mode(m), poly, settings, Vec::new())
+        .map_err(|e| anyhow::anyhow!("stage 3 of {}: {e}", track.name))?;
+    let fine = &full.verification;
+    report.stage = "full".into();
+    report.stage2_time_s = Some(full.stage2_time);
+    report.total_time_s = full.total_time;
+    report.compute_time_s += full.compute_time;
+    report.iterations = full.iterations;
+    report.nodes = Some(full.nodes);
+    report.max_defect_m = Some(fine.max_defect_m);
+    report.status = full.status.as_str().into();
+    if full.fallback.is_none() {
+        report.length_m = full.trajectory.length();
+        report.peak_thrust_frac = fine.peak_thrust_frac;
+        report.peak_rate_frac = fine.peak_rate_frac;
+        report.segment_durations_s = full.trajectory.segment_durations.clone();
+    }
+    report.fallback = full.fallback.clone();
+    Ok((report, full))
 }
 
 pub fn run(args: &PlanArgs) -> Result<()> {
@@ -122,8 +170,25 @@ pub fn run(args: &PlanArgs) -> Result<()> {
     let vehicle = config::load_vehicle(&args.vehicle)?;
     let track = config::load_track(&args.track)?;
     let (report, result) = plan_and_report(&vehicle, &track, args.mode, &args.profile.settings())?;
-    if let Some(out) = &args.out {
-        let traj = result.stage2.sample(&vehicle, result.yaw, args.dt);
+    let (report, traj) = match args.stage {
+        StageArg::Poly => {
+            let traj = args
+                .out
+                .is_some()
+                .then(|| result.stage2.sample(&vehicle, result.yaw, args.dt));
+            (report, traj)
+        }
+        StageArg::Full => {
+            let settings = FullSettings {
+                output_dt: args.dt,
+                ..Default::default()
+            };
+            let (report, full) =
+                full_and_report(&vehicle, &track, args.mode, &result, report, &settings)?;
+            (report, Some(full.trajectory))
+        }
+    };
+    if let (Some(out), Some(traj)) = (&args.out, traj) {
         std::fs::write(out, traj.to_csv())
             .with_context(|| format!("cannot write {}", out.display()))?;
     }
@@ -148,6 +213,16 @@ pub fn run(args: &PlanArgs) -> Result<()> {
             100.0 * report.peak_rate_frac
         );
         println!("status            {}", report.status);
+        if let Some(d) = report.max_defect_m {
+            println!(
+                "stage 3           {} nodes, largest node defect {d:.1e} m (stage 2: {:.3} s)",
+                report.nodes.unwrap_or(0),
+                report.stage2_time_s.unwrap_or(f64::NAN)
+            );
+        }
+        if let Some(f) = &report.fallback {
+            println!("fell back to stage 2: {f}");
+        }
     }
     Ok(())
 }

@@ -119,6 +119,30 @@ impl BandedLdl {
         inertia
     }
 
+    /// Overwrite with another matrix of the same shape (before `factor`).
+    pub fn copy_from(&mut self, other: &BandedLdl) {
+        assert!(self.n == other.n && self.b == other.b, "shapes differ");
+        self.data.copy_from_slice(&other.data);
+    }
+
+    /// `out = A x` of the (unfactored) symmetric matrix.
+    pub fn symmetric_matvec(&self, x: &[f64], out: &mut [f64]) {
+        let (n, b) = (self.n, self.b);
+        let width = b + 1;
+        out[..n].fill(0.0);
+        for i in 0..n {
+            let lo = i.saturating_sub(b);
+            let row = &self.data[i * width..(i + 1) * width];
+            let mut s = row[b] * x[i];
+            for j in lo..i {
+                let a = row[j + b - i];
+                s += a * x[j];
+                out[j] += a * x[i];
+            }
+            out[i] += s;
+        }
+    }
+
     /// Solve `A x = rhs` in place with the factors.
     pub fn solve(&self, x: &mut [f64]) {
         let (n, b) = (self.n, self.b);

@@ -1,8 +1,157 @@
-//! Stage 3 (paper Sec. V-B): multi-stage multiple shooting on the full model, solved by a
-//! structure-exploiting interior-point method of our own.
+//! Stage 3 (paper Sec. V-A step 3, eq. 53): multi-stage multiple shooting on the full
+//! model, solved by a structure-exploiting interior-point method of our own.
 //!
-//! - [`step`]: the discrete dynamics F (RK4 with substeps) and its exact Jacobians.
-//! - [`ldl`]: the banded LDLᵀ factorisation of the KKT system, with its inertia.
+//! - [`ocp`]: the staged NLP the solver sees (local, link and inequality rows per stage).
+//! - [`step`]: the discrete dynamics F (RK4 with substeps, q renormalised), exact Jacobians.
+//! - [`race`]: the race as a staged NLP: nodes, gates, limits, scaling, the warm start.
+//! - [`ldl`], [`kkt`]: the stage-ordered KKT system and its banded LDLᵀ.
+//! - [`bfgs`]: the partitioned damped-BFGS Hessian.
+//! - [`settings`], [`ipm`]: the interior-point method and its documented defaults.
+//! - [`verify`]: re-integration at 0.1 ms, limits between nodes, sampling for output.
+//!
+//! [`plan_full`] runs it from a stage-2 plan and returns stage 2 (with the reason) on
+//! anything but a verified converged solution that is no slower.
 
+pub mod bfgs;
+pub mod ipm;
+pub mod kkt;
 pub mod ldl;
+pub mod ocp;
+pub mod race;
+pub mod settings;
 pub mod step;
+pub mod verify;
+
+use crate::poly::planner::PolyPlan;
+use model::Vehicle;
+use model::dynamics::Dynamics;
+use model::flatness::flat_to_state;
+use model::track::{Mode, Track};
+use model::trajectory::Trajectory;
+use race::{GateRows, RaceProblem, RaceSettings, RaceSpec, StageCost};
+pub use settings::{IpmSettings, SolverStatus};
+use std::time::Instant;
+pub use verify::Verification;
+
+/// Settings of stage 3.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct FullSettings {
+    pub race: RaceSettings,
+    pub solver: IpmSettings,
+    /// Sample spacing of the output trajectory [s] (default 0.01 when zero).
+    pub output_dt: f64,
+}
+
+/// Stage 3's answer: the trajectory to fly and how it was found.
+#[derive(Clone, Debug)]
+pub struct FullPlan {
+    pub trajectory: Trajectory,
+    /// Total time of `trajectory` [s].
+    pub total_time: f64,
+    /// Stage 2's total time (the warm start) [s].
+    pub stage2_time: f64,
+    pub status: SolverStatus,
+    pub iterations: usize,
+    pub nodes: usize,
+    pub compute_time: f64,
+    pub verification: Verification,
+    /// Why the trajectory is stage 2's, if it is.
+    pub fallback: Option<String>,
+}
+
+/// The rows of the traversal sets in stage 2's order.
+pub fn gate_rows(vehicle: &Vehicle, track: &Track, mode: Mode) -> Result<Vec<GateRows>, String> {
+    let sets = track
+        .traversal_sets(mode, vehicle.collision_radius)
+        .map_err(|(gate, e)| format!("gate {gate}: {e}"))?;
+    Ok(sets.iter().map(|s| GateRows::from_set(&s.set)).collect())
+}
+
+/// Run stage 3 from the stage-2 plan `poly` of `track`.
+pub fn plan_full(
+    vehicle: &Vehicle,
+    track: &Track,
+    mode: Mode,
+    poly: &PolyPlan,
+    settings: &FullSettings,
+    costs: Vec<&dyn StageCost>,
+) -> Result<FullPlan, String> {
+    settings.solver.validate().map_err(|e| e.to_string())?;
+    let started = Instant::now();
+    let stage2 = &poly.stage2;
+    let yaw = poly.yaw;
+    let t2 = stage2.duration();
+    let output_dt = if settings.output_dt > 0.0 { settings.output_dt } else { 0.01 };
+    let guess = |t: f64| {
+        let flat = stage2.flat_output(t.clamp(0.0, t2), yaw);
+        match flat_to_state(vehicle, &flat) {
+            Ok(s) => (s.state.to_vector(), s.thrust_rates),
+            Err(_) => {
+                let hover = vehicle.hover_thrusts().unwrap_or_default();
+                (model::state::State::at_rest(flat.p, hover).to_vector(), Default::default())
+            }
+        }
+    };
+    let spec = RaceSpec {
+        start: guess(0.0).0,
+        end_position: track.end.position,
+        end_velocity: track.end.velocity,
+        gates: gate_rows(vehicle, track, mode)?,
+        segment_durations: stage2.segment_durations(),
+    };
+    if spec.gates.len() + 1 != spec.segment_durations.len() {
+        return Err(format!(
+            "stage 2 has {} segments for {} traversal sets",
+            spec.segment_durations.len(),
+            spec.gates.len()
+        ));
+    }
+    let problem = RaceProblem::new(
+        Dynamics::new(vehicle.clone()),
+        spec,
+        settings.race.clone(),
+        guess,
+        costs,
+    );
+    let result = ipm::solve(&problem, &settings.solver);
+    let (trajectory, verification) = verify::reintegrate(&problem, &result.y, output_dt);
+    let total = trajectory.segment_durations.iter().sum::<f64>();
+    let fallback = if !matches!(result.status, SolverStatus::Converged | SolverStatus::Acceptable) {
+        Some(format!("the solver stopped: {}", result.status.as_str()))
+    } else if let Err(e) = verification.holds(vehicle.thrust_min, vehicle.thrust_max) {
+        Some(format!("the solution fails its check: {e}"))
+    } else if total > t2 {
+        Some(format!("stage 3 ({total:.3} s) is slower than stage 2 ({t2:.3} s)"))
+    } else {
+        None
+    };
+    let nodes = problem.intervals();
+    let compute_time = started.elapsed().as_secs_f64();
+    Ok(match fallback {
+        None => FullPlan {
+            trajectory,
+            total_time: total,
+            stage2_time: t2,
+            status: result.status,
+            iterations: result.iterations,
+            nodes,
+            compute_time,
+            verification,
+            fallback: None,
+        },
+        Some(reason) => FullPlan {
+            trajectory: stage2.sample(vehicle, yaw, output_dt),
+            total_time: t2,
+            stage2_time: t2,
+            status: result.status,
+            iterations: result.iterations,
+            nodes,
+            compute_time,
+            verification,
+            fallback: Some(reason),
+        },
+    })
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,529 @@
+//! A primal-dual interior-point method for [`StagedNlp`] problems (the solver of stage 3).
+//!
+//! The barrier problem  min Σ cost_k − μ Σ ln s  s.t.  c = 0, l = 0, g + s = 0  is solved
+//! by Newton steps on its KKT conditions for a decreasing μ (Fiacco–McCormick, the update
+//! of Wächter & Biegler 2006), with
+//! - the stage-ordered KKT system of [`super::kkt`], one banded factorisation per step;
+//! - the partitioned damped-BFGS Hessian of [`super::bfgs`];
+//! - an ℓ1 merit line search with the fraction-to-boundary rule and a second-order
+//!   correction of the constraints when the full step is rejected (Maratos effect).
+
+use super::bfgs::StageBfgs;
+use super::kkt::{Kkt, KktLayout};
+use super::ocp::{StageDims, StageEval, StageMultipliers, StagedNlp};
+pub use super::settings::{IpmSettings, SolverStatus};
+use nalgebra::{DMatrix, DVector};
+use std::time::Instant;
+
+/// The solver's answer.
+#[derive(Clone, Debug)]
+pub struct IpmResult {
+    pub status: SolverStatus,
+    /// Stage variables at the last accepted iterate.
+    pub y: Vec<Vec<f64>>,
+    pub iterations: usize,
+    pub objective: f64,
+    /// Scaled KKT error of the unperturbed problem (μ = 0).
+    pub kkt_error: f64,
+    /// Largest equality residual or inequality excess.
+    pub constraint_violation: f64,
+    pub solve_time: f64,
+}
+
+/// Primal and dual variables of every stage.
+#[derive(Clone, Debug)]
+struct Iterate {
+    y: Vec<DVector<f64>>,
+    lam_local: Vec<DVector<f64>>,
+    lam_link: Vec<DVector<f64>>,
+    s: Vec<DVector<f64>>,
+    z: Vec<DVector<f64>>,
+}
+
+/// Residuals and error measures at an iterate.
+struct Residuals {
+    /// ∇_y of the Lagrangian, per stage.
+    dual: Vec<DVector<f64>>,
+    stationarity: f64,
+    violation: f64,
+    complementarity: f64,
+    /// Scale factors of the stationarity and complementarity errors (IPOPT's s_d, s_c).
+    scale_d: f64,
+    scale_c: f64,
+}
+
+fn evaluate_all<P: StagedNlp>(p: &P, y: &[DVector<f64>], evals: &mut [StageEval], derivatives: bool) {
+    let n = y.len();
+    for k in 0..n {
+        let next = (k + 1 < n).then(|| y[k + 1].as_slice());
+        evals[k].clear();
+        p.eval(k, y[k].as_slice(), next, &mut evals[k], derivatives);
+    }
+}
+
+/// ∇_{y_k} of stage k's own Lagrangian terms (without the previous stage's link rows).
+fn stage_lagrangian_gradient(e: &StageEval, lam_local: &DVector<f64>, lam_link: &DVector<f64>, z: &DVector<f64>) -> DVector<f64> {
+    let mut g = DVector::from_column_slice(&e.grad);
+    g += e.local_jac.tr_mul(lam_local);
+    g += e.link_jac.tr_mul(lam_link);
+    g += e.ineq_jac.tr_mul(z);
+    g
+}
+
+fn residuals(dims: &[StageDims], evals: &[StageEval], it: &Iterate, mu: f64) -> Residuals {
+    let n = dims.len();
+    let mut dual = Vec::with_capacity(n);
+    let (mut stat, mut viol, mut comp) = (0.0f64, 0.0f64, 0.0f64);
+    let (mut lam_sum, mut z_sum, mut rows, mut ineqs) = (0.0, 0.0, 0usize, 0usize);
+    for k in 0..n {
+        let e = &evals[k];
+        let mut g = stage_lagrangian_gradient(e, &it.lam_local[k], &it.lam_link[k], &it.z[k]);
+        if k > 0 {
+            g += evals[k - 1].link_jac_next.tr_mul(&it.lam_link[k - 1]);
+        }
+        stat = stat.max(g.amax());
+        dual.push(g);
+        for v in e.local.iter().chain(e.link.iter()) {
+            viol = viol.max(v.abs());
+        }
+        for i in 0..dims[k].ineq {
+            viol = viol.max((e.ineq[i] + it.s[k][i]).abs());
+            comp = comp.max((it.s[k][i] * it.z[k][i] - mu).abs());
+        }
+        lam_sum += it.lam_local[k].lp_norm(1) + it.lam_link[k].lp_norm(1);
+        z_sum += it.z[k].lp_norm(1);
+        rows += dims[k].local + dims[k].link;
+        ineqs += dims[k].ineq;
+    }
+    let s_max = 100.0;
+    let scale_d = ((lam_sum + z_sum) / ((rows + ineqs).max(1) as f64)).max(s_max) / s_max;
+    let scale_c = (z_sum / (ineqs.max(1) as f64)).max(s_max) / s_max;
+    Residuals {
+        dual,
+        stationarity: stat,
+        violation: viol,
+        complementarity: comp,
+        scale_d,
+        scale_c,
+    }
+}
+
+impl Residuals {
+    fn error(&self) -> f64 {
+        (self.stationarity / self.scale_d)
+            .max(self.violation)
+            .max(self.complementarity / self.scale_c)
+    }
+}
+
+/// The ℓ1 merit function of the barrier problem and the parts of it a step changes.
+fn merit(evals: &[StageEval], s: &[DVector<f64>], mu: f64, nu: f64) -> f64 {
+    let mut phi = 0.0;
+    for (e, s) in evals.iter().zip(s) {
+        phi += e.cost;
+        phi += nu * (e.local.iter().chain(e.link.iter()).map(|v| v.abs()).sum::<f64>());
+        for i in 0..s.len() {
+            phi += nu * (e.ineq[i] + s[i]).abs() - mu * s[i].ln();
+        }
+    }
+    phi
+}
+
+fn violation_l1(evals: &[StageEval], s: &[DVector<f64>]) -> f64 {
+    let mut v = 0.0;
+    for (e, s) in evals.iter().zip(s) {
+        v += e.local.iter().chain(e.link.iter()).map(|v| v.abs()).sum::<f64>();
+        for i in 0..s.len() {
+            v += (e.ineq[i] + s[i]).abs();
+        }
+    }
+    v
+}
+
+/// Largest α ≤ 1 with v + α dv ≥ (1 − τ) v.
+fn fraction_to_boundary(v: &[DVector<f64>], dv: &[DVector<f64>], tau: f64) -> f64 {
+    let mut alpha: f64 = 1.0;
+    for (v, dv) in v.iter().zip(dv) {
+        for i in 0..v.len() {
+            if dv[i] < 0.0 {
+                alpha = alpha.min(-tau * v[i] / dv[i]);
+            }
+        }
+    }
+    alpha
+}
+
+/// The Newton direction of one iteration.
+struct Direction {
+    dy: Vec<DVector<f64>>,
+    dlam_local: Vec<DVector<f64>>,
+    dlam_link: Vec<DVector<f64>>,
+    ds: Vec<DVector<f64>>,
+    dz: Vec<DVector<f64>>,
+}
+
+/// Solve for the step; `eq_residual` overrides the equality right-hand sides (the
+/// second-order correction), else they are −c and −l at the iterate.
+#[allow(clippy::too_many_arguments)]
+fn direction(
+    kkt: &mut Kkt,
+    evals: &[StageEval],
+    it: &Iterate,
+    res: &Residuals,
+    ineq_residual: &[DVector<f64>],
+    eq_residual: Option<&[(DVector<f64>, DVector<f64>)]>,
+    mu: f64,
+    refinements: usize,
+) -> Direction {
+    let l = kkt.layout.clone();
+    let n = l.dims.len();
+    let mut rhs = vec![0.0; l.n];
+    for k in 0..n {
+        let e = &evals[k];
+        let d = l.dims[k];
+        // −r_d − Gᵀ S⁻¹ (Z r_g − r_s), r_g = g + s, r_s = s∘z − μ.
+        let mut w = DVector::zeros(d.ineq);
+        for i in 0..d.ineq {
+            let (s, z) = (it.s[k][i], it.z[k][i]);
+            w[i] = (z * ineq_residual[k][i] - (s * z - mu)) / s;
+        }
+        let r = -&res.dual[k] - e.ineq_jac.tr_mul(&w);
+        rhs[l.y[k]..l.y[k] + d.nv].copy_from_slice(r.as_slice());
+        match eq_residual {
+            None => {
+                for r in 0..d.local {
+                    rhs[l.local[k] + r] = -e.local[r];
+                }
+                for r in 0..d.link {
+                    rhs[l.link[k] + r] = -e.link[r];
+                }
+            }
+            Some(eq) => {
+                for r in 0..d.local {
+                    rhs[l.local[k] + r] = -eq[k].0[r];
+                }
+                for r in 0..d.link {
+                    rhs[l.link[k] + r] = -eq[k].1[r];
+                }
+            }
+        }
+    }
+    kkt.solve(&mut rhs, refinements);
+    let mut dir = Direction {
+        dy: Vec::with_capacity(n),
+        dlam_local: Vec::with_capacity(n),
+        dlam_link: Vec::with_capacity(n),
+        ds: Vec::with_capacity(n),
+        dz: Vec::with_capacity(n),
+    };
+    for k in 0..n {
+        let d = l.dims[k];
+        let dy = DVector::from_column_slice(&rhs[l.y[k]..l.y[k] + d.nv]);
+        dir.dlam_local
+            .push(DVector::from_column_slice(&rhs[l.local[k]..l.local[k] + d.local]));
+        dir.dlam_link
+            .push(DVector::from_column_slice(&rhs[l.link[k]..l.link[k] + d.link]));
+        // Δs = −r_g − G Δy;  Δz = S⁻¹(Z r_g − r_s) + Σ G Δy.
+        let gdy = &evals[k].ineq_jac * &dy;
+        let mut ds = DVector::zeros(d.ineq);
+        let mut dz = DVector::zeros(d.ineq);
+        for i in 0..d.ineq {
+            let (s, z) = (it.s[k][i], it.z[k][i]);
+            ds[i] = -ineq_residual[k][i] - gdy[i];
+            dz[i] = (z * ineq_residual[k][i] - (s * z - mu)) / s + z / s * gdy[i];
+        }
+        dir.dy.push(dy);
+        dir.ds.push(ds);
+        dir.dz.push(dz);
+    }
+    dir
+}
+
+/// Solve `problem` from its initial point.
+pub fn solve<P: StagedNlp>(problem: &P, settings: &IpmSettings) -> IpmResult {
+    let started = Instant::now();
+    let n = problem.stages();
+    let dims: Vec<StageDims> = (0..n).map(|k| problem.dims(k)).collect();
+    let nv_next = |k: usize| if k + 1 < n { dims[k + 1].nv } else { 0 };
+    let mut evals: Vec<StageEval> = (0..n).map(|k| StageEval::new(dims[k], nv_next(k))).collect();
+    let mut trial = evals.clone();
+    let mut kkt = Kkt::new(KktLayout::new(&dims));
+    let mut bfgs: Vec<StageBfgs> = dims.iter().map(|d| StageBfgs::new(d.nv, settings.hessian_init)).collect();
+
+    let mut it = Iterate {
+        y: dims
+            .iter()
+            .enumerate()
+            .map(|(k, d)| {
+                let mut y = vec![0.0; d.nv];
+                problem.initial(k, &mut y);
+                DVector::from_vec(y)
+            })
+            .collect(),
+        lam_local: dims.iter().map(|d| DVector::zeros(d.local)).collect(),
+        lam_link: dims.iter().map(|d| DVector::zeros(d.link)).collect(),
+        s: Vec::new(),
+        z: Vec::new(),
+    };
+    let mut mu = settings.mu_init;
+    evaluate_all(problem, &it.y, &mut evals, true);
+    for k in 0..n {
+        let s = DVector::from_iterator(
+            dims[k].ineq,
+            evals[k].ineq.iter().map(|g| (-g).max(settings.slack_floor)),
+        );
+        let z = s.map(|s| mu / s);
+        it.s.push(s);
+        it.z.push(z);
+    }
+    let mut nu: f64 = 1.0;
+    let mut delta_w: f64 = 0.0;
+    let tau_min: f64 = 0.99;
+    let mu_min = settings.tolerance / 10.0;
+    let status;
+    let mut iterations = 0;
+    let mut failures = 0;
+    let mut history: Vec<f64> = Vec::new();
+
+    loop {
+        if !evals.iter().all(|e| e.cost.is_finite() && e.link.iter().all(|v| v.is_finite())) {
+            status = SolverStatus::NumericalError;
+            break;
+        }
+        // Step 1: the errors; stop, or lower the barrier while its problem is solved.
+        let res0 = residuals(&dims, &evals, &it, 0.0);
+        if res0.error() <= settings.tolerance && res0.violation <= settings.constraint_tolerance {
+            status = SolverStatus::Converged;
+            break;
+        }
+        // Acceptable (IPOPT's second level): feasible to `acceptable_violation` and the
+        // objective has stopped improving over `acceptable_iterations` iterations.
+        let objective: f64 = evals.iter().map(|e| e.cost).sum();
+        history.push(objective);
+        if res0.violation <= settings.acceptable_violation
+            && mu <= 10.0 * mu_min
+            && history.len() > settings.acceptable_iterations
+        {
+            let before = history[history.len() - 1 - settings.acceptable_iterations];
+            if (before - objective).abs() <= settings.acceptable_objective_change * objective.abs().max(1.0) {
+                status = SolverStatus::Acceptable;
+                break;
+            }
+        }
+        if iterations >= settings.max_iterations {
+            status = SolverStatus::MaxIterations;
+            break;
+        }
+        if settings.time_limit.is_some_and(|t| started.elapsed().as_secs_f64() > t) {
+            status = SolverStatus::TimeLimit;
+            break;
+        }
+        let mut res = residuals(&dims, &evals, &it, mu);
+        while mu > mu_min && res.error() <= 10.0 * mu {
+            mu = mu_min.max((0.2 * mu).min(mu.powf(1.5)));
+            res = residuals(&dims, &evals, &it, mu);
+        }
+        iterations += 1;
+
+        // Step 2: the condensed stage blocks H_k = B_k + Gᵀ Σ G and the factorisation,
+        // regularised further if the inertia says it went wrong numerically.
+        let h: Vec<DMatrix<f64>> = (0..n)
+            .map(|k| {
+                let g = &evals[k].ineq_jac;
+                let sigma = DVector::from_fn(dims[k].ineq, |i, _| it.z[k][i] / it.s[k][i]);
+                let mut h = bfgs[k].b.clone();
+                let m = StageMultipliers {
+                    local: it.lam_local[k].as_slice(),
+                    link: it.lam_link[k].as_slice(),
+                    ineq: it.z[k].as_slice(),
+                };
+                problem.hessian(k, it.y[k].as_slice(), &m, &mut h);
+                h += g.tr_mul(&DMatrix::from_diagonal(&sigma)) * g;
+                h
+            })
+            .collect();
+        kkt.assemble(&h, &evals);
+        // Inertia correction (Wächter & Biegler 2006, Alg. IC): an exact Hessian may be
+        // indefinite; δ_w grows until the factorisation has one negative pivot per row.
+        let last = delta_w;
+        let mut trial_w = if last == 0.0 { 0.0 } else { (last / 3.0).max(1e-20) };
+        let mut factored = false;
+        for _ in 0..40 {
+            let inertia = kkt.factor(trial_w.max(settings.primal_regularization), settings.delta_c);
+            if kkt.inertia_is_correct(inertia) {
+                factored = true;
+                break;
+            }
+            trial_w = if trial_w == 0.0 {
+                if last == 0.0 { 1e-4 } else { last / 3.0 }
+            } else {
+                trial_w * if last == 0.0 { 100.0 } else { 8.0 }
+            };
+            if trial_w > 1e20 {
+                break;
+            }
+        }
+        if !factored {
+            status = SolverStatus::NumericalError;
+            break;
+        }
+        delta_w = trial_w;
+
+        // Step 3: the Newton direction.
+        let ineq_res: Vec<DVector<f64>> = (0..n)
+            .map(|k| DVector::from_fn(dims[k].ineq, |i, _| evals[k].ineq[i] + it.s[k][i]))
+            .collect();
+        let dir = direction(&mut kkt, &evals, &it, &res, &ineq_res, None, mu, settings.refinements);
+        if !dir.dy.iter().all(|d| d.iter().all(|v| v.is_finite())) {
+            status = SolverStatus::NumericalError;
+            break;
+        }
+
+        // Step 4: the step lengths the bounds allow (fraction to the boundary).
+        let tau = tau_min.max(1.0 - mu);
+        let alpha_p = fraction_to_boundary(&it.s, &dir.ds, tau);
+        let z_next: Vec<DVector<f64>> = it.z.clone();
+        let alpha_d = fraction_to_boundary(&z_next, &dir.dz, tau);
+
+        // Step 5: the merit penalty. Above the largest new multiplier the Newton direction
+        // descends: D ≤ −dᵀWd − (ν − ‖λ⁺‖∞)‖c‖₁ (Nocedal & Wright Thm. 18.2); halfway
+        // back towards it otherwise, so that one wild early multiplier does not freeze the
+        // line search for the rest of the solve (Powell 1978).
+        let mut d_f = 0.0;
+        let mut largest: f64 = 0.0;
+        for k in 0..n {
+            d_f += DVector::from_column_slice(&evals[k].grad).dot(&dir.dy[k]);
+            for i in 0..dims[k].ineq {
+                d_f -= mu * dir.ds[k][i] / it.s[k][i];
+            }
+            largest = largest
+                .max((&it.lam_local[k] + &dir.dlam_local[k]).amax())
+                .max((&it.lam_link[k] + &dir.dlam_link[k]).amax())
+                .max((&it.z[k] + &dir.dz[k]).amax());
+        }
+        let v1 = violation_l1(&evals, &it.s);
+        nu = (1.1 * largest).max(0.5 * (nu + largest)).max(1e-6);
+        if !nu.is_finite() || nu > 1e12 {
+            status = SolverStatus::Infeasible;
+            break;
+        }
+        let phi0 = merit(&evals, &it.s, mu, nu);
+        let slope = d_f - nu * v1;
+
+        // Step 6: backtracking on the merit function, with one second-order correction.
+        let mut alpha = alpha_p;
+        let mut accepted: Option<(f64, Vec<DVector<f64>>, Vec<DVector<f64>>)> = None;
+        let mut tried_soc = false;
+        for _ in 0..40 {
+            let y_t: Vec<DVector<f64>> = (0..n).map(|k| &it.y[k] + &dir.dy[k] * alpha).collect();
+            let s_t: Vec<DVector<f64>> = (0..n).map(|k| &it.s[k] + &dir.ds[k] * alpha).collect();
+            evaluate_all(problem, &y_t, &mut trial, false);
+            let phi = merit(&trial, &s_t, mu, nu);
+            if std::env::var_os("IPM_TRACE").is_some() && alpha == alpha_p {
+                let mut worst = (0.0, 0, 0, 0.0);
+                for (k, e) in trial.iter().enumerate() {
+                    for (i, v) in e.link.iter().enumerate() {
+                        if v.abs() > worst.0 { worst = (v.abs(), k, i, dir.dy[k].amax()); }
+                    }
+                }
+                let big = dir.dy.iter().enumerate().map(|(k, d)| (d.iamax(), k, d.amax())).max_by(|a, b| a.2.total_cmp(&b.2)).unwrap();
+                eprintln!("  worst link row {worst:?}; largest step (index, stage, size) {big:?}");
+                eprintln!("  ls: phi0 {phi0:.9} slope {slope:.3e} phi(a_p) {phi:.9} d_f {d_f:.3e} v1 {v1:.3e} viol_t {:.3e}", violation_l1(&trial, &s_t));
+            }
+            if phi.is_finite() && phi <= phi0 + 1e-4 * alpha * slope.min(0.0) {
+                accepted = Some((alpha, y_t, s_t));
+                break;
+            }
+            if !tried_soc && alpha == alpha_p {
+                tried_soc = true;
+                // Correct the equality rows by their value after the full step.
+                let eq: Vec<(DVector<f64>, DVector<f64>)> = (0..n)
+                    .map(|k| {
+                        (
+                            DVector::from_fn(dims[k].local, |r, _| alpha * evals[k].local[r] + trial[k].local[r]),
+                            DVector::from_fn(dims[k].link, |r, _| alpha * evals[k].link[r] + trial[k].link[r]),
+                        )
+                    })
+                    .collect();
+                let soc = direction(&mut kkt, &evals, &it, &res, &ineq_res, Some(&eq), mu, settings.refinements);
+                let a_soc = fraction_to_boundary(&it.s, &soc.ds, tau);
+                let y_c: Vec<DVector<f64>> = (0..n).map(|k| &it.y[k] + &soc.dy[k] * a_soc).collect();
+                let s_c: Vec<DVector<f64>> = (0..n).map(|k| &it.s[k] + &soc.ds[k] * a_soc).collect();
+                evaluate_all(problem, &y_c, &mut trial, false);
+                let phi = merit(&trial, &s_c, mu, nu);
+                if phi.is_finite() && phi <= phi0 + 1e-4 * alpha * slope.min(0.0) {
+                    accepted = Some((a_soc, y_c, s_c));
+                    break;
+                }
+            }
+            alpha *= 0.5;
+            if alpha < 1e-12 {
+                break;
+            }
+        }
+        let Some((alpha, y_new, s_new)) = accepted else {
+            // Forget the curvature once before giving up.
+            failures += 1;
+            if failures > 2 {
+                status = SolverStatus::LineSearchFailed;
+                break;
+            }
+            bfgs.iter_mut().for_each(StageBfgs::reset);
+            delta_w = delta_w.max(1e-4);
+            continue;
+        };
+        failures = 0;
+        if std::env::var_os("IPM_TRACE").is_some() {
+            eprintln!(
+                "it {iterations:3} obj {:.6} err {:.2e} (stat {:.1e} comp {:.1e}) viol {:.2e} mu {mu:.1e} nu {nu:.1e} a_p {alpha_p:.2e} a {alpha:.2e} a_d {alpha_d:.2e} dw {delta_w:.1e} |dy| {:.1e} |dl| {:.1e} |dz| {:.1e}",
+                evals.iter().map(|e| e.cost).sum::<f64>(),
+                res0.error(),
+                res.stationarity / res.scale_d,
+                res.complementarity / res.scale_c,
+                res0.violation,
+                dir.dy.iter().map(|d| d.amax()).fold(0.0, f64::max),
+                dir.dlam_link.iter().map(|d| d.amax()).fold(0.0, f64::max),
+                dir.dz.iter().map(|d| d.amax()).fold(0.0, f64::max),
+            );
+        }
+
+        // Step 7: move, update the multipliers, keep z near μ/s (IPOPT's κ_Σ safeguard).
+        let y_old = std::mem::replace(&mut it.y, y_new);
+        it.s = s_new;
+        for k in 0..n {
+            it.lam_local[k] += &dir.dlam_local[k] * alpha;
+            it.lam_link[k] += &dir.dlam_link[k] * alpha;
+            it.z[k] += &dir.dz[k] * alpha_d;
+            for i in 0..dims[k].ineq {
+                let (s, z) = (it.s[k][i], it.z[k][i]);
+                it.z[k][i] = z.clamp(mu / (1e10 * s), 1e10 * mu / s);
+            }
+        }
+        std::mem::swap(&mut evals, &mut trial);
+        evaluate_all(problem, &it.y, &mut evals, true);
+
+        // Step 8: the BFGS blocks learn from the change of each stage's Lagrangian gradient.
+        for k in 0..n {
+            let s = &it.y[k] - &y_old[k];
+            let g_new = stage_lagrangian_gradient(&evals[k], &it.lam_local[k], &it.lam_link[k], &it.z[k]);
+            let g_old = stage_lagrangian_gradient(&trial[k], &it.lam_local[k], &it.lam_link[k], &it.z[k]);
+            bfgs[k].update(&s, &(g_new - g_old));
+        }
+    }
+    let res0 = residuals(&dims, &evals, &it, 0.0);
+    let mut violation = res0.violation;
+    for e in &evals {
+        for g in &e.ineq {
+            violation = violation.max(*g);
+        }
+    }
+    IpmResult {
+        status,
+        y: it.y.iter().map(|y| y.as_slice().to_vec()).collect(),
+        iterations,
+        objective: evals.iter().map(|e| e.cost).sum(),
+        kkt_error: res0.error(),
+        constraint_violation: violation,
+        solve_time: started.elapsed().as_secs_f64(),
+    }
+}

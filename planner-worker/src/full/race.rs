@@ -1,0 +1,463 @@
+//! The race as a multi-stage NLP (paper eq. 53): RK4 multiple shooting on the full model,
+//! one time-step variable per segment, the gates (TOGT) or waypoint balls (TOWP) at the
+//! nodes that end the segments, and the vehicle's limits at every node.
+//!
+//! Stage k < N holds y_k = [x̂_k (17), η_k, û_k (4)], stage N holds x̂_N. The hats are
+//! scaled units (speeds /10 m/s, rates /10 rad/s, thrusts /f_max, thrust rates /ḟ_max):
+//! every variable and row is of order one, which the solver's tolerances assume. The
+//! step of node k is h_k = h̄_s η_k with h̄_s = T_s / N_s from stage 2, so η = 1 is the
+//! warm start and the continuity rows η_{k+1} = η_k hold it per segment (the "augmented
+//! state" of the issue).
+
+use super::ocp::{StageDims, StageEval, StageMultipliers, StagedNlp};
+use nalgebra::DMatrix;
+use super::step::{stage_jacobian, step, step_with_jacobian};
+use model::dynamics::{Dynamics, Input, StateVector};
+use model::state::idx;
+use nalgebra::{SVector, Vector3};
+
+/// Variables of a stage that has an input.
+pub const NV: usize = 22;
+const ETA: usize = 17;
+const U: usize = 18;
+
+/// What a traversal set asks of the node that ends its segment.
+#[derive(Clone, Debug, PartialEq)]
+pub enum GateRows {
+    /// a·p = b rows (the plane of a planar gate) and a·p ≤ b rows (its sides, or a tunnel).
+    Halfspaces {
+        planes: Vec<(Vector3<f64>, f64)>,
+        sides: Vec<(Vector3<f64>, f64)>,
+    },
+    /// ‖p − c‖ ≤ r (TOWP).
+    Ball { center: Vector3<f64>, radius: f64 },
+}
+
+impl GateRows {
+    /// From a convex set: a prism's two opposite caps at one offset are a plane.
+    pub fn from_set(set: &model::geometry::ConvexSet) -> GateRows {
+        match set {
+            model::geometry::ConvexSet::Ball { center, radius } => GateRows::Ball {
+                center: *center,
+                radius: *radius,
+            },
+            model::geometry::ConvexSet::Prism(prism) => {
+                let h = prism.halfspaces();
+                let rows: Vec<(Vector3<f64>, f64)> =
+                    h.normals.iter().copied().zip(h.offsets.iter().copied()).collect();
+                let n = rows.len();
+                if prism.is_planar() && n >= 2 {
+                    GateRows::Halfspaces {
+                        planes: vec![rows[n - 2]],
+                        sides: rows[..n - 2].to_vec(),
+                    }
+                } else {
+                    GateRows::Halfspaces {
+                        planes: Vec::new(),
+                        sides: rows,
+                    }
+                }
+            }
+        }
+    }
+
+    fn equalities(&self) -> usize {
+        match self {
+            GateRows::Halfspaces { planes, .. } => planes.len(),
+            GateRows::Ball { .. } => 0,
+        }
+    }
+
+    fn inequalities(&self) -> usize {
+        match self {
+            GateRows::Halfspaces { sides, .. } => sides.len(),
+            GateRows::Ball { .. } => 1,
+        }
+    }
+}
+
+/// An extra cost at every node (perception objectives, regularisation) in physical units.
+pub trait StageCost: Sync {
+    /// The cost of node k with state x and step h (h = 0 at the last node), adding its
+    /// gradient to `grad_x` and `grad_h`.
+    fn eval(&self, node: usize, x: &StateVector, h: f64, grad_x: &mut StateVector, grad_h: &mut f64) -> f64;
+}
+
+/// The race's data.
+#[derive(Clone, Debug)]
+pub struct RaceSpec {
+    pub start: StateVector,
+    pub end_position: Vector3<f64>,
+    pub end_velocity: Vector3<f64>,
+    /// One per traversal set, in flight order.
+    pub gates: Vec<GateRows>,
+    /// Stage 2's segment durations (one more than the gates: the last ends at the end).
+    pub segment_durations: Vec<f64>,
+}
+
+/// Discretisation and limits of the problem.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RaceSettings {
+    /// Target node spacing [s] (default 0.02; each segment gets ⌈T_s/dt⌉ nodes).
+    pub dt: f64,
+    /// RK4 steps per shooting interval (default 2).
+    pub substeps: usize,
+    /// Fraction of the body-rate limit kept free at the nodes, so the rates between them
+    /// stay inside the limit too (default 0.005).
+    pub rate_margin: f64,
+    /// Weight of Σ h ‖û‖² (motion regularisation; default 1e-3): it makes the singular
+    /// arcs of a minimum-time problem well-posed.
+    pub input_weight: f64,
+    /// Bounds of η = h / h̄ (defaults 0.3 and 3).
+    pub eta_min: f64,
+    pub eta_max: f64,
+}
+
+impl Default for RaceSettings {
+    fn default() -> Self {
+        RaceSettings {
+            dt: 0.02,
+            substeps: 2,
+            rate_margin: 0.005,
+            input_weight: 1e-3,
+            eta_min: 0.3,
+            eta_max: 3.0,
+        }
+    }
+}
+
+/// The race problem, ready for the solver.
+pub struct RaceProblem<'a> {
+    pub dynamics: Dynamics,
+    pub spec: RaceSpec,
+    pub settings: RaceSettings,
+    /// Nodes per segment and the nominal step h̄_s.
+    pub nodes: Vec<usize>,
+    pub h_ref: Vec<f64>,
+    /// Segment of each interval k < N.
+    segment_of: Vec<usize>,
+    /// Gate index ending at node k, if any.
+    gate_at: Vec<Option<usize>>,
+    /// Physical value per scaled unit of the 22 stage variables.
+    pub scale: SVector<f64, NV>,
+    initial: Vec<Vec<f64>>,
+    costs: Vec<&'a dyn StageCost>,
+}
+
+impl<'a> RaceProblem<'a> {
+    /// Lay out the nodes and take the warm start from `guess(t) = (x, ḟ)`.
+    pub fn new(
+        dynamics: Dynamics,
+        spec: RaceSpec,
+        settings: RaceSettings,
+        guess: impl Fn(f64) -> (StateVector, Input),
+        costs: Vec<&'a dyn StageCost>,
+    ) -> RaceProblem<'a> {
+        let nodes: Vec<usize> = spec
+            .segment_durations
+            .iter()
+            .map(|t| ((t / settings.dt).ceil() as usize).max(1))
+            .collect();
+        let h_ref: Vec<f64> = spec
+            .segment_durations
+            .iter()
+            .zip(&nodes)
+            .map(|(t, n)| t / *n as f64)
+            .collect();
+        let total: usize = nodes.iter().sum();
+        let mut segment_of = Vec::with_capacity(total);
+        let mut gate_at = vec![None; total + 1];
+        let mut end = 0;
+        for (s, n) in nodes.iter().enumerate() {
+            segment_of.extend(std::iter::repeat_n(s, *n));
+            end += n;
+            if s < spec.gates.len() {
+                gate_at[end] = Some(s);
+            }
+        }
+        let v = &dynamics.vehicle;
+        let mut scale = SVector::<f64, NV>::repeat(1.0);
+        for i in 0..3 {
+            scale[idx::V + i] = 10.0;
+            scale[idx::W + i] = 10.0;
+        }
+        for i in 0..4 {
+            scale[idx::F + i] = v.thrust_max;
+            scale[U + i] = v.thrust_rate_max;
+        }
+        let mut p = RaceProblem {
+            dynamics,
+            spec,
+            settings,
+            nodes,
+            h_ref,
+            segment_of,
+            gate_at,
+            scale,
+            initial: Vec::new(),
+            costs,
+        };
+        let mut last_q: Option<nalgebra::Vector4<f64>> = None;
+        let mut t = 0.0;
+        for k in 0..=total {
+            let (mut x, u) = if k == 0 { (p.spec.start, guess(0.0).1) } else { guess(t) };
+            let q: nalgebra::Vector4<f64> = x.fixed_rows::<4>(idx::Q).into_owned();
+            if last_q.is_some_and(|prev| prev.dot(&q) < 0.0) {
+                x.fixed_rows_mut::<4>(idx::Q).copy_from(&(-q));
+            }
+            last_q = Some(x.fixed_rows::<4>(idx::Q).into_owned());
+            let mut y = SVector::<f64, NV>::zeros();
+            y.fixed_rows_mut::<17>(0).copy_from(&x);
+            y[ETA] = 1.0;
+            y.fixed_rows_mut::<4>(U).copy_from(&u);
+            let y = y.component_div(&p.scale);
+            let nv = p.dims(k).nv;
+            p.initial.push(y.as_slice()[..nv].to_vec());
+            if k < total {
+                t += p.h_ref[p.segment_of[k]];
+            }
+        }
+        p
+    }
+
+    /// Total number of intervals N.
+    pub fn intervals(&self) -> usize {
+        self.segment_of.len()
+    }
+
+    pub fn segment_of(&self, k: usize) -> usize {
+        self.segment_of[k]
+    }
+
+    pub fn gate_at(&self, k: usize) -> Option<usize> {
+        self.gate_at[k]
+    }
+
+    /// Physical state, step and input of a stage's scaled variables.
+    pub fn unscale(&self, k: usize, y: &[f64]) -> (StateVector, f64, Input) {
+        let mut x = StateVector::zeros();
+        for i in 0..17 {
+            x[i] = y[i] * self.scale[i];
+        }
+        if k < self.intervals() {
+            let h = self.h_ref[self.segment_of[k]] * y[ETA];
+            let u = Input::from_fn(|i, _| y[U + i] * self.scale[U + i]);
+            (x, h, u)
+        } else {
+            (x, 0.0, Input::zeros())
+        }
+    }
+
+    fn inequality_count(&self, k: usize) -> usize {
+        let mut n = 8 + 6; // thrust, body rates
+        if k < self.intervals() {
+            n += 8 + 2; // thrust rates, η
+        }
+        if let Some(g) = self.gate_at[k] {
+            n += self.spec.gates[g].inequalities();
+        }
+        n
+    }
+}
+
+impl StagedNlp for RaceProblem<'_> {
+    fn stages(&self) -> usize {
+        self.intervals() + 1
+    }
+
+    fn dims(&self, k: usize) -> StageDims {
+        let n = self.intervals();
+        let mut local = self.gate_at[k].map_or(0, |g| self.spec.gates[g].equalities());
+        if k == 0 {
+            local += 17;
+        }
+        if k == n {
+            local += 9;
+        }
+        let link = if k < n {
+            17 + usize::from(k + 1 < n && self.segment_of[k + 1] == self.segment_of[k])
+        } else {
+            0
+        };
+        StageDims {
+            nv: if k < n { NV } else { 17 },
+            local,
+            link,
+            ineq: self.inequality_count(k),
+        }
+    }
+
+    /// The exact Hessian by forward differences of the stage Lagrangian's analytic gradient
+    /// (every term: dynamics, gate ball, regularisation, plug-in costs).
+    fn hessian(&self, k: usize, y: &[f64], m: &StageMultipliers<'_>, out: &mut DMatrix<f64>) -> bool {
+        let d = self.dims(k);
+        let next_nv = if k < self.intervals() { self.dims(k + 1).nv } else { 0 };
+        let next = vec![0.0; next_nv];
+        let mut e = StageEval::new(d, next_nv);
+        let gradient = |y: &[f64], e: &mut StageEval| {
+            e.clear();
+            self.eval(k, y, (next_nv > 0).then_some(next.as_slice()), e, true);
+            let mut g = nalgebra::DVector::from_column_slice(&e.grad);
+            g += e.local_jac.tr_mul(&nalgebra::DVector::from_column_slice(m.local));
+            g += e.link_jac.tr_mul(&nalgebra::DVector::from_column_slice(m.link));
+            g += e.ineq_jac.tr_mul(&nalgebra::DVector::from_column_slice(m.ineq));
+            g
+        };
+        let g0 = gradient(y, &mut e);
+        let mut yp = y.to_vec();
+        let eps = 1e-6;
+        for j in 0..d.nv {
+            yp[j] = y[j] + eps;
+            let g = gradient(&yp, &mut e);
+            yp[j] = y[j];
+            for i in 0..d.nv {
+                out[(i, j)] = (g[i] - g0[i]) / eps;
+            }
+        }
+        let sym = (&*out + out.transpose()) * 0.5;
+        out.copy_from(&sym);
+        true
+    }
+
+    fn initial(&self, k: usize, y: &mut [f64]) {
+        y.copy_from_slice(&self.initial[k]);
+    }
+
+    fn eval(&self, k: usize, y: &[f64], next: Option<&[f64]>, out: &mut StageEval, derivatives: bool) {
+        let n = self.intervals();
+        let (x, h, u) = self.unscale(k, y);
+        let sc = &self.scale;
+        let v = &self.dynamics.vehicle;
+
+        // Cost: the step (its sum is the lap time), the regularisation, the plug-ins.
+        if k < n {
+            let href = self.h_ref[self.segment_of[k]];
+            let w = self.settings.input_weight;
+            let uu: f64 = (0..4).map(|i| y[U + i] * y[U + i]).sum();
+            out.cost += h + w * h * uu;
+            out.grad[ETA] += href * (1.0 + w * uu);
+            for i in 0..4 {
+                out.grad[U + i] += 2.0 * w * h * y[U + i];
+            }
+        }
+        let (mut gx, mut gh) = (StateVector::zeros(), 0.0);
+        for c in &self.costs {
+            out.cost += c.eval(k, &x, h, &mut gx, &mut gh);
+        }
+        for i in 0..17 {
+            out.grad[i] += gx[i] * sc[i];
+        }
+        if k < n {
+            out.grad[ETA] += gh * self.h_ref[self.segment_of[k]];
+        }
+
+        // Local rows: the initial state, the gate plane, the terminal state.
+        let mut r = 0;
+        if k == 0 {
+            for i in 0..17 {
+                out.local[r] = y[i] - self.spec.start[i] / sc[i];
+                out.local_jac[(r, i)] = 1.0;
+                r += 1;
+            }
+        }
+        let p = x.fixed_rows::<3>(idx::P).into_owned();
+        if let Some(g) = self.gate_at[k]
+            && let GateRows::Halfspaces { planes, .. } = &self.spec.gates[g]
+        {
+            for (a, b) in planes {
+                out.local[r] = a.dot(&p) - b;
+                for j in 0..3 {
+                    out.local_jac[(r, idx::P + j)] = a[j] * sc[idx::P + j];
+                }
+                r += 1;
+            }
+        }
+        if k == n {
+            for (off, target) in [
+                (idx::P, self.spec.end_position),
+                (idx::V, self.spec.end_velocity),
+                (idx::W, Vector3::zeros()),
+            ] {
+                for j in 0..3 {
+                    out.local[r] = y[off + j] - target[j] / sc[off + j];
+                    out.local_jac[(r, off + j)] = 1.0;
+                    r += 1;
+                }
+            }
+        }
+
+        // Link rows: x̂_{k+1} − F(x_k, h_k, u_k)/D and η_{k+1} − η_k.
+        if let Some(next) = next {
+            if derivatives {
+                let j = step_with_jacobian(&self.dynamics, &x, &u, h, self.settings.substeps);
+                let jac = stage_jacobian(&j);
+                let href = self.h_ref[self.segment_of[k]];
+                for i in 0..17 {
+                    out.link[i] = next[i] - j.next[i] / sc[i];
+                    out.link_jac_next[(i, i)] = 1.0;
+                    for c in 0..NV {
+                        let dc = if c == ETA { href } else { sc[c] };
+                        out.link_jac[(i, c)] = -jac[(i, c)] * dc / sc[i];
+                    }
+                }
+            } else {
+                let f = step(&self.dynamics, &x, &u, h, self.settings.substeps);
+                for i in 0..17 {
+                    out.link[i] = next[i] - f[i] / sc[i];
+                }
+            }
+            if out.link.len() > 17 {
+                out.link[17] = next[ETA] - y[ETA];
+                out.link_jac[(17, ETA)] = -1.0;
+                out.link_jac_next[(17, ETA)] = 1.0;
+            }
+        }
+
+        // Inequalities g ≤ 0.
+        let mut r = 0;
+        let mut row = |value: f64, grads: &[(usize, f64)], out: &mut StageEval| {
+            out.ineq[r] = value;
+            for &(c, d) in grads {
+                out.ineq_jac[(r, c)] = d;
+            }
+            r += 1;
+        };
+        let (fmin, fmax) = (v.thrust_min / v.thrust_max, 1.0);
+        for i in 0..4 {
+            row(y[idx::F + i] - fmax, &[(idx::F + i, 1.0)], out);
+            row(fmin - y[idx::F + i], &[(idx::F + i, -1.0)], out);
+        }
+        for j in 0..3 {
+            let wmax = v.body_rate_max[j] * (1.0 - self.settings.rate_margin) / sc[idx::W + j];
+            row(y[idx::W + j] - wmax, &[(idx::W + j, 1.0)], out);
+            row(-wmax - y[idx::W + j], &[(idx::W + j, -1.0)], out);
+        }
+        if k < n {
+            for i in 0..4 {
+                row(y[U + i] - 1.0, &[(U + i, 1.0)], out);
+                row(-1.0 - y[U + i], &[(U + i, -1.0)], out);
+            }
+            row(y[ETA] - self.settings.eta_max, &[(ETA, 1.0)], out);
+            row(self.settings.eta_min - y[ETA], &[(ETA, -1.0)], out);
+        }
+        if let Some(g) = self.gate_at[k] {
+            match &self.spec.gates[g] {
+                GateRows::Halfspaces { sides, .. } => {
+                    for (a, b) in sides {
+                        let grads: Vec<(usize, f64)> =
+                            (0..3).map(|j| (idx::P + j, a[j] * sc[idx::P + j])).collect();
+                        row(a.dot(&p) - b, &grads, out);
+                    }
+                }
+                GateRows::Ball { center, radius } => {
+                    // (‖p − c‖² − r²) / r²: of order one for any tolerance.
+                    let d = p - center;
+                    let r2 = radius * radius;
+                    let grads: Vec<(usize, f64)> =
+                        (0..3).map(|j| (idx::P + j, 2.0 * d[j] * sc[idx::P + j] / r2)).collect();
+                    row(d.norm_squared() / r2 - 1.0, &grads, out);
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,142 @@
+//! The interior-point solver's settings, with their defaults and a `validate`.
+
+use thiserror::Error;
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct IpmSettings {
+    /// Iteration cap (default 300).
+    pub max_iterations: usize,
+    /// Stop when the scaled KKT error (stationarity, complementarity) is below this
+    /// (default 1e-6) ...
+    pub tolerance: f64,
+    /// ... and every equality and inequality holds within this, in the problem's scaled
+    /// units (default 1e-8).
+    pub constraint_tolerance: f64,
+    /// First barrier parameter μ (default 1e-2: warm starts are close to the optimum).
+    pub mu_init: f64,
+    /// Initial stage Hessian guess, a multiple of the identity (default 1e-2); the first
+    /// BFGS update rescales it to the curvature it sees.
+    pub hessian_init: f64,
+    /// Dual regularisation δ_c of the KKT matrix (default 1e-9).
+    pub delta_c: f64,
+    /// Smallest primal regularisation δ_w of the KKT matrix (default 1e-6): a floor
+    /// under the quasi-Newton curvature, so that stages whose Lagrangian is (nearly) linear
+    /// keep the LDLᵀ pivots away from zero.
+    pub primal_regularization: f64,
+    /// Iterative refinement steps per solve (default 2).
+    pub refinements: usize,
+    /// Smallest initial slack of an inequality that holds at the start (default 1e-2):
+    /// a warm start that touches a bound must not start on the barrier's wall.
+    pub slack_floor: f64,
+    /// Acceptable stop (status `Acceptable`): every row holds within this (default 1e-4,
+    /// scaled units: 0.1 mm of position, 1 mm/s of speed; the re-integration check
+    /// holds the defects to its own 1e-4 m) ...
+    pub acceptable_violation: f64,
+    /// ... the barrier is at its floor, and over this many iterations (default 10) ...
+    pub acceptable_iterations: usize,
+    /// ... the objective changed by at most this, relative (default 1e-6). The plan is
+    /// then verified by re-integration like a converged one.
+    pub acceptable_objective_change: f64,
+    /// Wall-clock budget [s] (default none).
+    pub time_limit: Option<f64>,
+}
+
+impl Default for IpmSettings {
+    fn default() -> Self {
+        IpmSettings {
+            max_iterations: 300,
+            tolerance: 1e-6,
+            constraint_tolerance: 1e-8,
+            mu_init: 1e-2,
+            hessian_init: 1e-2,
+            delta_c: 1e-9,
+            primal_regularization: 1e-6,
+            refinements: 2,
+            slack_floor: 1e-2,
+            acceptable_violation: 1e-4,
+            acceptable_iterations: 10,
+            acceptable_objective_change: 1e-6,
+            time_limit: None,
+        }
+    }
+}
+
+#[derive(Debug, Error, PartialEq)]
+pub enum SettingsError {
+    #[error("solver setting `{name}` must be a positive finite number, got {value}")]
+    NotPositive { name: &'static str, value: f64 },
+    #[error("solver setting `max_iterations` must be at least 1")]
+    NoIterations,
+}
+
+impl IpmSettings {
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        if self.max_iterations == 0 {
+            return Err(SettingsError::NoIterations);
+        }
+        let positive = [
+            ("tolerance", self.tolerance),
+            ("constraint_tolerance", self.constraint_tolerance),
+            ("mu_init", self.mu_init),
+            ("hessian_init", self.hessian_init),
+            ("delta_c", self.delta_c),
+            ("primal_regularization", self.primal_regularization),
+            ("slack_floor", self.slack_floor),
+            ("acceptable_violation", self.acceptable_violation),
+            ("acceptable_objective_change", self.acceptable_objective_change),
+            ("time_limit", self.time_limit.unwrap_or(1.0)),
+        ];
+        for (name, value) in positive {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(SettingsError::NotPositive { name, value });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What the solver found (an outcome, not an error: the caller decides what to fly).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SolverStatus {
+    Converged,
+    /// Feasible and no longer improving, but the KKT error is above `tolerance`.
+    Acceptable,
+    MaxIterations,
+    TimeLimit,
+    /// No step along the Newton direction decreased the merit function.
+    LineSearchFailed,
+    /// The constraints' violation stopped decreasing while the penalty grew without bound:
+    /// most likely no feasible point nearby.
+    Infeasible,
+    /// Non-finite values or a factorisation that could not be repaired.
+    NumericalError,
+}
+
+impl SolverStatus {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SolverStatus::Converged => "converged",
+            SolverStatus::Acceptable => "acceptable",
+            SolverStatus::MaxIterations => "max_iterations",
+            SolverStatus::TimeLimit => "time_limit",
+            SolverStatus::LineSearchFailed => "line_search_failed",
+            SolverStatus::Infeasible => "infeasible",
+            SolverStatus::NumericalError => "numerical_error",
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_nonsense_is_named() {
+        assert_eq!(IpmSettings::default().validate(), Ok(()));
+        let bad = IpmSettings {
+            tolerance: f64::NAN,
+            ..Default::default()
+        };
+        assert!(bad.validate().unwrap_err().to_string().contains("tolerance"));
+    }
+}
