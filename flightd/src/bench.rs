@@ -20,6 +20,10 @@ pub struct BenchPlanArgs {
     /// random shape, size and orientation) with the RPG vehicle in TOGT mode.
     #[arg(long)]
     pub random: Option<usize>,
+    /// `poly` (stages 1-2, baseline stage 1 alone) or `full` (stages 1-3, baseline stages
+    /// 1-2 of the same run).
+    #[arg(long, value_enum, default_value = "poly")]
+    pub stage: crate::plan::StageArg,
 }
 
 fn random_tracks(n: usize, json: bool) -> Result<()> {
@@ -71,6 +75,19 @@ struct Row {
     ratio_to_stage1: f64,
     peak_thrust_frac: f64,
     peak_rate_frac: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    stage3: Option<Stage3Row>,
+}
+
+/// What stage 3 did in the last run of a case.
+#[derive(Serialize)]
+struct Stage3Row {
+    status: String,
+    iterations: usize,
+    nodes: usize,
+    max_defect_m: f64,
+    stage2_time_s: f64,
+    fallback: Option<String>,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -107,11 +124,24 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
         };
         let (mut times, mut base) = (Vec::new(), Vec::new());
         let mut last = None;
+        let three = args.stage == crate::plan::StageArg::Full;
+        if three && profile == Fast {
+            continue;
+        }
         for _ in 0..args.runs {
-            base.push(plan_and_report(&v, &t, mode, &stage1)?.0.compute_time_s);
-            let (r, _) = plan_and_report(&v, &t, mode, &full)?;
-            times.push(r.compute_time_s);
-            last = Some(r);
+            if three {
+                // Baseline: stages 1-2 of this very run; then stage 3 from them.
+                let (r2, poly) = plan_and_report(&v, &t, mode, &full)?;
+                base.push(r2.compute_time_s);
+                let (r, _) = crate::plan::full_and_report(&v, &t, mode, &poly, r2, &Default::default())?;
+                times.push(r.compute_time_s);
+                last = Some(r);
+            } else {
+                base.push(plan_and_report(&v, &t, mode, &stage1)?.0.compute_time_s);
+                let (r, _) = plan_and_report(&v, &t, mode, &full)?;
+                times.push(r.compute_time_s);
+                last = Some(r);
+            }
         }
         let Some(r) = last else { continue };
         let (m, b) = (median(times), median(base));
@@ -126,6 +156,14 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
             ratio_to_stage1: m / b,
             peak_thrust_frac: r.peak_thrust_frac,
             peak_rate_frac: r.peak_rate_frac,
+            stage3: three.then(|| Stage3Row {
+                status: r.status.clone(),
+                iterations: r.iterations,
+                nodes: r.nodes.unwrap_or(0),
+                max_defect_m: r.max_defect_m.unwrap_or(f64::NAN),
+                stage2_time_s: r.stage2_time_s.unwrap_or(f64::NAN),
+                fallback: r.fallback.clone(),
+            }),
         });
     }
     if args.json {

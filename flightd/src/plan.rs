@@ -85,6 +85,9 @@ pub struct PlanReport {
     pub stage2_time_s: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub nodes: Option<usize>,
+    /// Stage 3's own lap, also when it was not taken.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stage3_time_s: Option<f64>,
     /// Why the result is stage 2's although stage 3 was asked for.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub fallback: Option<String>,
@@ -127,6 +130,7 @@ pub fn plan_and_report(
         max_defect_m: None,
         stage2_time_s: None,
         nodes: None,
+        stage3_time_s: None,
         fallback: None,
     };
     Ok((report, result))
@@ -150,6 +154,7 @@ pub fn full_and_report(
     report.compute_time_s += full.compute_time;
     report.iterations = full.iterations;
     report.nodes = Some(full.nodes);
+    report.stage3_time_s = Some(full.stage3_time);
     report.max_defect_m = Some(fine.max_defect_m);
     report.status = full.status.as_str().into();
     if full.fallback.is_none() {
@@ -221,7 +226,10 @@ pub fn run(args: &PlanArgs) -> Result<()> {
             );
         }
         if let Some(f) = &report.fallback {
-            println!("fell back to stage 2: {f}");
+            println!(
+                "fell back to stage 2: {f} (stage 3 reached {:.3} s)",
+                report.stage3_time_s.unwrap_or(f64::NAN)
+            );
         }
     }
     Ok(())

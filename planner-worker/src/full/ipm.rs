@@ -52,13 +52,45 @@ struct Residuals {
     scale_c: f64,
 }
 
-fn evaluate_all<P: StagedNlp>(p: &P, y: &[DVector<f64>], evals: &mut [StageEval], derivatives: bool) {
-    let n = y.len();
-    for k in 0..n {
-        let next = (k + 1 < n).then(|| y[k + 1].as_slice());
-        evals[k].clear();
-        p.eval(k, y[k].as_slice(), next, &mut evals[k], derivatives);
+/// Threads for the per-stage work (the stages are independent given the iterate).
+fn threads() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get()).min(8)
+}
+
+/// `f(k)` for every stage, on all cores.
+fn parallel_map<T: Send>(n: usize, f: &(impl Fn(usize) -> T + Sync)) -> Vec<T> {
+    let t = threads().min(n.max(1));
+    if t <= 1 {
+        return (0..n).map(f).collect();
     }
+    let chunk = n.div_ceil(t);
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..t)
+            .map(|c| scope.spawn(move || (c * chunk..((c + 1) * chunk).min(n)).map(f).collect::<Vec<T>>()))
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+            .collect()
+    })
+}
+
+fn evaluate_all<P: StagedNlp + Sync>(p: &P, y: &[DVector<f64>], evals: &mut [StageEval], derivatives: bool) {
+    let n = y.len();
+    let t = threads().min(n.max(1));
+    let chunk = n.div_ceil(t.max(1)).max(1);
+    std::thread::scope(|scope| {
+        for (c, part) in evals.chunks_mut(chunk).enumerate() {
+            scope.spawn(move || {
+                for (i, e) in part.iter_mut().enumerate() {
+                    let k = c * chunk + i;
+                    let next = (k + 1 < n).then(|| y[k + 1].as_slice());
+                    e.clear();
+                    p.eval(k, y[k].as_slice(), next, e, derivatives);
+                }
+            });
+        }
+    });
 }
 
 /// ∇_{y_k} of stage k's own Lagrangian terms (without the previous stage's link rows).
@@ -240,7 +272,7 @@ fn direction(
 }
 
 /// Solve `problem` from its initial point.
-pub fn solve<P: StagedNlp>(problem: &P, settings: &IpmSettings) -> IpmResult {
+pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmResult {
     let started = Instant::now();
     let n = problem.stages();
     let dims: Vec<StageDims> = (0..n).map(|k| problem.dims(k)).collect();
@@ -284,6 +316,7 @@ pub fn solve<P: StagedNlp>(problem: &P, settings: &IpmSettings) -> IpmResult {
     let mut iterations = 0;
     let mut failures = 0;
     let mut history: Vec<f64> = Vec::new();
+    let mut timing = [0.0f64; 4];
 
     loop {
         if !evals.iter().all(|e| e.cost.is_finite() && e.link.iter().all(|v| v.is_finite())) {
@@ -327,26 +360,35 @@ pub fn solve<P: StagedNlp>(problem: &P, settings: &IpmSettings) -> IpmResult {
 
         // Step 2: the condensed stage blocks H_k = B_k + Gᵀ Σ G and the factorisation,
         // regularised further if the inertia says it went wrong numerically.
-        let h: Vec<DMatrix<f64>> = (0..n)
-            .map(|k| {
-                let g = &evals[k].ineq_jac;
-                let sigma = DVector::from_fn(dims[k].ineq, |i, _| it.z[k][i] / it.s[k][i]);
-                let mut h = bfgs[k].b.clone();
-                let m = StageMultipliers {
-                    local: it.lam_local[k].as_slice(),
-                    link: it.lam_link[k].as_slice(),
-                    ineq: it.z[k].as_slice(),
-                };
-                problem.hessian(k, it.y[k].as_slice(), &m, &mut h);
-                h += g.tr_mul(&DMatrix::from_diagonal(&sigma)) * g;
-                h
-            })
-            .collect();
+        let t_h = Instant::now();
+        let stage_block = |k: usize| {
+            let g = &evals[k].ineq_jac;
+            let sigma = DVector::from_fn(dims[k].ineq, |i, _| it.z[k][i] / it.s[k][i]);
+            let mut h = bfgs[k].b.clone();
+            let m = StageMultipliers {
+                local: it.lam_local[k].as_slice(),
+                link: it.lam_link[k].as_slice(),
+                ineq: it.z[k].as_slice(),
+            };
+            problem.hessian(k, it.y[k].as_slice(), &m, &mut h);
+            h += g.tr_mul(&DMatrix::from_diagonal(&sigma)) * g;
+            h
+        };
+        let h: Vec<DMatrix<f64>> = parallel_map(n, &stage_block);
+        timing[0] += t_h.elapsed().as_secs_f64();
+        let t_k = Instant::now();
         kkt.assemble(&h, &evals);
         // Inertia correction (Wächter & Biegler 2006, Alg. IC): an exact Hessian may be
         // indefinite; δ_w grows until the factorisation has one negative pivot per row.
         let last = delta_w;
-        let mut trial_w = if last == 0.0 { 0.0 } else { (last / 3.0).max(1e-20) };
+        // Try a smaller δ_w only every few iterations: each failed try is a factorisation.
+        let mut trial_w = if last == 0.0 {
+            0.0
+        } else if iterations % 4 == 0 {
+            (last / 3.0).max(1e-20)
+        } else {
+            last
+        };
         let mut factored = false;
         for _ in 0..40 {
             let inertia = kkt.factor(trial_w.max(settings.primal_regularization), settings.delta_c);
@@ -368,6 +410,7 @@ pub fn solve<P: StagedNlp>(problem: &P, settings: &IpmSettings) -> IpmResult {
             break;
         }
         delta_w = trial_w;
+        timing[1] += t_k.elapsed().as_secs_f64();
 
         // Step 3: the Newton direction.
         let ineq_res: Vec<DVector<f64>> = (0..n)
@@ -500,7 +543,9 @@ pub fn solve<P: StagedNlp>(problem: &P, settings: &IpmSettings) -> IpmResult {
             }
         }
         std::mem::swap(&mut evals, &mut trial);
+        let t_e = Instant::now();
         evaluate_all(problem, &it.y, &mut evals, true);
+        timing[2] += t_e.elapsed().as_secs_f64();
 
         // Step 8: the BFGS blocks learn from the change of each stage's Lagrangian gradient.
         for k in 0..n {
@@ -509,6 +554,9 @@ pub fn solve<P: StagedNlp>(problem: &P, settings: &IpmSettings) -> IpmResult {
             let g_old = stage_lagrangian_gradient(&trial[k], &it.lam_local[k], &it.lam_link[k], &it.z[k]);
             bfgs[k].update(&s, &(g_new - g_old));
         }
+    }
+    if std::env::var_os("IPM_TRACE").is_some() {
+        eprintln!("time: hessians {:.3} s, kkt factor {:.3} s, evaluations {:.3} s, total {:.3} s", timing[0], timing[1], timing[2], started.elapsed().as_secs_f64());
     }
     let res0 = residuals(&dims, &evals, &it, 0.0);
     let mut violation = res0.violation;

@@ -26,6 +26,25 @@ pub struct BandedLdl {
     w: Vec<f64>,
 }
 
+/// Σ a_i b_i with four accumulators (the factorisation's inner loop; lets the compiler
+/// vectorise it).
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f64; 4];
+    let chunks = n / 4;
+    for c in 0..chunks {
+        for l in 0..4 {
+            acc[l] += a[4 * c + l] * b[4 * c + l];
+        }
+    }
+    let mut s = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+    for i in 4 * chunks..n {
+        s += a[i] * b[i];
+    }
+    s
+}
+
 /// What a factorisation found.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Inertia {
@@ -88,10 +107,11 @@ impl BandedLdl {
             for j in lo..i {
                 let row_j = j * width;
                 let klo = lo.max(j.saturating_sub(b));
-                let mut s = self.data[row_i + (j + b - i)];
-                for k in klo..j {
-                    s -= self.w[k - lo] * self.data[row_j + (k + b - j)];
-                }
+                let s = self.data[row_i + (j + b - i)]
+                    - dot(
+                        &self.w[klo - lo..j - lo],
+                        &self.data[row_j + (klo + b - j)..row_j + b],
+                    );
                 self.w[j - lo] = s;
                 self.data[row_i + (j + b - i)] = s / self.d[j];
             }

@@ -50,6 +50,8 @@ pub struct FullPlan {
     pub total_time: f64,
     /// Stage 2's total time (the warm start) [s].
     pub stage2_time: f64,
+    /// The time of stage 3's own solution, flown or not (it is not, on a fallback) [s].
+    pub stage3_time: f64,
     pub status: SolverStatus,
     pub iterations: usize,
     pub nodes: usize,
@@ -132,6 +134,7 @@ pub fn plan_full(
             trajectory,
             total_time: total,
             stage2_time: t2,
+            stage3_time: total,
             status: result.status,
             iterations: result.iterations,
             nodes,
@@ -143,6 +146,7 @@ pub fn plan_full(
             trajectory: stage2.sample(vehicle, yaw, output_dt),
             total_time: t2,
             stage2_time: t2,
+            stage3_time: total,
             status: result.status,
             iterations: result.iterations,
             nodes,

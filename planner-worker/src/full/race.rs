@@ -103,7 +103,7 @@ pub struct RaceSettings {
     /// RK4 steps per shooting interval (default 2).
     pub substeps: usize,
     /// Fraction of the body-rate limit kept free at the nodes, so the rates between them
-    /// stay inside the limit too (default 0.005).
+    /// stay inside the limit too (default 0.025: cpc_19wp overshoots by 1.7% between nodes 20 ms apart).
     pub rate_margin: f64,
     /// Weight of Σ h ‖û‖² (motion regularisation; default 1e-3): it makes the singular
     /// arcs of a minimum-time problem well-posed.
@@ -118,7 +118,7 @@ impl Default for RaceSettings {
         RaceSettings {
             dt: 0.02,
             substeps: 2,
-            rate_margin: 0.005,
+            rate_margin: 0.025,
             input_weight: 1e-3,
             eta_min: 0.3,
             eta_max: 3.0,
@@ -292,15 +292,30 @@ impl StagedNlp for RaceProblem<'_> {
     fn hessian(&self, k: usize, y: &[f64], m: &StageMultipliers<'_>, out: &mut DMatrix<f64>) -> bool {
         let d = self.dims(k);
         let next_nv = if k < self.intervals() { self.dims(k + 1).nv } else { 0 };
-        let next = vec![0.0; next_nv];
         let mut e = StageEval::new(d, next_nv);
+        // ∇ of cost + λ_localᵀc + zᵀg (analytic, cheap) + λ_linkᵀl (reverse mode).
         let gradient = |y: &[f64], e: &mut StageEval| {
             e.clear();
-            self.eval(k, y, (next_nv > 0).then_some(next.as_slice()), e, true);
+            self.eval(k, y, None, e, false);
             let mut g = nalgebra::DVector::from_column_slice(&e.grad);
             g += e.local_jac.tr_mul(&nalgebra::DVector::from_column_slice(m.local));
-            g += e.link_jac.tr_mul(&nalgebra::DVector::from_column_slice(m.link));
             g += e.ineq_jac.tr_mul(&nalgebra::DVector::from_column_slice(m.ineq));
+            if k < self.intervals() {
+                let (x, h, u) = self.unscale(k, y);
+                let sc = &self.scale;
+                let w = StateVector::from_fn(|i, _| m.link[i] / sc[i]);
+                let (gx, gh, gu) = crate::full::step::step_vjp(&self.dynamics, &x, &u, h, self.settings.substeps, &w);
+                for i in 0..17 {
+                    g[i] -= gx[i] * sc[i];
+                }
+                g[ETA] -= gh * self.h_ref[self.segment_of[k]];
+                for i in 0..4 {
+                    g[U + i] -= gu[i] * sc[U + i];
+                }
+                if m.link.len() > 17 {
+                    g[ETA] -= m.link[17];
+                }
+            }
             g
         };
         let g0 = gradient(y, &mut e);
@@ -457,6 +472,154 @@ impl StagedNlp for RaceProblem<'_> {
                         (0..3).map(|j| (idx::P + j, 2.0 * d[j] * sc[idx::P + j] / r2)).collect();
                     row(d.norm_squared() / r2 - 1.0, &grads, out);
                 }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use model::state::State;
+    use nalgebra::Vector4;
+
+    /// A hover start, a planar square gate, a waypoint ball and the end, 12 nodes.
+    fn small_problem(costs: Vec<&dyn StageCost>) -> RaceProblem<'_> {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/vehicles/rpg.toml");
+        let vehicle = model::config::load_vehicle(&path).unwrap();
+        let hover = vehicle.hover_thrusts().unwrap();
+        let square = model::geometry::ConvexSet::Prism(model::geometry::Prism {
+            origin: Vector3::new(1.0, 0.0, 1.0),
+            rotation: nalgebra::Matrix3::identity(),
+            vertices: model::geometry::regular_polygon(4, 0.5, 0.3),
+            x_min: 0.0,
+            x_max: 0.0,
+        });
+        let spec = RaceSpec {
+            start: State::at_rest(Vector3::new(0.0, 0.0, 1.0), hover).to_vector(),
+            end_position: Vector3::new(3.0, 0.0, 1.0),
+            end_velocity: Vector3::zeros(),
+            gates: vec![
+                GateRows::from_set(&square),
+                GateRows::Ball { center: Vector3::new(2.0, 0.5, 1.2), radius: 0.3 },
+            ],
+            segment_durations: vec![0.2, 0.2, 0.2],
+        };
+        let settings = RaceSettings { dt: 0.05, ..Default::default() };
+        RaceProblem::new(
+            Dynamics::new(vehicle),
+            spec,
+            settings,
+            move |t| {
+                let mut x = State::at_rest(Vector3::new(5.0 * t, 0.3 * t, 1.0 + 0.2 * t), hover).to_vector();
+                x[idx::Q + 1] = 0.2;
+                x[idx::W] = 1.5;
+                x[idx::V] = 5.0;
+                (x, Vector4::new(20.0, -10.0, 5.0, 0.0))
+            },
+            costs,
+        )
+    }
+
+    /// A perception-like plug-in: h ‖p − c‖² (smooth in x and h).
+    struct PullTowards(Vector3<f64>);
+    impl StageCost for PullTowards {
+        fn eval(&self, _n: usize, x: &StateVector, h: f64, gx: &mut StateVector, gh: &mut f64) -> f64 {
+            let d = x.fixed_rows::<3>(idx::P) - self.0;
+            for j in 0..3 {
+                gx[idx::P + j] += 2.0 * h * d[j];
+            }
+            *gh += d.norm_squared();
+            h * d.norm_squared()
+        }
+    }
+
+    #[test]
+    fn every_row_and_the_cost_match_central_differences() {
+        let pull = PullTowards(Vector3::new(1.0, 1.0, 1.0));
+        let p = small_problem(vec![&pull]);
+        let n = p.stages();
+        assert_eq!(n, 13);
+        let ys: Vec<Vec<f64>> = (0..n)
+            .map(|k| {
+                let mut y = vec![0.0; p.dims(k).nv];
+                p.initial(k, &mut y);
+                y
+            })
+            .collect();
+        for k in 0..n {
+            let d = p.dims(k);
+            let next_nv = if k + 1 < n { p.dims(k + 1).nv } else { 0 };
+            let next = (k + 1 < n).then(|| ys[k + 1].as_slice());
+            let mut e = StageEval::new(d, next_nv);
+            p.eval(k, &ys[k], next, &mut e, true);
+            let eps = 1e-6;
+            for j in 0..d.nv {
+                let (mut a, mut b) = (ys[k].clone(), ys[k].clone());
+                a[j] += eps;
+                b[j] -= eps;
+                let (mut ea, mut eb) = (StageEval::new(d, next_nv), StageEval::new(d, next_nv));
+                p.eval(k, &a, next, &mut ea, false);
+                p.eval(k, &b, next, &mut eb, false);
+                let fd = |x: f64, y: f64| (x - y) / (2.0 * eps);
+                assert!((fd(ea.cost, eb.cost) - e.grad[j]).abs() < 1e-6, "stage {k} cost/d{j}");
+                for r in 0..d.local {
+                    assert!((fd(ea.local[r], eb.local[r]) - e.local_jac[(r, j)]).abs() < 1e-6, "stage {k} local {r}/d{j}");
+                }
+                for r in 0..d.link {
+                    let err = (fd(ea.link[r], eb.link[r]) - e.link_jac[(r, j)]).abs();
+                    assert!(err < 1e-6, "stage {k} link {r}/d{j}: {err}");
+                }
+                for r in 0..d.ineq {
+                    assert!((fd(ea.ineq[r], eb.ineq[r]) - e.ineq_jac[(r, j)]).abs() < 1e-6, "stage {k} ineq {r}/d{j}");
+                }
+            }
+            // The rows are linear in the next stage with the stated coefficients.
+            if let Some(next) = next {
+                for j in 0..next_nv {
+                    let mut a = next.to_vec();
+                    a[j] += 0.5;
+                    let mut ea = StageEval::new(d, next_nv);
+                    p.eval(k, &ys[k], Some(&a), &mut ea, false);
+                    for r in 0..d.link {
+                        assert!(((ea.link[r] - e.link[r]) / 0.5 - e.link_jac_next[(r, j)]).abs() < 1e-12);
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_stage_hessian_matches_differences_of_the_jacobians() {
+        let pull = PullTowards(Vector3::new(1.0, 1.0, 1.0));
+        let p = small_problem(vec![&pull]);
+        let k = 4;
+        let d = p.dims(k);
+        let mut y = vec![0.0; d.nv];
+        p.initial(k, &mut y);
+        let next = vec![0.0; p.dims(k + 1).nv];
+        let (local, link, ineq) = (vec![0.0; d.local], (0..d.link).map(|i| 0.1 * i as f64 - 0.7).collect::<Vec<_>>(), vec![0.3; d.ineq]);
+        let m = StageMultipliers { local: &local, link: &link, ineq: &ineq };
+        let mut hess = DMatrix::zeros(d.nv, d.nv);
+        assert!(p.hessian(k, &y, &m, &mut hess));
+        // Reference: central differences of the full Jacobian's transpose times λ.
+        let grad = |y: &[f64]| {
+            let mut e = StageEval::new(d, next.len());
+            p.eval(k, y, Some(&next), &mut e, true);
+            let mut g = nalgebra::DVector::from_column_slice(&e.grad);
+            g += e.link_jac.tr_mul(&nalgebra::DVector::from_column_slice(&link));
+            g += e.ineq_jac.tr_mul(&nalgebra::DVector::from_column_slice(&ineq));
+            g
+        };
+        let eps = 1e-5;
+        for j in 0..d.nv {
+            let (mut a, mut b) = (y.clone(), y.clone());
+            a[j] += eps;
+            b[j] -= eps;
+            let col = (grad(&a) - grad(&b)) / (2.0 * eps);
+            for i in 0..d.nv {
+                let want = 0.5 * (col[i] + hess[(j, i)]);
+                assert!((hess[(i, j)] - col[i]).abs() < 1e-4 * (1.0 + want.abs()), "H[{i},{j}] {} vs {}", hess[(i, j)], col[i]);
             }
         }
     }

@@ -128,6 +128,64 @@ pub fn step_with_jacobian(
     }
 }
 
+/// `wᵀ ∂F/∂(x, h, u)` by reverse mode (one forward pass, one adjoint pass): the gradient
+/// of `wᵀF` at a fraction of the cost of the full Jacobian; the exact Hessians of the
+/// shooting problem are forward differences of it.
+pub fn step_vjp(
+    d: &Dynamics,
+    x: &StateVector,
+    u: &Input,
+    h: f64,
+    substeps: usize,
+    w: &StateVector,
+) -> (StateVector, f64, Input) {
+    let n = substeps.max(1);
+    let hs = h / n as f64;
+    // Forward: every sub-step's stage points and slopes.
+    let mut points = Vec::with_capacity(n);
+    let mut xj = *x;
+    for _ in 0..n {
+        let mut xi = [StateVector::zeros(); 4];
+        let mut k = [StateVector::zeros(); 4];
+        for (i, c) in [0.0, 0.5, 0.5, 1.0].into_iter().enumerate() {
+            xi[i] = if i == 0 { xj } else { xj + k[i - 1] * (c * hs) };
+            k[i] = d.derivative(&xi[i], u);
+        }
+        points.push((xi, k));
+        xj += (k[0] + k[1] * 2.0 + k[2] * 2.0 + k[3]) * (hs / 6.0);
+    }
+    // Adjoint of q ← q/‖q‖ (its Jacobian is symmetric).
+    let q: Vector4<f64> = xj.fixed_rows::<4>(idx::Q).into_owned();
+    let norm = q.norm();
+    let qh = q / norm;
+    let mut bar = *w;
+    let wq: Vector4<f64> = w.fixed_rows::<4>(idx::Q).into_owned();
+    bar.fixed_rows_mut::<4>(idx::Q)
+        .copy_from(&((wq - qh * qh.dot(&wq)) / norm));
+    let (mut bar_hs, mut bar_u) = (0.0, Input::zeros());
+    for (xi, k) in points.iter().rev() {
+        let weights = [1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0];
+        let mut bar_k = [StateVector::zeros(); 4];
+        for i in 0..4 {
+            bar_k[i] = bar * (hs * weights[i]);
+            bar_hs += bar.dot(&k[i]) * weights[i];
+        }
+        let mut bar_x = bar;
+        for (i, c) in [0.0, 0.5, 0.5, 1.0].into_iter().enumerate().rev() {
+            let (a, _) = d.jacobians(&xi[i], u);
+            let bar_xi = a.tr_mul(&bar_k[i]);
+            bar_u += bar_k[i].fixed_rows::<4>(idx::F);
+            bar_x += bar_xi;
+            if i > 0 {
+                bar_k[i - 1] += bar_xi * (c * hs);
+                bar_hs += c * bar_xi.dot(&k[i - 1]);
+            }
+        }
+        bar = bar_x;
+    }
+    (bar, bar_hs / n as f64, bar_u)
+}
+
 /// F alone (the line search and the output sampling need no derivatives).
 pub fn step(d: &Dynamics, x: &StateVector, u: &Input, h: f64, substeps: usize) -> StateVector {
     let n = substeps.max(1);
@@ -202,6 +260,21 @@ mod tests {
             let fd = (step(&d, &x, &u, h + e, substeps) - step(&d, &x, &u, h - e, substeps))
                 / (2.0 * e);
             assert!((fd - j.dh).amax() < 1e-5, "d/dh {}", (fd - j.dh).amax());
+        }
+    }
+
+    #[test]
+    fn the_reverse_mode_gradient_is_the_jacobian_transposed() {
+        let d = dynamics();
+        let x = agile_state();
+        let u = Input::new(40.0, -25.0, 10.0, -60.0);
+        let w = StateVector::from_fn(|i, _| ((i * 7 % 5) as f64 - 2.0) * 0.3);
+        for substeps in [1, 2, 3] {
+            let j = step_with_jacobian(&d, &x, &u, 0.02, substeps);
+            let (gx, gh, gu) = step_vjp(&d, &x, &u, 0.02, substeps, &w);
+            assert!((gx - j.dx.tr_mul(&w)).amax() < 1e-10, "x");
+            assert!((gh - j.dh.dot(&w)).abs() < 1e-9, "h");
+            assert!((gu - j.du.tr_mul(&w)).amax() < 1e-12, "u");
         }
     }
 
