@@ -41,6 +41,53 @@ fn plan_json_prints_exactly_one_object_with_the_contract_fields() {
     );
 }
 
+/// Stage 3, the default: the full model beats stage 2 on multishape_7g, its nodes join up
+/// on re-integration at 0.1 ms, the limits hold, and the CSV holds the flown trajectory.
+#[test]
+fn plan_stage_full_beats_stage_two_and_reports_its_accuracy() {
+    let dir = std::env::temp_dir().join(format!("flightd-plan-full-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let csv = dir.join("traj.csv");
+    let out = binary("flightd", "flightd")
+        .args(["plan", "--track"])
+        .arg(config("tracks/multishape_7g.toml"))
+        .arg("--vehicle")
+        .arg(config("vehicles/cpc.toml"))
+        .args(["--mode", "togt", "--json", "--dt", "0.01", "--out"])
+        .arg(&csv)
+        .output()
+        .expect("flightd runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let v: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
+    assert_eq!(v["stage"], "full", "{v}");
+    assert!(v["fallback"].is_null(), "{v}");
+    assert!(v["iterations"].as_u64().unwrap() > 0);
+    assert!(v["max_defect_m"].as_f64().unwrap() <= 1e-4, "{v}");
+    let (t3, t2) = (
+        v["total_time_s"].as_f64().unwrap(),
+        v["stage2_time_s"].as_f64().unwrap(),
+    );
+    assert!(
+        t3 < t2 && t3 <= 7.05,
+        "stage 3 {t3} s, stage 2 {t2} s (target 7.05 s)"
+    );
+    assert!(v["peak_thrust_frac"].as_f64().unwrap() <= 1.0 + 1e-4, "{v}");
+    assert!(v["peak_rate_frac"].as_f64().unwrap() <= 1.0 + 1e-4, "{v}");
+    let traj =
+        model::trajectory::Trajectory::from_csv(&std::fs::read_to_string(&csv).unwrap()).unwrap();
+    assert!(
+        (traj.duration() - t3).abs() < 0.02,
+        "{} vs {t3}",
+        traj.duration()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn plan_of_a_gate_the_vehicle_cannot_pass_names_it_and_exits_2() {
     let dir = std::env::temp_dir().join(format!("flightd-plan-{}", std::process::id()));

@@ -69,7 +69,13 @@ mod tests {
     fn updates_learn_a_quadratics_curvature_and_stay_positive_definite() {
         let a = DMatrix::from_row_slice(3, 3, &[4.0, 1.0, 0.0, 1.0, 3.0, 0.5, 0.0, 0.5, 2.0]);
         let mut q = StageBfgs::new(3, 1.0);
-        let dirs = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 1.0, 0.0], [0.0, 1.0, 1.0]];
+        let dirs = [
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, 0.0, 1.0],
+            [1.0, 1.0, 0.0],
+            [0.0, 1.0, 1.0],
+        ];
         for _ in 0..4 {
             for d in dirs {
                 let s = DVector::from_row_slice(&d);

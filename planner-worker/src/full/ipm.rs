@@ -54,7 +54,9 @@ struct Residuals {
 
 /// Threads for the per-stage work (the stages are independent given the iterate).
 fn threads() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get()).min(8)
+    std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(8)
 }
 
 /// `f(k)` for every stage, on all cores.
@@ -66,7 +68,13 @@ fn parallel_map<T: Send>(n: usize, f: &(impl Fn(usize) -> T + Sync)) -> Vec<T> {
     let chunk = n.div_ceil(t);
     std::thread::scope(|scope| {
         let handles: Vec<_> = (0..t)
-            .map(|c| scope.spawn(move || (c * chunk..((c + 1) * chunk).min(n)).map(f).collect::<Vec<T>>()))
+            .map(|c| {
+                scope.spawn(move || {
+                    (c * chunk..((c + 1) * chunk).min(n))
+                        .map(f)
+                        .collect::<Vec<T>>()
+                })
+            })
             .collect();
         handles
             .into_iter()
@@ -75,7 +83,12 @@ fn parallel_map<T: Send>(n: usize, f: &(impl Fn(usize) -> T + Sync)) -> Vec<T> {
     })
 }
 
-fn evaluate_all<P: StagedNlp + Sync>(p: &P, y: &[DVector<f64>], evals: &mut [StageEval], derivatives: bool) {
+fn evaluate_all<P: StagedNlp + Sync>(
+    p: &P,
+    y: &[DVector<f64>],
+    evals: &mut [StageEval],
+    derivatives: bool,
+) {
     let n = y.len();
     let t = threads().min(n.max(1));
     let chunk = n.div_ceil(t.max(1)).max(1);
@@ -94,7 +107,12 @@ fn evaluate_all<P: StagedNlp + Sync>(p: &P, y: &[DVector<f64>], evals: &mut [Sta
 }
 
 /// ∇_{y_k} of stage k's own Lagrangian terms (without the previous stage's link rows).
-fn stage_lagrangian_gradient(e: &StageEval, lam_local: &DVector<f64>, lam_link: &DVector<f64>, z: &DVector<f64>) -> DVector<f64> {
+fn stage_lagrangian_gradient(
+    e: &StageEval,
+    lam_local: &DVector<f64>,
+    lam_link: &DVector<f64>,
+    z: &DVector<f64>,
+) -> DVector<f64> {
     let mut g = DVector::from_column_slice(&e.grad);
     g += e.local_jac.tr_mul(lam_local);
     g += e.link_jac.tr_mul(lam_link);
@@ -153,7 +171,12 @@ fn merit(evals: &[StageEval], s: &[DVector<f64>], mu: f64, nu: f64) -> f64 {
     let mut phi = 0.0;
     for (e, s) in evals.iter().zip(s) {
         phi += e.cost;
-        phi += nu * (e.local.iter().chain(e.link.iter()).map(|v| v.abs()).sum::<f64>());
+        phi += nu
+            * (e.local
+                .iter()
+                .chain(e.link.iter())
+                .map(|v| v.abs())
+                .sum::<f64>());
         for i in 0..s.len() {
             phi += nu * (e.ineq[i] + s[i]).abs() - mu * s[i].ln();
         }
@@ -164,7 +187,12 @@ fn merit(evals: &[StageEval], s: &[DVector<f64>], mu: f64, nu: f64) -> f64 {
 fn violation_l1(evals: &[StageEval], s: &[DVector<f64>]) -> f64 {
     let mut v = 0.0;
     for (e, s) in evals.iter().zip(s) {
-        v += e.local.iter().chain(e.link.iter()).map(|v| v.abs()).sum::<f64>();
+        v += e
+            .local
+            .iter()
+            .chain(e.link.iter())
+            .map(|v| v.abs())
+            .sum::<f64>();
         for i in 0..s.len() {
             v += (e.ineq[i] + s[i]).abs();
         }
@@ -184,6 +212,9 @@ fn fraction_to_boundary(v: &[DVector<f64>], dv: &[DVector<f64>], tau: f64) -> f6
     }
     alpha
 }
+
+/// An accepted trial: step length, stage variables, slacks.
+type TrialPoint = (f64, Vec<DVector<f64>>, Vec<DVector<f64>>);
 
 /// The Newton direction of one iteration.
 struct Direction {
@@ -251,10 +282,12 @@ fn direction(
     for k in 0..n {
         let d = l.dims[k];
         let dy = DVector::from_column_slice(&rhs[l.y[k]..l.y[k] + d.nv]);
-        dir.dlam_local
-            .push(DVector::from_column_slice(&rhs[l.local[k]..l.local[k] + d.local]));
-        dir.dlam_link
-            .push(DVector::from_column_slice(&rhs[l.link[k]..l.link[k] + d.link]));
+        dir.dlam_local.push(DVector::from_column_slice(
+            &rhs[l.local[k]..l.local[k] + d.local],
+        ));
+        dir.dlam_link.push(DVector::from_column_slice(
+            &rhs[l.link[k]..l.link[k] + d.link],
+        ));
         // Δs = −r_g − G Δy;  Δz = S⁻¹(Z r_g − r_s) + Σ G Δy.
         let gdy = &evals[k].ineq_jac * &dy;
         let mut ds = DVector::zeros(d.ineq);
@@ -277,10 +310,15 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
     let n = problem.stages();
     let dims: Vec<StageDims> = (0..n).map(|k| problem.dims(k)).collect();
     let nv_next = |k: usize| if k + 1 < n { dims[k + 1].nv } else { 0 };
-    let mut evals: Vec<StageEval> = (0..n).map(|k| StageEval::new(dims[k], nv_next(k))).collect();
+    let mut evals: Vec<StageEval> = (0..n)
+        .map(|k| StageEval::new(dims[k], nv_next(k)))
+        .collect();
     let mut trial = evals.clone();
     let mut kkt = Kkt::new(KktLayout::new(&dims));
-    let mut bfgs: Vec<StageBfgs> = dims.iter().map(|d| StageBfgs::new(d.nv, settings.hessian_init)).collect();
+    let mut bfgs: Vec<StageBfgs> = dims
+        .iter()
+        .map(|d| StageBfgs::new(d.nv, settings.hessian_init))
+        .collect();
 
     let mut it = Iterate {
         y: dims
@@ -319,7 +357,10 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
     let mut timing = [0.0f64; 4];
 
     loop {
-        if !evals.iter().all(|e| e.cost.is_finite() && e.link.iter().all(|v| v.is_finite())) {
+        if !evals
+            .iter()
+            .all(|e| e.cost.is_finite() && e.link.iter().all(|v| v.is_finite()))
+        {
             status = SolverStatus::NumericalError;
             break;
         }
@@ -338,7 +379,9 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
             && history.len() > settings.acceptable_iterations
         {
             let before = history[history.len() - 1 - settings.acceptable_iterations];
-            if (before - objective).abs() <= settings.acceptable_objective_change * objective.abs().max(1.0) {
+            if (before - objective).abs()
+                <= settings.acceptable_objective_change * objective.abs().max(1.0)
+            {
                 status = SolverStatus::Acceptable;
                 break;
             }
@@ -347,7 +390,10 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
             status = SolverStatus::MaxIterations;
             break;
         }
-        if settings.time_limit.is_some_and(|t| started.elapsed().as_secs_f64() > t) {
+        if settings
+            .time_limit
+            .is_some_and(|t| started.elapsed().as_secs_f64() > t)
+        {
             status = SolverStatus::TimeLimit;
             break;
         }
@@ -391,7 +437,10 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
         };
         let mut factored = false;
         for _ in 0..40 {
-            let inertia = kkt.factor(trial_w.max(settings.primal_regularization), settings.delta_c);
+            let inertia = kkt.factor(
+                trial_w.max(settings.primal_regularization),
+                settings.delta_c,
+            );
             if kkt.inertia_is_correct(inertia) {
                 factored = true;
                 break;
@@ -416,7 +465,16 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
         let ineq_res: Vec<DVector<f64>> = (0..n)
             .map(|k| DVector::from_fn(dims[k].ineq, |i, _| evals[k].ineq[i] + it.s[k][i]))
             .collect();
-        let dir = direction(&mut kkt, &evals, &it, &res, &ineq_res, None, mu, settings.refinements);
+        let dir = direction(
+            &mut kkt,
+            &evals,
+            &it,
+            &res,
+            &ineq_res,
+            None,
+            mu,
+            settings.refinements,
+        );
         if !dir.dy.iter().all(|d| d.iter().all(|v| v.is_finite())) {
             status = SolverStatus::NumericalError;
             break;
@@ -455,24 +513,13 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
 
         // Step 6: backtracking on the merit function, with one second-order correction.
         let mut alpha = alpha_p;
-        let mut accepted: Option<(f64, Vec<DVector<f64>>, Vec<DVector<f64>>)> = None;
+        let mut accepted: Option<TrialPoint> = None;
         let mut tried_soc = false;
         for _ in 0..40 {
             let y_t: Vec<DVector<f64>> = (0..n).map(|k| &it.y[k] + &dir.dy[k] * alpha).collect();
             let s_t: Vec<DVector<f64>> = (0..n).map(|k| &it.s[k] + &dir.ds[k] * alpha).collect();
             evaluate_all(problem, &y_t, &mut trial, false);
             let phi = merit(&trial, &s_t, mu, nu);
-            if std::env::var_os("IPM_TRACE").is_some() && alpha == alpha_p {
-                let mut worst = (0.0, 0, 0, 0.0);
-                for (k, e) in trial.iter().enumerate() {
-                    for (i, v) in e.link.iter().enumerate() {
-                        if v.abs() > worst.0 { worst = (v.abs(), k, i, dir.dy[k].amax()); }
-                    }
-                }
-                let big = dir.dy.iter().enumerate().map(|(k, d)| (d.iamax(), k, d.amax())).max_by(|a, b| a.2.total_cmp(&b.2)).unwrap();
-                eprintln!("  worst link row {worst:?}; largest step (index, stage, size) {big:?}");
-                eprintln!("  ls: phi0 {phi0:.9} slope {slope:.3e} phi(a_p) {phi:.9} d_f {d_f:.3e} v1 {v1:.3e} viol_t {:.3e}", violation_l1(&trial, &s_t));
-            }
             if phi.is_finite() && phi <= phi0 + 1e-4 * alpha * slope.min(0.0) {
                 accepted = Some((alpha, y_t, s_t));
                 break;
@@ -483,15 +530,30 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
                 let eq: Vec<(DVector<f64>, DVector<f64>)> = (0..n)
                     .map(|k| {
                         (
-                            DVector::from_fn(dims[k].local, |r, _| alpha * evals[k].local[r] + trial[k].local[r]),
-                            DVector::from_fn(dims[k].link, |r, _| alpha * evals[k].link[r] + trial[k].link[r]),
+                            DVector::from_fn(dims[k].local, |r, _| {
+                                alpha * evals[k].local[r] + trial[k].local[r]
+                            }),
+                            DVector::from_fn(dims[k].link, |r, _| {
+                                alpha * evals[k].link[r] + trial[k].link[r]
+                            }),
                         )
                     })
                     .collect();
-                let soc = direction(&mut kkt, &evals, &it, &res, &ineq_res, Some(&eq), mu, settings.refinements);
+                let soc = direction(
+                    &mut kkt,
+                    &evals,
+                    &it,
+                    &res,
+                    &ineq_res,
+                    Some(&eq),
+                    mu,
+                    settings.refinements,
+                );
                 let a_soc = fraction_to_boundary(&it.s, &soc.ds, tau);
-                let y_c: Vec<DVector<f64>> = (0..n).map(|k| &it.y[k] + &soc.dy[k] * a_soc).collect();
-                let s_c: Vec<DVector<f64>> = (0..n).map(|k| &it.s[k] + &soc.ds[k] * a_soc).collect();
+                let y_c: Vec<DVector<f64>> =
+                    (0..n).map(|k| &it.y[k] + &soc.dy[k] * a_soc).collect();
+                let s_c: Vec<DVector<f64>> =
+                    (0..n).map(|k| &it.s[k] + &soc.ds[k] * a_soc).collect();
                 evaluate_all(problem, &y_c, &mut trial, false);
                 let phi = merit(&trial, &s_c, mu, nu);
                 if phi.is_finite() && phi <= phi0 + 1e-4 * alpha * slope.min(0.0) {
@@ -516,19 +578,13 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
             continue;
         };
         failures = 0;
-        if std::env::var_os("IPM_TRACE").is_some() {
-            eprintln!(
-                "it {iterations:3} obj {:.6} err {:.2e} (stat {:.1e} comp {:.1e}) viol {:.2e} mu {mu:.1e} nu {nu:.1e} a_p {alpha_p:.2e} a {alpha:.2e} a_d {alpha_d:.2e} dw {delta_w:.1e} |dy| {:.1e} |dl| {:.1e} |dz| {:.1e}",
-                evals.iter().map(|e| e.cost).sum::<f64>(),
-                res0.error(),
-                res.stationarity / res.scale_d,
-                res.complementarity / res.scale_c,
-                res0.violation,
-                dir.dy.iter().map(|d| d.amax()).fold(0.0, f64::max),
-                dir.dlam_link.iter().map(|d| d.amax()).fold(0.0, f64::max),
-                dir.dz.iter().map(|d| d.amax()).fold(0.0, f64::max),
-            );
-        }
+        tracing::debug!(
+            "ipm {iterations:3}: objective {:.6} error {:.1e} violation {:.1e} mu {mu:.1e} nu {nu:.1e} alpha {alpha:.1e} (max {alpha_p:.1e}) delta_w {delta_w:.1e} |dy| {:.1e}",
+            evals.iter().map(|e| e.cost).sum::<f64>(),
+            res0.error(),
+            res0.violation,
+            dir.dy.iter().map(|d| d.amax()).fold(0.0, f64::max),
+        );
 
         // Step 7: move, update the multipliers, keep z near μ/s (IPOPT's κ_Σ safeguard).
         let y_old = std::mem::replace(&mut it.y, y_new);
@@ -550,14 +606,20 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
         // Step 8: the BFGS blocks learn from the change of each stage's Lagrangian gradient.
         for k in 0..n {
             let s = &it.y[k] - &y_old[k];
-            let g_new = stage_lagrangian_gradient(&evals[k], &it.lam_local[k], &it.lam_link[k], &it.z[k]);
-            let g_old = stage_lagrangian_gradient(&trial[k], &it.lam_local[k], &it.lam_link[k], &it.z[k]);
+            let g_new =
+                stage_lagrangian_gradient(&evals[k], &it.lam_local[k], &it.lam_link[k], &it.z[k]);
+            let g_old =
+                stage_lagrangian_gradient(&trial[k], &it.lam_local[k], &it.lam_link[k], &it.z[k]);
             bfgs[k].update(&s, &(g_new - g_old));
         }
     }
-    if std::env::var_os("IPM_TRACE").is_some() {
-        eprintln!("time: hessians {:.3} s, kkt factor {:.3} s, evaluations {:.3} s, total {:.3} s", timing[0], timing[1], timing[2], started.elapsed().as_secs_f64());
-    }
+    tracing::debug!(
+        "ipm time: Hessians {:.3} s, KKT factorisations {:.3} s, evaluations {:.3} s, total {:.3} s",
+        timing[0],
+        timing[1],
+        timing[2],
+        started.elapsed().as_secs_f64()
+    );
     let res0 = residuals(&dims, &evals, &it, 0.0);
     let mut violation = res0.violation;
     for e in &evals {

@@ -190,9 +190,6 @@ impl Kkt {
                 self.scratch[i] = rhs[i] - self.scratch[i];
                 worst = worst.max(self.scratch[i].abs());
             }
-            if std::env::var_os("IPM_TRACE").is_some() {
-                eprintln!("refine residual {worst:.2e}");
-            }
             if worst < 1e-14 {
                 break;
             }
@@ -216,22 +213,46 @@ mod tests {
     fn the_staged_solve_matches_a_dense_solve() {
         let mut rng = model::rng::Rng::new(7);
         let dims = vec![
-            StageDims { nv: 4, local: 2, link: 3, ineq: 0 },
-            StageDims { nv: 4, local: 1, link: 3, ineq: 0 },
-            StageDims { nv: 4, local: 0, link: 3, ineq: 0 },
-            StageDims { nv: 3, local: 2, link: 0, ineq: 0 },
+            StageDims {
+                nv: 4,
+                local: 2,
+                link: 3,
+                ineq: 0,
+            },
+            StageDims {
+                nv: 4,
+                local: 1,
+                link: 3,
+                ineq: 0,
+            },
+            StageDims {
+                nv: 4,
+                local: 0,
+                link: 3,
+                ineq: 0,
+            },
+            StageDims {
+                nv: 3,
+                local: 2,
+                link: 0,
+                ineq: 0,
+            },
         ];
         let layout = KktLayout::new(&dims);
         let mut h = Vec::new();
         let mut evals = Vec::new();
         for k in 0..dims.len() {
             let d = dims[k];
-            let a = DMatrix::from_fn(d.nv, d.nv, |_, _| (rng.uniform() * 2.0 - 1.0));
+            let a = DMatrix::from_fn(d.nv, d.nv, |_, _| rng.uniform() * 2.0 - 1.0);
             h.push(&a * a.transpose() + DMatrix::identity(d.nv, d.nv) * 0.5);
-            let next = if k + 1 < dims.len() { dims[k + 1].nv } else { 0 };
+            let next = if k + 1 < dims.len() {
+                dims[k + 1].nv
+            } else {
+                0
+            };
             let mut e = StageEval::new(d, next);
-            e.local_jac = DMatrix::from_fn(d.local, d.nv, |_, _| (rng.uniform() * 2.0 - 1.0));
-            e.link_jac = DMatrix::from_fn(d.link, d.nv, |_, _| (rng.uniform() * 2.0 - 1.0));
+            e.local_jac = DMatrix::from_fn(d.local, d.nv, |_, _| rng.uniform() * 2.0 - 1.0);
+            e.link_jac = DMatrix::from_fn(d.link, d.nv, |_, _| rng.uniform() * 2.0 - 1.0);
             e.link_jac_next = DMatrix::from_fn(d.link, next, |i, j| f64::from(u8::from(i == j)));
             evals.push(e);
         }
@@ -249,12 +270,17 @@ mod tests {
                 }
             }
         }
-        let rhs = DVector::from_fn(n, |_, _| (rng.uniform() * 2.0 - 1.0));
+        let rhs = DVector::from_fn(n, |_, _| rng.uniform() * 2.0 - 1.0);
         let want = dense.clone().lu().solve(&rhs).expect("nonsingular");
         let mut got = rhs.as_slice().to_vec();
         kkt.solve(&mut got, 1);
         for i in 0..n {
-            assert!((got[i] - want[i]).abs() < 1e-9, "{i}: {} vs {}", got[i], want[i]);
+            assert!(
+                (got[i] - want[i]).abs() < 1e-9,
+                "{i}: {} vs {}",
+                got[i],
+                want[i]
+            );
         }
         // Every entry placed by the layout is inside the band: the dense matrix has the
         // blocks where the layout says (a link row sees both of its stages).

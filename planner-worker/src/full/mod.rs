@@ -12,6 +12,10 @@
 //! [`plan_full`] runs it from a stage-2 plan and returns stage 2 (with the reason) on
 //! anything but a verified converged solution that is no slower.
 
+// Stage-indexed loops over several parallel arrays read clearer than zipped iterators, and
+// `!(x <= tol)` is the NaN-safe form of `x > tol` on purpose: a NaN must fail every check.
+#![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod bfgs;
 pub mod ipm;
 pub mod kkt;
@@ -83,14 +87,21 @@ pub fn plan_full(
     let stage2 = &poly.stage2;
     let yaw = poly.yaw;
     let t2 = stage2.duration();
-    let output_dt = if settings.output_dt > 0.0 { settings.output_dt } else { 0.01 };
+    let output_dt = if settings.output_dt > 0.0 {
+        settings.output_dt
+    } else {
+        0.01
+    };
     let guess = |t: f64| {
         let flat = stage2.flat_output(t.clamp(0.0, t2), yaw);
         match flat_to_state(vehicle, &flat) {
             Ok(s) => (s.state.to_vector(), s.thrust_rates),
             Err(_) => {
                 let hover = vehicle.hover_thrusts().unwrap_or_default();
-                (model::state::State::at_rest(flat.p, hover).to_vector(), Default::default())
+                (
+                    model::state::State::at_rest(flat.p, hover).to_vector(),
+                    Default::default(),
+                )
             }
         }
     };
@@ -118,12 +129,17 @@ pub fn plan_full(
     let result = ipm::solve(&problem, &settings.solver);
     let (trajectory, verification) = verify::reintegrate(&problem, &result.y, output_dt);
     let total = trajectory.segment_durations.iter().sum::<f64>();
-    let fallback = if !matches!(result.status, SolverStatus::Converged | SolverStatus::Acceptable) {
+    let fallback = if !matches!(
+        result.status,
+        SolverStatus::Converged | SolverStatus::Acceptable
+    ) {
         Some(format!("the solver stopped: {}", result.status.as_str()))
     } else if let Err(e) = verification.holds(vehicle.thrust_min, vehicle.thrust_max) {
         Some(format!("the solution fails its check: {e}"))
     } else if total > t2 {
-        Some(format!("stage 3 ({total:.3} s) is slower than stage 2 ({t2:.3} s)"))
+        Some(format!(
+            "stage 3 ({total:.3} s) is slower than stage 2 ({t2:.3} s)"
+        ))
     } else {
         None
     };

@@ -79,10 +79,23 @@ pub trait StagedNlp {
     fn initial(&self, k: usize, y: &mut [f64]);
     /// Evaluate stage k at y_k (and y_{k+1}, `None` at the last stage). Functions only
     /// when `derivatives` is false (the line search), else also the Jacobians.
-    fn eval(&self, k: usize, y: &[f64], next: Option<&[f64]>, out: &mut StageEval, derivatives: bool);
+    fn eval(
+        &self,
+        k: usize,
+        y: &[f64],
+        next: Option<&[f64]>,
+        out: &mut StageEval,
+        derivatives: bool,
+    );
     /// The exact Hessian in y_k of cost_k + λ_localᵀc_k + λ_linkᵀl_k + zᵀg_k, if the problem
     /// has it (then the solver uses it with inertia correction instead of BFGS).
-    fn hessian(&self, _k: usize, _y: &[f64], _multipliers: &StageMultipliers<'_>, _out: &mut DMatrix<f64>) -> bool {
+    fn hessian(
+        &self,
+        _k: usize,
+        _y: &[f64],
+        _multipliers: &StageMultipliers<'_>,
+        _out: &mut DMatrix<f64>,
+    ) -> bool {
         false
     }
 }

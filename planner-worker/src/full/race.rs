@@ -10,10 +10,10 @@
 //! state" of the issue).
 
 use super::ocp::{StageDims, StageEval, StageMultipliers, StagedNlp};
-use nalgebra::DMatrix;
 use super::step::{stage_jacobian, step, step_with_jacobian};
 use model::dynamics::{Dynamics, Input, StateVector};
 use model::state::idx;
+use nalgebra::DMatrix;
 use nalgebra::{SVector, Vector3};
 
 /// Variables of a stage that has an input.
@@ -43,8 +43,12 @@ impl GateRows {
             },
             model::geometry::ConvexSet::Prism(prism) => {
                 let h = prism.halfspaces();
-                let rows: Vec<(Vector3<f64>, f64)> =
-                    h.normals.iter().copied().zip(h.offsets.iter().copied()).collect();
+                let rows: Vec<(Vector3<f64>, f64)> = h
+                    .normals
+                    .iter()
+                    .copied()
+                    .zip(h.offsets.iter().copied())
+                    .collect();
                 let n = rows.len();
                 if prism.is_planar() && n >= 2 {
                     GateRows::Halfspaces {
@@ -80,7 +84,14 @@ impl GateRows {
 pub trait StageCost: Sync {
     /// The cost of node k with state x and step h (h = 0 at the last node), adding its
     /// gradient to `grad_x` and `grad_h`.
-    fn eval(&self, node: usize, x: &StateVector, h: f64, grad_x: &mut StateVector, grad_h: &mut f64) -> f64;
+    fn eval(
+        &self,
+        node: usize,
+        x: &StateVector,
+        h: f64,
+        grad_x: &mut StateVector,
+        grad_h: &mut f64,
+    ) -> f64;
 }
 
 /// The race's data.
@@ -105,7 +116,7 @@ pub struct RaceSettings {
     /// Fraction of the body-rate limit kept free at the nodes, so the rates between them
     /// stay inside the limit too (default 0.025: cpc_19wp overshoots by 1.7% between nodes 20 ms apart).
     pub rate_margin: f64,
-    /// Weight of Σ h ‖û‖² (motion regularisation; default 1e-3): it makes the singular
+    /// Weight of Σ h ‖û‖² (motion regularisation; default 1e-4): it makes the singular
     /// arcs of a minimum-time problem well-posed.
     pub input_weight: f64,
     /// Bounds of η = h / h̄ (defaults 0.3 and 3).
@@ -119,7 +130,7 @@ impl Default for RaceSettings {
             dt: 0.02,
             substeps: 2,
             rate_margin: 0.025,
-            input_weight: 1e-3,
+            input_weight: 1e-4,
             eta_min: 0.3,
             eta_max: 3.0,
         }
@@ -200,7 +211,11 @@ impl<'a> RaceProblem<'a> {
         let mut last_q: Option<nalgebra::Vector4<f64>> = None;
         let mut t = 0.0;
         for k in 0..=total {
-            let (mut x, u) = if k == 0 { (p.spec.start, guess(0.0).1) } else { guess(t) };
+            let (mut x, u) = if k == 0 {
+                (p.spec.start, guess(0.0).1)
+            } else {
+                guess(t)
+            };
             let q: nalgebra::Vector4<f64> = x.fixed_rows::<4>(idx::Q).into_owned();
             if last_q.is_some_and(|prev| prev.dot(&q) < 0.0) {
                 x.fixed_rows_mut::<4>(idx::Q).copy_from(&(-q));
@@ -289,22 +304,43 @@ impl StagedNlp for RaceProblem<'_> {
 
     /// The exact Hessian by forward differences of the stage Lagrangian's analytic gradient
     /// (every term: dynamics, gate ball, regularisation, plug-in costs).
-    fn hessian(&self, k: usize, y: &[f64], m: &StageMultipliers<'_>, out: &mut DMatrix<f64>) -> bool {
+    fn hessian(
+        &self,
+        k: usize,
+        y: &[f64],
+        m: &StageMultipliers<'_>,
+        out: &mut DMatrix<f64>,
+    ) -> bool {
         let d = self.dims(k);
-        let next_nv = if k < self.intervals() { self.dims(k + 1).nv } else { 0 };
+        let next_nv = if k < self.intervals() {
+            self.dims(k + 1).nv
+        } else {
+            0
+        };
         let mut e = StageEval::new(d, next_nv);
         // ∇ of cost + λ_localᵀc + zᵀg (analytic, cheap) + λ_linkᵀl (reverse mode).
         let gradient = |y: &[f64], e: &mut StageEval| {
             e.clear();
             self.eval(k, y, None, e, false);
             let mut g = nalgebra::DVector::from_column_slice(&e.grad);
-            g += e.local_jac.tr_mul(&nalgebra::DVector::from_column_slice(m.local));
-            g += e.ineq_jac.tr_mul(&nalgebra::DVector::from_column_slice(m.ineq));
+            g += e
+                .local_jac
+                .tr_mul(&nalgebra::DVector::from_column_slice(m.local));
+            g += e
+                .ineq_jac
+                .tr_mul(&nalgebra::DVector::from_column_slice(m.ineq));
             if k < self.intervals() {
                 let (x, h, u) = self.unscale(k, y);
                 let sc = &self.scale;
                 let w = StateVector::from_fn(|i, _| m.link[i] / sc[i]);
-                let (gx, gh, gu) = crate::full::step::step_vjp(&self.dynamics, &x, &u, h, self.settings.substeps, &w);
+                let (gx, gh, gu) = crate::full::step::step_vjp(
+                    &self.dynamics,
+                    &x,
+                    &u,
+                    h,
+                    self.settings.substeps,
+                    &w,
+                );
                 for i in 0..17 {
                     g[i] -= gx[i] * sc[i];
                 }
@@ -338,7 +374,14 @@ impl StagedNlp for RaceProblem<'_> {
         y.copy_from_slice(&self.initial[k]);
     }
 
-    fn eval(&self, k: usize, y: &[f64], next: Option<&[f64]>, out: &mut StageEval, derivatives: bool) {
+    fn eval(
+        &self,
+        k: usize,
+        y: &[f64],
+        next: Option<&[f64]>,
+        out: &mut StageEval,
+        derivatives: bool,
+    ) {
         let n = self.intervals();
         let (x, h, u) = self.unscale(k, y);
         let sc = &self.scale;
@@ -459,8 +502,9 @@ impl StagedNlp for RaceProblem<'_> {
             match &self.spec.gates[g] {
                 GateRows::Halfspaces { sides, .. } => {
                     for (a, b) in sides {
-                        let grads: Vec<(usize, f64)> =
-                            (0..3).map(|j| (idx::P + j, a[j] * sc[idx::P + j])).collect();
+                        let grads: Vec<(usize, f64)> = (0..3)
+                            .map(|j| (idx::P + j, a[j] * sc[idx::P + j]))
+                            .collect();
                         row(a.dot(&p) - b, &grads, out);
                     }
                 }
@@ -468,8 +512,9 @@ impl StagedNlp for RaceProblem<'_> {
                     // (‖p − c‖² − r²) / r²: of order one for any tolerance.
                     let d = p - center;
                     let r2 = radius * radius;
-                    let grads: Vec<(usize, f64)> =
-                        (0..3).map(|j| (idx::P + j, 2.0 * d[j] * sc[idx::P + j] / r2)).collect();
+                    let grads: Vec<(usize, f64)> = (0..3)
+                        .map(|j| (idx::P + j, 2.0 * d[j] * sc[idx::P + j] / r2))
+                        .collect();
                     row(d.norm_squared() / r2 - 1.0, &grads, out);
                 }
             }
@@ -485,7 +530,8 @@ mod tests {
 
     /// A hover start, a planar square gate, a waypoint ball and the end, 12 nodes.
     fn small_problem(costs: Vec<&dyn StageCost>) -> RaceProblem<'_> {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/vehicles/rpg.toml");
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/vehicles/rpg.toml");
         let vehicle = model::config::load_vehicle(&path).unwrap();
         let hover = vehicle.hover_thrusts().unwrap();
         let square = model::geometry::ConvexSet::Prism(model::geometry::Prism {
@@ -501,17 +547,24 @@ mod tests {
             end_velocity: Vector3::zeros(),
             gates: vec![
                 GateRows::from_set(&square),
-                GateRows::Ball { center: Vector3::new(2.0, 0.5, 1.2), radius: 0.3 },
+                GateRows::Ball {
+                    center: Vector3::new(2.0, 0.5, 1.2),
+                    radius: 0.3,
+                },
             ],
             segment_durations: vec![0.2, 0.2, 0.2],
         };
-        let settings = RaceSettings { dt: 0.05, ..Default::default() };
+        let settings = RaceSettings {
+            dt: 0.05,
+            ..Default::default()
+        };
         RaceProblem::new(
             Dynamics::new(vehicle),
             spec,
             settings,
             move |t| {
-                let mut x = State::at_rest(Vector3::new(5.0 * t, 0.3 * t, 1.0 + 0.2 * t), hover).to_vector();
+                let mut x = State::at_rest(Vector3::new(5.0 * t, 0.3 * t, 1.0 + 0.2 * t), hover)
+                    .to_vector();
                 x[idx::Q + 1] = 0.2;
                 x[idx::W] = 1.5;
                 x[idx::V] = 5.0;
@@ -524,7 +577,14 @@ mod tests {
     /// A perception-like plug-in: h ‖p − c‖² (smooth in x and h).
     struct PullTowards(Vector3<f64>);
     impl StageCost for PullTowards {
-        fn eval(&self, _n: usize, x: &StateVector, h: f64, gx: &mut StateVector, gh: &mut f64) -> f64 {
+        fn eval(
+            &self,
+            _n: usize,
+            x: &StateVector,
+            h: f64,
+            gx: &mut StateVector,
+            gh: &mut f64,
+        ) -> f64 {
             let d = x.fixed_rows::<3>(idx::P) - self.0;
             for j in 0..3 {
                 gx[idx::P + j] += 2.0 * h * d[j];
@@ -562,16 +622,25 @@ mod tests {
                 p.eval(k, &a, next, &mut ea, false);
                 p.eval(k, &b, next, &mut eb, false);
                 let fd = |x: f64, y: f64| (x - y) / (2.0 * eps);
-                assert!((fd(ea.cost, eb.cost) - e.grad[j]).abs() < 1e-6, "stage {k} cost/d{j}");
+                assert!(
+                    (fd(ea.cost, eb.cost) - e.grad[j]).abs() < 1e-6,
+                    "stage {k} cost/d{j}"
+                );
                 for r in 0..d.local {
-                    assert!((fd(ea.local[r], eb.local[r]) - e.local_jac[(r, j)]).abs() < 1e-6, "stage {k} local {r}/d{j}");
+                    assert!(
+                        (fd(ea.local[r], eb.local[r]) - e.local_jac[(r, j)]).abs() < 1e-6,
+                        "stage {k} local {r}/d{j}"
+                    );
                 }
                 for r in 0..d.link {
                     let err = (fd(ea.link[r], eb.link[r]) - e.link_jac[(r, j)]).abs();
                     assert!(err < 1e-6, "stage {k} link {r}/d{j}: {err}");
                 }
                 for r in 0..d.ineq {
-                    assert!((fd(ea.ineq[r], eb.ineq[r]) - e.ineq_jac[(r, j)]).abs() < 1e-6, "stage {k} ineq {r}/d{j}");
+                    assert!(
+                        (fd(ea.ineq[r], eb.ineq[r]) - e.ineq_jac[(r, j)]).abs() < 1e-6,
+                        "stage {k} ineq {r}/d{j}"
+                    );
                 }
             }
             // The rows are linear in the next stage with the stated coefficients.
@@ -582,7 +651,10 @@ mod tests {
                     let mut ea = StageEval::new(d, next_nv);
                     p.eval(k, &ys[k], Some(&a), &mut ea, false);
                     for r in 0..d.link {
-                        assert!(((ea.link[r] - e.link[r]) / 0.5 - e.link_jac_next[(r, j)]).abs() < 1e-12);
+                        assert!(
+                            ((ea.link[r] - e.link[r]) / 0.5 - e.link_jac_next[(r, j)]).abs()
+                                < 1e-12
+                        );
                     }
                 }
             }
@@ -598,8 +670,18 @@ mod tests {
         let mut y = vec![0.0; d.nv];
         p.initial(k, &mut y);
         let next = vec![0.0; p.dims(k + 1).nv];
-        let (local, link, ineq) = (vec![0.0; d.local], (0..d.link).map(|i| 0.1 * i as f64 - 0.7).collect::<Vec<_>>(), vec![0.3; d.ineq]);
-        let m = StageMultipliers { local: &local, link: &link, ineq: &ineq };
+        let (local, link, ineq) = (
+            vec![0.0; d.local],
+            (0..d.link)
+                .map(|i| 0.1 * i as f64 - 0.7)
+                .collect::<Vec<_>>(),
+            vec![0.3; d.ineq],
+        );
+        let m = StageMultipliers {
+            local: &local,
+            link: &link,
+            ineq: &ineq,
+        };
         let mut hess = DMatrix::zeros(d.nv, d.nv);
         assert!(p.hessian(k, &y, &m, &mut hess));
         // Reference: central differences of the full Jacobian's transpose times λ.
@@ -607,8 +689,12 @@ mod tests {
             let mut e = StageEval::new(d, next.len());
             p.eval(k, y, Some(&next), &mut e, true);
             let mut g = nalgebra::DVector::from_column_slice(&e.grad);
-            g += e.link_jac.tr_mul(&nalgebra::DVector::from_column_slice(&link));
-            g += e.ineq_jac.tr_mul(&nalgebra::DVector::from_column_slice(&ineq));
+            g += e
+                .link_jac
+                .tr_mul(&nalgebra::DVector::from_column_slice(&link));
+            g += e
+                .ineq_jac
+                .tr_mul(&nalgebra::DVector::from_column_slice(&ineq));
             g
         };
         let eps = 1e-5;
@@ -619,7 +705,12 @@ mod tests {
             let col = (grad(&a) - grad(&b)) / (2.0 * eps);
             for i in 0..d.nv {
                 let want = 0.5 * (col[i] + hess[(j, i)]);
-                assert!((hess[(i, j)] - col[i]).abs() < 1e-4 * (1.0 + want.abs()), "H[{i},{j}] {} vs {}", hess[(i, j)], col[i]);
+                assert!(
+                    (hess[(i, j)] - col[i]).abs() < 1e-4 * (1.0 + want.abs()),
+                    "H[{i},{j}] {} vs {}",
+                    hess[(i, j)],
+                    col[i]
+                );
             }
         }
     }

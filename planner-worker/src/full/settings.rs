@@ -50,7 +50,7 @@ impl Default for IpmSettings {
             mu_init: 1e-2,
             hessian_init: 1e-2,
             delta_c: 1e-9,
-            primal_regularization: 1e-6,
+            primal_regularization: 1e-3,
             refinements: 2,
             slack_floor: 1e-2,
             acceptable_violation: 1e-4,
@@ -83,7 +83,10 @@ impl IpmSettings {
             ("primal_regularization", self.primal_regularization),
             ("slack_floor", self.slack_floor),
             ("acceptable_violation", self.acceptable_violation),
-            ("acceptable_objective_change", self.acceptable_objective_change),
+            (
+                "acceptable_objective_change",
+                self.acceptable_objective_change,
+            ),
             ("time_limit", self.time_limit.unwrap_or(1.0)),
         ];
         for (name, value) in positive {
@@ -137,6 +140,11 @@ mod tests {
             tolerance: f64::NAN,
             ..Default::default()
         };
-        assert!(bad.validate().unwrap_err().to_string().contains("tolerance"));
+        assert!(
+            bad.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("tolerance")
+        );
     }
 }

@@ -118,7 +118,9 @@ pub fn step_with_jacobian(
     let qh = q / norm;
     let dn: Matrix4<f64> = (Matrix4::identity() - qh * qh.transpose()) / norm;
     let mut project = StateJacobian::identity();
-    project.fixed_view_mut::<4, 4>(idx::Q, idx::Q).copy_from(&dn);
+    project
+        .fixed_view_mut::<4, 4>(idx::Q, idx::Q)
+        .copy_from(&dn);
     acc.next.fixed_rows_mut::<4>(idx::Q).copy_from(&qh);
     StepJacobian {
         next: acc.next,
@@ -213,8 +215,8 @@ mod tests {
     use nalgebra::Vector3;
 
     fn dynamics() -> Dynamics {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../configs/vehicles/rpg.toml");
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/vehicles/rpg.toml");
         Dynamics::new(model::config::load_vehicle(&path).unwrap())
     }
 
@@ -245,7 +247,8 @@ mod tests {
                 let mut b = x;
                 a[i] += e;
                 b[i] -= e;
-                let fd = (step(&d, &a, &u, h, substeps) - step(&d, &b, &u, h, substeps)) / (2.0 * e);
+                let fd =
+                    (step(&d, &a, &u, h, substeps) - step(&d, &b, &u, h, substeps)) / (2.0 * e);
                 let err = (fd - j.dx.column(i)).amax();
                 assert!(err < 1e-6, "d/dx{i}: {err}");
             }
@@ -254,11 +257,12 @@ mod tests {
                 let mut b = u;
                 a[i] += e;
                 b[i] -= e;
-                let fd = (step(&d, &x, &a, h, substeps) - step(&d, &x, &b, h, substeps)) / (2.0 * e);
+                let fd =
+                    (step(&d, &x, &a, h, substeps) - step(&d, &x, &b, h, substeps)) / (2.0 * e);
                 assert!((fd - j.du.column(i)).amax() < 1e-7, "d/du{i}");
             }
-            let fd = (step(&d, &x, &u, h + e, substeps) - step(&d, &x, &u, h - e, substeps))
-                / (2.0 * e);
+            let fd =
+                (step(&d, &x, &u, h + e, substeps) - step(&d, &x, &u, h - e, substeps)) / (2.0 * e);
             assert!((fd - j.dh).amax() < 1e-5, "d/dh {}", (fd - j.dh).amax());
         }
     }

@@ -24,7 +24,13 @@ impl StagedNlp for DoubleIntegrator {
         StageDims {
             nv: if last { 2 } else { 4 },
             local: if k == 0 || last { 2 } else { 0 },
-            link: if last { 0 } else if k + 1 < self.n { 3 } else { 2 },
+            link: if last {
+                0
+            } else if k + 1 < self.n {
+                3
+            } else {
+                2
+            },
             ineq: if last { 0 } else { 4 },
         }
     }
@@ -38,7 +44,13 @@ impl StagedNlp for DoubleIntegrator {
         }
     }
 
-    fn hessian(&self, k: usize, y: &[f64], m: &StageMultipliers<'_>, out: &mut DMatrix<f64>) -> bool {
+    fn hessian(
+        &self,
+        k: usize,
+        y: &[f64],
+        m: &StageMultipliers<'_>,
+        out: &mut DMatrix<f64>,
+    ) -> bool {
         if !self.exact_hessian || k == self.n {
             return false;
         }
@@ -73,7 +85,9 @@ impl StagedNlp for DoubleIntegrator {
         e.grad[2] = 1.0;
         let nx = next.expect("a next stage");
         e.link[0] = nx[0] - (p + h * v + 0.5 * h * h * a);
-        e.link_jac.row_mut(0).copy_from_slice(&[-1.0, -h, -(v + h * a), -0.5 * h * h]);
+        e.link_jac
+            .row_mut(0)
+            .copy_from_slice(&[-1.0, -h, -(v + h * a), -0.5 * h * h]);
         e.link_jac_next[(0, 0)] = 1.0;
         e.link[1] = nx[1] - (v + h * a);
         e.link_jac.row_mut(1).copy_from_slice(&[0.0, -1.0, -a, -h]);
@@ -99,15 +113,28 @@ impl StagedNlp for DoubleIntegrator {
 #[test]
 fn a_double_integrator_flies_bang_bang_in_its_closed_form_minimum_time() {
     for (n, length, a_max, exact_hessian) in [(10, 1.0, 1.0, true), (40, 5.0, 2.0, true)] {
-        let p = DoubleIntegrator { n, length, a_max, exact_hessian };
+        let p = DoubleIntegrator {
+            n,
+            length,
+            a_max,
+            exact_hessian,
+        };
         let r = solve(&p, &IpmSettings::default());
         assert_eq!(r.status, SolverStatus::Converged, "{r:?}");
         let t_star = 2.0 * (length / a_max).sqrt();
-        assert!((r.objective - t_star).abs() < 1e-5, "T = {} vs {t_star}", r.objective);
+        assert!(
+            (r.objective - t_star).abs() < 1e-5,
+            "T = {} vs {t_star}",
+            r.objective
+        );
         // Full acceleration, then full braking.
         for k in 0..n {
             let want = if k < n / 2 { a_max } else { -a_max };
-            assert!((r.y[k][3] - want).abs() < 1e-3 * a_max, "a_{k} = {}", r.y[k][3]);
+            assert!(
+                (r.y[k][3] - want).abs() < 1e-3 * a_max,
+                "a_{k} = {}",
+                r.y[k][3]
+            );
         }
         assert!(r.constraint_violation < 1e-8);
     }

@@ -33,19 +33,30 @@ impl Verification {
     pub fn holds(&self, thrust_min: f64, thrust_max: f64) -> Result<(), String> {
         let tol = 1e-4;
         if !(self.max_defect_m <= tol) {
-            return Err(format!("a node jumps by {:.2e} m on re-integration", self.max_defect_m));
+            return Err(format!(
+                "a node jumps by {:.2e} m on re-integration",
+                self.max_defect_m
+            ));
         }
-        if !(self.peak_thrust_frac <= 1.0 + tol) || !(self.min_thrust >= thrust_min - tol * thrust_max) {
+        if !(self.peak_thrust_frac <= 1.0 + tol)
+            || !(self.min_thrust >= thrust_min - tol * thrust_max)
+        {
             return Err(format!(
                 "rotor thrust leaves its bounds ({:.4} of f_max, min {:.4} N)",
                 self.peak_thrust_frac, self.min_thrust
             ));
         }
         if !(self.peak_rate_frac <= 1.0 + tol) {
-            return Err(format!("body rates reach {:.4} of their limit", self.peak_rate_frac));
+            return Err(format!(
+                "body rates reach {:.4} of their limit",
+                self.peak_rate_frac
+            ));
         }
         if !(self.gate_violation_m <= tol) {
-            return Err(format!("a traversal point is {:.2e} m outside its gate", self.gate_violation_m));
+            return Err(format!(
+                "a traversal point is {:.2e} m outside its gate",
+                self.gate_violation_m
+            ));
         }
         Ok(())
     }
@@ -68,7 +79,11 @@ fn gate_violation(g: &GateRows, p: &Vector3<f64>) -> f64 {
 }
 
 /// Re-integrate the solution `y` (scaled stage variables) and sample it every `dt`.
-pub fn reintegrate(problem: &RaceProblem<'_>, y: &[Vec<f64>], dt: f64) -> (Trajectory, Verification) {
+pub fn reintegrate(
+    problem: &RaceProblem<'_>,
+    y: &[Vec<f64>],
+    dt: f64,
+) -> (Trajectory, Verification) {
     let d = &problem.dynamics;
     let v = &d.vehicle;
     let n = problem.intervals();
@@ -95,7 +110,9 @@ pub fn reintegrate(problem: &RaceProblem<'_>, y: &[Vec<f64>], dt: f64) -> (Traje
         check.peak_rate_frac = check.peak_rate_frac.max(rate(&x));
         if let Some(g) = problem.gate_at(k) {
             let p: Vector3<f64> = x.fixed_rows::<3>(idx::P).into_owned();
-            check.gate_violation_m = check.gate_violation_m.max(gate_violation(&problem.spec.gates[g], &p));
+            check.gate_violation_m = check
+                .gate_violation_m
+                .max(gate_violation(&problem.spec.gates[g], &p));
             points.push(p);
         }
         if k == n {
