@@ -18,6 +18,9 @@ use nalgebra::{SVector, Vector3};
 
 /// Variables of a stage that has an input.
 pub const NV: usize = 22;
+/// Where the half-way body-rate rows start among a stage's inequalities (after thrust 8,
+/// rates 6, thrust rates 8, η 2).
+const MID_RATE_ROWS: usize = 24;
 const ETA: usize = 17;
 const U: usize = 18;
 
@@ -114,7 +117,7 @@ pub struct RaceSettings {
     /// RK4 steps per shooting interval (default 2).
     pub substeps: usize,
     /// Fraction of the body-rate limit kept free at the nodes, so the rates between them
-    /// stay inside the limit too (default 0.025: cpc_19wp overshoots by 1.7% between nodes 20 ms apart).
+    /// stay inside the limit too (default 0.02; the rates are also bounded half-way between the nodes: uzh_19g still overshot 1.2% past a 1% margin).
     pub rate_margin: f64,
     /// Weight of Σ h ‖û‖² (motion regularisation; default 1e-4): it makes the singular
     /// arcs of a minimum-time problem well-posed.
@@ -129,7 +132,7 @@ impl Default for RaceSettings {
         RaceSettings {
             dt: 0.02,
             substeps: 2,
-            rate_margin: 0.025,
+            rate_margin: 0.02,
             input_weight: 1e-4,
             eta_min: 0.3,
             eta_max: 3.0,
@@ -266,7 +269,7 @@ impl<'a> RaceProblem<'a> {
     fn inequality_count(&self, k: usize) -> usize {
         let mut n = 8 + 6; // thrust, body rates
         if k < self.intervals() {
-            n += 8 + 2; // thrust rates, η
+            n += 8 + 2 + 6; // thrust rates, η, body rates half-way to the next node
         }
         if let Some(g) = self.gate_at[k] {
             n += self.spec.gates[g].inequalities();
@@ -350,6 +353,25 @@ impl StagedNlp for RaceProblem<'_> {
                 }
                 if m.link.len() > 17 {
                     g[ETA] -= m.link[17];
+                }
+                // The half-way body-rate rows (their Jacobian is not formed without
+                // derivatives): zᵀg through the half step, by reverse mode as well.
+                let w = StateVector::from_fn(|i, _| {
+                    if (idx::W..idx::W + 3).contains(&i) {
+                        let a = i - idx::W;
+                        (m.ineq[MID_RATE_ROWS + 2 * a] - m.ineq[MID_RATE_ROWS + 2 * a + 1]) / sc[i]
+                    } else {
+                        0.0
+                    }
+                });
+                let (gx, gh, gu) =
+                    crate::full::step::step_vjp(&self.dynamics, &x, &u, 0.5 * h, 1, &w);
+                for i in 0..17 {
+                    g[i] += gx[i] * sc[i];
+                }
+                g[ETA] += 0.5 * gh * self.h_ref[self.segment_of[k]];
+                for i in 0..4 {
+                    g[U + i] += gu[i] * sc[U + i];
                 }
             }
             g
@@ -497,6 +519,41 @@ impl StagedNlp for RaceProblem<'_> {
             }
             row(y[ETA] - self.settings.eta_max, &[(ETA, 1.0)], out);
             row(self.settings.eta_min - y[ETA], &[(ETA, -1.0)], out);
+            // The body rates half-way through the interval (one RK4 step of h/2 from the
+            // node): with a tiny yaw inertia ω_z swings past the node values by more than
+            // any sensible margin (cpc_19wp: 3.5% of its 3 rad/s).
+            let href = self.h_ref[self.segment_of[k]];
+            if derivatives {
+                let j = step_with_jacobian(&self.dynamics, &x, &u, 0.5 * h, 1);
+                for a in 0..3 {
+                    let wmax =
+                        v.body_rate_max[a] * (1.0 - self.settings.rate_margin) / sc[idx::W + a];
+                    let w = j.next[idx::W + a] / sc[idx::W + a];
+                    let mut grads = [(0, 0.0); NV];
+                    for (c, g) in grads.iter_mut().enumerate() {
+                        let d = if c < 17 {
+                            j.dx[(idx::W + a, c)] * sc[c]
+                        } else if c == ETA {
+                            0.5 * j.dh[idx::W + a] * href
+                        } else {
+                            j.du[(idx::W + a, c - U)] * sc[c]
+                        };
+                        *g = (c, d / sc[idx::W + a]);
+                    }
+                    row(w - wmax, &grads, out);
+                    let neg: Vec<(usize, f64)> = grads.iter().map(|&(c, d)| (c, -d)).collect();
+                    row(-wmax - w, &neg, out);
+                }
+            } else {
+                let mid = step(&self.dynamics, &x, &u, 0.5 * h, 1);
+                for a in 0..3 {
+                    let wmax =
+                        v.body_rate_max[a] * (1.0 - self.settings.rate_margin) / sc[idx::W + a];
+                    let w = mid[idx::W + a] / sc[idx::W + a];
+                    row(w - wmax, &[], out);
+                    row(-wmax - w, &[], out);
+                }
+            }
         }
         if let Some(g) = self.gate_at[k] {
             match &self.spec.gates[g] {

@@ -34,7 +34,8 @@ pub struct IpmSettings {
     pub acceptable_violation: f64,
     /// ... the barrier is at its floor, and over this many iterations (default 10) ...
     pub acceptable_iterations: usize,
-    /// ... the objective changed by at most this, relative (default 1e-6). The plan is
+    /// ... the objective changed by at most this, relative (default 1e-5: 0.1 ms of a
+    /// 10 s lap; the last iterations of the proximal-regularised Newton steps creep). The plan is
     /// then verified by re-integration like a converged one.
     pub acceptable_objective_change: f64,
     /// Wall-clock budget [s] (default none).
@@ -55,7 +56,7 @@ impl Default for IpmSettings {
             slack_floor: 1e-2,
             acceptable_violation: 1e-4,
             acceptable_iterations: 10,
-            acceptable_objective_change: 1e-6,
+            acceptable_objective_change: 1e-5,
             time_limit: None,
         }
     }
