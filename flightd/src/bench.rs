@@ -24,21 +24,127 @@ pub struct BenchPlanArgs {
     /// 1-2 of the same run).
     #[arg(long, value_enum, default_value = "poly")]
     pub stage: crate::plan::StageArg,
+    /// Stage 3's growth with the problem: split_s (RPG, TOGT) flown 1, 2, 4 and 8 laps;
+    /// computation, nodes and iterations per lap count (medians of `--runs`).
+    #[arg(long)]
+    pub scaling: bool,
 }
 
-fn random_tracks(n: usize, json: bool) -> Result<()> {
+/// Stage 3 from a fresh stage-2 plan with the default settings; `None` when stages 1-2
+/// already fail.
+fn stage3(
+    v: &model::Vehicle,
+    track: &model::Track,
+    mode: model::track::Mode,
+) -> Result<
+    Option<(
+        planner_worker::poly::planner::PolyPlan,
+        planner_worker::full::FullPlan,
+    )>,
+> {
+    let Ok(poly) = planner_worker::poly::planner::plan(v, track, mode, &PolySettings::default())
+    else {
+        return Ok(None);
+    };
+    let full =
+        planner_worker::full::plan_full(v, track, mode, &poly, &Default::default(), Vec::new())
+            .map_err(|e| anyhow::anyhow!("stage 3 of {}: {e}", track.name))?;
+    Ok(Some((poly, full)))
+}
+
+fn scaling(runs: usize, json: bool) -> Result<()> {
+    let v = config::load_vehicle(Path::new("configs/vehicles/rpg.toml"))?;
+    let base = config::load_track(Path::new("configs/tracks/split_s.toml"))?;
+    let mut rows = Vec::new();
+    for laps in [1usize, 2, 4, 8] {
+        let track = model::Track {
+            laps,
+            ..base.clone()
+        };
+        let (mut times, mut last) = (Vec::new(), None);
+        for _ in 0..runs {
+            if let Some((_, full)) = stage3(&v, &track, model::track::Mode::Togt)? {
+                times.push(full.compute_time);
+                last = Some(full);
+            }
+        }
+        let Some(full) = last else {
+            anyhow::bail!("stages 1-2 fail on {laps} laps of split_s");
+        };
+        let t = median(times);
+        rows.push(serde_json::json!({
+            "laps": laps,
+            "nodes": full.nodes,
+            "iterations": full.iterations,
+            "stage3_compute_median_s": t,
+            "ms_per_node": 1e3 * t / full.nodes as f64,
+            "ms_per_node_iteration": 1e3 * t / (full.nodes * full.iterations.max(1)) as f64,
+            "total_time_s": full.total_time,
+            "status": full.status.as_str(),
+            "fallback": full.fallback,
+        }));
+    }
+    if json {
+        println!("{}", serde_json::Value::Array(rows));
+    } else {
+        println!("stage 3 on split_s (RPG, TOGT), median of {runs} runs");
+        println!(
+            "laps  nodes  iterations  compute [s]  ms/node  us/(node*iteration)  lap time [s]"
+        );
+        for r in &rows {
+            println!(
+                "{:>4} {:>6} {:>11} {:>12.2} {:>8.2} {:>20.1} {:>13.3}",
+                r["laps"],
+                r["nodes"],
+                r["iterations"],
+                r["stage3_compute_median_s"].as_f64().unwrap_or(f64::NAN),
+                r["ms_per_node"].as_f64().unwrap_or(f64::NAN),
+                1e3 * r["ms_per_node_iteration"].as_f64().unwrap_or(f64::NAN),
+                r["total_time_s"].as_f64().unwrap_or(f64::NAN),
+            );
+        }
+    }
+    Ok(())
+}
+
+fn random_tracks(n: usize, json: bool, three: bool) -> Result<()> {
     let v = config::load_vehicle(Path::new("configs/vehicles/rpg.toml"))?;
     let settings = PolySettings::default();
     let (mut ok, mut times, mut failures) = (0usize, Vec::new(), Vec::new());
+    let mut slower = 0usize;
     for seed in 0..n as u64 {
         let gates = 5 + (seed as usize % 16);
         let track = model::track_gen::random_track(seed, gates);
         let t0 = std::time::Instant::now();
-        match planner_worker::poly::planner::plan(&v, &track, model::track::Mode::Togt, &settings) {
-            Ok(_) => ok += 1,
-            Err(e) => failures.push(format!("seed {seed} ({gates} gates): {e}")),
+        if three {
+            // Stage 3 converged (and was verified and taken), and never longer than stage 2.
+            match stage3(&v, &track, model::track::Mode::Togt)? {
+                None => failures.push(format!("seed {seed} ({gates} gates): stages 1-2 failed")),
+                Some((_, full)) => {
+                    if full.total_time > full.stage2_time + 1e-9 {
+                        slower += 1;
+                    }
+                    match full.fallback {
+                        None => ok += 1,
+                        Some(why) => failures.push(format!("seed {seed} ({gates} gates): {why}")),
+                    }
+                }
+            }
+        } else {
+            match planner_worker::poly::planner::plan(
+                &v,
+                &track,
+                model::track::Mode::Togt,
+                &settings,
+            ) {
+                Ok(_) => ok += 1,
+                Err(e) => failures.push(format!("seed {seed} ({gates} gates): {e}")),
+            }
         }
         times.push(t0.elapsed().as_secs_f64());
+    }
+    if three && !json {
+        println!("stage 3: {slower} of {n} results longer than their stage-2 warm start");
     }
     times.sort_by(|a, b| a.total_cmp(b));
     let pick = |q: f64| times[((times.len() - 1) as f64 * q).round() as usize];
@@ -99,7 +205,10 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
     anyhow::ensure!(args.runs >= 1, "--runs must be at least 1");
     if let Some(n) = args.random {
         anyhow::ensure!(n >= 1, "--random must be at least 1");
-        return random_tracks(n, args.json);
+        return random_tracks(n, args.json, args.stage == crate::plan::StageArg::Full);
+    }
+    if args.scaling {
+        return scaling(args.runs, args.json);
     }
     let root = Path::new("configs");
     use crate::plan::ProfileArg::{Fast, Quality};

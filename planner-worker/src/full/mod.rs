@@ -145,31 +145,21 @@ pub fn plan_full(
     };
     let nodes = problem.intervals();
     let compute_time = started.elapsed().as_secs_f64();
-    Ok(match fallback {
-        None => FullPlan {
-            trajectory,
-            total_time: total,
-            stage2_time: t2,
-            stage3_time: total,
-            status: result.status,
-            iterations: result.iterations,
-            nodes,
-            compute_time,
-            verification,
-            fallback: None,
-        },
-        Some(reason) => FullPlan {
-            trajectory: stage2.sample(vehicle, yaw, output_dt),
-            total_time: t2,
-            stage2_time: t2,
-            stage3_time: total,
-            status: result.status,
-            iterations: result.iterations,
-            nodes,
-            compute_time,
-            verification,
-            fallback: Some(reason),
-        },
+    let (trajectory, flown) = match &fallback {
+        None => (trajectory, total),
+        Some(_) => (stage2.sample(vehicle, yaw, output_dt), t2),
+    };
+    Ok(FullPlan {
+        trajectory,
+        total_time: flown,
+        stage2_time: t2,
+        stage3_time: total,
+        status: result.status,
+        iterations: result.iterations,
+        nodes,
+        compute_time,
+        verification,
+        fallback,
     })
 }
 
