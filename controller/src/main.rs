@@ -86,6 +86,8 @@ struct FlightSummary {
     race_time_s: f64,
     flight_time_s: f64,
     landed: bool,
+    /// The race was ended early by a land command (from the ground station via flightd).
+    landed_on_command: bool,
     /// Heap allocations per tick of the whole loop (law + link); the law itself allocates
     /// none (controller/tests/no_allocation.rs); the MAVLink link encodes each frame into a
     /// fresh buffer.
@@ -217,11 +219,15 @@ fn run(cli: Cli) -> Result<()> {
         Some(instance) => {
             let node = ipc::node("controller-status")?;
             let publisher = ipc::status_publisher(&node, instance)?;
-            Some((node, publisher))
+            let commands = ipc::command_subscriber(&node, instance)?;
+            Some((node, publisher, commands))
         }
         None => None,
     };
-    let status = status_node.as_ref().map(|(_, p)| p);
+    let status = status_node.as_ref().map(|(_, p, c)| Link {
+        status: p,
+        commands: c,
+    });
     let summary = if cli.lockstep {
         fly(
             &mut hal,
@@ -234,7 +240,7 @@ fn run(cli: Cli) -> Result<()> {
             ),
             &m,
             true,
-            status,
+            status.as_ref(),
             plan_source.as_mut(),
         )?
     } else {
@@ -249,7 +255,7 @@ fn run(cli: Cli) -> Result<()> {
             ),
             &m,
             false,
-            status,
+            status.as_ref(),
             plan_source.as_mut(),
         )?
     };
@@ -325,6 +331,12 @@ fn publish_status<C: Clock>(
     }
 }
 
+/// The flight stack's side of the shared memory: status out, commands in.
+struct Link<'a> {
+    status: &'a ipc::StatusPublisher,
+    commands: &'a ipc::CommandSubscriber,
+}
+
 /// Fly the mission, then switch the flight controller to landing and keep the setpoint
 /// stream (a lockstep simulator's clock) going until it disarms.
 fn fly<C: Clock>(
@@ -332,9 +344,11 @@ fn fly<C: Clock>(
     mut control: ControlLoop<C>,
     m: &controller::mission::Mission,
     lockstep: bool,
-    status: Option<&ipc::StatusPublisher>,
+    link: Option<&Link<'_>>,
     mut plans: Option<&mut plans::IpcPlans>,
 ) -> Result<FlightSummary> {
+    let status = link.map(|l| l.status);
+    let mut landed_on_command = false;
     let started = Instant::now();
     if let Some(p) = plans.as_deref_mut() {
         p.race_starts_at(m.race_start);
@@ -377,6 +391,15 @@ fn fly<C: Clock>(
             flown = offered;
             tracing::info!(plan = flown.0, "switched to the replanned trajectory");
         }
+        // A land command ends the race here; the flight controller lands (below).
+        if let Some(l) = link
+            && ticks_in_flight.is_multiple_of(10)
+            && ipc::land_requested(l.commands)
+        {
+            tracing::warn!(t = tick.t, "land command: ending the race here");
+            landed_on_command = true;
+            break;
+        }
         if let Some(publisher) = status
             && ticks_in_flight.is_multiple_of(10)
         {
@@ -408,7 +431,9 @@ fn fly<C: Clock>(
         }
     }
     let loop_allocations = allocations() - alloc_before;
-    tracing::info!("race finished; landing");
+    if !landed_on_command {
+        tracing::info!("race finished; landing");
+    }
     hal.set_mode(px4::MAIN_AUTO, px4::SUB_AUTO_LAND, "the switch to landing")?;
     let hold = Command::RatesThrust {
         rates: Vector3::zeros(),
@@ -467,6 +492,7 @@ fn fly<C: Clock>(
             started.elapsed().as_secs_f64()
         },
         landed,
+        landed_on_command,
         loop_allocations_per_tick: loop_allocations as f64 / ticks_in_flight.max(1) as f64,
         realtime: String::new(),
     })

@@ -109,6 +109,36 @@ impl Heartbeat {
     }
 }
 
+/// Commands in [`ControllerCommand::command`].
+pub const COMMAND_LAND: u32 = 1;
+
+/// A command from the daemon to the flight process (a ground station's LAND): end the race
+/// where the vehicle is and hand over to the flight controller's landing.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("flightd::ControllerCommand")]
+#[repr(C)]
+pub struct ControllerCommand {
+    /// Increasing per command.
+    pub id: u64,
+    pub version: u32,
+    pub command: u32,
+}
+
+impl ControllerCommand {
+    pub fn land(id: u64) -> ControllerCommand {
+        ControllerCommand {
+            id,
+            version: PROTOCOL_VERSION,
+            command: COMMAND_LAND,
+        }
+    }
+
+    /// Whether this is a land command of this protocol.
+    pub fn is_land(&self) -> bool {
+        self.version == PROTOCOL_VERSION && self.command == COMMAND_LAND
+    }
+}
+
 /// Flight phases in [`ControllerStatus::phase`].
 pub const PHASE_TAKEOFF: u32 = 0;
 pub const PHASE_RACE: u32 = 1;

@@ -4,7 +4,7 @@
 //! Names are `flightd/<instance>/<service>`: one instance per flight stack, so tests and a
 //! second stack on the same machine do not see each other.
 
-use crate::messages::{ControllerStatus, Heartbeat, PlanRequest, PlanResult};
+use crate::messages::{ControllerCommand, ControllerStatus, Heartbeat, PlanRequest, PlanResult};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 pub use iceoryx2::port::update_connections::UpdateConnections;
@@ -106,6 +106,62 @@ pub fn status_subscriber(node: &Node, instance: &str) -> Result<StatusSubscriber
 pub fn send_status(publisher: &StatusPublisher, status: ControllerStatus) -> Result<(), IpcError> {
     publisher.send_copy(status).map_err(err("send"))?;
     Ok(())
+}
+
+pub type CommandPublisher = Publisher<ipc::Service, ControllerCommand, ()>;
+pub type CommandSubscriber = Subscriber<ipc::Service, ControllerCommand, ()>;
+
+/// Daemon → controller commands: no history (a command is for the flight that is running).
+fn controller_commands(
+    node: &Node,
+    instance: &str,
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+        ipc::Service,
+        ControllerCommand,
+        (),
+    >,
+    IpcError,
+> {
+    node.service_builder(&service_name(instance, "controller_command")?)
+        .publish_subscribe::<ControllerCommand>()
+        .history_size(0)
+        .subscriber_max_buffer_size(4)
+        .max_publishers(2)
+        .max_subscribers(2)
+        .open_or_create()
+        .map_err(err("controller command service"))
+}
+
+pub fn command_publisher(node: &Node, instance: &str) -> Result<CommandPublisher, IpcError> {
+    controller_commands(node, instance)?
+        .publisher_builder()
+        .create()
+        .map_err(err("controller command publisher"))
+}
+
+pub fn command_subscriber(node: &Node, instance: &str) -> Result<CommandSubscriber, IpcError> {
+    controller_commands(node, instance)?
+        .subscriber_builder()
+        .create()
+        .map_err(err("controller command subscriber"))
+}
+
+pub fn send_command(
+    publisher: &CommandPublisher,
+    command: ControllerCommand,
+) -> Result<(), IpcError> {
+    publisher.send_copy(command).map_err(err("send"))?;
+    Ok(())
+}
+
+/// Whether a land command is waiting (the others are dropped).
+pub fn land_requested(subscriber: &CommandSubscriber) -> bool {
+    let mut land = false;
+    while let Ok(Some(sample)) = subscriber.receive() {
+        land |= sample.is_land();
+    }
+    land
 }
 
 pub fn send_heartbeat(publisher: &HeartbeatPublisher, beat: Heartbeat) -> Result<(), IpcError> {

@@ -68,3 +68,66 @@ fn daemon_flies_split_s_and_a_ground_station_sees_it() {
     assert!(north.1 - north.0 > 2.0, "north extent {north:?}");
     assert_eq!(stats.errors(), 0, "{stats:?}");
 }
+
+/// A ground station's LAND in flight (lockstep): flightd acknowledges it and tells the
+/// controller, which ends the race where the vehicle is; the flight controller lands it.
+#[test]
+fn a_land_command_from_the_ground_station_ends_the_race_and_lands() {
+    use mavlink::MavHeader;
+    use mavlink::dialects::common::*;
+    let mut flight = common::DaemonFlight::start("land", true);
+    let ground = flight.ground.try_clone().unwrap();
+    let (mut sent, mut ack, mut texts) = (false, None, Vec::<String>::new());
+    let mut stats = RxStats::default();
+    let mut frames = Vec::new();
+    let mut buf = [0u8; 2048];
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while Instant::now() < deadline && !texts.iter().any(|t| t.starts_with("flight finished")) {
+        let Ok((n, from)) = ground.recv_from(&mut buf) else {
+            continue;
+        };
+        frames.clear();
+        wire::decode(&buf[..n], false, &mut stats, &mut frames);
+        for f in &frames {
+            match &f.message {
+                // The controller reports: it flies. Land now.
+                MavMessage::NAMED_VALUE_FLOAT(v)
+                    if v.name.to_str().unwrap_or("") == "contour_m" && !sent =>
+                {
+                    sent = true;
+                    let mut out = Vec::new();
+                    let header = MavHeader {
+                        system_id: 255,
+                        component_id: 190,
+                        sequence: 0,
+                    };
+                    let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                        target_system: 1,
+                        target_component: 191,
+                        command: MavCmd::MAV_CMD_NAV_LAND,
+                        ..Default::default()
+                    });
+                    wire::encode(header, &msg, &mut out);
+                    ground.send_to(&out, from).unwrap();
+                }
+                MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_NAV_LAND => {
+                    ack = Some(a.result);
+                }
+                MavMessage::STATUSTEXT(t) => texts.push(t.text.to_str().unwrap_or("").to_string()),
+                _ => {}
+            }
+        }
+    }
+    assert_eq!(ack, Some(MavResult::MAV_RESULT_ACCEPTED), "{texts:?}");
+    assert!(texts.iter().any(|t| t == "landing on command"), "{texts:?}");
+    assert!(
+        texts.iter().any(|t| t == "flight finished: landed"),
+        "{texts:?}"
+    );
+    let outcome = flight.outcome();
+    assert_eq!(outcome["crashed"], false, "{outcome}");
+    assert!(
+        outcome["gates_passed"].as_u64().unwrap() < 14,
+        "it raced on: {outcome}"
+    );
+}

@@ -158,6 +158,8 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
     let mut last_status: Option<ipc::ControllerStatus> = None;
     let node = ipc::node("flightd")?;
     let requests = ipc::request_publisher(&node, &args.instance)?;
+    let commands = ipc::command_publisher(&node, &args.instance)?;
+    let mut command_id = 0u64;
     let mut sigterm = signal(SignalKind::terminate()).context("SIGTERM handler")?;
     let mut sigint = signal(SignalKind::interrupt()).context("SIGINT handler")?;
     let mut tick = tokio::time::interval(Duration::from_millis(100));
@@ -283,7 +285,18 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                             MavResult::MAV_RESULT_ACCEPTED
                         }
                         MavCmd::MAV_CMD_USER_1 => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-                        // Arming and landing belong to the flight controller's own link.
+                        // Land: the controller ends the race where the vehicle is and hands
+                        // over to the flight controller's landing.
+                        MavCmd::MAV_CMD_NAV_LAND if controller.is_some() => {
+                            command_id += 1;
+                            ipc::send_command(&commands, ipc::ControllerCommand::land(command_id))?;
+                            ground.text(MavSeverity::MAV_SEVERITY_WARNING, "landing on command");
+                            MavResult::MAV_RESULT_ACCEPTED
+                        }
+                        MavCmd::MAV_CMD_NAV_LAND => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                        // Arming is part of starting the race (the controller arms the flight
+                        // controller when it takes off); arming alone is the flight
+                        // controller's own link's business.
                         _ => MavResult::MAV_RESULT_UNSUPPORTED,
                     };
                     tracing::info!(command = ?cmd.command, from = cmd.from.0, ?result, "ground station command");
