@@ -203,9 +203,16 @@ fn ground_station_commands_are_acknowledged_and_unlisted_senders_refused() {
         ack(MavCmd::MAV_CMD_USER_1),
         (MavResult::MAV_RESULT_ACCEPTED, 255)
     );
+    // No flight to end: landing is refused for now, not unknown.
     send(255, MavCmd::MAV_CMD_NAV_LAND);
     assert_eq!(
         ack(MavCmd::MAV_CMD_NAV_LAND),
+        (MavResult::MAV_RESULT_TEMPORARILY_REJECTED, 255)
+    );
+    // Arming alone is the flight controller's business (the race start arms).
+    send(255, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM);
+    assert_eq!(
+        ack(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM),
         (MavResult::MAV_RESULT_UNSUPPORTED, 255)
     );
 }
