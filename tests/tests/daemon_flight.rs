@@ -131,3 +131,104 @@ fn a_land_command_from_the_ground_station_ends_the_race_and_lands() {
         "it raced on: {outcome}"
     );
 }
+
+/// Ground-station datagrams until `done` says stop (or two minutes pass): every frame goes to
+/// `seen`, and `texts` collects the STATUSTEXTs.
+fn listen(
+    ground: &std::net::UdpSocket,
+    texts: &mut Vec<String>,
+    mut seen: impl FnMut(&MavMessage, &[String]) -> bool,
+) {
+    let mut stats = RxStats::default();
+    let mut frames = Vec::new();
+    let mut buf = [0u8; 2048];
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while Instant::now() < deadline {
+        let Ok(n) = ground.recv(&mut buf) else {
+            continue;
+        };
+        frames.clear();
+        wire::decode(&buf[..n], false, &mut stats, &mut frames);
+        for f in &frames {
+            if let MavMessage::STATUSTEXT(t) = &f.message {
+                texts.push(t.text.to_str().unwrap_or("").to_string());
+            }
+            if seen(&f.message, texts) {
+                return;
+            }
+        }
+    }
+}
+
+fn is_contour(m: &MavMessage) -> bool {
+    matches!(m, MavMessage::NAMED_VALUE_FLOAT(v) if v.name.to_str().unwrap_or("") == "contour_m")
+}
+
+/// The planner worker SIGKILLed mid-flight: the controller flies the trajectory it has, the
+/// daemon restarts the worker, and the race is finished.
+#[test]
+fn a_planner_worker_killed_in_flight_is_restarted_and_the_race_is_finished() {
+    let mut flight = common::DaemonFlight::start("killworker", true);
+    let node = ipc::node("test-killworker").unwrap();
+    let beats = ipc::heartbeat_subscriber(&node, &flight.instance).unwrap();
+    let ground = flight.ground.try_clone().unwrap();
+    let mut texts = Vec::new();
+    let mut killed = None;
+    listen(&ground, &mut texts, |m, texts| {
+        if killed.is_none() && is_contour(m) {
+            // The controller flies: kill the worker whose heartbeats we hear.
+            while let Ok(Some(b)) = beats.receive() {
+                if b.process == ipc::PROCESS_PLANNER_WORKER {
+                    // SAFETY: a plain signal to a process id we were told.
+                    unsafe { libc::kill(b.pid as i32, libc::SIGKILL) };
+                    killed = Some(b.pid);
+                    break;
+                }
+            }
+        }
+        texts.iter().any(|t| t.starts_with("flight finished"))
+    });
+    assert!(killed.is_some(), "no worker heartbeat heard: {texts:?}");
+    assert!(
+        texts.iter().any(|t| t.contains("planner worker exited")),
+        "{texts:?}"
+    );
+    assert!(
+        texts.iter().any(|t| t == "flight finished: landed"),
+        "{texts:?}"
+    );
+    let outcome = flight.outcome();
+    assert_eq!(outcome["crashed"], false, "{outcome}");
+    assert_eq!(outcome["gates_passed"], 14, "{outcome}");
+}
+
+/// The ground-station link dropped mid-flight (its port closed: flightd's datagrams bounce)
+/// and restored on the same port: the flight is not affected and telemetry resumes.
+#[test]
+fn a_dropped_and_restored_ground_station_link_does_not_touch_the_flight() {
+    let mut flight = common::DaemonFlight::start("gsdrop", true);
+    let port = flight.ground.local_addr().unwrap().port();
+    let mut texts = Vec::new();
+    listen(&flight.ground, &mut texts, |m, _| is_contour(m));
+    // Drop: the port closes; flightd keeps sending into nothing for half a second.
+    flight.ground = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    flight.ground = std::net::UdpSocket::bind(("127.0.0.1", port)).unwrap();
+    flight
+        .ground
+        .set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    // Restored: the daemon is still there and talking.
+    let mut heartbeat = false;
+    listen(&flight.ground, &mut texts, |m, _| {
+        heartbeat |= matches!(m, MavMessage::HEARTBEAT(_));
+        heartbeat
+    });
+    assert!(
+        heartbeat,
+        "no heartbeat after the link came back: {texts:?}"
+    );
+    let outcome = flight.outcome();
+    assert_eq!(outcome["crashed"], false, "{outcome}");
+    assert_eq!(outcome["gates_passed"], 14, "{outcome}");
+}
