@@ -9,8 +9,13 @@ use std::time::{Duration, Instant};
 
 mod common;
 
+/// One flight at a time: four lockstep flights (and a worker replanning after its kill) at
+/// once on 2 cores starve a controller until the daemon takes it for hung.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[test]
 fn daemon_flies_split_s_and_a_ground_station_sees_it() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let flight = common::DaemonFlight::start("flight", true);
     let ground = &flight.ground;
     let (mut heartbeat, mut attitude, mut position, mut contour) = (0, 0, 0, 0);
@@ -73,7 +78,7 @@ fn daemon_flies_split_s_and_a_ground_station_sees_it() {
 /// controller, which ends the race where the vehicle is; the flight controller lands it.
 #[test]
 fn a_land_command_from_the_ground_station_ends_the_race_and_lands() {
-    use mavlink::MavHeader;
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     use mavlink::dialects::common::*;
     let mut flight = common::DaemonFlight::start("land", true);
     let ground = flight.ground.try_clone().unwrap();
@@ -95,20 +100,7 @@ fn a_land_command_from_the_ground_station_ends_the_race_and_lands() {
                     if v.name.to_str().unwrap_or("") == "contour_m" && !sent =>
                 {
                     sent = true;
-                    let mut out = Vec::new();
-                    let header = MavHeader {
-                        system_id: 255,
-                        component_id: 190,
-                        sequence: 0,
-                    };
-                    let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-                        target_system: 1,
-                        target_component: 191,
-                        command: MavCmd::MAV_CMD_NAV_LAND,
-                        ..Default::default()
-                    });
-                    wire::encode(header, &msg, &mut out);
-                    ground.send_to(&out, from).unwrap();
+                    common::send_command(&ground, from, 255, MavCmd::MAV_CMD_NAV_LAND);
                 }
                 MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_NAV_LAND => {
                     ack = Some(a.result);
@@ -168,6 +160,7 @@ fn is_contour(m: &MavMessage) -> bool {
 /// daemon restarts the worker, and the race is finished.
 #[test]
 fn a_planner_worker_killed_in_flight_is_restarted_and_the_race_is_finished() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let mut flight = common::DaemonFlight::start("killworker", true);
     let node = ipc::node("test-killworker").unwrap();
     let beats = ipc::heartbeat_subscriber(&node, &flight.instance).unwrap();
@@ -206,6 +199,7 @@ fn a_planner_worker_killed_in_flight_is_restarted_and_the_race_is_finished() {
 /// and restored on the same port: the flight is not affected and telemetry resumes.
 #[test]
 fn a_dropped_and_restored_ground_station_link_does_not_touch_the_flight() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let mut flight = common::DaemonFlight::start("gsdrop", true);
     let port = flight.ground.local_addr().unwrap().port();
     let mut texts = Vec::new();

@@ -24,7 +24,6 @@ fn real_time_flight_passes_every_gate_and_lands() {
 fn a_replan_requested_in_flight_takes_over_and_the_race_is_finished() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     use hal::wire::{self, RxStats};
-    use mavlink::MavHeader;
     use mavlink::dialects::common::*;
     use std::time::{Duration, Instant};
 
@@ -54,20 +53,7 @@ fn a_replan_requested_in_flight_takes_over_and_the_race_is_finished() {
                     // About 3.5 s into the race (take-off and hover take 3.5 s).
                     if contour == 70 && !sent {
                         sent = true;
-                        let mut out = Vec::new();
-                        let header = MavHeader {
-                            system_id: 255,
-                            component_id: 190,
-                            sequence: 0,
-                        };
-                        let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-                            target_system: 1,
-                            target_component: 191,
-                            command: MavCmd::MAV_CMD_USER_1,
-                            ..Default::default()
-                        });
-                        wire::encode(header, &msg, &mut out);
-                        ground.send_to(&out, from).unwrap();
+                        common::send_command(ground, from, 255, MavCmd::MAV_CMD_USER_1);
                     }
                 }
                 MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_USER_1 => {

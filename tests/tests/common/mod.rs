@@ -144,3 +144,28 @@ impl Drop for DaemonFlight {
         let _ = std::fs::remove_dir_all(&self.dir);
     }
 }
+
+/// Send a ground station's COMMAND_LONG (from `system_id`) to flightd at `to`.
+#[allow(dead_code)] // not every test binary that includes this module commands
+pub fn send_command(
+    socket: &std::net::UdpSocket,
+    to: std::net::SocketAddr,
+    system_id: u8,
+    command: mavlink::dialects::common::MavCmd,
+) {
+    use mavlink::dialects::common::{COMMAND_LONG_DATA, MavMessage};
+    let mut out = Vec::new();
+    let header = mavlink::MavHeader {
+        system_id: system_id.into(),
+        component_id: 190,
+        sequence: 0,
+    };
+    let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        target_system: 1,
+        target_component: 191,
+        command,
+        ..Default::default()
+    });
+    hal::wire::encode(header, &msg, &mut out);
+    socket.send_to(&out, to).expect("a datagram to flightd");
+}
