@@ -7,6 +7,8 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 use tests::{ChildGuard, binary, binary_path, workspace};
 
+mod common;
+
 /// Notifications received until `want` arrives (or the timeout).
 fn wait_for(socket: &UnixDatagram, want: &str, timeout: Duration, seen: &mut Vec<String>) {
     let deadline = Instant::now() + timeout;
@@ -126,7 +128,6 @@ fn the_shipped_unit_file_passes_systemd_analyze_verify() {
 #[test]
 fn ground_station_commands_are_acknowledged_and_unlisted_senders_refused() {
     use hal::wire;
-    use mavlink::MavHeader;
     use mavlink::dialects::common::*;
     let _ = binary("planner-worker", "planner-worker");
     let ground = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
@@ -158,20 +159,7 @@ fn ground_station_commands_are_acknowledged_and_unlisted_senders_refused() {
         }
     };
     let send = |system_id: u8, command: MavCmd| {
-        let mut out = Vec::new();
-        let header = MavHeader {
-            system_id: system_id.into(),
-            component_id: 190,
-            sequence: 0,
-        };
-        let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-            target_system: 1,
-            target_component: 191,
-            command,
-            ..Default::default()
-        });
-        wire::encode(header, &msg, &mut out);
-        ground.send_to(&out, daemon_addr).unwrap();
+        common::send_command(&ground, daemon_addr, system_id, command)
     };
     let ack = |command: MavCmd| -> (MavResult, u8) {
         let deadline = Instant::now() + Duration::from_secs(5);

@@ -354,7 +354,7 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
     let mut iterations = 0;
     let mut failures = 0;
     let mut history: Vec<f64> = Vec::new();
-    let mut timing = [0.0f64; 4];
+    let mut timing = [0.0f64; 3];
 
     loop {
         if !evals
@@ -416,11 +416,14 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
                 link: it.lam_link[k].as_slice(),
                 ineq: it.z[k].as_slice(),
             };
-            problem.hessian(k, it.y[k].as_slice(), &m, &mut h);
-            h += g.tr_mul(&DMatrix::from_diagonal(&sigma)) * g;
-            h
+            let exact = problem.hessian(k, it.y[k].as_slice(), &m, &mut h);
+            // Gᵀ Σ G with Σ diagonal: scale G's rows instead of forming Σ.
+            let scaled = DMatrix::from_fn(g.nrows(), g.ncols(), |i, j| g[(i, j)] * sigma[i]);
+            h += g.tr_mul(&scaled);
+            (h, exact)
         };
-        let h: Vec<DMatrix<f64>> = parallel_map(n, &stage_block);
+        let (h, exact): (Vec<DMatrix<f64>>, Vec<bool>) =
+            parallel_map(n, &stage_block).into_iter().unzip();
         timing[0] += t_h.elapsed().as_secs_f64();
         let t_k = Instant::now();
         kkt.assemble(&h, &evals);
@@ -483,8 +486,7 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
         // Step 4: the step lengths the bounds allow (fraction to the boundary).
         let tau = tau_min.max(1.0 - mu);
         let alpha_p = fraction_to_boundary(&it.s, &dir.ds, tau);
-        let z_next: Vec<DVector<f64>> = it.z.clone();
-        let alpha_d = fraction_to_boundary(&z_next, &dir.dz, tau);
+        let alpha_d = fraction_to_boundary(&it.z, &dir.dz, tau);
 
         // Step 5: the merit penalty. Above the largest new multiplier the Newton direction
         // descends: D ≤ −dᵀWd − (ν − ‖λ⁺‖∞)‖c‖₁ (Nocedal & Wright Thm. 18.2); halfway
@@ -603,8 +605,9 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
         evaluate_all(problem, &it.y, &mut evals, true);
         timing[2] += t_e.elapsed().as_secs_f64();
 
-        // Step 8: the BFGS blocks learn from the change of each stage's Lagrangian gradient.
-        for k in 0..n {
+        // Step 8: the BFGS blocks (of stages without an exact Hessian) learn from the change
+        // of each stage's Lagrangian gradient.
+        for k in (0..n).filter(|&k| !exact[k]) {
             let s = &it.y[k] - &y_old[k];
             let g_new =
                 stage_lagrangian_gradient(&evals[k], &it.lam_local[k], &it.lam_link[k], &it.z[k]);
