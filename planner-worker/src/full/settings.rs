@@ -12,7 +12,8 @@ pub struct IpmSettings {
     /// ... and every equality and inequality holds within this, in the problem's scaled
     /// units (default 1e-8).
     pub constraint_tolerance: f64,
-    /// First barrier parameter μ (default 1e-2: warm starts are close to the optimum).
+    /// First barrier parameter μ (default 1e-3: warm starts are close to the optimum; 1e-2
+    /// took 1.6x the iterations on uzh_19g, 1e-4 2.8x).
     pub mu_init: f64,
     /// Initial stage Hessian guess, a multiple of the identity (default 1e-2); the first
     /// BFGS update rescales it to the curvature it sees.
@@ -48,7 +49,7 @@ impl Default for IpmSettings {
             max_iterations: 300,
             tolerance: 1e-6,
             constraint_tolerance: 1e-8,
-            mu_init: 1e-2,
+            mu_init: 1e-3,
             hessian_init: 1e-2,
             delta_c: 1e-9,
             primal_regularization: 1e-3,
