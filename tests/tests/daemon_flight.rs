@@ -9,8 +9,8 @@ use std::time::{Duration, Instant};
 
 mod common;
 
-/// One flight at a time: four lockstep flights (and a worker replanning after its kill) at
-/// once on 2 cores starve a controller until the daemon takes it for hung.
+/// One flight at a time: several lockstep flights at once share 2 cores with their planner
+/// workers, and a starved controller looks hung to its daemon.
 static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 #[test]
