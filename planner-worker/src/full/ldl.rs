@@ -64,14 +64,6 @@ impl BandedLdl {
         }
     }
 
-    pub fn dim(&self) -> usize {
-        self.n
-    }
-
-    pub fn bandwidth(&self) -> usize {
-        self.b
-    }
-
     pub fn clear(&mut self) {
         self.data.fill(0.0);
     }
