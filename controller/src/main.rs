@@ -442,6 +442,7 @@ fn fly<C: Clock>(
     let land_deadline = Instant::now() + Duration::from_secs(if lockstep { 120 } else { 30 });
     let mut landed = false;
     let mut last_status = Instant::now();
+    let mut unanswered_since = Instant::now();
     while Instant::now() < land_deadline {
         // The daemon takes a silent controller for a hung one: keep reporting.
         if let Some(publisher) = status
@@ -457,20 +458,31 @@ fn fly<C: Clock>(
             };
             publish_status(publisher, hal, &control, report);
         }
+        if !hal.link().armed {
+            landed = true;
+            break;
+        }
         if lockstep {
-            if let Some(s) = hal.wait_state(last_time, Duration::from_secs(2)) {
-                last_time = s.time;
+            // The state our last setpoint produced, waited for in short slices: the
+            // simulator stops for good once the vehicle disarms (the heartbeat saying so
+            // may arrive after that last state), and the status above must keep going.
+            match hal.wait_state(last_time, Duration::from_millis(50)) {
+                Some(s) => {
+                    last_time = s.time;
+                    unanswered_since = Instant::now();
+                }
+                // Another setpoint now would step the simulator twice; after 2 s the last
+                // one is taken for lost and sent again.
+                None if unanswered_since.elapsed() < Duration::from_secs(2) => continue,
+                None => unanswered_since = Instant::now(),
             }
         } else {
             hal.poll(Duration::from_millis(10))?;
         }
         // Ignored outside offboard mode; keeps a lockstep simulator's clock running.
         hal.send(&hold)?;
-        if !hal.link().armed {
-            landed = true;
-            break;
-        }
     }
+    landed |= !hal.link().armed;
     let s = &control.stats;
     Ok(FlightSummary {
         ticks: s.ticks,

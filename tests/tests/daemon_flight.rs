@@ -156,6 +156,47 @@ fn is_contour(m: &MavMessage) -> bool {
     matches!(m, MavMessage::NAMED_VALUE_FLOAT(v) if v.name.to_str().unwrap_or("") == "contour_m")
 }
 
+/// The planner worker SIGKILLed mid-flight: the controller flies the trajectory it has, the
+/// daemon restarts the worker, and the race is finished.
+#[test]
+fn a_planner_worker_killed_in_flight_is_restarted_and_the_race_is_finished() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let mut flight = common::DaemonFlight::start("killworker", true);
+    let node = ipc::node("test-killworker").unwrap();
+    let beats = ipc::heartbeat_subscriber(&node, &flight.instance).unwrap();
+    let ground = flight.ground.try_clone().unwrap();
+    let mut texts = Vec::new();
+    let mut killed = None;
+    listen(&ground, &mut texts, |m, texts| {
+        if killed.is_none() && is_contour(m) {
+            // The controller flies: kill the worker whose heartbeats we hear.
+            while let Ok(Some(b)) = beats.receive() {
+                if b.process == ipc::PROCESS_PLANNER_WORKER {
+                    // SAFETY: a plain signal to a process id we were told.
+                    unsafe { libc::kill(b.pid as i32, libc::SIGKILL) };
+                    killed = Some(b.pid);
+                    break;
+                }
+            }
+        }
+        texts
+            .iter()
+            .any(|t| t.starts_with("flight finished") || t.starts_with("controller"))
+    });
+    let outcome = flight.outcome();
+    assert!(killed.is_some(), "no worker heartbeat heard: {texts:?}");
+    assert!(
+        texts.iter().any(|t| t.contains("planner worker exited")),
+        "{texts:?} {outcome}"
+    );
+    assert!(
+        texts.iter().any(|t| t == "flight finished: landed"),
+        "{texts:?} {outcome}"
+    );
+    assert_eq!(outcome["crashed"], false, "{outcome}");
+    assert_eq!(outcome["gates_passed"], 14, "{outcome}");
+}
+
 /// The ground-station link dropped mid-flight (its port closed: flightd's datagrams bounce)
 /// and restored on the same port: the flight is not affected and telemetry resumes.
 #[test]
