@@ -19,6 +19,7 @@ pub mod geometry;
 pub mod import;
 pub mod jet;
 pub mod math;
+pub mod perception;
 pub mod rng;
 pub mod state;
 pub mod track;
