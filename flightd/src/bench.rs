@@ -242,8 +242,15 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
                 // Baseline: stages 1-2 of this very run; then stage 3 from them.
                 let (r2, poly) = plan_and_report(&v, &t, mode, &full)?;
                 base.push(r2.compute_time_s);
-                let (r, _) =
-                    crate::plan::full_and_report(&v, &t, mode, &poly, r2, &Default::default())?;
+                let (r, _) = crate::plan::full_and_report(
+                    &v,
+                    &t,
+                    mode,
+                    &poly,
+                    r2,
+                    &Default::default(),
+                    None,
+                )?;
                 times.push(r.compute_time_s);
                 last = Some(r);
             } else {

@@ -11,6 +11,8 @@ mod fly;
 mod plan;
 mod plot;
 mod sitl;
+mod vision;
+mod vision_plot;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -47,6 +49,9 @@ enum Command {
     Fly(fly::FlyArgs),
     /// Plan a time-optimal trajectory through a track and print its figures.
     Plan(plan::PlanArgs),
+    /// The perception figures of a trajectory CSV: analytical and Monte-Carlo PnP position
+    /// uncertainty every 0.05 s and the visible gates (and their pictures with --plot).
+    Evaluate(vision::EvaluateArgs),
     /// The daemon: supervise the planner worker (and with --fly the controller), notify
     /// systemd, stop cleanly on SIGTERM.
     Run(daemon::RunArgs),
@@ -114,6 +119,13 @@ fn main() -> ExitCode {
         Command::Bench {
             what: BenchWhat::Plan(args),
         } => match bench::run(&args) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::from(2)
+            }
+        },
+        Command::Evaluate(args) => match vision::run_evaluate(&args) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("error: {e:#}");

@@ -1,9 +1,13 @@
 //! `flightd plan`: plan a track and print the figures (or one JSON object).
 
+use crate::vision::{VisionReport, evaluate_trajectory};
 use anyhow::{Context, Result};
 use model::config;
+use model::perception::{Scene, UncertaintySettings};
 use model::track::Mode;
+use planner_worker::full::race::StageCost;
 use planner_worker::full::{FullPlan, FullSettings, plan_full};
+use planner_worker::perception::{Objectives, PerceptionWeights, race_costs};
 use planner_worker::poly::planner::{PolyPlan, PolySettings, plan};
 use serde::Serialize;
 use std::path::PathBuf;
@@ -46,6 +50,47 @@ pub struct PlanArgs {
     /// (300 + 200 iterations: bounded effort for replanning in flight).
     #[arg(long, value_enum, default_value = "quality")]
     pub profile: ProfileArg,
+    /// A camera file: report the perception figures of the plan (and with --perception,
+    /// plan for them).
+    #[arg(long)]
+    pub camera: Option<PathBuf>,
+    /// Perception objectives of stage 3: none, la, fov, pum, fov-pum, la-fov, la-pum,
+    /// la-fov-pum (needs --camera and --stage full).
+    #[arg(long, default_value = "none")]
+    pub perception: Objectives,
+    /// Write the perception pictures into this folder (needs --camera).
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+    /// Override w_PUM (default: planner_worker's PerceptionWeights).
+    #[arg(long)]
+    pub pum_weight: Option<f64>,
+    /// Override w_FOV.
+    #[arg(long)]
+    pub fov_weight: Option<f64>,
+    /// Override w_LA.
+    #[arg(long)]
+    pub la_weight: Option<f64>,
+    /// Override w_MR, the motion regularisation that comes with any objective.
+    #[arg(long)]
+    pub mr_weight: Option<f64>,
+}
+
+impl PlanArgs {
+    /// The perception weights with the command line's overrides.
+    pub fn weights(&self) -> PerceptionWeights {
+        let mut w = PerceptionWeights::default();
+        for (value, field) in [
+            (self.pum_weight, &mut w.pum),
+            (self.fov_weight, &mut w.fov),
+            (self.la_weight, &mut w.look_ahead),
+            (self.mr_weight, &mut w.motion_regularisation),
+        ] {
+            if let Some(v) = value {
+                *field = v;
+            }
+        }
+        w
+    }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -91,6 +136,11 @@ pub struct PlanReport {
     /// Why the result is stage 2's although stage 3 was asked for.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub fallback: Option<String>,
+    /// The perception objectives planned for (`none` for time only).
+    pub perception: String,
+    /// With --camera: the perception figures of the planned trajectory.
+    #[serde(flatten, skip_serializing_if = "Option::is_none")]
+    pub vision: Option<VisionReport>,
 }
 
 pub fn mode(m: ModeArg) -> Mode {
@@ -132,8 +182,17 @@ pub fn plan_and_report(
         nodes: None,
         stage3_time_s: None,
         fallback: None,
+        perception: "none".into(),
+        vision: None,
     };
     Ok((report, result))
+}
+
+/// What stage 3 plans for besides time.
+pub struct PerceptionRequest<'a> {
+    pub camera: &'a model::Camera,
+    pub objectives: Objectives,
+    pub weights: PerceptionWeights,
 }
 
 /// Stage 3 from a stage-2 result, summarised in the same fields (and its own).
@@ -144,8 +203,40 @@ pub fn full_and_report(
     poly: &PolyPlan,
     mut report: PlanReport,
     settings: &FullSettings,
+    perception: Option<&PerceptionRequest<'_>>,
 ) -> Result<(PlanReport, FullPlan)> {
-    let full = plan_full(vehicle, track, mode(m), poly, settings, Vec::new())
+    let landmarks = track.landmarks();
+    let costs = match perception.filter(|p| p.objectives.any()) {
+        Some(p) => {
+            let stage2 = &poly.stage2;
+            let total = stage2.duration();
+            Some(
+                race_costs(
+                    Scene {
+                        camera: p.camera,
+                        landmarks: &landmarks,
+                        settings: UncertaintySettings::default(),
+                    },
+                    p.objectives,
+                    p.weights.clone(),
+                    vehicle,
+                    track,
+                    mode(m),
+                    |t| stage2.flat_output(t.clamp(0.0, total), poly.yaw).p,
+                    &stage2.segment_durations(),
+                    settings.race.dt,
+                )
+                .map_err(|e| anyhow::anyhow!("perception costs of {}: {e}", track.name))?,
+            )
+        }
+        None => None,
+    };
+    let cost_list: Vec<&dyn StageCost> = match &costs {
+        Some(c) => vec![c],
+        None => Vec::new(),
+    };
+    report.perception = perception.map_or("none".into(), |p| p.objectives.to_string());
+    let full = plan_full(vehicle, track, mode(m), poly, settings, cost_list)
         .map_err(|e| anyhow::anyhow!("stage 3 of {}: {e}", track.name))?;
     let fine = &full.verification;
     report.stage = "full".into();
@@ -174,6 +265,25 @@ pub fn run(args: &PlanArgs) -> Result<()> {
     );
     let vehicle = config::load_vehicle(&args.vehicle)?;
     let track = config::load_track(&args.track)?;
+    let camera = args
+        .camera
+        .as_deref()
+        .map(config::load_camera)
+        .transpose()?;
+    anyhow::ensure!(
+        !args.perception.any() || camera.is_some(),
+        "--perception {} needs a camera: give --camera FILE",
+        args.perception
+    );
+    anyhow::ensure!(
+        !args.perception.any() || args.stage == StageArg::Full,
+        "--perception {} is planned by stage 3: use --stage full",
+        args.perception
+    );
+    anyhow::ensure!(
+        args.plot.is_none() || camera.is_some(),
+        "--plot draws the perception figures: give --camera FILE"
+    );
     let (report, result) = plan_and_report(&vehicle, &track, args.mode, &args.profile.settings())?;
     let (report, traj) = match args.stage {
         StageArg::Poly => {
@@ -188,11 +298,35 @@ pub fn run(args: &PlanArgs) -> Result<()> {
                 output_dt: args.dt,
                 ..Default::default()
             };
-            let (report, full) =
-                full_and_report(&vehicle, &track, args.mode, &result, report, &settings)?;
+            let request = camera.as_ref().map(|camera| PerceptionRequest {
+                camera,
+                objectives: args.perception,
+                weights: args.weights(),
+            });
+            let (report, full) = full_and_report(
+                &vehicle,
+                &track,
+                args.mode,
+                &result,
+                report,
+                &settings,
+                request.as_ref(),
+            )?;
             (report, Some(full.trajectory))
         }
     };
+    let mut report = report;
+    if let Some(camera) = &camera {
+        let evaluated = match &traj {
+            Some(t) => t.clone(),
+            None => result.stage2.sample(&vehicle, result.yaw, 0.01),
+        };
+        let e = evaluate_trajectory(&evaluated, &track, camera);
+        report.vision = Some(VisionReport::of(&e));
+        if let Some(dir) = &args.plot {
+            crate::vision::write_plots(dir, &track, camera, &evaluated, &e)?;
+        }
+    }
     if let (Some(out), Some(traj)) = (&args.out, traj) {
         std::fs::write(out, traj.to_csv())
             .with_context(|| format!("cannot write {}", out.display()))?;
@@ -224,6 +358,10 @@ pub fn run(args: &PlanArgs) -> Result<()> {
                 report.nodes.unwrap_or(0),
                 report.stage2_time_s.unwrap_or(f64::NAN)
             );
+        }
+        if let Some(v) = &report.vision {
+            println!("perception        {}", report.perception);
+            crate::vision::print_text(v);
         }
         if let Some(f) = &report.fallback {
             println!(

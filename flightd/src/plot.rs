@@ -49,7 +49,7 @@ fn path_distance(traj: &Trajectory, p: &Vector3<f64>) -> f64 {
 }
 
 /// Top view of each gate's opening: the segment across it at its centre's height.
-fn gate_segments(track: &Track) -> Vec<((f64, f64), (f64, f64))> {
+pub(crate) fn gate_segments(track: &Track) -> Vec<((f64, f64), (f64, f64))> {
     track
         .gates
         .iter()

@@ -9,4 +9,5 @@
 
 pub mod flight;
 pub mod full;
+pub mod perception;
 pub mod poly;

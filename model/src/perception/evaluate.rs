@@ -142,7 +142,9 @@ pub fn evaluate(
         let pnp = pnp_uncertainty(scene.camera, &pose, &corners, settings.draws, &mut rng);
         Some((t, p, analytic, pnp, visible_gates(scene, &pose)))
     };
-    let threads = std::thread::available_parallelism().map_or(1, |c| c.get()).min(8);
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |c| c.get())
+        .min(8);
     let mut raw: Vec<Option<Raw>> = vec![None; n];
     std::thread::scope(|s| {
         let chunk = n.div_ceil(threads.max(1)).max(1);
@@ -156,10 +158,7 @@ pub fn evaluate(
         }
     });
     let raw: Vec<Raw> = raw.into_iter().flatten().collect();
-    let analytic = with_lost_growth(
-        &raw.iter().map(|r| Some(r.2)).collect::<Vec<_>>(),
-        settings,
-    );
+    let analytic = with_lost_growth(&raw.iter().map(|r| Some(r.2)).collect::<Vec<_>>(), settings);
     let pnp = with_lost_growth(&raw.iter().map(|r| r.3).collect::<Vec<_>>(), settings);
     let samples: Vec<PerceptionSample> = raw
         .iter()

@@ -4,6 +4,7 @@
 
 pub mod dual;
 pub mod evaluate;
+pub mod heat_map;
 pub mod pnp;
 pub mod uncertainty;
 pub mod visibility;

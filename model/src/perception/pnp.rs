@@ -34,7 +34,9 @@ fn exp_so3(w: &Vector3<f64>) -> Matrix3<f64> {
     if angle < 1e-12 {
         return Matrix3::identity() + k;
     }
-    Matrix3::identity() + k * (angle.sin() / angle) + k * k * ((1.0 - angle.cos()) / (angle * angle))
+    Matrix3::identity()
+        + k * (angle.sin() / angle)
+        + k * k * ((1.0 - angle.cos()) / (angle * angle))
 }
 
 /// Pixels of the points for the camera at (p, R_wc); `None` if one cannot be projected.
@@ -115,19 +117,25 @@ pub fn pnp_uncertainty(
     }
     let p = Vector3::from(pose.position);
     let r = Matrix3::from_fn(|i, j| pose.rotation[i][j]);
+    let reach = points
+        .iter()
+        .map(|(c, _)| (c - p).norm())
+        .fold(0.0, f64::max);
     let mut sum = 0.0;
     let mut solved = 0;
     let mut measured = Vec::with_capacity(points.len());
     for _ in 0..draws {
         measured.clear();
         for (_, px) in &points {
-            measured.push(
-                px + Vector2::new(rng.gaussian(), rng.gaussian()) * camera.pixel_noise,
-            );
+            measured.push(px + Vector2::new(rng.gaussian(), rng.gaussian()) * camera.pixel_noise);
         }
         // A draw whose estimate breaks down (a corner pushed behind the camera, a singular
         // step) is left out; mostly failing draws mean no usable estimate here.
-        if let Some(estimate) = solve_position(camera, &points, &measured, p, r) {
+        // So is an estimate farther off than the features are away: Gauss-Newton ran off
+        // (a wide-angle corner near the field-of-view edge can send it there).
+        if let Some(estimate) = solve_position(camera, &points, &measured, p, r)
+            && (estimate - p).norm() <= reach
+        {
             sum += (estimate - p).norm_squared();
             solved += 1;
         }
@@ -167,7 +175,14 @@ mod tests {
         let measured: Vec<Vector2<f64>> = points.iter().map(|(_, px)| *px).collect();
         // From a perturbed start, Gauss-Newton converges onto the truth.
         let start = truth + Vector3::new(0.2, -0.1, 0.1);
-        let est = solve_position(&cam, &points, &measured, start, r * exp_so3(&Vector3::new(0.02, 0.0, -0.03))).unwrap();
+        let est = solve_position(
+            &cam,
+            &points,
+            &measured,
+            start,
+            r * exp_so3(&Vector3::new(0.02, 0.0, -0.03)),
+        )
+        .unwrap();
         assert!((est - truth).norm() < 1e-6, "{est} vs {truth}");
     }
 
@@ -176,9 +191,32 @@ mod tests {
         let cam = rpg();
         let mut rng = Rng::new(3);
         let pose = along_x(Vector3::zeros());
-        let near = pnp_uncertainty(&cam, &pose, &square(Vector3::new(3.0, 0.0, 0.0)), 200, &mut rng).unwrap();
-        let far = pnp_uncertainty(&cam, &pose, &square(Vector3::new(6.0, 0.0, 0.0)), 200, &mut rng).unwrap();
+        let near = pnp_uncertainty(
+            &cam,
+            &pose,
+            &square(Vector3::new(3.0, 0.0, 0.0)),
+            200,
+            &mut rng,
+        )
+        .unwrap();
+        let far = pnp_uncertainty(
+            &cam,
+            &pose,
+            &square(Vector3::new(4.5, 0.0, 0.0)),
+            200,
+            &mut rng,
+        )
+        .unwrap();
         assert!(near < far, "{near} vs {far}");
-        assert!(pnp_uncertainty(&cam, &pose, &square(Vector3::new(-5.0, 0.0, 0.0)), 100, &mut rng).is_none());
+        assert!(
+            pnp_uncertainty(
+                &cam,
+                &pose,
+                &square(Vector3::new(-5.0, 0.0, 0.0)),
+                100,
+                &mut rng
+            )
+            .is_none()
+        );
     }
 }

@@ -101,7 +101,11 @@ fn landmark_terms<S: Real>(
     let cam = scene.camera;
     let st = &scene.settings;
     let offset = sub3(constant3(&landmark.centroid), pose.position);
-    let visibility = smooth_visibility(cam, pose.to_camera(constant3(&landmark.centroid)), st.sharpness);
+    let visibility = smooth_visibility(
+        cam,
+        pose.to_camera(constant3(&landmark.centroid)),
+        st.sharpness,
+    );
     let (mut info, d) = bearing_information(offset);
     let weight = visibility / (bearing_sigma(cam) * bearing_sigma(cam));
     for row in info.iter_mut() {
@@ -115,8 +119,8 @@ fn landmark_terms<S: Real>(
     let f = 0.5 * (cam.fx + cam.fy);
     // Eq. (44), then the close-range correction of eq. (45).
     let sigma_d = d * d * (2f64.sqrt() * cam.pixel_noise) / (cos * (landmark.size * f));
-    let variance = sigma_d * sigma_d
-        + (-(d / st.close_range_distance)).exp() * st.close_range_variance;
+    let variance =
+        sigma_d * sigma_d + (-(d / st.close_range_distance)).exp() * st.close_range_variance;
     LandmarkTerms {
         centroid_information: info,
         size_information: visibility / variance,
@@ -202,11 +206,7 @@ pub fn uncertainty_m(metric: f64) -> f64 {
 
 /// L_PUM and its gradient with respect to the vehicle's position and (unnormalised)
 /// attitude quaternion, for the optimiser.
-pub fn pum_with_gradient(
-    scene: &Scene<'_>,
-    p: &Vector3<f64>,
-    q: &Vector4<f64>,
-) -> (f64, [f64; 7]) {
+pub fn pum_with_gradient(scene: &Scene<'_>, p: &Vector3<f64>, q: &Vector4<f64>) -> (f64, [f64; 7]) {
     type D = Dual<7>;
     let pd = [D::seed(p.x, 0), D::seed(p.y, 1), D::seed(p.z, 2)];
     let qd = [
@@ -222,11 +222,7 @@ pub fn pum_with_gradient(
 
 /// L_PUM of the vehicle at `p` with attitude `q`.
 pub fn pum_of_vehicle(scene: &Scene<'_>, p: &Vector3<f64>, q: &Vector4<f64>) -> f64 {
-    let pose = CameraPose::of_vehicle(
-        scene.camera,
-        [p.x, p.y, p.z],
-        [q[0], q[1], q[2], q[3]],
-    );
+    let pose = CameraPose::of_vehicle(scene.camera, [p.x, p.y, p.z], [q[0], q[1], q[2], q[3]]);
     pum_metric(scene, &pose)
 }
 
@@ -379,9 +375,13 @@ mod tests {
                 qp[i - 3] += eps;
                 qm[i - 3] -= eps;
             }
-            let fd = (pum_of_vehicle(&scene, &pp, &qp) - pum_of_vehicle(&scene, &pm, &qm))
-                / (2.0 * eps);
-            assert!((g[i] - fd).abs() < 1e-5 * (1.0 + fd.abs()), "{i}: {} vs {fd}", g[i]);
+            let fd =
+                (pum_of_vehicle(&scene, &pp, &qp) - pum_of_vehicle(&scene, &pm, &qm)) / (2.0 * eps);
+            assert!(
+                (g[i] - fd).abs() < 1e-5 * (1.0 + fd.abs()),
+                "{i}: {} vs {fd}",
+                g[i]
+            );
         }
         // Not a trivial gradient: the gates pull on both position and attitude.
         assert!(g[..3].iter().any(|x| x.abs() > 1e-2) && g[3..].iter().any(|x| x.abs() > 1e-2));

@@ -119,6 +119,8 @@ pub fn plan_full(
             spec.gates.len()
         ));
     }
+    // Perception costs trade lap time for seeing: only a time-only plan must beat stage 2.
+    let costs_empty = costs.is_empty();
     let problem = RaceProblem::new(
         Dynamics::new(vehicle.clone()),
         spec,
@@ -136,7 +138,7 @@ pub fn plan_full(
         Some(format!("the solver stopped: {}", result.status.as_str()))
     } else if let Err(e) = verification.holds(vehicle.thrust_min, vehicle.thrust_max) {
         Some(format!("the solution fails its check: {e}"))
-    } else if total > t2 {
+    } else if costs_empty && total > t2 {
         Some(format!(
             "stage 3 ({total:.3} s) is slower than stage 2 ({t2:.3} s)"
         ))

@@ -85,16 +85,47 @@ impl GateRows {
 
 /// An extra cost at every node (perception objectives, regularisation) in physical units.
 pub trait StageCost: Sync {
-    /// The cost of node k with state x and step h (h = 0 at the last node), adding its
-    /// gradient to `grad_x` and `grad_h`.
-    fn eval(
-        &self,
-        node: usize,
-        x: &StateVector,
-        h: f64,
-        grad_x: &mut StateVector,
-        grad_h: &mut f64,
-    ) -> f64;
+    /// The cost of node k with state x, input u (the rotor thrust rates; zero at the last
+    /// node) and step h (h = 0 at the last node), adding its gradient to `grad`.
+    fn eval(&self, node: usize, x: &StateVector, u: &Input, h: f64, grad: &mut CostGradient)
+    -> f64;
+}
+
+/// The gradient of a [`StageCost`] with respect to the node's state, input and step.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct CostGradient {
+    pub x: StateVector,
+    pub u: Input,
+    pub h: f64,
+}
+
+/// The node layout of a race: nodes per segment (⌈T_s / dt⌉, at least one) and the nominal
+/// step h̄_s = T_s / N_s of each segment.
+pub fn node_layout(segment_durations: &[f64], dt: f64) -> (Vec<usize>, Vec<f64>) {
+    let nodes: Vec<usize> = segment_durations
+        .iter()
+        .map(|t| ((t / dt).ceil() as usize).max(1))
+        .collect();
+    let h_ref = segment_durations
+        .iter()
+        .zip(&nodes)
+        .map(|(t, n)| t / *n as f64)
+        .collect();
+    (nodes, h_ref)
+}
+
+/// The warm start's time at every node 0..=N of the layout.
+pub fn node_times(segment_durations: &[f64], dt: f64) -> Vec<f64> {
+    let (nodes, h_ref) = node_layout(segment_durations, dt);
+    let mut times = vec![0.0];
+    let mut t = 0.0;
+    for (n, h) in nodes.iter().zip(&h_ref) {
+        for _ in 0..*n {
+            t += h;
+            times.push(t);
+        }
+    }
+    times
 }
 
 /// The race's data.
@@ -167,17 +198,7 @@ impl<'a> RaceProblem<'a> {
         guess: impl Fn(f64) -> (StateVector, Input),
         costs: Vec<&'a dyn StageCost>,
     ) -> RaceProblem<'a> {
-        let nodes: Vec<usize> = spec
-            .segment_durations
-            .iter()
-            .map(|t| ((t / settings.dt).ceil() as usize).max(1))
-            .collect();
-        let h_ref: Vec<f64> = spec
-            .segment_durations
-            .iter()
-            .zip(&nodes)
-            .map(|(t, n)| t / *n as f64)
-            .collect();
+        let (nodes, h_ref) = node_layout(&spec.segment_durations, settings.dt);
         let total: usize = nodes.iter().sum();
         let mut segment_of = Vec::with_capacity(total);
         let mut gate_at = vec![None; total + 1];
@@ -420,15 +441,18 @@ impl StagedNlp for RaceProblem<'_> {
                 out.grad[U + i] += 2.0 * w * h * y[U + i];
             }
         }
-        let (mut gx, mut gh) = (StateVector::zeros(), 0.0);
+        let mut g = CostGradient::default();
         for c in &self.costs {
-            out.cost += c.eval(k, &x, h, &mut gx, &mut gh);
+            out.cost += c.eval(k, &x, &u, h, &mut g);
         }
         for i in 0..17 {
-            out.grad[i] += gx[i] * sc[i];
+            out.grad[i] += g.x[i] * sc[i];
         }
         if k < n {
-            out.grad[ETA] += gh * self.h_ref[self.segment_of[k]];
+            out.grad[ETA] += g.h * self.h_ref[self.segment_of[k]];
+            for i in 0..4 {
+                out.grad[U + i] += g.u[i] * sc[U + i];
+            }
         }
 
         // Local rows: the initial state, the gate plane, the terminal state.
@@ -631,23 +655,20 @@ mod tests {
         )
     }
 
-    /// A perception-like plug-in: h ‖p − c‖² (smooth in x and h).
+    /// A perception-like plug-in: h (‖p − c‖² + 10⁻⁴ ‖u‖²) (smooth in x, u and h).
     struct PullTowards(Vector3<f64>);
     impl StageCost for PullTowards {
-        fn eval(
-            &self,
-            _n: usize,
-            x: &StateVector,
-            h: f64,
-            gx: &mut StateVector,
-            gh: &mut f64,
-        ) -> f64 {
+        fn eval(&self, _n: usize, x: &StateVector, u: &Input, h: f64, g: &mut CostGradient) -> f64 {
             let d = x.fixed_rows::<3>(idx::P) - self.0;
+            let c = d.norm_squared() + 1e-4 * u.norm_squared();
             for j in 0..3 {
-                gx[idx::P + j] += 2.0 * h * d[j];
+                g.x[idx::P + j] += 2.0 * h * d[j];
             }
-            *gh += d.norm_squared();
-            h * d.norm_squared()
+            for j in 0..4 {
+                g.u[j] += 2e-4 * h * u[j];
+            }
+            g.h += c;
+            h * c
         }
     }
 

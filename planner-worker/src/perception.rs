@@ -1,0 +1,459 @@
+//! Perception objectives as stage costs of stage 3 (paper Sec. III-C/D, eqs. 12–17, 19–20):
+//! position-uncertainty minimisation (PUM), field-of-view soft constraints (FOV),
+//! look-ahead gaze (LA) and the motion regularisation that comes with any of them.
+//!
+//! Every term is an integrand: node k contributes h_k · L_k, so the sum is ∫ L_PA dt of
+//! eq. (19a). Reconstructions from the OCR'd text (see `docs/PERCEPTION.md`):
+//! - FOV (eqs. 12–13): the slacks are eliminated in closed form. min_s w s² subject to
+//!   s ≥ g(x), s ≥ 0 is w max(0, g(x))², so the soft constraint becomes that squared hinge
+//!   on |θ| − θ_max, |φ| − φ_max and Z_min − Z of the target gate's centre, and the stage
+//!   structure keeps its size.
+//! - LA (eqs. 14–15): w_LA (1 − exp(−λ a²)) with a = arccos(bᵀ z_c), b the unit vector
+//!   from the vehicle to the warm start's position t_LA ahead (a fixed target, which keeps
+//!   the banded structure), z_c the optical axis; squaring a keeps the cost smooth at a = 0.
+//! - PUM: w_PUM (L_PUM − L_floor) with L_floor = 6 ln(0.01 m), i.e. the log-volume of the
+//!   covariance above a 1 cm sphere: L_PUM itself turns negative below 1 m of uncertainty,
+//!   and a negative integrand would reward flying slower.
+//! - Motion regularisation (eqs. 16–17): w_MR ‖j‖², with the jerk of the thrust
+//!   acceleration j = (R [ω]× e_z Σf + R e_z Σḟ) / m, so ‖j‖² = ((Σf)² (ω_x² + ω_y²) +
+//!   (Σḟ)²) / m² (drag left out, as in eq. 16).
+
+use crate::full::race::{CostGradient, StageCost};
+use model::dynamics::{Input, StateVector};
+use model::perception::dual::{Dual, Real, V3, constant3, dot3, norm3, scale3, sub3};
+use model::perception::uncertainty::{Scene, pum_metric};
+use model::perception::visibility::{CameraPose, view_angles};
+use model::state::idx;
+use nalgebra::Vector3;
+use std::fmt;
+use std::str::FromStr;
+
+/// Which perception objectives a plan carries (any combination; none is time-only).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Objectives {
+    pub la: bool,
+    pub fov: bool,
+    pub pum: bool,
+}
+
+impl Objectives {
+    pub const NONE: Objectives = Objectives {
+        la: false,
+        fov: false,
+        pum: false,
+    };
+
+    pub fn any(&self) -> bool {
+        self.la || self.fov || self.pum
+    }
+
+    /// All eight combinations, time-only first, in the paper's order.
+    pub fn all() -> [Objectives; 8] {
+        let o = |la, fov, pum| Objectives { la, fov, pum };
+        [
+            o(false, false, false),
+            o(true, false, false),
+            o(false, true, false),
+            o(false, false, true),
+            o(false, true, true),
+            o(true, true, false),
+            o(true, false, true),
+            o(true, true, true),
+        ]
+    }
+
+    /// Bit field for the IPC messages (LA 1, FOV 2, PUM 4).
+    pub fn bits(&self) -> u32 {
+        u32::from(self.la) | u32::from(self.fov) << 1 | u32::from(self.pum) << 2
+    }
+
+    pub fn from_bits(bits: u32) -> Objectives {
+        Objectives {
+            la: bits & 1 != 0,
+            fov: bits & 2 != 0,
+            pum: bits & 4 != 0,
+        }
+    }
+}
+
+impl fmt::Display for Objectives {
+    /// `none`, `la`, `fov`, `pum`, `fov-pum`, `la-fov`, `la-pum`, `la-fov-pum`.
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let names: Vec<&str> = [(self.la, "la"), (self.fov, "fov"), (self.pum, "pum")]
+            .iter()
+            .filter(|(on, _)| *on)
+            .map(|(_, n)| *n)
+            .collect();
+        if names.is_empty() {
+            write!(f, "none")
+        } else {
+            write!(f, "{}", names.join("-"))
+        }
+    }
+}
+
+impl FromStr for Objectives {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let mut o = Objectives::NONE;
+        if s == "none" {
+            return Ok(o);
+        }
+        for part in s.split('-') {
+            let flag = match part {
+                "la" => &mut o.la,
+                "fov" => &mut o.fov,
+                "pum" => &mut o.pum,
+                _ => {
+                    return Err(format!(
+                        "unknown perception objective `{part}` in `{s}` (none, or la, fov, pum joined by '-')"
+                    ));
+                }
+            };
+            if *flag {
+                return Err(format!("`{part}` appears twice in `{s}`"));
+            }
+            *flag = true;
+        }
+        Ok(o)
+    }
+}
+
+/// Weights and horizons (paper Table V where it reads clearly; see `docs/PERCEPTION.md`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PerceptionWeights {
+    /// w_MR of eq. (17) [s⁵/m²] (default 1e-5).
+    pub motion_regularisation: f64,
+    /// w_LA of eq. (15) (default 0.9).
+    pub look_ahead: f64,
+    /// t_LA of eq. (14) [s] (default 0.5).
+    pub look_ahead_horizon_s: f64,
+    /// λ of eq. (15) [1/rad²] (default 1).
+    pub look_ahead_decay: f64,
+    /// w_FOV of eq. (13) (default 0.05).
+    pub fov: f64,
+    /// The FOV constraint holds while the warm start is farther than this from its target
+    /// gate [m] (default 1.5): through the gate itself it cannot.
+    pub fov_min_distance_m: f64,
+    /// w_PUM (default 0.02: our L_PUM − L_floor is of order 20, see docs/PERCEPTION.md).
+    pub pum: f64,
+}
+
+impl Default for PerceptionWeights {
+    fn default() -> Self {
+        PerceptionWeights {
+            motion_regularisation: 1e-5,
+            look_ahead: 0.9,
+            look_ahead_horizon_s: 0.5,
+            look_ahead_decay: 1.0,
+            fov: 0.05,
+            fov_min_distance_m: 1.5,
+            pum: 0.02,
+        }
+    }
+}
+
+impl PerceptionWeights {
+    pub fn validate(&self) -> Result<(), String> {
+        for (name, v) in [
+            ("motion_regularisation", self.motion_regularisation),
+            ("look_ahead", self.look_ahead),
+            ("look_ahead_horizon_s", self.look_ahead_horizon_s),
+            ("look_ahead_decay", self.look_ahead_decay),
+            ("fov", self.fov),
+            ("fov_min_distance_m", self.fov_min_distance_m),
+            ("pum", self.pum),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!(
+                    "perception weight `{name}` must be finite and ≥ 0, not {v}"
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// L_floor of the PUM integrand: the log-volume of a 1 cm covariance sphere.
+fn pum_floor() -> f64 {
+    6.0 * 0.01f64.ln()
+}
+
+/// The perception stage costs of one race.
+pub struct PerceptionCosts<'a> {
+    pub scene: Scene<'a>,
+    pub objectives: Objectives,
+    pub weights: PerceptionWeights,
+    pub mass: f64,
+    /// Per node: the warm start's position t_LA ahead.
+    pub look_ahead_target: Vec<Vector3<f64>>,
+    /// Per node: the centre of the gate the FOV constraint keeps in view, if any.
+    pub fov_target: Vec<Option<Vector3<f64>>>,
+}
+
+impl PerceptionCosts<'_> {
+    /// The perception integrand over position and attitude (PUM, FOV, LA), as a dual.
+    fn attitude_terms<S: Real>(&self, node: usize, p: V3<S>, q: [S; 4]) -> S {
+        let w = &self.weights;
+        let cam = self.scene.camera;
+        let pose = CameraPose::of_vehicle(cam, p, q);
+        let mut l = S::cst(0.0);
+        if self.objectives.pum {
+            l = l + (pum_metric(&self.scene, &pose) - pum_floor()) * w.pum;
+        }
+        if self.objectives.fov
+            && let Some(Some(target)) = self.fov_target.get(node)
+        {
+            let pc = pose.to_camera(constant3(target));
+            let (az, el) = view_angles(pc);
+            let hinge2 = |g: S| if g.re() > 0.0 { g * g } else { S::cst(0.0) };
+            let abs = |x: S| (x * x + 1e-6).sqrt();
+            let violation = hinge2(abs(az) - cam.azimuth_max)
+                + hinge2(abs(el) - cam.elevation_max)
+                + hinge2(-pc[2] + cam.depth_min);
+            l = l + violation * w.fov;
+        }
+        if self.objectives.la
+            && let Some(target) = self.look_ahead_target.get(node)
+        {
+            let to = sub3(constant3(target), p);
+            let n = norm3(to);
+            if n.re() > 1e-6 {
+                let b = scale3(to, S::cst(1.0) / n);
+                let c = dot3(b, pose.optical_axis());
+                // arccos is singular at ±1; a²'s derivative is not: stop just short of it.
+                let c = if c.re() > 1.0 - 1e-12 {
+                    S::cst(1.0 - 1e-12)
+                } else if c.re() < -1.0 + 1e-12 {
+                    S::cst(-1.0 + 1e-12)
+                } else {
+                    c
+                };
+                let a = c.acos();
+                l = l + (-(-(a * a) * w.look_ahead_decay).exp() + 1.0) * w.look_ahead;
+            }
+        }
+        l
+    }
+}
+
+impl StageCost for PerceptionCosts<'_> {
+    fn eval(&self, node: usize, x: &StateVector, u: &Input, h: f64, g: &mut CostGradient) -> f64 {
+        if !self.objectives.any() {
+            return 0.0;
+        }
+        type D = Dual<7>;
+        let p = [
+            D::seed(x[idx::P], 0),
+            D::seed(x[idx::P + 1], 1),
+            D::seed(x[idx::P + 2], 2),
+        ];
+        let q = [
+            D::seed(x[idx::Q], 3),
+            D::seed(x[idx::Q + 1], 4),
+            D::seed(x[idx::Q + 2], 5),
+            D::seed(x[idx::Q + 3], 6),
+        ];
+        let l = self.attitude_terms(node, p, q);
+        for i in 0..3 {
+            g.x[idx::P + i] += h * l.g[i];
+        }
+        for i in 0..4 {
+            g.x[idx::Q + i] += h * l.g[3 + i];
+        }
+        // Motion regularisation (eqs. 16–17).
+        let m2 = self.mass * self.mass;
+        let (wx, wy) = (x[idx::W], x[idx::W + 1]);
+        let f: f64 = (0..4).map(|i| x[idx::F + i]).sum();
+        let df: f64 = u.sum();
+        let w = self.weights.motion_regularisation;
+        let jerk2 = (f * f * (wx * wx + wy * wy) + df * df) / m2;
+        for i in 0..4 {
+            g.x[idx::F + i] += w * h * 2.0 * f * (wx * wx + wy * wy) / m2;
+            g.u[i] += w * h * 2.0 * df / m2;
+        }
+        g.x[idx::W] += w * h * 2.0 * f * f * wx / m2;
+        g.x[idx::W + 1] += w * h * 2.0 * f * f * wy / m2;
+        let integrand = l.v + w * jerk2;
+        g.h += integrand;
+        h * integrand
+    }
+}
+
+/// The costs of a race, laid out on stage 3's nodes: the warm start (`position(t)`, stage
+/// 2's flat output) gives each node its look-ahead point and, in each segment, the gate it
+/// flies to is the FOV target while the warm start is far enough from it.
+#[allow(clippy::too_many_arguments)]
+pub fn race_costs<'a>(
+    scene: Scene<'a>,
+    objectives: Objectives,
+    weights: PerceptionWeights,
+    vehicle: &model::Vehicle,
+    track: &model::Track,
+    mode: model::track::Mode,
+    position: impl Fn(f64) -> Vector3<f64>,
+    segment_durations: &[f64],
+    dt: f64,
+) -> Result<PerceptionCosts<'a>, String> {
+    weights.validate()?;
+    let sets = track
+        .traversal_sets(mode, vehicle.collision_radius)
+        .map_err(|(gate, e)| format!("gate {gate}: {e}"))?;
+    let (nodes, _) = crate::full::race::node_layout(segment_durations, dt);
+    let times = crate::full::race::node_times(segment_durations, dt);
+    let total: f64 = segment_durations.iter().sum();
+    let gates = track.gates.len().max(1);
+    let mut look_ahead_target = Vec::with_capacity(times.len());
+    let mut fov_target = Vec::with_capacity(times.len());
+    let mut k = 0;
+    for (s, n) in nodes.iter().enumerate() {
+        let centre = sets
+            .get(s)
+            .and_then(|set| track.gates[set.sequence_index % gates].landmark(0))
+            .map(|l| l.centroid);
+        for _ in 0..*n {
+            let t = times[k];
+            let p = position(t);
+            look_ahead_target.push(position((t + weights.look_ahead_horizon_s).min(total)));
+            fov_target.push(centre.filter(|c| (c - p).norm() >= weights.fov_min_distance_m));
+            k += 1;
+        }
+    }
+    // The last node ends the race: nothing ahead to look at.
+    look_ahead_target.push(position(total));
+    fov_target.push(None);
+    Ok(PerceptionCosts {
+        scene,
+        objectives,
+        weights,
+        mass: vehicle.mass,
+        look_ahead_target,
+        fov_target,
+    })
+}
+
+/// The perception integrand without its gradient (for reports and tests).
+pub fn integrand(costs: &PerceptionCosts<'_>, node: usize, x: &StateVector) -> f64 {
+    costs.attitude_terms(
+        node,
+        [x[idx::P], x[idx::P + 1], x[idx::P + 2]],
+        [x[idx::Q], x[idx::Q + 1], x[idx::Q + 2], x[idx::Q + 3]],
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use model::perception::UncertaintySettings;
+    use model::track::Landmark;
+
+    #[test]
+    fn objectives_parse_every_combination_and_name_it_back() {
+        for o in Objectives::all() {
+            assert_eq!(o.to_string().parse::<Objectives>().unwrap(), o);
+            assert_eq!(Objectives::from_bits(o.bits()), o);
+        }
+        assert_eq!(
+            "pum-la".parse::<Objectives>().unwrap().to_string(),
+            "la-pum"
+        );
+        assert!("la-la".parse::<Objectives>().is_err());
+        let e = "fov-sum".parse::<Objectives>().unwrap_err();
+        assert!(e.contains("`sum`"), "{e}");
+    }
+
+    fn camera() -> model::Camera {
+        model::Camera {
+            name: "rpg".into(),
+            width_px: 640,
+            height_px: 360,
+            fx: 286.0,
+            fy: 286.0,
+            cx: 320.0,
+            cy: 180.0,
+            azimuth_max: (64.05f64).to_radians(),
+            elevation_max: (36.45f64).to_radians(),
+            depth_min: 0.3,
+            tilt: 30f64.to_radians(),
+            position_body: Vector3::new(0.05, 0.0, 0.02),
+            pixel_noise: 10.0,
+        }
+    }
+
+    fn gate(c: Vector3<f64>) -> Landmark {
+        let h = 0.725;
+        Landmark {
+            gate: 0,
+            corners: [(h, h), (-h, h), (-h, -h), (h, -h)]
+                .iter()
+                .map(|(y, z)| c + Vector3::new(0.0, *y, *z))
+                .collect(),
+            centroid: c,
+            facing: Vector3::x(),
+            size: 1.45,
+        }
+    }
+
+    #[test]
+    fn the_stage_cost_gradient_matches_finite_differences_for_every_objective() {
+        let cam = camera();
+        let landmarks = [
+            gate(Vector3::new(5.0, 1.0, 2.0)),
+            gate(Vector3::new(8.0, -3.0, 1.0)),
+        ];
+        let mut x = StateVector::zeros();
+        x[idx::P] = 0.5;
+        x[idx::P + 2] = 1.5;
+        let q = model::math::quat_from_rotation(&model::math::rotation_from_rpy(0.3, -0.2, 1.2));
+        x.fixed_rows_mut::<4>(idx::Q).copy_from(&q);
+        x.fixed_rows_mut::<3>(idx::W)
+            .copy_from(&Vector3::new(2.0, -1.0, 0.5));
+        for i in 0..4 {
+            x[idx::F + i] = 3.0 + i as f64;
+        }
+        let u = Input::new(40.0, -20.0, 10.0, 5.0);
+        for o in Objectives::all().into_iter().skip(1) {
+            let costs = PerceptionCosts {
+                scene: Scene {
+                    camera: &cam,
+                    landmarks: &landmarks,
+                    settings: UncertaintySettings::default(),
+                },
+                objectives: o,
+                weights: PerceptionWeights::default(),
+                mass: 0.7,
+                look_ahead_target: vec![Vector3::new(3.0, 2.0, 2.0)],
+                // Out of view (yawed 69° away), so the FOV hinge is active.
+                fov_target: vec![Some(Vector3::new(6.0, -1.0, 1.0))],
+            };
+            let h = 0.02;
+            let mut g = CostGradient::default();
+            let c = costs.eval(0, &x, &u, h, &mut g);
+            assert!(c > 0.0, "{o}");
+            let eps = 1e-6;
+            let cost_at = |x: &StateVector, u: &Input, h: f64| {
+                costs.eval(0, x, u, h, &mut CostGradient::default())
+            };
+            for i in 0..17 {
+                let (mut xp, mut xm) = (x, x);
+                xp[i] += eps;
+                xm[i] -= eps;
+                let fd = (cost_at(&xp, &u, h) - cost_at(&xm, &u, h)) / (2.0 * eps);
+                assert!(
+                    (g.x[i] - fd).abs() < 1e-6 * (1.0 + fd.abs()),
+                    "{o} x{i}: {} vs {fd}",
+                    g.x[i]
+                );
+            }
+            for i in 0..4 {
+                let (mut up, mut um) = (u, u);
+                up[i] += eps;
+                um[i] -= eps;
+                let fd = (cost_at(&x, &up, h) - cost_at(&x, &um, h)) / (2.0 * eps);
+                assert!((g.u[i] - fd).abs() < 1e-6 * (1.0 + fd.abs()), "{o} u{i}");
+            }
+            let fd = (cost_at(&x, &u, h + eps) - cost_at(&x, &u, h - eps)) / (2.0 * eps);
+            assert!((g.h - fd).abs() < 1e-6 * (1.0 + fd.abs()), "{o} h");
+        }
+    }
+}
