@@ -4,6 +4,7 @@
 //! libraries (`model`, and later the planner, controller and simulator).
 
 mod bench;
+mod bench_perception;
 mod check;
 mod children;
 mod daemon;
@@ -76,6 +77,9 @@ enum BenchWhat {
     Plan(bench::BenchPlanArgs),
     /// The controller tick along a split_s trajectory, and allocations in the loop.
     Controller(bench::BenchControllerArgs),
+    /// The seed's Table III: split_s planned time-only and with each perception
+    /// combination, in TOWP and TOGT, with the perception figures.
+    Perception(bench_perception::BenchPerceptionArgs),
 }
 
 #[derive(Subcommand)]
@@ -110,6 +114,15 @@ fn main() -> ExitCode {
         Command::Bench {
             what: BenchWhat::Controller(args),
         } => match bench::controller(&args) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::from(2)
+            }
+        },
+        Command::Bench {
+            what: BenchWhat::Perception(args),
+        } => match bench_perception::run(&args) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("error: {e:#}");

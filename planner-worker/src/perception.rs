@@ -6,7 +6,8 @@
 //! eq. (19a). Reconstructions from the OCR'd text (see `docs/PERCEPTION.md`):
 //! - FOV (eqs. 12–13): the slacks are eliminated in closed form. min_s w s² subject to
 //!   s ≥ g(x), s ≥ 0 is w max(0, g(x))², so the soft constraint becomes that squared hinge
-//!   on |θ| − θ_max, |φ| − φ_max and Z_min − Z of the target gate's centre, and the stage
+//!   on |θ| − θ_max, |φ| − φ_max and (Z_min − Z)/d of the target gate's centre (the depth
+//!   slack per metre of distance d, so that the three are of order one), and the stage
 //!   structure keeps its size.
 //! - LA (eqs. 14–15): w_LA (1 − exp(−λ a²)) with a = arccos(bᵀ z_c), b the unit vector
 //!   from the vehicle to the warm start's position t_LA ahead (a fixed target, which keeps
@@ -18,7 +19,7 @@
 //!   acceleration j = (R [ω]× e_z Σf + R e_z Σḟ) / m, so ‖j‖² = ((Σf)² (ω_x² + ω_y²) +
 //!   (Σḟ)²) / m² (drag left out, as in eq. 16).
 
-use crate::full::race::{CostGradient, StageCost};
+use crate::full::race::{CostGradient, CostHessian, StageCost, Z_H, Z_U};
 use model::dynamics::{Input, StateVector};
 use model::perception::dual::{Dual, Real, V3, constant3, dot3, norm3, scale3, sub3};
 use model::perception::uncertainty::{Scene, pum_metric};
@@ -208,9 +209,12 @@ impl PerceptionCosts<'_> {
             let (az, el) = view_angles(pc);
             let hinge2 = |g: S| if g.re() > 0.0 { g * g } else { S::cst(0.0) };
             let abs = |x: S| (x * x + 1e-6).sqrt();
+            // The depth slack per metre of distance, so that all three are of order one
+            // (a gate behind the camera is already penalised by its azimuth near π).
+            let distance = norm3(pc) + 1e-9;
             let violation = hinge2(abs(az) - cam.azimuth_max)
                 + hinge2(abs(el) - cam.elevation_max)
-                + hinge2(-pc[2] + cam.depth_min);
+                + hinge2((-pc[2] + cam.depth_min) / distance);
             l = l + violation * w.fov;
         }
         if self.objectives.la
@@ -277,6 +281,84 @@ impl StageCost for PerceptionCosts<'_> {
         let integrand = l.v + w * jerk2;
         g.h += integrand;
         h * integrand
+    }
+
+    /// The attitude terms by differences of their exact (dual) gradient over p and q only,
+    /// the regularisation analytically: a seventh of the work of differencing the whole
+    /// gradient over every column.
+    fn hessian(
+        &self,
+        node: usize,
+        x: &StateVector,
+        u: &Input,
+        h: f64,
+        out: &mut CostHessian,
+    ) -> bool {
+        if !self.objectives.any() {
+            return true;
+        }
+        type D = Dual<7>;
+        let grad = |x: &StateVector| {
+            let p = [
+                D::seed(x[idx::P], 0),
+                D::seed(x[idx::P + 1], 1),
+                D::seed(x[idx::P + 2], 2),
+            ];
+            let q = [
+                D::seed(x[idx::Q], 3),
+                D::seed(x[idx::Q + 1], 4),
+                D::seed(x[idx::Q + 2], 5),
+                D::seed(x[idx::Q + 3], 6),
+            ];
+            self.attitude_terms(node, p, q).g
+        };
+        let col = |i: usize| if i < 3 { idx::P + i } else { idx::Q + i - 3 };
+        let g0 = grad(x);
+        let eps = 1e-6;
+        let mut hpq = [[0.0; 7]; 7];
+        for j in 0..7 {
+            let mut xp = *x;
+            xp[col(j)] += eps;
+            let gj = grad(&xp);
+            for i in 0..7 {
+                hpq[i][j] = (gj[i] - g0[i]) / eps;
+            }
+        }
+        for i in 0..7 {
+            for j in 0..7 {
+                out[(col(i), col(j))] += h * 0.5 * (hpq[i][j] + hpq[j][i]);
+            }
+            out[(col(i), Z_H)] += g0[i];
+            out[(Z_H, col(i))] += g0[i];
+        }
+        // Motion regularisation: w h ((Σf)² a + (Σḟ)²) / m², a = ω_x² + ω_y².
+        let w = self.weights.motion_regularisation / (self.mass * self.mass);
+        let (wx, wy) = (x[idx::W], x[idx::W + 1]);
+        let a = wx * wx + wy * wy;
+        let f: f64 = (0..4).map(|i| x[idx::F + i]).sum();
+        let df: f64 = u.sum();
+        let wxy = [(idx::W, wx), (idx::W + 1, wy)];
+        for i in 0..4 {
+            let fi = idx::F + i;
+            for j in 0..4 {
+                out[(fi, idx::F + j)] += w * h * 2.0 * a;
+                out[(Z_U + i, Z_U + j)] += w * h * 2.0;
+            }
+            for (wc, wv) in wxy {
+                out[(fi, wc)] += w * h * 4.0 * f * wv;
+                out[(wc, fi)] += w * h * 4.0 * f * wv;
+            }
+            out[(fi, Z_H)] += w * 2.0 * f * a;
+            out[(Z_H, fi)] += w * 2.0 * f * a;
+            out[(Z_U + i, Z_H)] += w * 2.0 * df;
+            out[(Z_H, Z_U + i)] += w * 2.0 * df;
+        }
+        for (wc, wv) in wxy {
+            out[(wc, wc)] += w * h * 2.0 * f * f;
+            out[(wc, Z_H)] += w * 2.0 * f * f * wv;
+            out[(Z_H, wc)] += w * 2.0 * f * f * wv;
+        }
+        true
     }
 }
 
@@ -454,6 +536,40 @@ mod tests {
             }
             let fd = (cost_at(&x, &u, h + eps) - cost_at(&x, &u, h - eps)) / (2.0 * eps);
             assert!((g.h - fd).abs() < 1e-6 * (1.0 + fd.abs()), "{o} h");
+
+            // The Hessian against central differences of the gradient over z = [x, u, h].
+            let mut hess = CostHessian::zeros();
+            assert!(costs.hessian(0, &x, &u, h, &mut hess));
+            let grad_at = |z: &[f64; 22]| {
+                let xs = StateVector::from_fn(|i, _| z[i]);
+                let us = Input::from_fn(|i, _| z[Z_U + i]);
+                let mut g = CostGradient::default();
+                costs.eval(0, &xs, &us, z[Z_H], &mut g);
+                let mut out = [0.0; 22];
+                out[..17].copy_from_slice(g.x.as_slice());
+                out[Z_U..Z_H].copy_from_slice(g.u.as_slice());
+                out[Z_H] = g.h;
+                out
+            };
+            let mut z = [0.0; 22];
+            z[..17].copy_from_slice(x.as_slice());
+            z[Z_U..Z_H].copy_from_slice(u.as_slice());
+            z[Z_H] = h;
+            let eps = 1e-5;
+            for j in 0..22 {
+                let (mut zp, mut zm) = (z, z);
+                zp[j] += eps;
+                zm[j] -= eps;
+                let (gp, gm) = (grad_at(&zp), grad_at(&zm));
+                for i in 0..22 {
+                    let fd = (gp[i] - gm[i]) / (2.0 * eps);
+                    assert!(
+                        (hess[(i, j)] - fd).abs() < 1e-4 * (1.0 + fd.abs()),
+                        "{o} H[{i}][{j}]: {} vs {fd}",
+                        hess[(i, j)]
+                    );
+                }
+            }
         }
     }
 }

@@ -89,7 +89,27 @@ pub trait StageCost: Sync {
     /// node) and step h (h = 0 at the last node), adding its gradient to `grad`.
     fn eval(&self, node: usize, x: &StateVector, u: &Input, h: f64, grad: &mut CostGradient)
     -> f64;
+
+    /// Add the cost's Hessian with respect to z = [x (17), u (4), h] (physical units) to
+    /// `out` and return true; the default returns false and the solver differentiates the
+    /// gradient instead (every column of the stage, so a costly gradient is worth this).
+    fn hessian(
+        &self,
+        _node: usize,
+        _x: &StateVector,
+        _u: &Input,
+        _h: f64,
+        _out: &mut CostHessian,
+    ) -> bool {
+        false
+    }
 }
+
+/// A [`StageCost`]'s Hessian over z = [x (17), u (4), h].
+pub type CostHessian = nalgebra::SMatrix<f64, 22, 22>;
+/// Where u and h sit in z.
+pub const Z_U: usize = 17;
+pub const Z_H: usize = 21;
 
 /// The gradient of a [`StageCost`] with respect to the node's state, input and step.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -342,10 +362,20 @@ impl StagedNlp for RaceProblem<'_> {
             0
         };
         let mut e = StageEval::new(d, next_nv);
+        // Plug-in costs with a Hessian of their own are added below, not differentiated.
+        let (x0, h0, u0) = self.unscale(k, y);
+        let mut cost_hessian = CostHessian::zeros();
+        let own = self
+            .costs
+            .iter()
+            .all(|c| c.hessian(k, &x0, &u0, h0, &mut cost_hessian));
+        if !own {
+            cost_hessian.fill(0.0);
+        }
         // ∇ of cost + λ_localᵀc + zᵀg (analytic, cheap) + λ_linkᵀl (reverse mode).
         let gradient = |y: &[f64], e: &mut StageEval| {
             e.clear();
-            self.eval(k, y, None, e, false);
+            self.eval_stage(k, y, None, e, false, !own);
             let mut g = nalgebra::DVector::from_column_slice(&e.grad);
             g += e
                 .local_jac
@@ -410,6 +440,28 @@ impl StagedNlp for RaceProblem<'_> {
         }
         let sym = (&*out + out.transpose()) * 0.5;
         out.copy_from(&sym);
+        if own {
+            // z = [x, u, h] → y = [x̂, η, û]: scale both sides.
+            let href = if k < self.intervals() {
+                self.h_ref[self.segment_of[k]]
+            } else {
+                0.0
+            };
+            let column = |z: usize| -> Option<(usize, f64)> {
+                match z {
+                    z if z < 17 => Some((z, self.scale[z])),
+                    Z_H => (d.nv > ETA).then_some((ETA, href)),
+                    z => (d.nv > U).then(|| (U + z - Z_U, self.scale[U + z - Z_U])),
+                }
+            };
+            for a in 0..22 {
+                let Some((ya, sa)) = column(a) else { continue };
+                for b in 0..22 {
+                    let Some((yb, sb)) = column(b) else { continue };
+                    out[(ya, yb)] += cost_hessian[(a, b)] * sa * sb;
+                }
+            }
+        }
         true
     }
 
@@ -424,6 +476,21 @@ impl StagedNlp for RaceProblem<'_> {
         next: Option<&[f64]>,
         out: &mut StageEval,
         derivatives: bool,
+    ) {
+        self.eval_stage(k, y, next, out, derivatives, true);
+    }
+}
+
+impl RaceProblem<'_> {
+    /// [`StagedNlp::eval`], with or without the plug-in costs.
+    fn eval_stage(
+        &self,
+        k: usize,
+        y: &[f64],
+        next: Option<&[f64]>,
+        out: &mut StageEval,
+        derivatives: bool,
+        with_costs: bool,
     ) {
         let n = self.intervals();
         let (x, h, u) = self.unscale(k, y);
@@ -442,7 +509,7 @@ impl StagedNlp for RaceProblem<'_> {
             }
         }
         let mut g = CostGradient::default();
-        for c in &self.costs {
+        for c in self.costs.iter().filter(|_| with_costs) {
             out.cost += c.eval(k, &x, &u, h, &mut g);
         }
         for i in 0..17 {
