@@ -43,8 +43,6 @@ struct Row {
     compute_ratio: f64,
 }
 
-}
-
 pub fn run(args: &BenchPerceptionArgs) -> Result<()> {
     anyhow::ensure!(args.runs >= 1, "--runs must be at least 1");
     let vehicle = config::load_vehicle(Path::new("configs/vehicles/rpg.toml"))?;
