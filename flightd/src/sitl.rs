@@ -41,6 +41,11 @@ pub struct SimArgs {
     pub out: PathBuf,
     #[arg(long)]
     pub json: bool,
+    /// Perception objectives the planner worker plans the race for (stage 3 with the
+    /// daemon configuration's camera): none, la, fov, pum, fov-pum, la-fov, la-pum,
+    /// la-fov-pum (default: the configuration's `perception`).
+    #[arg(long)]
+    pub perception: Option<planner_worker::perception::Objectives>,
 }
 
 /// The figures `flightd sim` prints (JSON field names are a contract).
@@ -83,6 +88,19 @@ pub struct SitlReport {
     pub sim_clock_slips: u64,
     /// Why the controller process stopped early, if it did (its last log line).
     pub controller_error: Option<String>,
+    /// The perception objectives the race was planned for, and the planned race's mean
+    /// analytical position uncertainty with the configured camera (eq. 48, every 0.05 s).
+    pub perception: String,
+    pub planned_mean_uncertainty_m: f64,
+}
+
+/// The objectives to plan for: the command line's, else the configuration's.
+fn perception_of(
+    args: &SimArgs,
+    cfg: &model::config::DaemonConfig,
+) -> planner_worker::perception::Objectives {
+    args.perception
+        .unwrap_or_else(|| cfg.perception.parse().unwrap_or_default())
 }
 
 fn free_udp_port() -> Result<u16> {
@@ -214,6 +232,7 @@ fn write_flight_record(
 fn plan_with_worker(
     instance: &str,
     mode: Mode,
+    objectives: planner_worker::perception::Objectives,
     args: &SimArgs,
     worker: &mut Child,
     log: &Path,
@@ -226,16 +245,15 @@ fn plan_with_worker(
         Mode::Togt => MODE_TOGT,
     };
     let id = 1;
-    ipc::send_request(
-        &requests,
-        PlanRequest::new(
-            id,
-            mode,
-            PROFILE_QUALITY,
-            args.plan.margin,
-            args.plan.gate_clearance,
-        ),
-    )?;
+    let mut request = PlanRequest::new(
+        id,
+        mode,
+        PROFILE_QUALITY,
+        args.plan.margin,
+        args.plan.gate_clearance,
+    );
+    request.perception = objectives.bits() as u8;
+    ipc::send_request(&requests, request)?;
     let deadline = Instant::now() + Duration::from_secs(120);
     loop {
         // The request is kept for the worker until it subscribes; this delivers it then.
@@ -288,6 +306,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
     let traj = plan_with_worker(
         &instance,
         cfg.mode,
+        perception_of(args, &cfg),
         args,
         worker.0.as_mut().context("planner worker gone")?,
         &worker_log,
@@ -452,6 +471,14 @@ pub fn run(args: &SimArgs) -> Result<()> {
         sim_clock_slip_s: f(&outcome, "clock_slip_s"),
         sim_clock_slips: u(&outcome, "clock_slips"),
         controller_error,
+        perception: perception_of(args, &cfg).to_string(),
+        planned_mean_uncertainty_m: crate::vision::evaluate_trajectory(
+            &traj,
+            &cfg.track,
+            &cfg.camera,
+        )
+        .uncertainty
+        .mean,
     };
     // The flight's record for the user: plan, ground truth, and the picture of both.
     let picture = write_flight_record(&args.out, &cfg.track, &traj, &dir.join("flight.csv"), {

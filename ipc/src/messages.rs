@@ -6,7 +6,7 @@ use model::state::{NU, NX};
 use model::trajectory::{Trajectory, TrajectorySample};
 
 /// Bumped whenever a payload's layout or meaning changes.
-pub const PROTOCOL_VERSION: u32 = 2;
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// Samples one trajectory message holds: 60 s at the controller's 100 Hz (several laps).
 pub const MAX_SAMPLES: usize = 6000;
@@ -45,7 +45,10 @@ pub struct PlanRequest {
     pub version: u32,
     pub mode: u8,
     pub profile: u8,
-    pub _reserved: [u8; 2],
+    /// Perception objectives (bits: LA 1, FOV 2, PUM 4). Zero: the time-optimal stage-2
+    /// plan; otherwise stage 3 with those costs (falling back to stage 2, and saying so).
+    pub perception: u8,
+    pub _reserved: u8,
 }
 
 /// Outcome of a plan request.
@@ -212,7 +215,8 @@ impl PlanRequest {
             version: PROTOCOL_VERSION,
             mode,
             profile,
-            _reserved: [0; 2],
+            perception: 0,
+            _reserved: 0,
         }
     }
 
@@ -229,8 +233,10 @@ impl PlanRequest {
         if self.version != PROTOCOL_VERSION {
             return Err(MessageError::Version { got: self.version });
         }
-        if self.mode > MODE_TOGT || self.profile > PROFILE_FAST {
-            return Err(MessageError::Malformed("unknown mode or profile"));
+        if self.mode > MODE_TOGT || self.profile > PROFILE_FAST || self.perception > 7 {
+            return Err(MessageError::Malformed(
+                "unknown mode, profile or perception objectives",
+            ));
         }
         let in_range = (0.0..0.9).contains(&self.margin)
             && (0.0..f64::INFINITY).contains(&self.gate_clearance)

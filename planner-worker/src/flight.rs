@@ -13,6 +13,8 @@ use model::trajectory::Trajectory;
 /// Default thrust and rate reserve of a flight plan (fraction of the limits): the standard
 /// MPC still gets round split_s with it, MPCTC has room to correct.
 pub const DEFAULT_MARGIN: f64 = 0.08;
+/// Wall-clock budget of a perception plan's stage 3 in the worker [s].
+pub const STAGE3_TIME_LIMIT_S: f64 = 60.0;
 /// Default clearance from gate frames beyond the collision radius [m].
 pub const DEFAULT_GATE_CLEARANCE: f64 = 0.1;
 
@@ -52,6 +54,9 @@ pub struct FlightPlan {
     pub gates: Vec<model::track::Gate>,
     /// Per segment end (traversal set), the index into `gates` it belongs to.
     pub set_gates: Vec<usize>,
+    /// The trajectory is stage 3's (a perception plan), not the polynomial's: a replan,
+    /// which starts from the polynomial's state, cannot continue it.
+    pub stage3: bool,
 }
 
 pub fn plan_for_flight(
@@ -60,6 +65,90 @@ pub fn plan_for_flight(
     mode: Mode,
     settings: &FlightPlanSettings,
 ) -> Result<FlightPlan, PlanError> {
+    plan_poly_for_flight(vehicle, track, mode, settings).map(|(plan, _)| plan)
+}
+
+/// A perception-aware flight plan: stage 3 with the perception costs, on the planning
+/// vehicle of [`plan_for_flight`] with its limits reduced by the margin (stage 3 flies at
+/// them), from that plan's stage 2. Returns the plan and, if it is stage 2's after all, why.
+pub fn plan_perception_for_flight(
+    vehicle: &Vehicle,
+    track: &Track,
+    mode: Mode,
+    settings: &FlightPlanSettings,
+    camera: &model::Camera,
+    objectives: crate::perception::Objectives,
+    weights: &crate::perception::PerceptionWeights,
+) -> Result<(FlightPlan, Option<String>), PlanError> {
+    let started = std::time::Instant::now();
+    let (mut flight, poly) = plan_poly_for_flight(vehicle, track, mode, settings)?;
+    let m = 1.0 - settings.margin;
+    let planning = Vehicle {
+        collision_radius: vehicle.collision_radius + settings.gate_clearance,
+        thrust_max: vehicle.thrust_max * m,
+        thrust_rate_max: vehicle.thrust_rate_max * m,
+        body_rate_max: vehicle.body_rate_max * m,
+        ..vehicle.clone()
+    };
+    let cleared = track.with_frame_clearance(planning.collision_radius);
+    let landmarks = track.landmarks();
+    let stage2 = &poly.stage2;
+    let total = stage2.duration();
+    // Bounded: the worker answers within a minute whatever stage 3 does (a newer request
+    // waits for it; stage 3 is not cancelled mid-solve).
+    let full_settings = crate::full::FullSettings {
+        output_dt: settings.dt,
+        solver: crate::full::IpmSettings {
+            time_limit: Some(STAGE3_TIME_LIMIT_S),
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let outcome = crate::perception::race_costs(
+        model::perception::Scene {
+            camera,
+            landmarks: &landmarks,
+            settings: Default::default(),
+        },
+        objectives,
+        weights.clone(),
+        &planning,
+        &cleared,
+        mode,
+        |t| stage2.flat_output(t.clamp(0.0, total), poly.yaw).p,
+        &stage2.segment_durations(),
+        full_settings.race.dt,
+    )
+    .and_then(|costs| {
+        crate::full::plan_full(
+            &planning,
+            &cleared,
+            mode,
+            &poly,
+            &full_settings,
+            vec![&costs],
+        )
+    });
+    let fallback = match outcome {
+        Ok(full) if full.fallback.is_none() => {
+            flight.trajectory = full.trajectory;
+            flight.total_time = full.total_time;
+            flight.stage3 = true;
+            None
+        }
+        Ok(full) => full.fallback,
+        Err(e) => Some(e),
+    };
+    flight.compute_time = started.elapsed().as_secs_f64();
+    Ok((flight, fallback))
+}
+
+fn plan_poly_for_flight(
+    vehicle: &Vehicle,
+    track: &Track,
+    mode: Mode,
+    settings: &FlightPlanSettings,
+) -> Result<(FlightPlan, crate::poly::planner::PolyPlan), PlanError> {
     let planning = Vehicle {
         collision_radius: vehicle.collision_radius + settings.gate_clearance,
         ..vehicle.clone()
@@ -83,15 +172,17 @@ pub fn plan_for_flight(
         .iter()
         .map(|s| s.sequence_index)
         .collect();
-    Ok(FlightPlan {
+    let flight = FlightPlan {
         trajectory: planned.stage2.sample(vehicle, planned.yaw, settings.dt),
         total_time: planned.stage2.duration(),
         compute_time: planned.compute_time,
-        poly: planned.stage2,
+        poly: planned.stage2.clone(),
         yaw: planned.yaw,
         gates: track.sequence().cloned().collect(),
         set_gates,
-    })
+        stage3: false,
+    };
+    Ok((flight, planned))
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -102,6 +193,10 @@ pub enum ReplanError {
     NothingLeft(f64),
     #[error(transparent)]
     Plan(#[from] PlanError),
+    #[error(
+        "the plan being flown came from stage 3 (perception): replans continue stage-2 plans only; keep flying it"
+    )]
+    FromStage3,
 }
 
 /// How much later each retry of a failed or poor replan switches [s], and how many retries.
@@ -126,6 +221,9 @@ pub fn replan(
     previous: &FlightPlan,
     at: f64,
 ) -> Result<(FlightPlan, f64), ReplanError> {
+    if previous.stage3 {
+        return Err(ReplanError::FromStage3);
+    }
     let mut best: Option<(FlightPlan, f64)> = None;
     let mut first_error = None;
     for retry in 0..=REPLAN_RETRIES {

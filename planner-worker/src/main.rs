@@ -8,7 +8,10 @@ use clap::Parser;
 use ipc::{MODE_TOWP, PROFILE_FAST, UpdateConnections};
 use model::config;
 use model::track::Mode;
-use planner_worker::flight::{FlightPlan, FlightPlanSettings, plan_for_flight, replan};
+use planner_worker::flight::{
+    FlightPlan, FlightPlanSettings, plan_for_flight, plan_perception_for_flight, replan,
+};
+use planner_worker::perception::{Objectives, PerceptionWeights};
 
 /// Plans kept for replanning.
 const KEPT_PLANS: usize = 4;
@@ -131,17 +134,40 @@ fn start(
                 .ok_or(of),
         ),
     };
-    let (vehicle, track) = (cfg.vehicle.clone(), cfg.track.clone());
+    let (vehicle, track, camera) = (cfg.vehicle.clone(), cfg.track.clone(), cfg.camera.clone());
+    let objectives = Objectives::from_bits(u32::from(request.perception));
     tracing::info!(
         id = request.id,
         ?mode,
         replan_of = request.replan_of,
+        perception = %objectives,
         "planning"
     );
     let thread = std::thread::Builder::new()
         .name(format!("plan-{}", request.id))
         .spawn(move || -> Outcome {
             match previous {
+                None if objectives.any() => plan_perception_for_flight(
+                    &vehicle,
+                    &track,
+                    mode,
+                    &settings,
+                    &camera,
+                    objectives,
+                    &PerceptionWeights::default(),
+                )
+                .map(|(p, fallback)| {
+                    match fallback {
+                        Some(why) => tracing::warn!(
+                            id = request.id,
+                            %objectives,
+                            "perception plan fell back to stage 2: {why}"
+                        ),
+                        None => tracing::info!(id = request.id, %objectives, "perception plan (stage 3)"),
+                    }
+                    (p, None)
+                })
+                .map_err(|e| e.to_string()),
                 None => plan_for_flight(&vehicle, &track, mode, &settings)
                     .map(|p| (p, None))
                     .map_err(|e| e.to_string()),

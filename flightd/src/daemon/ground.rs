@@ -1,8 +1,9 @@
 //! The ground-station link (QGroundControl, MAVProxy): MAVLink 2 over the configured
 //! transport, as the companion computer's component (MAV_COMP_ID_ONBOARD_COMPUTER by
 //! default). HEARTBEAT and SYS_STATUS at 1 Hz, ATTITUDE, LOCAL_POSITION_NED and
-//! NAMED_VALUE_FLOAT (`contour_m`, `solve_ms`) at the telemetry rate from the controller's
-//! status, STATUSTEXT for events. Frames and quaternions leave our z-up world through
+//! NAMED_VALUE_FLOAT (`contour_m`, `solve_ms`, and `pos_unc_m`, the position uncertainty
+//! of eq. 48 where the vehicle is) at the telemetry rate from the controller's status,
+//! STATUSTEXT for events. Frames and quaternions leave our z-up world through
 //! `hal::frames`, the one place that knows NED.
 
 use hal::frames::{flip, flip_quaternion};
@@ -123,7 +124,7 @@ impl GroundStation {
     }
 
     /// The controller's view of the vehicle.
-    pub fn state(&mut self, s: &ipc::ControllerStatus, boot_ms: u32) {
+    pub fn state(&mut self, s: &ipc::ControllerStatus, boot_ms: u32, position_uncertainty_m: f64) {
         let p = flip(&Vector3::from(s.position));
         let v = flip(&Vector3::from(s.velocity));
         let q = flip_quaternion(&Vector4::from(s.attitude));
@@ -145,7 +146,11 @@ impl GroundStation {
             vy: v.y as f32,
             vz: v.z as f32,
         }));
-        for (name, value) in [("contour_m", s.contour_error_m), ("solve_ms", s.solve_ms)] {
+        for (name, value) in [
+            ("contour_m", s.contour_error_m),
+            ("solve_ms", s.solve_ms),
+            ("pos_unc_m", position_uncertainty_m),
+        ] {
             self.send(&MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
                 time_boot_ms: boot_ms,
                 value: value as f32,

@@ -15,7 +15,9 @@ use ground::GroundStation;
 use ipc::{MODE_TOGT, MODE_TOWP, PROFILE_QUALITY, PlanRequest, UpdateConnections};
 use mavlink::dialects::common::{MavCmd, MavResult, MavSeverity};
 use model::config::{self, DaemonConfig};
+use model::perception::uncertainty::{Scene, UncertaintySettings, pum_of_vehicle, uncertainty_m};
 use model::track::Mode;
+use nalgebra::{Vector3, Vector4};
 use notify::Notifier;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -153,6 +155,12 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
     )
     .with_context(|| format!("ground station link `{gs_address}`"))?;
     let boot = Instant::now();
+    let landmarks = cfg.track.landmarks();
+    let scene = Scene {
+        camera: &cfg.camera,
+        landmarks: &landmarks,
+        settings: UncertaintySettings::default(),
+    };
     let mut telemetry = tokio::time::interval(Duration::from_secs_f64(1.0 / gs.telemetry_hz));
     let mut once_a_second = tokio::time::interval(Duration::from_secs(1));
     let mut last_status: Option<ipc::ControllerStatus> = None;
@@ -197,7 +205,13 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
             }
             _ = telemetry.tick() => {
                 if let Some(s) = &last_status {
-                    ground.state(s, boot.elapsed().as_millis() as u32);
+                    // The camera's view of the gates from where the vehicle is (eq. 48).
+                    let uncertainty = uncertainty_m(pum_of_vehicle(
+                        &scene,
+                        &Vector3::from(s.position),
+                        &Vector4::from(s.attitude),
+                    ));
+                    ground.state(s, boot.elapsed().as_millis() as u32, uncertainty);
                 }
             }
             _ = once_a_second.tick() => {
@@ -365,13 +379,19 @@ fn plan_request(cfg: &DaemonConfig, id: u64) -> PlanRequest {
     } else {
         MODE_TOGT
     };
-    PlanRequest::new(
+    let mut request = PlanRequest::new(
         id,
         mode,
         PROFILE_QUALITY,
         planner_worker::flight::DEFAULT_MARGIN,
         planner_worker::flight::DEFAULT_GATE_CLEARANCE,
-    )
+    );
+    // The configuration was validated against the same names.
+    request.perception = cfg
+        .perception
+        .parse::<planner_worker::perception::Objectives>()
+        .map_or(0, |o| o.bits() as u8);
+    request
 }
 
 /// Replan the rest of the flown plan from its state `replan_switch_ahead_s` from now.
