@@ -13,6 +13,10 @@ use model::trajectory::Trajectory;
 use plotters::prelude::*;
 use std::path::Path;
 
+/// Which uncertainty of a sample or a grid cell a panel draws.
+type SampleValue = fn(&model::perception::evaluate::PerceptionSample) -> f64;
+type CellValue = fn(&model::perception::heat_map::Cell) -> Option<f64>;
+
 /// A circle of radius `r` around (x, y) in data coordinates.
 fn circle(x: f64, y: f64, r: f64) -> Vec<(f64, f64)> {
     (0..=24)
@@ -52,13 +56,7 @@ pub fn uncertainty_top_view(
     let root = BitMapBackend::new(out, (1600, 800)).into_drawing_area();
     root.fill(&WHITE)?;
     let (left, right) = root.split_horizontally(800);
-    let panels: [(
-        _,
-        &str,
-        f64,
-        fn(&model::perception::evaluate::PerceptionSample) -> f64,
-        RGBColor,
-    ); 2] = [
+    let panels: [(_, &str, f64, SampleValue, RGBColor); 2] = [
         (
             left,
             "analytical (eq. 48)",
@@ -144,10 +142,7 @@ pub fn uncertainty_heat_maps(out: &Path, camera: &Camera) -> Result<()> {
     let areas = root.split_evenly((1, 3));
     let dx = (FIG8_X_MAX + 8.0) / n as f64;
     let dy = 12.0 / n as f64;
-    let panels: [(
-        String,
-        fn(&model::perception::heat_map::Cell) -> Option<f64>,
-    ); 3] = [
+    let panels: [(String, CellValue); 3] = [
         ("(a) Monte-Carlo PnP".into(), |c| c.pnp_m),
         (
             format!("(b) feature FIM, eq. 40 (rank corr. {fim_r:.2})"),

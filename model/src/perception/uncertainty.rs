@@ -133,9 +133,9 @@ pub fn fused_information<S: Real>(scene: &Scene<'_>, pose: &CameraPose<S>) -> M3
     let mut isotropic = S::cst(scene.settings.information_floor);
     for landmark in scene.landmarks {
         let t = landmark_terms(scene, pose, landmark);
-        for i in 0..3 {
-            for j in 0..3 {
-                info[i][j] = info[i][j] + t.centroid_information[i][j];
+        for (row, add) in info.iter_mut().zip(&t.centroid_information) {
+            for (v, a) in row.iter_mut().zip(add) {
+                *v = *v + *a;
             }
         }
         isotropic = isotropic + t.size_information;
