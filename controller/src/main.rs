@@ -5,7 +5,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use controller::alloc_count::{Counting, allocations};
+use controller::alloc_count::{Counting, thread_allocations};
 use controller::mission::{MissionSettings, mission};
 use controller::mpctc::{Mpctc, MpctcSettings};
 use controller::realtime::{MonotonicClock, enable};
@@ -21,6 +21,7 @@ use serde::Serialize;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+mod outbox;
 mod plans;
 
 #[global_allocator]
@@ -46,8 +47,9 @@ struct Cli {
     /// (iceoryx2 plan-result service) instead of a file.
     #[arg(long)]
     ipc_instance: Option<String>,
-    /// How long to wait for the planner worker's trajectory [s].
-    #[arg(long, default_value_t = 60.0)]
+    /// How long to wait for the planner worker's trajectory [s] (a perception plan, stage 3,
+    /// may take the worker two minutes).
+    #[arg(long, default_value_t = 180.0)]
     plan_timeout: f64,
     /// MAVLink address of the flight controller (overrides `flightd.link.address`).
     #[arg(long)]
@@ -88,9 +90,8 @@ struct FlightSummary {
     landed: bool,
     /// The race was ended early by a land command (from the ground station via flightd).
     landed_on_command: bool,
-    /// Heap allocations per tick of the whole loop (law + link); the law itself allocates
-    /// none (controller/tests/no_allocation.rs); the MAVLink link encodes each frame into a
-    /// fresh buffer.
+    /// Heap allocations per tick on the control loop's thread (law, MAVLink link, status
+    /// hand-over; the status is published from a thread of its own): 0 once running.
     loop_allocations_per_tick: f64,
     realtime: String,
 }
@@ -217,15 +218,15 @@ fn run(cli: Cli) -> Result<()> {
     // With a flight-stack instance, the status goes to the daemon (and its ground station).
     let status_node = match &cli.ipc_instance {
         Some(instance) => {
-            let node = ipc::node("controller-status")?;
-            let publisher = ipc::status_publisher(&node, instance)?;
+            let outbox = outbox::StatusOutbox::start(instance)?;
+            let node = ipc::node("controller-commands")?;
             let commands = ipc::command_subscriber(&node, instance)?;
-            Some((node, publisher, commands))
+            Some((node, outbox, commands))
         }
         None => None,
     };
-    let status = status_node.as_ref().map(|(_, p, c)| Link {
-        status: p,
+    let status = status_node.as_ref().map(|(_, o, c)| Link {
+        status: o,
         commands: c,
     });
     let summary = if cli.lockstep {
@@ -299,10 +300,10 @@ struct StatusReport {
     flown: (u64, f64),
 }
 
-/// 10 Hz status for the daemon. A failure to publish is logged, never allowed to stop the
-/// flight.
+/// 10 Hz status for the daemon, handed to the status thread (which logs a failure to
+/// publish; nothing here can stop the flight).
 fn publish_status<C: Clock>(
-    publisher: &ipc::StatusPublisher,
+    outbox: &outbox::StatusOutbox,
     hal: &mut MavlinkHal,
     control: &ControlLoop<C>,
     r: StatusReport,
@@ -326,14 +327,12 @@ fn publish_status<C: Clock>(
         pid: std::process::id(),
         _reserved: 0,
     };
-    if let Err(e) = ipc::send_status(publisher, status) {
-        tracing::warn!("controller status: {e}");
-    }
+    outbox.send(status);
 }
 
 /// The flight stack's side of the shared memory: status out, commands in.
 struct Link<'a> {
-    status: &'a ipc::StatusPublisher,
+    status: &'a outbox::StatusOutbox,
     commands: &'a ipc::CommandSubscriber,
 }
 
@@ -359,7 +358,7 @@ fn fly<C: Clock>(
     let mut switches = 0;
     let mut last_time = -1.0;
     let mut race_reported = false;
-    let alloc_before = allocations();
+    let alloc_before = thread_allocations();
     let mut ticks_in_flight = 0u64;
     let mut silent_since: Option<Instant> = None;
     // The end moves with replans: fly until the current trajectory (with its hover) ends.
@@ -430,7 +429,7 @@ fn fly<C: Clock>(
             );
         }
     }
-    let loop_allocations = allocations() - alloc_before;
+    let loop_allocations = thread_allocations() - alloc_before;
     if !landed_on_command {
         tracing::info!("race finished; landing");
     }

@@ -254,7 +254,8 @@ fn plan_with_worker(
     );
     request.perception = objectives.bits() as u8;
     ipc::send_request(&requests, request)?;
-    let deadline = Instant::now() + Duration::from_secs(120);
+    // A perception plan (stage 3) may take the worker its whole budget of two minutes.
+    let deadline = Instant::now() + Duration::from_secs(240);
     loop {
         // The request is kept for the worker until it subscribes; this delivers it then.
         requests.update_connections()?;

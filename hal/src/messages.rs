@@ -85,8 +85,11 @@ pub fn parse_odometry(o: &ODOMETRY_DATA) -> Option<ReportedState> {
     let p = vec3([o.x, o.y, o.z]);
     let v = vec3([o.vx, o.vy, o.vz]);
     let w = vec3([o.rollspeed, o.pitchspeed, o.yawspeed]);
-    let all = [p.as_slice(), q.as_slice(), v.as_slice(), w.as_slice()].concat();
-    if all.iter().any(|x| !x.is_finite()) || (q.norm() - 1.0).abs() > 1e-3 {
+    // Checked in place: this runs for every state message, inside the control loop.
+    let finite = [p.as_slice(), q.as_slice(), v.as_slice(), w.as_slice()]
+        .iter()
+        .all(|part| part.iter().all(|x| x.is_finite()));
+    if !finite || (q.norm() - 1.0).abs() > 1e-3 {
         return None;
     }
     Some(ReportedState {

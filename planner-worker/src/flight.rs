@@ -14,7 +14,7 @@ use model::trajectory::Trajectory;
 /// MPC still gets round split_s with it, MPCTC has room to correct.
 pub const DEFAULT_MARGIN: f64 = 0.08;
 /// Wall-clock budget of a perception plan's stage 3 in the worker [s].
-pub const STAGE3_TIME_LIMIT_S: f64 = 60.0;
+pub const STAGE3_TIME_LIMIT_S: f64 = 120.0;
 /// Default clearance from gate frames beyond the collision radius [m].
 pub const DEFAULT_GATE_CLEARANCE: f64 = 0.1;
 
@@ -94,7 +94,7 @@ pub fn plan_perception_for_flight(
     let landmarks = track.landmarks();
     let stage2 = &poly.stage2;
     let total = stage2.duration();
-    // Bounded: the worker answers within a minute whatever stage 3 does (a newer request
+    // Bounded: the worker answers within two minutes whatever stage 3 does (a newer request
     // waits for it; stage 3 is not cancelled mid-solve).
     let full_settings = crate::full::FullSettings {
         output_dt: settings.dt,

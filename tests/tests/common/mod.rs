@@ -60,6 +60,11 @@ pub fn assert_clean_race(r: &serde_json::Value) {
     );
     assert!((flown - planned).abs() < 0.1 * planned, "{r}");
     assert!(r["tick_p99_ms"].as_f64().unwrap() > 0.0, "{r}");
+    if r["lockstep"] == true {
+        // The control loop's thread allocates nothing once flying (real time may log a
+        // late wake-up, which formats).
+        assert_eq!(r["loop_allocations_per_tick"], 0.0, "{r}");
+    }
     // The race took as long as planned (the vehicle did not stall or hover through it).
     let flown = r["first_to_last_gate_s"].as_f64().unwrap();
     assert!(
