@@ -8,7 +8,7 @@ use crate::plan::{ModeArg, PerceptionRequest, full_and_report, plan_and_report};
 use anyhow::Result;
 use model::config;
 use planner_worker::full::FullSettings;
-use planner_worker::perception::{Objectives, PerceptionWeights};
+use planner_worker::perception::{Objectives, PerceptionWeights, warm_start_heading};
 use serde::Serialize;
 use std::path::Path;
 
@@ -71,7 +71,10 @@ pub fn run(args: &BenchPerceptionArgs) -> Result<()> {
                     m,
                     &poly,
                     base_report.clone(),
-                    &FullSettings::default(),
+                    &FullSettings {
+                        warm_start_heading: warm_start_heading(objectives, &request.weights),
+                        ..FullSettings::default()
+                    },
                     Some(&request),
                 )?;
                 let e = crate::vision::evaluate_trajectory(&full.trajectory, &track, &camera);

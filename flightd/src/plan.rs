@@ -7,7 +7,7 @@ use model::perception::{Scene, UncertaintySettings};
 use model::track::Mode;
 use planner_worker::full::race::StageCost;
 use planner_worker::full::{FullPlan, FullSettings, plan_full};
-use planner_worker::perception::{Objectives, PerceptionWeights, race_costs};
+use planner_worker::perception::{Objectives, PerceptionWeights, race_costs, warm_start_heading};
 use planner_worker::poly::planner::{PolyPlan, PolySettings, plan};
 use serde::Serialize;
 use std::path::PathBuf;
@@ -73,6 +73,10 @@ pub struct PlanArgs {
     /// Override w_MR, the motion regularisation that comes with any objective.
     #[arg(long)]
     pub mr_weight: Option<f64>,
+    /// Stage 3's warm start faces where the path is this many seconds ahead (0: stage 2's
+    /// constant yaw). Default: t_LA for perception plans, 0 for time-only ones.
+    #[arg(long)]
+    pub warm_start_heading: Option<f64>,
 }
 
 impl PlanArgs {
@@ -294,8 +298,13 @@ pub fn run(args: &PlanArgs) -> Result<()> {
             (report, traj)
         }
         StageArg::Full => {
+            let heading = match args.warm_start_heading {
+                Some(h) => (h > 0.0).then_some(h),
+                None => warm_start_heading(args.perception, &args.weights()),
+            };
             let settings = FullSettings {
                 output_dt: args.dt,
+                warm_start_heading: heading,
                 ..Default::default()
             };
             let request = camera.as_ref().map(|camera| PerceptionRequest {

@@ -46,6 +46,10 @@ pub struct SimArgs {
     /// la-fov-pum (default: the configuration's `perception`).
     #[arg(long)]
     pub perception: Option<planner_worker::perception::Objectives>,
+    /// `poly` (stage 2; default) or `full` (stage 3 on the full model, time-optimal when no
+    /// perception objective is asked for; perception objectives always plan with stage 3).
+    #[arg(long, value_enum, default_value = "poly")]
+    pub stage: crate::plan::StageArg,
 }
 
 /// The figures `flightd sim` prints (JSON field names are a contract).
@@ -253,6 +257,7 @@ fn plan_with_worker(
         args.plan.gate_clearance,
     );
     request.perception = objectives.bits() as u8;
+    request.full_model = u8::from(args.stage == crate::plan::StageArg::Full);
     ipc::send_request(&requests, request)?;
     // A perception plan (stage 3) may take the worker its whole budget of two minutes.
     let deadline = Instant::now() + Duration::from_secs(240);

@@ -48,7 +48,9 @@ pub struct PlanRequest {
     /// Perception objectives (bits: LA 1, FOV 2, PUM 4). Zero: the time-optimal stage-2
     /// plan; otherwise stage 3 with those costs (falling back to stage 2, and saying so).
     pub perception: u8,
-    pub _reserved: u8,
+    /// 1: plan with stage 3 even without perception objectives (time-optimal on the full
+    /// model); 0: stage 2 unless objectives ask for stage 3.
+    pub full_model: u8,
 }
 
 /// Outcome of a plan request.
@@ -216,7 +218,7 @@ impl PlanRequest {
             mode,
             profile,
             perception: 0,
-            _reserved: 0,
+            full_model: 0,
         }
     }
 
@@ -233,7 +235,11 @@ impl PlanRequest {
         if self.version != PROTOCOL_VERSION {
             return Err(MessageError::Version { got: self.version });
         }
-        if self.mode > MODE_TOGT || self.profile > PROFILE_FAST || self.perception > 7 {
+        if self.mode > MODE_TOGT
+            || self.profile > PROFILE_FAST
+            || self.perception > 7
+            || self.full_model > 1
+        {
             return Err(MessageError::Malformed(
                 "unknown mode, profile or perception objectives",
             ));

@@ -54,8 +54,8 @@ pub struct FlightPlan {
     pub gates: Vec<model::track::Gate>,
     /// Per segment end (traversal set), the index into `gates` it belongs to.
     pub set_gates: Vec<usize>,
-    /// The trajectory is stage 3's (a perception plan), not the polynomial's: a replan,
-    /// which starts from the polynomial's state, cannot continue it.
+    /// The trajectory is stage 3's (a perception plan), not the polynomial's: a replan
+    /// starts from the flown trajectory's state and keeps its heading.
     pub stage3: bool,
 }
 
@@ -68,9 +68,10 @@ pub fn plan_for_flight(
     plan_poly_for_flight(vehicle, track, mode, settings).map(|(plan, _)| plan)
 }
 
-/// A perception-aware flight plan: stage 3 with the perception costs, on the planning
-/// vehicle of [`plan_for_flight`] with its limits reduced by the margin (stage 3 flies at
-/// them), from that plan's stage 2. Returns the plan and, if it is stage 2's after all, why.
+/// A stage-3 flight plan, perception-aware with any objectives (time-optimal with none):
+/// stage 3 on the planning vehicle of [`plan_for_flight`] with its limits reduced by the
+/// margin (stage 3 flies at them), from that plan's stage 2. Returns the plan and, if it is
+/// stage 2's after all, why.
 pub fn plan_perception_for_flight(
     vehicle: &Vehicle,
     track: &Track,
@@ -94,12 +95,19 @@ pub fn plan_perception_for_flight(
     let landmarks = track.landmarks();
     let stage2 = &poly.stage2;
     let total = stage2.duration();
-    // Bounded: the worker answers within two minutes whatever stage 3 does (a newer request
-    // waits for it; stage 3 is not cancelled mid-solve).
+    // Bounded: the worker answers within two minutes whatever stage 3 does; a newer request
+    // cancels it (checked every iteration, as stages 1–2 do).
     let full_settings = crate::full::FullSettings {
         output_dt: settings.dt,
+        warm_start_heading: crate::perception::warm_start_heading(objectives, weights),
         solver: crate::full::IpmSettings {
             time_limit: Some(STAGE3_TIME_LIMIT_S),
+            cancel: settings
+                .poly
+                .lbfgs
+                .cancel
+                .clone()
+                .map(crate::full::settings::CancelFlag),
             ..Default::default()
         },
         ..Default::default()
@@ -126,9 +134,19 @@ pub fn plan_perception_for_flight(
             mode,
             &poly,
             &full_settings,
-            vec![&costs],
+            // Time only: no costs, and stage 3 must then beat stage 2 to be taken.
+            if objectives.any() {
+                vec![&costs]
+            } else {
+                Vec::new()
+            },
         )
     });
+    if let Ok(full) = &outcome
+        && full.status == crate::full::SolverStatus::Cancelled
+    {
+        return Err(PlanError::Cancelled);
+    }
     let fallback = match outcome {
         Ok(full) if full.fallback.is_none() => {
             flight.trajectory = full.trajectory;
@@ -193,10 +211,6 @@ pub enum ReplanError {
     NothingLeft(f64),
     #[error(transparent)]
     Plan(#[from] PlanError),
-    #[error(
-        "the plan being flown came from stage 3 (perception): replans continue stage-2 plans only; keep flying it"
-    )]
-    FromStage3,
 }
 
 /// How much later each retry of a failed or poor replan switches [s], and how many retries.
@@ -221,9 +235,6 @@ pub fn replan(
     previous: &FlightPlan,
     at: f64,
 ) -> Result<(FlightPlan, f64), ReplanError> {
-    if previous.stage3 {
-        return Err(ReplanError::FromStage3);
-    }
     let mut best: Option<(FlightPlan, f64)> = None;
     let mut first_error = None;
     for retry in 0..=REPLAN_RETRIES {
@@ -270,13 +281,19 @@ fn replan_once(
     previous: &FlightPlan,
     at: f64,
 ) -> Result<(FlightPlan, f64), ReplanError> {
-    let total = previous.poly.duration();
+    let total = previous.total_time;
     if !(at.is_finite() && at >= 0.0 && at < total) {
         return Err(ReplanError::OutOfPlan(at, total));
     }
+    // The segments of what is flown: stage 3's own timing for a stage-3 plan.
+    let durations = if previous.stage3 {
+        previous.trajectory.segment_durations.clone()
+    } else {
+        previous.poly.segment_durations()
+    };
     let mut ends = Vec::with_capacity(previous.set_gates.len());
     let mut t = 0.0;
-    for d in previous.poly.segment_durations() {
+    for d in durations {
         t += d;
         ends.push(t);
     }
@@ -296,21 +313,68 @@ fn replan_once(
     let Some(&next_gate) = previous.set_gates.get(k) else {
         return Err(ReplanError::NothingLeft(at));
     };
-    let y = previous.poly.flat_output(at, previous.yaw);
+    let (start, yaw) = if previous.stage3 {
+        flown_start(vehicle, &previous.trajectory, at).ok_or(ReplanError::OutOfPlan(at, total))?
+    } else {
+        let y = previous.poly.flat_output(at, previous.yaw);
+        (
+            TrackState {
+                position: y.p,
+                velocity: y.v,
+                acceleration: y.a,
+                jerk: y.jerk,
+                ..track.start.clone()
+            },
+            previous.yaw,
+        )
+    };
     let rest = Track {
-        start: TrackState {
-            position: y.p,
-            velocity: y.v,
-            acceleration: y.a,
-            jerk: y.jerk,
-            ..track.start.clone()
-        },
+        start,
         gates: previous.gates[next_gate..].to_vec(),
         laps: 1,
         ..track.clone()
     };
-    let plan = plan_for_flight(vehicle, &rest, mode, settings)?;
+    // The new polynomial keeps the heading the vehicle has at the switch.
+    let settings = FlightPlanSettings {
+        poly: PolySettings {
+            yaw,
+            ..settings.poly.clone()
+        },
+        ..settings.clone()
+    };
+    let plan = plan_for_flight(vehicle, &rest, mode, &settings)?;
     Ok((plan, at))
+}
+
+/// Where a stage-3 trajectory is at `at`, as a polynomial start: position and velocity from
+/// its state, acceleration from the model's derivative there, jerk from the derivative's
+/// central difference over ±5 ms; and its heading.
+fn flown_start(vehicle: &Vehicle, trajectory: &Trajectory, at: f64) -> Option<(TrackState, f64)> {
+    let dynamics = model::Dynamics::new(vehicle.clone());
+    let accel = |t: f64| {
+        let s = trajectory.interpolate(t)?;
+        let d = dynamics.derivative(&s.state.to_vector(), &s.input);
+        Some(nalgebra::Vector3::new(
+            d[model::state::idx::V],
+            d[model::state::idx::V + 1],
+            d[model::state::idx::V + 2],
+        ))
+    };
+    let s = trajectory.interpolate(at)?;
+    let h = 0.005;
+    let jerk = (accel(at + h)? - accel((at - h).max(0.0))?) / (at + h - (at - h).max(0.0));
+    let r = model::math::rotation(&s.state.q);
+    let yaw = r[(1, 0)].atan2(r[(0, 0)]);
+    Some((
+        TrackState {
+            position: s.state.p,
+            velocity: s.state.v,
+            acceleration: accel(at)?,
+            jerk,
+            ..TrackState::at_rest(s.state.p)
+        },
+        yaw,
+    ))
 }
 
 #[cfg(test)]
@@ -368,5 +432,37 @@ mod tests {
             ),
             Err(ReplanError::OutOfPlan(..))
         ));
+
+        // A stage-3 plan is continued from its flown trajectory's state, not from the
+        // polynomial: stand in for one with the sampled stage-2 trajectory turned 0.4 rad
+        // about the thrust axis (what a perception plan would fly; the thrust direction and
+        // the drag, symmetric in body x and y, are unchanged, so is the acceleration).
+        let mut flown = first.clone();
+        flown.stage3 = true;
+        let turn = model::math::quat_from_rotation(&model::math::rotation_from_rpy(0.0, 0.0, 0.4));
+        for sample in &mut flown.trajectory.samples {
+            sample.state.q = model::math::quat_mul(&sample.state.q, &turn);
+        }
+        flown.poly = second.poly.clone(); // must not be used
+        let (third, at) = replan(&v, &track, Mode::Togt, &settings, &flown, 3.0).unwrap();
+        let old = first.poly.flat_output(at, first.yaw);
+        let new = third.poly.flat_output(0.0, third.yaw);
+        assert!(
+            (old.p - new.p).norm() < 1e-3,
+            "position jump {}",
+            (old.p - new.p).norm()
+        );
+        assert!((old.v - new.v).norm() < 1e-2, "velocity jump");
+        assert!(
+            (old.a - new.a).norm() < 0.2,
+            "acceleration jump {}",
+            (old.a - new.a).norm()
+        );
+        // The new plan keeps the turned heading (0.4 rad exactly only when level).
+        assert!(
+            (third.yaw - (first.yaw + 0.4)).abs() < 0.15,
+            "heading {}",
+            third.yaw
+        );
     }
 }

@@ -136,6 +136,7 @@ fn start(
     };
     let (vehicle, track, camera) = (cfg.vehicle.clone(), cfg.track.clone(), cfg.camera.clone());
     let objectives = Objectives::from_bits(u32::from(request.perception));
+    let full_model = request.full_model == 1;
     tracing::info!(
         id = request.id,
         ?mode,
@@ -147,7 +148,7 @@ fn start(
         .name(format!("plan-{}", request.id))
         .spawn(move || -> Outcome {
             match previous {
-                None if objectives.any() => plan_perception_for_flight(
+                None if objectives.any() || full_model => plan_perception_for_flight(
                     &vehicle,
                     &track,
                     mode,
@@ -161,9 +162,9 @@ fn start(
                         Some(why) => tracing::warn!(
                             id = request.id,
                             %objectives,
-                            "perception plan fell back to stage 2: {why}"
+                            "stage 3 fell back to stage 2: {why}"
                         ),
-                        None => tracing::info!(id = request.id, %objectives, "perception plan (stage 3)"),
+                        None => tracing::info!(id = request.id, %objectives, "stage-3 plan"),
                     }
                     (p, None)
                 })

@@ -175,6 +175,16 @@ impl PerceptionWeights {
     }
 }
 
+/// The warm-start heading a plan with these objectives uses: stage 2 flies a constant yaw,
+/// far from any perception optimum; facing the path t_LA ahead cut the look-ahead plan on
+/// split_s from 287 to 57 iterations (PUM: 147 to 140). `None` for time-only plans.
+pub fn warm_start_heading(objectives: Objectives, weights: &PerceptionWeights) -> Option<f64> {
+    objectives
+        .any()
+        .then_some(weights.look_ahead_horizon_s)
+        .filter(|h| *h > 0.0)
+}
+
 /// L_floor of the PUM integrand: the log-volume of a 1 cm covariance sphere.
 fn pum_floor() -> f64 {
     6.0 * 0.01f64.ln()
@@ -241,23 +251,19 @@ impl PerceptionCosts<'_> {
     }
 }
 
+/// Position and attitude of a state as the seven inputs of the attitude terms' gradient.
+fn seeded(x: &StateVector) -> ([Dual<7>; 3], [Dual<7>; 4]) {
+    let p = std::array::from_fn(|i| Dual::seed(x[idx::P + i], i));
+    let q = std::array::from_fn(|i| Dual::seed(x[idx::Q + i], 3 + i));
+    (p, q)
+}
+
 impl StageCost for PerceptionCosts<'_> {
     fn eval(&self, node: usize, x: &StateVector, u: &Input, h: f64, g: &mut CostGradient) -> f64 {
         if !self.objectives.any() {
             return 0.0;
         }
-        type D = Dual<7>;
-        let p = [
-            D::seed(x[idx::P], 0),
-            D::seed(x[idx::P + 1], 1),
-            D::seed(x[idx::P + 2], 2),
-        ];
-        let q = [
-            D::seed(x[idx::Q], 3),
-            D::seed(x[idx::Q + 1], 4),
-            D::seed(x[idx::Q + 2], 5),
-            D::seed(x[idx::Q + 3], 6),
-        ];
+        let (p, q) = seeded(x);
         let l = self.attitude_terms(node, p, q);
         for i in 0..3 {
             g.x[idx::P + i] += h * l.g[i];
@@ -297,19 +303,8 @@ impl StageCost for PerceptionCosts<'_> {
         if !self.objectives.any() {
             return true;
         }
-        type D = Dual<7>;
         let grad = |x: &StateVector| {
-            let p = [
-                D::seed(x[idx::P], 0),
-                D::seed(x[idx::P + 1], 1),
-                D::seed(x[idx::P + 2], 2),
-            ];
-            let q = [
-                D::seed(x[idx::Q], 3),
-                D::seed(x[idx::Q + 1], 4),
-                D::seed(x[idx::Q + 2], 5),
-                D::seed(x[idx::Q + 3], 6),
-            ];
+            let (p, q) = seeded(x);
             self.attitude_terms(node, p, q).g
         };
         let col = |i: usize| if i < 3 { idx::P + i } else { idx::Q + i - 3 };
@@ -444,22 +439,14 @@ mod tests {
         assert!(e.contains("`sum`"), "{e}");
     }
 
+    /// The shipped RPG camera, mounted 5 cm ahead of and 2 cm above the centre of mass so
+    /// that the lever arm enters the gradients too.
     fn camera() -> model::Camera {
-        model::Camera {
-            name: "rpg".into(),
-            width_px: 640,
-            height_px: 360,
-            fx: 286.0,
-            fy: 286.0,
-            cx: 320.0,
-            cy: 180.0,
-            azimuth_max: (64.05f64).to_radians(),
-            elevation_max: (36.45f64).to_radians(),
-            depth_min: 0.3,
-            tilt: 30f64.to_radians(),
-            position_body: Vector3::new(0.05, 0.0, 0.02),
-            pixel_noise: 10.0,
-        }
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/cameras/rpg.toml");
+        let mut camera = model::config::load_camera(&path).unwrap();
+        camera.position_body = Vector3::new(0.05, 0.0, 0.02);
+        camera
     }
 
     fn gate(c: Vector3<f64>) -> Landmark {

@@ -397,6 +397,10 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
             status = SolverStatus::TimeLimit;
             break;
         }
+        if settings.cancel.as_ref().is_some_and(|c| c.is_set()) {
+            status = SolverStatus::Cancelled;
+            break;
+        }
         let mut res = residuals(&dims, &evals, &it, mu);
         while mu > mu_min && res.error() <= 10.0 * mu {
             mu = mu_min.max((0.2 * mu).min(mu.powf(1.5)));

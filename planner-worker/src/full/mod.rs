@@ -44,6 +44,43 @@ pub struct FullSettings {
     pub solver: IpmSettings,
     /// Sample spacing of the output trajectory [s] (default 0.01 when zero).
     pub output_dt: f64,
+    /// The warm start's heading: `None` (default) keeps stage 2's constant yaw; `Some(H)`
+    /// turns it, after the start, towards where the path is H seconds ahead, so that a
+    /// forward camera starts out facing the way the vehicle flies (perception plans).
+    pub warm_start_heading: Option<f64>,
+}
+
+/// Heading (unwrapped) of the path `horizon` seconds ahead, every `step` seconds over
+/// [0, total], starting from `yaw0`, eased in from `yaw0` over the first second.
+fn look_ahead_headings(
+    position: impl Fn(f64) -> nalgebra::Vector3<f64>,
+    total: f64,
+    horizon: f64,
+    yaw0: f64,
+    step: f64,
+) -> Vec<f64> {
+    let n = (total / step).ceil() as usize + 1;
+    let mut out = Vec::with_capacity(n);
+    let mut last = yaw0;
+    for k in 0..n {
+        let t = k as f64 * step;
+        let d = position((t + horizon).min(total)) - position(t);
+        let raw = if d.x.hypot(d.y) > 0.3 {
+            d.y.atan2(d.x)
+        } else {
+            last
+        };
+        // Unwrap: the nearest equivalent of `raw` to the previous heading.
+        let turns = ((last - raw) / std::f64::consts::TAU).round();
+        last = raw + turns * std::f64::consts::TAU;
+        out.push(last);
+    }
+    for (k, yaw) in out.iter_mut().enumerate() {
+        let ease = (k as f64 * step).min(1.0);
+        let ease = ease * ease * (3.0 - 2.0 * ease);
+        *yaw = yaw0 + ease * (*yaw - yaw0);
+    }
+    out
 }
 
 /// Stage 3's answer: the trajectory to fly and how it was found.
@@ -92,8 +129,36 @@ pub fn plan_full(
     } else {
         0.01
     };
+    let step = 0.01;
+    let headings = settings.warm_start_heading.map(|horizon| {
+        look_ahead_headings(
+            |t| stage2.flat_output(t.clamp(0.0, t2), yaw).p,
+            t2,
+            horizon,
+            yaw,
+            step,
+        )
+    });
+    let heading_at = |t: f64| -> [f64; 4] {
+        let Some(h) = &headings else {
+            return [yaw, 0.0, 0.0, 0.0];
+        };
+        let at = |t: f64| {
+            let x = (t / step).clamp(0.0, (h.len() - 1) as f64);
+            let (i, f) = (x.floor() as usize, x.fract());
+            let j = (i + 1).min(h.len() - 1);
+            h[i] + f * (h[j] - h[i])
+        };
+        // The rate by a central difference; higher derivatives are left to the solver.
+        let d = 0.05;
+        [at(t), (at(t + d) - at(t - d)) / (2.0 * d), 0.0, 0.0]
+    };
     let guess = |t: f64| {
-        let flat = stage2.flat_output(t.clamp(0.0, t2), yaw);
+        let mut flat = stage2.flat_output(t.clamp(0.0, t2), yaw);
+        // The start (t = 0) is the track's, at rest with stage 2's yaw.
+        if t > 0.0 {
+            flat.yaw = heading_at(t.min(t2));
+        }
         match flat_to_state(vehicle, &flat) {
             Ok(s) => (s.state.to_vector(), s.thrust_rates),
             Err(_) => {

@@ -41,6 +41,25 @@ pub struct IpmSettings {
     pub acceptable_objective_change: f64,
     /// Wall-clock budget [s] (default none).
     pub time_limit: Option<f64>,
+    /// Checked every iteration: once set, the solve stops with `Cancelled` (a newer plan
+    /// request superseded this one). None by default.
+    pub cancel: Option<CancelFlag>,
+}
+
+/// A flag another thread sets to stop the solver; two are equal when they are one flag.
+#[derive(Clone, Debug, Default)]
+pub struct CancelFlag(pub std::sync::Arc<std::sync::atomic::AtomicBool>);
+
+impl PartialEq for CancelFlag {
+    fn eq(&self, other: &Self) -> bool {
+        std::sync::Arc::ptr_eq(&self.0, &other.0)
+    }
+}
+
+impl CancelFlag {
+    pub fn is_set(&self) -> bool {
+        self.0.load(std::sync::atomic::Ordering::Relaxed)
+    }
 }
 
 impl Default for IpmSettings {
@@ -59,6 +78,7 @@ impl Default for IpmSettings {
             acceptable_iterations: 10,
             acceptable_objective_change: 1e-5,
             time_limit: None,
+            cancel: None,
         }
     }
 }
@@ -108,6 +128,8 @@ pub enum SolverStatus {
     Acceptable,
     MaxIterations,
     TimeLimit,
+    /// Stopped through `IpmSettings::cancel`.
+    Cancelled,
     /// No step along the Newton direction decreased the merit function.
     LineSearchFailed,
     /// The constraints' violation stopped decreasing while the penalty grew without bound:
@@ -124,6 +146,7 @@ impl SolverStatus {
             SolverStatus::Acceptable => "acceptable",
             SolverStatus::MaxIterations => "max_iterations",
             SolverStatus::TimeLimit => "time_limit",
+            SolverStatus::Cancelled => "cancelled",
             SolverStatus::LineSearchFailed => "line_search_failed",
             SolverStatus::Infeasible => "infeasible",
             SolverStatus::NumericalError => "numerical_error",

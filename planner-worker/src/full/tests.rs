@@ -139,3 +139,22 @@ fn a_double_integrator_flies_bang_bang_in_its_closed_form_minimum_time() {
         assert!(r.constraint_violation < 1e-8);
     }
 }
+
+#[test]
+fn a_cancelled_solve_stops_at_once_with_its_status() {
+    let p = DoubleIntegrator {
+        n: 10,
+        length: 1.0,
+        a_max: 1.0,
+        exact_hessian: true,
+    };
+    let flag = super::settings::CancelFlag::default();
+    flag.0.store(true, std::sync::atomic::Ordering::Relaxed);
+    let settings = IpmSettings {
+        cancel: Some(flag),
+        ..IpmSettings::default()
+    };
+    let r = solve(&p, &settings);
+    assert_eq!(r.status, SolverStatus::Cancelled);
+    assert_eq!(r.iterations, 0);
+}
