@@ -58,6 +58,23 @@ pub fn binary_path(package: &str, bin: &str) -> PathBuf {
         .clone()
 }
 
+/// Run `flightd` with `args` in the workspace, require success and exactly one line on
+/// stdout, and parse it as one JSON object (what `--json` promises scripts).
+pub fn flightd_json(args: &[&std::ffi::OsStr]) -> serde_json::Value {
+    let out = binary("flightd", "flightd")
+        .args(args)
+        .output()
+        .expect("flightd runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(stdout.trim().lines().count(), 1, "{stdout}");
+    serde_json::from_str(stdout.trim()).expect("one JSON object")
+}
+
 /// A free UDP port on the loopback interface.
 pub fn free_udp_port() -> u16 {
     UdpSocket::bind("127.0.0.1:0")

@@ -1,22 +1,7 @@
 //! Perception-aware planning as users run it: `flightd plan --camera --perception` and
 //! `flightd evaluate`, their JSON fields, the paper's PUM trade on split_s, and clear errors.
 
-use tests::{binary, config};
-
-fn run_json(args: &[&std::ffi::OsStr]) -> serde_json::Value {
-    let out = binary("flightd", "flightd")
-        .args(args)
-        .output()
-        .expect("flightd runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(stdout.trim().lines().count(), 1, "{stdout}");
-    serde_json::from_str(stdout.trim()).expect("one JSON object")
-}
+use tests::{binary, config, flightd_json};
 
 fn plan_split_s(perception: &str) -> serde_json::Value {
     let (track, vehicle, camera) = (
@@ -24,7 +9,7 @@ fn plan_split_s(perception: &str) -> serde_json::Value {
         config("vehicles/rpg.toml"),
         config("cameras/rpg.toml"),
     );
-    run_json(&[
+    flightd_json(&[
         "plan".as_ref(),
         "--track".as_ref(),
         track.as_os_str(),
@@ -104,7 +89,7 @@ fn evaluate_reads_a_planned_csv_and_draws_its_pictures() {
         config("cameras/rpg.toml"),
         dir.join("plots"),
     );
-    let v = run_json(&[
+    let v = flightd_json(&[
         "evaluate".as_ref(),
         csv.as_os_str(),
         "--track".as_ref(),
