@@ -1,7 +1,8 @@
 //! `flightd bench perception`: the seed's Table III on split_s with the RPG vehicle and
 //! camera: time-only and each of the seven perception combinations, in TOWP and TOGT, with
-//! the perception figures added; medians over runs, and each row's lap time and
-//! computation as ratios of the time-only plan of the same mode in the same run.
+//! the perception figures added: lap time, computation and their ratios to the time-only
+//! plan of the same mode in the same run are medians over the runs; the rest (length,
+//! uncertainties, gates, iterations, status) is deterministic and taken from the last run.
 
 use crate::bench::median;
 use crate::plan::{ModeArg, PerceptionRequest, full_and_report, plan_and_report};

@@ -478,7 +478,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
         sim_clock_slips: u(&outcome, "clock_slips"),
         controller_error,
         perception: perception_of(args, &cfg).to_string(),
-        planned_mean_uncertainty_m: crate::vision::evaluate_trajectory(
+        planned_mean_uncertainty_m: crate::vision::evaluate_analytical(
             &traj,
             &cfg.track,
             &cfg.camera,

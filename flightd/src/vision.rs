@@ -41,13 +41,31 @@ impl VisionReport {
 
 /// Evaluate `trajectory` on `track` seen by `camera` with the default settings.
 pub fn evaluate_trajectory(trajectory: &Trajectory, track: &Track, camera: &Camera) -> Evaluation {
+    evaluate_with(trajectory, track, camera, &EvaluationSettings::default())
+}
+
+/// The analytical figures only (no Monte-Carlo PnP: its fields are the lost-estimate rule's).
+pub fn evaluate_analytical(trajectory: &Trajectory, track: &Track, camera: &Camera) -> Evaluation {
+    let settings = EvaluationSettings {
+        draws: 0,
+        ..EvaluationSettings::default()
+    };
+    evaluate_with(trajectory, track, camera, &settings)
+}
+
+fn evaluate_with(
+    trajectory: &Trajectory,
+    track: &Track,
+    camera: &Camera,
+    settings: &EvaluationSettings,
+) -> Evaluation {
     let landmarks = track.landmarks();
     let scene = Scene {
         camera,
         landmarks: &landmarks,
         settings: UncertaintySettings::default(),
     };
-    evaluate(trajectory, &scene, &EvaluationSettings::default())
+    evaluate(trajectory, &scene, settings)
 }
 
 #[derive(clap::Args, Debug)]

@@ -95,8 +95,8 @@ pub fn plan_perception_for_flight(
     let landmarks = track.landmarks();
     let stage2 = &poly.stage2;
     let total = stage2.duration();
-    // Bounded: the worker answers within two minutes whatever stage 3 does; a newer request
-    // cancels it (checked every iteration, as stages 1–2 do).
+    // Bounded: stage 3 stops after two minutes (checked at each iteration, after stages 1–2
+    // took their seconds); a newer request cancels it, as it does stages 1–2.
     let full_settings = crate::full::FullSettings {
         output_dt: settings.dt,
         warm_start_heading: crate::perception::warm_start_heading(objectives, weights),
@@ -112,35 +112,33 @@ pub fn plan_perception_for_flight(
         },
         ..Default::default()
     };
-    let outcome = crate::perception::race_costs(
-        model::perception::Scene {
-            camera,
-            landmarks: &landmarks,
-            settings: Default::default(),
-        },
-        objectives,
-        weights.clone(),
-        &planning,
-        &cleared,
-        mode,
-        |t| stage2.flat_output(t.clamp(0.0, total), poly.yaw).p,
-        &stage2.segment_durations(),
-        full_settings.race.dt,
-    )
-    .and_then(|costs| {
-        crate::full::plan_full(
-            &planning,
-            &cleared,
-            mode,
-            &poly,
-            &full_settings,
-            // Time only: no costs, and stage 3 must then beat stage 2 to be taken.
-            if objectives.any() {
-                vec![&costs]
-            } else {
-                Vec::new()
-            },
-        )
+    // Time only: no costs, and stage 3 must then beat stage 2 to be taken.
+    let costs = objectives
+        .any()
+        .then(|| {
+            crate::perception::race_costs(
+                model::perception::Scene {
+                    camera,
+                    landmarks: &landmarks,
+                    settings: Default::default(),
+                },
+                objectives,
+                weights.clone(),
+                &planning,
+                &cleared,
+                mode,
+                |t| stage2.flat_output(t.clamp(0.0, total), poly.yaw).p,
+                &stage2.segment_durations(),
+                full_settings.race.dt,
+            )
+        })
+        .transpose();
+    let outcome = costs.and_then(|costs| {
+        let list: Vec<&dyn crate::full::race::StageCost> = match &costs {
+            Some(c) => vec![c],
+            None => Vec::new(),
+        };
+        crate::full::plan_full(&planning, &cleared, mode, &poly, &full_settings, list)
     });
     if let Ok(full) = &outcome
         && full.status == crate::full::SolverStatus::Cancelled
@@ -334,7 +332,8 @@ fn replan_once(
         laps: 1,
         ..track.clone()
     };
-    // The new polynomial keeps the heading the vehicle has at the switch.
+    // The new polynomial keeps the heading the vehicle has at the switch (at a constant yaw:
+    // a stage-3 plan turning there sees its yaw rate reference step to zero).
     let settings = FlightPlanSettings {
         poly: PolySettings {
             yaw,
@@ -361,8 +360,12 @@ fn flown_start(vehicle: &Vehicle, trajectory: &Trajectory, at: f64) -> Option<(T
         ))
     };
     let s = trajectory.interpolate(at)?;
-    let h = 0.005;
-    let jerk = (accel(at + h)? - accel((at - h).max(0.0))?) / (at + h - (at - h).max(0.0));
+    // The span actually sampled: interpolate clamps to the trajectory.
+    let (t0, t1) = (
+        (at - 0.005).max(0.0),
+        (at + 0.005).min(trajectory.duration()),
+    );
+    let jerk = (accel(t1)? - accel(t0)?) / (t1 - t0).max(1e-9);
     let r = model::math::rotation(&s.state.q);
     let yaw = r[(1, 0)].atan2(r[(0, 0)]);
     Some((

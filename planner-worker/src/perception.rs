@@ -290,8 +290,8 @@ impl StageCost for PerceptionCosts<'_> {
     }
 
     /// The attitude terms by differences of their exact (dual) gradient over p and q only,
-    /// the regularisation analytically: a seventh of the work of differencing the whole
-    /// gradient over every column.
+    /// the regularisation analytically: about a third of the work of differencing the whole
+    /// gradient over every column (8 dual evaluations against 23).
     fn hessian(
         &self,
         node: usize,
@@ -384,10 +384,16 @@ pub fn race_costs<'a>(
     let mut fov_target = Vec::with_capacity(times.len());
     let mut k = 0;
     for (s, n) in nodes.iter().enumerate() {
-        let centre = sets
-            .get(s)
-            .and_then(|set| track.gates[set.sequence_index % gates].landmark(0))
-            .map(|l| l.centroid);
+        // The landmark of the gate this segment flies to (the scene's: the gates as they
+        // stand, also when `track` has its frames cleared for planning).
+        let centre = sets.get(s).and_then(|set| {
+            let gate = set.sequence_index % gates;
+            scene
+                .landmarks
+                .iter()
+                .find(|l| l.gate == gate)
+                .map(|l| l.centroid)
+        });
         for _ in 0..*n {
             let t = times[k];
             let p = position(t);
@@ -407,15 +413,6 @@ pub fn race_costs<'a>(
         look_ahead_target,
         fov_target,
     })
-}
-
-/// The perception integrand without its gradient (for reports and tests).
-pub fn integrand(costs: &PerceptionCosts<'_>, node: usize, x: &StateVector) -> f64 {
-    costs.attitude_terms(
-        node,
-        [x[idx::P], x[idx::P + 1], x[idx::P + 2]],
-        [x[idx::Q], x[idx::Q + 1], x[idx::Q + 2], x[idx::Q + 3]],
-    )
 }
 
 #[cfg(test)]

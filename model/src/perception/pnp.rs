@@ -65,13 +65,13 @@ pub fn solve_position(
 ) -> Option<Vector3<f64>> {
     let mut base = Vec::with_capacity(points.len());
     let mut moved = Vec::with_capacity(points.len());
+    let mut columns = vec![Vector2::zeros(); points.len() * 6];
     let h = 1e-6;
     for _ in 0..8 {
         project_all(camera, &p, &r, points, &mut base)?;
         // Forward-difference Jacobian of the pixels in (δp world, δθ camera).
         let mut jtj = SMatrix::<f64, 6, 6>::zeros();
         let mut jtr = SVector::<f64, 6>::zeros();
-        let mut columns = vec![Vector2::zeros(); points.len() * 6];
         for k in 0..6 {
             let mut d = SVector::<f64, 6>::zeros();
             d[k] = h;

@@ -73,11 +73,6 @@ pub fn smooth_visibility<S: Real>(camera: &Camera, pc: V3<S>, sharpness: f64) ->
         * step(pc[2] - camera.depth_min)
 }
 
-/// Eq. (11), the hard test, on a camera-frame point.
-pub fn is_visible(camera: &Camera, pc: V3<f64>) -> bool {
-    camera.is_visible(&nalgebra::Vector3::from(pc))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -96,7 +91,11 @@ mod tests {
                     rng.uniform() * 20.0 - 10.0,
                     rng.uniform() * 20.0 - 5.0,
                 ];
-                let hard = if is_visible(&cam, pc) { 1.0 } else { 0.0 };
+                let hard = if cam.is_visible(&nalgebra::Vector3::from(pc)) {
+                    1.0
+                } else {
+                    0.0
+                };
                 let soft = smooth_visibility(&cam, pc, sharpness);
                 assert!((0.0..=1.0).contains(&soft));
                 disagreement += (soft - hard).abs();

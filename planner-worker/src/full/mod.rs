@@ -149,9 +149,10 @@ pub fn plan_full(
             let j = (i + 1).min(h.len() - 1);
             h[i] + f * (h[j] - h[i])
         };
-        // The rate by a central difference; higher derivatives are left to the solver.
-        let d = 0.05;
-        [at(t), (at(t + d) - at(t - d)) / (2.0 * d), 0.0, 0.0]
+        // The rate by a central difference over the span inside [0, t2]; higher derivatives
+        // are left to the solver.
+        let (t0, t1) = ((t - 0.05).max(0.0), (t + 0.05).min(t2));
+        [at(t), (at(t1) - at(t0)) / (t1 - t0).max(1e-9), 0.0, 0.0]
     };
     let guess = |t: f64| {
         let mut flat = stage2.flat_output(t.clamp(0.0, t2), yaw);

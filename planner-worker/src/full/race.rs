@@ -347,7 +347,8 @@ impl StagedNlp for RaceProblem<'_> {
     }
 
     /// The exact Hessian by forward differences of the stage Lagrangian's analytic gradient
-    /// (every term: dynamics, gate ball, regularisation, plug-in costs).
+    /// (dynamics, gate ball, regularisation, and the plug-in costs unless every one of them
+    /// supplies its own Hessian, which is then added in the stage's scaled units).
     fn hessian(
         &self,
         k: usize,
@@ -806,10 +807,47 @@ mod tests {
         }
     }
 
+    /// The same cost with its own (analytic) Hessian, for the solver's other path.
+    struct PullWithHessian(PullTowards);
+    impl StageCost for PullWithHessian {
+        fn eval(&self, n: usize, x: &StateVector, u: &Input, h: f64, g: &mut CostGradient) -> f64 {
+            self.0.eval(n, x, u, h, g)
+        }
+        fn hessian(
+            &self,
+            _n: usize,
+            x: &StateVector,
+            u: &Input,
+            h: f64,
+            out: &mut CostHessian,
+        ) -> bool {
+            let d = x.fixed_rows::<3>(idx::P) - self.0.0;
+            for j in 0..3 {
+                out[(idx::P + j, idx::P + j)] += 2.0 * h;
+                out[(idx::P + j, Z_H)] += 2.0 * d[j];
+                out[(Z_H, idx::P + j)] += 2.0 * d[j];
+            }
+            for j in 0..4 {
+                out[(Z_U + j, Z_U + j)] += 2e-4 * h;
+                out[(Z_U + j, Z_H)] += 2e-4 * u[j];
+                out[(Z_H, Z_U + j)] += 2e-4 * u[j];
+            }
+            true
+        }
+    }
+
     #[test]
     fn the_stage_hessian_matches_differences_of_the_jacobians() {
         let pull = PullTowards(Vector3::new(1.0, 1.0, 1.0));
-        let p = small_problem(vec![&pull]);
+        let own = PullWithHessian(PullTowards(Vector3::new(1.0, 1.0, 1.0)));
+        // Differenced plug-in cost, then one with its own Hessian.
+        for cost in [&pull as &dyn StageCost, &own] {
+            stage_hessian_matches_differences(cost);
+        }
+    }
+
+    fn stage_hessian_matches_differences(cost: &dyn StageCost) {
+        let p = small_problem(vec![cost]);
         let k = 4;
         let d = p.dims(k);
         let mut y = vec![0.0; d.nv];
