@@ -1,22 +1,16 @@
 //! `flightd fly --lockstep`: the controller flying a planned split_s trajectory in the
 //! in-process lockstep simulator, as a user runs it.
 
-use tests::binary;
+use std::ffi::OsStr;
+use tests::flightd_json;
 
 fn fly(extra: &[&str]) -> serde_json::Value {
-    let out = binary("flightd", "flightd")
-        .args(["fly", "--lockstep", "--json"])
-        .args(extra)
-        .output()
-        .expect("flightd runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(stdout.trim().lines().count(), 1, "{stdout}");
-    serde_json::from_str(stdout.trim()).expect("one JSON object")
+    let args: Vec<&OsStr> = ["fly", "--lockstep", "--json"]
+        .iter()
+        .chain(extra)
+        .map(OsStr::new)
+        .collect();
+    flightd_json(&args)
 }
 
 #[test]
