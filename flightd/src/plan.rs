@@ -211,28 +211,23 @@ pub fn full_and_report(
 ) -> Result<(PlanReport, FullPlan)> {
     let landmarks = track.landmarks();
     let costs = match perception.filter(|p| p.objectives.any()) {
-        Some(p) => {
-            let stage2 = &poly.stage2;
-            let total = stage2.duration();
-            Some(
-                race_costs(
-                    Scene {
-                        camera: p.camera,
-                        landmarks: &landmarks,
-                        settings: UncertaintySettings::default(),
-                    },
-                    p.objectives,
-                    p.weights.clone(),
-                    vehicle,
-                    track,
-                    mode(m),
-                    |t| stage2.flat_output(t.clamp(0.0, total), poly.yaw).p,
-                    &stage2.segment_durations(),
-                    settings.race.dt,
-                )
-                .map_err(|e| anyhow::anyhow!("perception costs of {}: {e}", track.name))?,
+        Some(p) => Some(
+            race_costs(
+                Scene {
+                    camera: p.camera,
+                    landmarks: &landmarks,
+                    settings: UncertaintySettings::default(),
+                },
+                p.objectives,
+                p.weights.clone(),
+                vehicle,
+                track,
+                mode(m),
+                poly,
+                settings.race.dt,
             )
-        }
+            .map_err(|e| anyhow::anyhow!("perception costs of {}: {e}", track.name))?,
+        ),
         None => None,
     };
     let cost_list: Vec<&dyn StageCost> = match &costs {

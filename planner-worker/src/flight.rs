@@ -93,8 +93,6 @@ pub fn plan_perception_for_flight(
     };
     let cleared = track.with_frame_clearance(planning.collision_radius);
     let landmarks = track.landmarks();
-    let stage2 = &poly.stage2;
-    let total = stage2.duration();
     // Bounded: stage 3 stops after two minutes (checked at each iteration, after stages 1–2
     // took their seconds); a newer request cancels it, as it does stages 1–2.
     let full_settings = crate::full::FullSettings {
@@ -127,8 +125,7 @@ pub fn plan_perception_for_flight(
                 &planning,
                 &cleared,
                 mode,
-                |t| stage2.flat_output(t.clamp(0.0, total), poly.yaw).p,
-                &stage2.segment_durations(),
+                &poly,
                 full_settings.race.dt,
             )
         })

@@ -357,8 +357,8 @@ impl StageCost for PerceptionCosts<'_> {
     }
 }
 
-/// The costs of a race, laid out on stage 3's nodes: the warm start (`position(t)`, stage
-/// 2's flat output) gives each node its look-ahead point and, in each segment, the gate it
+/// The costs of a race, laid out on stage 3's nodes (spacing `dt`): the warm start, stage
+/// 2 of `poly`, gives each node its look-ahead point and, in each segment, the gate it
 /// flies to is the FOV target while the warm start is far enough from it.
 #[allow(clippy::too_many_arguments)]
 pub fn race_costs<'a>(
@@ -368,11 +368,14 @@ pub fn race_costs<'a>(
     vehicle: &model::Vehicle,
     track: &model::Track,
     mode: model::track::Mode,
-    position: impl Fn(f64) -> Vector3<f64>,
-    segment_durations: &[f64],
+    poly: &crate::poly::planner::PolyPlan,
     dt: f64,
 ) -> Result<PerceptionCosts<'a>, String> {
     weights.validate()?;
+    let stage2 = &poly.stage2;
+    let end = stage2.duration();
+    let position = |t: f64| stage2.flat_output(t.clamp(0.0, end), poly.yaw).p;
+    let segment_durations = &stage2.segment_durations();
     let sets = track
         .traversal_sets(mode, vehicle.collision_radius)
         .map_err(|(gate, e)| format!("gate {gate}: {e}"))?;

@@ -1,25 +1,25 @@
 //! `flightd plan` as scripts use it: one JSON object with the contracted fields.
 
-use tests::{binary, config};
+use tests::{binary, config, flightd_json};
 
 #[test]
 fn plan_json_prints_exactly_one_object_with_the_contract_fields() {
-    let out = binary("flightd", "flightd")
-        .args(["plan", "--track"])
-        .arg(config("tracks/multishape_7g.toml"))
-        .arg("--vehicle")
-        .arg(config("vehicles/cpc.toml"))
-        .args(["--mode", "togt", "--stage", "poly", "--json"])
-        .output()
-        .expect("flightd runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let (track, vehicle) = (
+        config("tracks/multishape_7g.toml"),
+        config("vehicles/cpc.toml"),
     );
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(stdout.trim().lines().count(), 1, "{stdout}");
-    let v: serde_json::Value = serde_json::from_str(stdout.trim()).expect("valid JSON");
+    let v = flightd_json(&[
+        "plan".as_ref(),
+        "--track".as_ref(),
+        track.as_os_str(),
+        "--vehicle".as_ref(),
+        vehicle.as_os_str(),
+        "--mode".as_ref(),
+        "togt".as_ref(),
+        "--stage".as_ref(),
+        "poly".as_ref(),
+        "--json".as_ref(),
+    ]);
     for key in [
         "total_time_s",
         "compute_time_s",
@@ -28,7 +28,7 @@ fn plan_json_prints_exactly_one_object_with_the_contract_fields() {
         "peak_rate_frac",
         "status",
     ] {
-        assert!(v.get(key).is_some(), "missing {key}: {stdout}");
+        assert!(v.get(key).is_some(), "missing {key}: {v}");
     }
     let total = v["total_time_s"].as_f64().unwrap();
     assert!(
