@@ -23,6 +23,7 @@ use std::time::{Duration, Instant};
 
 mod outbox;
 mod plans;
+mod start;
 
 #[global_allocator]
 static ALLOCATOR: Counting = Counting;
@@ -63,13 +64,20 @@ struct Cli {
     /// Print one JSON object with the flight's figures at the end.
     #[arg(long)]
     json: bool,
+    /// Arm, then wait on the ground for the ground station's race start (flightd's START
+    /// command; DISARM or LAND disarm instead) before taking off.
+    #[arg(long, requires = "ipc_instance")]
+    wait_for_start: bool,
+    /// How long to wait armed on the ground for the race start before disarming [s].
+    #[arg(long, default_value_t = 60.0)]
+    start_timeout: f64,
     /// Die with the parent process (for supervisors and tests).
     #[arg(long, hide = true)]
     exit_with_parent: bool,
 }
 
 /// The figures printed at the end (JSON field names are a contract).
-#[derive(Serialize, Debug)]
+#[derive(Serialize, Debug, Default)]
 struct FlightSummary {
     ticks: u64,
     deadline_misses: u64,
@@ -94,6 +102,8 @@ struct FlightSummary {
     /// hand-over; the status is published from a thread of its own): 0 once running.
     loop_allocations_per_tick: f64,
     realtime: String,
+    /// With `--wait-for-start`: disarmed on the ground instead of racing, and why.
+    disarmed_before_start: Option<String>,
 }
 
 fn main() {
@@ -118,6 +128,9 @@ fn run(cli: Cli) -> Result<()> {
     }
     if !(cli.motor_time_constant.is_finite() && cli.motor_time_constant >= 0.0) {
         bail!("--motor-time-constant must be a non-negative number of seconds");
+    }
+    if !(cli.start_timeout.is_finite() && cli.start_timeout > 0.0) {
+        bail!("--start-timeout must be a positive number of seconds");
     }
     let cfg = config::load_daemon(&cli.config)?;
     let mut plan_source: Option<plans::IpcPlans> = None;
@@ -181,8 +194,46 @@ fn run(cli: Cli) -> Result<()> {
     } else {
         "not requested".into()
     };
+    // With a flight-stack instance, the status goes to the daemon (and its ground station).
+    let status_node = match &cli.ipc_instance {
+        Some(instance) => {
+            let outbox = outbox::StatusOutbox::start(instance)?;
+            let node = ipc::node("controller-commands")?;
+            let commands = ipc::command_subscriber(&node, instance)?;
+            Some((node, outbox, commands))
+        }
+        None => None,
+    };
+    let status = status_node.as_ref().map(|(_, o, c)| Link {
+        status: o,
+        commands: c,
+    });
     hal.handshake(&neutral, Duration::from_secs(20))
         .context("handshake with the flight controller")?;
+    if cli.wait_for_start
+        && let Some(link) = status.as_ref()
+    {
+        let plan_id = plan_source.as_ref().map_or(0, |p| p.current);
+        let timeout = Duration::from_secs_f64(cli.start_timeout);
+        if let start::Start::Disarmed(why) =
+            start::wait_for_start(&mut hal, &neutral, link, cli.lockstep, plan_id, timeout)?
+        {
+            tracing::warn!("disarmed on the ground: {why}");
+            let summary = FlightSummary {
+                landed: true,
+                realtime,
+                disarmed_before_start: Some(why.clone()),
+                ..FlightSummary::default()
+            };
+            if cli.json {
+                println!("{}", serde_json::to_string(&summary)?);
+            } else {
+                println!("disarmed on the ground without racing: {why}");
+            }
+            return Ok(());
+        }
+        tracing::info!("race start from the ground station");
+    }
     let ground = hal
         .wait_state(-1.0, Duration::from_secs(5))
         .context("no state from the flight controller after arming")?;
@@ -215,20 +266,6 @@ fn run(cli: Cli) -> Result<()> {
         follow_vehicle_clock: (!cli.lockstep).then_some(0.005),
         ..LoopSettings::default()
     };
-    // With a flight-stack instance, the status goes to the daemon (and its ground station).
-    let status_node = match &cli.ipc_instance {
-        Some(instance) => {
-            let outbox = outbox::StatusOutbox::start(instance)?;
-            let node = ipc::node("controller-commands")?;
-            let commands = ipc::command_subscriber(&node, instance)?;
-            Some((node, outbox, commands))
-        }
-        None => None,
-    };
-    let status = status_node.as_ref().map(|(_, o, c)| Link {
-        status: o,
-        commands: c,
-    });
     let summary = if cli.lockstep {
         fly(
             &mut hal,
@@ -291,7 +328,7 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 /// What one status report says beyond the loop's own books.
-struct StatusReport {
+pub(crate) struct StatusReport {
     t: f64,
     law: Option<controller::mpctc::Command>,
     solve_ms: f64,
@@ -309,7 +346,22 @@ fn publish_status<C: Clock>(
     r: StatusReport,
 ) {
     let Some(s) = hal.state() else { return };
-    let status = ipc::ControllerStatus {
+    let books = [
+        control.stats.ticks,
+        control.stats.deadline_misses,
+        control.stats.held_commands,
+    ];
+    outbox.send(status_message(&s, &r, books));
+}
+
+/// The status message from the vehicle's reported state, the report, and the loop's books
+/// (ticks, deadline misses, held commands).
+pub(crate) fn status_message(
+    s: &hal::ReportedState,
+    r: &StatusReport,
+    [ticks, deadline_misses, held_commands]: [u64; 3],
+) -> ipc::ControllerStatus {
+    ipc::ControllerStatus {
         time_s: r.t,
         position: [s.p.x, s.p.y, s.p.z],
         attitude: [s.q[0], s.q[1], s.q[2], s.q[3]],
@@ -317,23 +369,22 @@ fn publish_status<C: Clock>(
         contour_error_m: r.law.map_or(f64::NAN, |c| c.contour_error),
         lag_error_m: r.law.map_or(f64::NAN, |c| c.lag_error),
         solve_ms: r.solve_ms,
-        ticks: control.stats.ticks,
-        deadline_misses: control.stats.deadline_misses,
-        held_commands: control.stats.held_commands,
+        ticks,
+        deadline_misses,
+        held_commands,
         plan_id: r.flown.0,
         plan_time_s: r.t - r.flown.1,
         version: ipc::PROTOCOL_VERSION,
         phase: r.phase,
         pid: std::process::id(),
         _reserved: 0,
-    };
-    outbox.send(status);
+    }
 }
 
 /// The flight stack's side of the shared memory: status out, commands in.
-struct Link<'a> {
-    status: &'a outbox::StatusOutbox,
-    commands: &'a ipc::CommandSubscriber,
+pub(crate) struct Link<'a> {
+    pub status: &'a outbox::StatusOutbox,
+    pub commands: &'a ipc::CommandSubscriber,
 }
 
 /// Fly the mission, then switch the flight controller to landing and keep the setpoint
@@ -506,5 +557,6 @@ fn fly<C: Clock>(
         landed_on_command,
         loop_allocations_per_tick: loop_allocations as f64 / ticks_in_flight.max(1) as f64,
         realtime: String::new(),
+        disarmed_before_start: None,
     })
 }

@@ -167,6 +167,7 @@ fn watch_flight(instance: &str, controller: &mut Child, race: f64, show: bool) -
             let phase = match s.phase {
                 ipc::PHASE_TAKEOFF => "take-off",
                 ipc::PHASE_LANDING => "landing",
+                ipc::PHASE_ARMED => "armed",
                 _ => "race",
             };
             bar.set_prefix(phase);

@@ -6,7 +6,7 @@ use model::state::{NU, NX};
 use model::trajectory::{Trajectory, TrajectorySample};
 
 /// Bumped whenever a payload's layout or meaning changes.
-pub const PROTOCOL_VERSION: u32 = 3;
+pub const PROTOCOL_VERSION: u32 = 4;
 
 /// Samples one trajectory message holds: 60 s at the controller's 100 Hz (several laps).
 pub const MAX_SAMPLES: usize = 6000;
@@ -116,9 +116,14 @@ impl Heartbeat {
 
 /// Commands in [`ControllerCommand::command`].
 pub const COMMAND_LAND: u32 = 1;
+/// Take off and race (to a controller armed and waiting on the ground).
+pub const COMMAND_START: u32 = 2;
+/// Disarm (a controller armed and waiting on the ground; refused by flightd in flight).
+pub const COMMAND_DISARM: u32 = 3;
 
-/// A command from the daemon to the flight process (a ground station's LAND): end the race
-/// where the vehicle is and hand over to the flight controller's landing.
+/// A command from the daemon to the flight process, from the ground station: LAND (end the
+/// race where the vehicle is and hand over to the flight controller's landing), and for a
+/// controller armed on the ground, START and DISARM.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("flightd::ControllerCommand")]
 #[repr(C)]
@@ -130,17 +135,36 @@ pub struct ControllerCommand {
 }
 
 impl ControllerCommand {
-    pub fn land(id: u64) -> ControllerCommand {
+    fn new(id: u64, command: u32) -> ControllerCommand {
         ControllerCommand {
             id,
             version: PROTOCOL_VERSION,
-            command: COMMAND_LAND,
+            command,
         }
+    }
+
+    pub fn land(id: u64) -> ControllerCommand {
+        ControllerCommand::new(id, COMMAND_LAND)
+    }
+
+    pub fn start(id: u64) -> ControllerCommand {
+        ControllerCommand::new(id, COMMAND_START)
+    }
+
+    pub fn disarm(id: u64) -> ControllerCommand {
+        ControllerCommand::new(id, COMMAND_DISARM)
+    }
+
+    /// The command of this protocol, or `None` for a foreign version or an unknown command.
+    pub fn kind(&self) -> Option<u32> {
+        (self.version == PROTOCOL_VERSION
+            && matches!(self.command, COMMAND_LAND | COMMAND_START | COMMAND_DISARM))
+        .then_some(self.command)
     }
 
     /// Whether this is a land command of this protocol.
     pub fn is_land(&self) -> bool {
-        self.version == PROTOCOL_VERSION && self.command == COMMAND_LAND
+        self.kind() == Some(COMMAND_LAND)
     }
 }
 
@@ -148,6 +172,8 @@ impl ControllerCommand {
 pub const PHASE_TAKEOFF: u32 = 0;
 pub const PHASE_RACE: u32 = 1;
 pub const PHASE_LANDING: u32 = 2;
+/// Armed on the ground, waiting for the ground station's race start (or disarm).
+pub const PHASE_ARMED: u32 = 3;
 
 /// What the controller is doing, at 10 Hz, for the daemon and the ground station.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]

@@ -155,6 +155,16 @@ pub fn send_command(
     Ok(())
 }
 
+/// The newest valid command waiting, if any (older ones are dropped: each supersedes the
+/// last).
+pub fn latest_command(subscriber: &CommandSubscriber) -> Option<u32> {
+    let mut latest = None;
+    while let Ok(Some(sample)) = subscriber.receive() {
+        latest = sample.kind().or(latest);
+    }
+    latest
+}
+
 /// Whether a land command is waiting (the others are dropped).
 pub fn land_requested(subscriber: &CommandSubscriber) -> bool {
     let mut land = false;
@@ -351,5 +361,34 @@ mod tests {
             service_name("bad/name", "x"),
             Err(IpcError::Instance(_))
         ));
+    }
+
+    #[test]
+    fn the_newest_valid_command_wins_and_foreign_versions_are_ignored() {
+        let instance = format!("test-commands-{}", std::process::id());
+        let a = node("test-command-publisher").unwrap();
+        let b = node("test-command-subscriber").unwrap();
+        let publisher = command_publisher(&a, &instance).unwrap();
+        let subscriber = command_subscriber(&b, &instance).unwrap();
+        assert_eq!(latest_command(&subscriber), None);
+        send_command(&publisher, ControllerCommand::start(1)).unwrap();
+        send_command(&publisher, ControllerCommand::disarm(2)).unwrap();
+        let foreign = ControllerCommand {
+            version: PROTOCOL_VERSION + 1,
+            ..ControllerCommand::land(3)
+        };
+        send_command(&publisher, foreign).unwrap();
+        send_command(
+            &publisher,
+            ControllerCommand {
+                command: 99,
+                ..ControllerCommand::land(4)
+            },
+        )
+        .unwrap();
+        assert_eq!(latest_command(&subscriber), Some(COMMAND_DISARM));
+        assert_eq!(latest_command(&subscriber), None, "taken");
+        send_command(&publisher, ControllerCommand::land(5)).unwrap();
+        assert!(land_requested(&subscriber));
     }
 }

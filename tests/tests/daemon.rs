@@ -197,10 +197,15 @@ fn ground_station_commands_are_acknowledged_and_unlisted_senders_refused() {
         ack(MavCmd::MAV_CMD_NAV_LAND),
         (MavResult::MAV_RESULT_TEMPORARILY_REJECTED, 255)
     );
-    // Arming alone is the flight controller's business (the race start arms).
+    // Disarming with nothing armed is already done (param1 0: disarm).
     send(255, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM);
     assert_eq!(
         ack(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM),
+        (MavResult::MAV_RESULT_ACCEPTED, 255)
+    );
+    send(255, MavCmd::MAV_CMD_DO_FLIGHTTERMINATION);
+    assert_eq!(
+        ack(MavCmd::MAV_CMD_DO_FLIGHTTERMINATION),
         (MavResult::MAV_RESULT_UNSUPPORTED, 255)
     );
 }

@@ -228,3 +228,165 @@ fn a_dropped_and_restored_ground_station_link_does_not_touch_the_flight() {
     assert_eq!(outcome["crashed"], false, "{outcome}");
     assert_eq!(outcome["gates_passed"], 14, "{outcome}");
 }
+
+/// What a ground station saw while it armed the vehicle through flightd (no `--fly`) and,
+/// after `on_ground` position reports from the armed vehicle, sent `then` (repeated every
+/// 0.3 s until accepted); in flight, `in_flight` once.
+#[derive(Default, Debug)]
+struct ArmedSession {
+    texts: Vec<String>,
+    arm: Option<mavlink::dialects::common::MavResult>,
+    then: Option<mavlink::dialects::common::MavResult>,
+    then_rejected: usize,
+    in_flight: Option<mavlink::dialects::common::MavResult>,
+    /// Highest altitude reported before `then` was accepted.
+    waiting_altitude_max: f32,
+    positions_waiting: usize,
+}
+
+fn armed_session(
+    ground: &std::net::UdpSocket,
+    on_ground: usize,
+    then: mavlink::dialects::common::MavCmd,
+    in_flight: Option<mavlink::dialects::common::MavCmd>,
+) -> ArmedSession {
+    use mavlink::dialects::common::*;
+    let mut r = ArmedSession::default();
+    let (mut daemon, mut last_sent) = (None, Instant::now());
+    let (mut in_flight_sent, mut stats) = (false, RxStats::default());
+    let mut frames = Vec::new();
+    let mut buf = [0u8; 2048];
+    let then_param = if then == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM {
+        0.0
+    } else {
+        1.0
+    };
+    let done = |t: &[String]| {
+        t.iter().any(|t| {
+            t.starts_with("flight finished")
+                || t.starts_with("disarmed")
+                || t.starts_with("controller")
+        })
+    };
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while Instant::now() < deadline && !done(&r.texts) {
+        if let (Some(to), Some(MavResult::MAV_RESULT_ACCEPTED), None) = (daemon, r.arm, r.then)
+            && r.positions_waiting >= on_ground
+            && last_sent.elapsed() > Duration::from_millis(300)
+        {
+            common::send_command_with(ground, to, 255, then, then_param);
+            last_sent = Instant::now();
+        }
+        let Ok((n, from)) = ground.recv_from(&mut buf) else {
+            continue;
+        };
+        frames.clear();
+        wire::decode(&buf[..n], false, &mut stats, &mut frames);
+        for f in &frames {
+            match &f.message {
+                MavMessage::STATUSTEXT(t) => {
+                    let text = t.text.to_str().unwrap_or("").to_string();
+                    if text.contains("ready") && daemon.is_none() {
+                        daemon = Some(from);
+                        common::send_command_with(
+                            ground,
+                            from,
+                            255,
+                            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                            1.0,
+                        );
+                    }
+                    r.texts.push(text);
+                }
+                MavMessage::COMMAND_ACK(a) if a.command == then && r.arm.is_some() => {
+                    if a.result == MavResult::MAV_RESULT_TEMPORARILY_REJECTED {
+                        r.then_rejected += 1;
+                    } else if r.then.is_none() {
+                        r.then = Some(a.result);
+                    } else {
+                        r.in_flight = Some(a.result);
+                    }
+                }
+                MavMessage::COMMAND_ACK(a)
+                    if a.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM && r.arm.is_none() =>
+                {
+                    r.arm = Some(a.result);
+                }
+                MavMessage::COMMAND_ACK(a) if Some(a.command) == in_flight => {
+                    r.in_flight = Some(a.result);
+                }
+                MavMessage::LOCAL_POSITION_NED(p) if r.then.is_none() && r.arm.is_some() => {
+                    r.positions_waiting += 1;
+                    r.waiting_altitude_max = r.waiting_altitude_max.max(-p.z);
+                }
+                m if is_contour(m) && !in_flight_sent && r.then.is_some() => {
+                    if let (Some(cmd), Some(to)) = (in_flight, daemon) {
+                        in_flight_sent = true;
+                        common::send_command_with(ground, to, 255, cmd, 0.0);
+                    }
+                }
+                _ => {}
+            }
+        }
+    }
+    eprintln!("{r:?}");
+    r
+}
+
+/// The ground station arms (flightd starts the controller, which arms the flight controller
+/// and waits on the ground, reporting), then starts the race: the plan is flown. A disarm in
+/// flight is refused.
+#[test]
+fn the_ground_station_arms_then_starts_the_race_and_may_not_disarm_in_flight() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    use mavlink::dialects::common::*;
+    let mut flight = common::DaemonFlight::start_with("armstart", true, false);
+    let ground = flight.ground.try_clone().unwrap();
+    let r = armed_session(
+        &ground,
+        5,
+        MavCmd::MAV_CMD_MISSION_START,
+        Some(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM),
+    );
+    assert_eq!(r.arm, Some(MavResult::MAV_RESULT_ACCEPTED), "{r:?}");
+    assert_eq!(r.then, Some(MavResult::MAV_RESULT_ACCEPTED), "{r:?}");
+    assert!(
+        r.positions_waiting >= 5 && r.waiting_altitude_max < 0.1,
+        "it took off before the start: {r:?}"
+    );
+    assert_eq!(r.in_flight, Some(MavResult::MAV_RESULT_DENIED), "{r:?}");
+    assert!(
+        r.texts
+            .iter()
+            .any(|t| t == "disarm refused in flight: land first"),
+        "{r:?}"
+    );
+    assert!(
+        r.texts.iter().any(|t| t == "flight finished: landed"),
+        "{r:?}"
+    );
+    let outcome = flight.outcome();
+    assert_eq!(outcome["crashed"], false, "{outcome}");
+    assert_eq!(outcome["gates_passed"], 14, "{outcome}");
+}
+
+/// Armed from the ground station and disarmed again before any start: the vehicle never
+/// leaves the ground and flightd says so.
+#[test]
+fn a_vehicle_armed_from_the_ground_station_is_disarmed_on_the_ground_without_flying() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    use mavlink::dialects::common::*;
+    let mut flight = common::DaemonFlight::start_with("armdisarm", true, false);
+    let ground = flight.ground.try_clone().unwrap();
+    let r = armed_session(&ground, 3, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, None);
+    assert_eq!(r.arm, Some(MavResult::MAV_RESULT_ACCEPTED), "{r:?}");
+    assert_eq!(r.then, Some(MavResult::MAV_RESULT_ACCEPTED), "{r:?}");
+    assert!(r.waiting_altitude_max < 0.1, "{r:?}");
+    assert!(
+        r.texts.iter().any(|t| t == "disarmed on the ground"),
+        "{r:?}"
+    );
+    let outcome = flight.outcome();
+    assert_eq!(outcome["crashed"], false, "{outcome}");
+    assert_eq!(outcome["gates_passed"], 0, "{outcome}");
+}

@@ -20,6 +20,8 @@ use nalgebra::{Vector3, Vector4};
 pub struct GroundCommand {
     pub from: (u8, u8),
     pub command: MavCmd,
+    /// COMMAND_LONG's param1 (ARM_DISARM: 1 arms, 0 disarms).
+    pub param1: f32,
 }
 
 pub struct GroundStation {
@@ -194,6 +196,7 @@ impl GroundStation {
                 out.push(GroundCommand {
                     from,
                     command: c.command,
+                    param1: c.param1,
                 });
             }
         }

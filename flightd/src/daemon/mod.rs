@@ -178,6 +178,10 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
     let mut ready = false;
     let mut last_watchdog = Instant::now();
     let mut controller: Option<Child> = None;
+    // A controller started by the ground station's ARM waits on the ground for its START.
+    let mut waiting_for_start = false;
+    // Whether the running controller has left the ground (reported a phase past ARMED).
+    let mut raced = false;
     let mut plan_id = 0u64;
     let mut replan_sent: Option<Instant> = None;
     let mut last_status_at: Option<Instant> = None;
@@ -223,6 +227,7 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
             Some(event) = events.recv() => match event {
                 Event::Status(s) => {
                     last_status_at = Some(Instant::now());
+                    raced |= s.phase != ipc::PHASE_ARMED;
                     if last_status.is_some_and(|l| l.plan_id != s.plan_id) && s.plan_id > 0 {
                         ground.text(
                             MavSeverity::MAV_SEVERITY_INFO,
@@ -266,7 +271,8 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                             plan_id += 1;
                             ipc::send_request(&requests, plan_request(cfg, plan_id))?;
                             if args.fly {
-                                controller = Some(spawn_controller(args)?);
+                                controller = Some(spawn_controller(args, false)?);
+                                raced = false;
                             }
                         }
                     }
@@ -275,10 +281,57 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
             _ = tick.tick() => {
                 requests.update_connections()?;
                 for cmd in ground.poll_commands(&gs.allowed_system_ids) {
+                    // Armed on the ground and saying so: the controller takes START and DISARM.
+                    let armed_on_ground = waiting_for_start
+                        && last_status.is_some_and(|s| {
+                            s.phase == ipc::PHASE_ARMED
+                                && controller.as_ref().and_then(Child::id) == Some(s.pid)
+                        });
                     let result = match cmd.command {
-                        // Start the race: fly the prepared plan.
+                        // Arm: start the controller, which arms the flight controller and
+                        // holds the vehicle on the ground until MISSION_START.
+                        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM if cmd.param1 > 0.5 => {
+                            if controller.is_some() {
+                                MavResult::MAV_RESULT_ACCEPTED
+                            } else if ready {
+                                controller = Some(spawn_controller(args, true)?);
+                                waiting_for_start = true;
+                                raced = false;
+                                ground.text(MavSeverity::MAV_SEVERITY_INFO, "arming: the race starts on MISSION_START");
+                                MavResult::MAV_RESULT_ACCEPTED
+                            } else {
+                                MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+                            }
+                        }
+                        // Disarm: on the ground only; in the air, land first.
+                        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
+                            if controller.is_none() {
+                                MavResult::MAV_RESULT_ACCEPTED
+                            } else if armed_on_ground {
+                                command_id += 1;
+                                ipc::send_command(&commands, ipc::ControllerCommand::disarm(command_id))?;
+                                waiting_for_start = false;
+                                MavResult::MAV_RESULT_ACCEPTED
+                            } else if waiting_for_start {
+                                // Still arming (taking the plan, the handshake).
+                                MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+                            } else {
+                                ground.text(MavSeverity::MAV_SEVERITY_WARNING, "disarm refused in flight: land first");
+                                MavResult::MAV_RESULT_DENIED
+                            }
+                        }
+                        // Start the race: the armed controller takes off, or without one a
+                        // controller is started that arms, takes off and flies the prepared plan.
+                        MavCmd::MAV_CMD_MISSION_START if armed_on_ground => {
+                            command_id += 1;
+                            ipc::send_command(&commands, ipc::ControllerCommand::start(command_id))?;
+                            waiting_for_start = false;
+                            ground.text(MavSeverity::MAV_SEVERITY_INFO, "race started");
+                            MavResult::MAV_RESULT_ACCEPTED
+                        }
                         MavCmd::MAV_CMD_MISSION_START if ready && controller.is_none() => {
-                            controller = Some(spawn_controller(args)?);
+                            controller = Some(spawn_controller(args, false)?);
+                            raced = false;
                             ground.text(MavSeverity::MAV_SEVERITY_INFO, "race started");
                             MavResult::MAV_RESULT_ACCEPTED
                         }
@@ -288,7 +341,7 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                         MavCmd::MAV_CMD_USER_1 if ready => {
                             plan_id += 1;
                             let request = match (&controller, &last_status) {
-                                (Some(_), Some(s)) if s.plan_id > 0 => {
+                                (Some(_), Some(s)) if s.plan_id > 0 && raced => {
                                     replan_sent = Some(Instant::now());
                                     replan_request(cfg, plan_id, s)
                                 }
@@ -300,17 +353,15 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                         }
                         MavCmd::MAV_CMD_USER_1 => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
                         // Land: the controller ends the race where the vehicle is and hands
-                        // over to the flight controller's landing.
+                        // over to the flight controller's landing (on the ground: disarms).
                         MavCmd::MAV_CMD_NAV_LAND if controller.is_some() => {
                             command_id += 1;
                             ipc::send_command(&commands, ipc::ControllerCommand::land(command_id))?;
+                            waiting_for_start = false;
                             ground.text(MavSeverity::MAV_SEVERITY_WARNING, "landing on command");
                             MavResult::MAV_RESULT_ACCEPTED
                         }
                         MavCmd::MAV_CMD_NAV_LAND => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-                        // Arming is part of starting the race (the controller arms the flight
-                        // controller when it takes off); arming alone is the flight
-                        // controller's own link's business.
                         _ => MavResult::MAV_RESULT_UNSUPPORTED,
                     };
                     tracing::info!(command = ?cmd.command, from = cmd.from.0, ?result, "ground station command");
@@ -352,13 +403,16 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                     // Not restarted: a controller that stopped mid-flight must not take off
                     // again on its own; the flight controller's failsafe has the vehicle.
                     tracing::info!("the controller finished ({status})");
-                    let (severity, text) = if status.success() {
+                    let (severity, text) = if status.success() && !raced {
+                        (MavSeverity::MAV_SEVERITY_INFO, "disarmed on the ground")
+                    } else if status.success() {
                         (MavSeverity::MAV_SEVERITY_INFO, "flight finished: landed")
                     } else {
                         (MavSeverity::MAV_SEVERITY_CRITICAL, "controller stopped: flight controller failsafe")
                     };
                     ground.text(severity, text);
                     controller = None;
+                    waiting_for_start = false;
                     last_status_at = None;
                 }
             }
@@ -407,13 +461,18 @@ fn replan_request(cfg: &DaemonConfig, id: u64, s: &ipc::ControllerStatus) -> Pla
     )
 }
 
-fn spawn_controller(args: &RunArgs) -> Result<Child> {
+/// The controller for this instance; `wait_for_start`: it arms and waits on the ground for
+/// the START command (the ground station's ARM), else it takes off as soon as it is armed.
+fn spawn_controller(args: &RunArgs, wait_for_start: bool) -> Result<Child> {
     let mut c = Command::new(sibling("controller")?);
     c.arg("--config").arg(&args.config).args([
         "--ipc-instance",
         &args.instance,
         "--exit-with-parent",
     ]);
+    if wait_for_start {
+        c.arg("--wait-for-start");
+    }
     if let Some(m) = &args.mavlink {
         c.args(["--mavlink", m]);
     }

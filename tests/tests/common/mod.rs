@@ -88,6 +88,12 @@ pub struct DaemonFlight {
 #[allow(dead_code)]
 impl DaemonFlight {
     pub fn start(name: &str, lockstep: bool) -> DaemonFlight {
+        DaemonFlight::start_with(name, lockstep, true)
+    }
+
+    /// `fly`: `flightd run --fly` (the race starts once planned); without, the daemon waits
+    /// for the ground station's ARM and MISSION_START.
+    pub fn start_with(name: &str, lockstep: bool, fly: bool) -> DaemonFlight {
         use std::time::Duration;
         use tests::{ChildGuard, config, free_udp_port};
         let _ = binary("planner-worker", "planner-worker");
@@ -116,9 +122,12 @@ impl DaemonFlight {
         let instance = format!("test-{name}-{}", std::process::id());
         let mut daemon = binary("flightd", "flightd");
         daemon
-            .args(["run", "--fly", "--instance", &instance])
+            .args(["run", "--instance", &instance])
             .args(["--mavlink", &format!("udpout:127.0.0.1:{port}")])
             .args(["--ground-station", &format!("udpout:127.0.0.1:{gs_port}")]);
+        if fly {
+            daemon.arg("--fly");
+        }
         if lockstep {
             daemon.arg("--lockstep");
         }
@@ -158,6 +167,18 @@ pub fn send_command(
     system_id: u8,
     command: mavlink::dialects::common::MavCmd,
 ) {
+    send_command_with(socket, to, system_id, command, 0.0)
+}
+
+/// [`send_command`] with COMMAND_LONG's param1 (ARM_DISARM: 1 arms, 0 disarms).
+#[allow(dead_code)]
+pub fn send_command_with(
+    socket: &std::net::UdpSocket,
+    to: std::net::SocketAddr,
+    system_id: u8,
+    command: mavlink::dialects::common::MavCmd,
+    param1: f32,
+) {
     use mavlink::dialects::common::{COMMAND_LONG_DATA, MavMessage};
     let mut out = Vec::new();
     let header = mavlink::MavHeader {
@@ -169,6 +190,7 @@ pub fn send_command(
         target_system: 1,
         target_component: 191,
         command,
+        param1,
         ..Default::default()
     });
     hal::wire::encode(header, &msg, &mut out);

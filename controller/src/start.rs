@@ -1,0 +1,85 @@
+//! Armed on the ground until the ground station's race start (`--wait-for-start`): the
+//! ground station's ARM starts the controller this way, its MISSION_START (flightd's START
+//! command) lets the race's take-off begin, and DISARM, LAND or the start timeout disarm the
+//! vehicle instead, as PX4 disarms a vehicle left armed on the ground.
+
+use crate::{Link, status_message};
+use anyhow::Result;
+use hal::{Command, Hal, MavlinkHal};
+use std::time::{Duration, Instant};
+
+/// How the wait on the ground ended.
+pub enum Start {
+    /// Take off and race.
+    Race,
+    /// The vehicle is disarmed on the ground; why.
+    Disarmed(String),
+}
+
+/// Hold the armed vehicle on the ground with `neutral` setpoints at 100 Hz (they keep the
+/// flight controller in offboard mode and a lockstep simulator's clock going), reporting
+/// `PHASE_ARMED` at 10 Hz, until a command or `timeout`.
+pub fn wait_for_start(
+    hal: &mut MavlinkHal,
+    neutral: &Command,
+    link: &Link<'_>,
+    lockstep: bool,
+    plan_id: u64,
+    timeout: Duration,
+) -> Result<Start> {
+    const PERIOD: Duration = Duration::from_millis(10);
+    let since = Instant::now();
+    let mut next = since;
+    let mut last_time = hal.state().map_or(-1.0, |s| s.time);
+    tracing::info!(
+        "armed on the ground: waiting up to {:.0} s for the race start",
+        timeout.as_secs_f64()
+    );
+    let mut cycle = 0u64;
+    loop {
+        cycle += 1;
+        hal.send(neutral)?;
+        if lockstep && let Some(s) = hal.wait_state(last_time, Duration::from_millis(50)) {
+            last_time = s.time;
+        }
+        next += PERIOD;
+        loop {
+            let left = next.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            hal.poll(left)?;
+        }
+        if !cycle.is_multiple_of(10) {
+            continue;
+        }
+        let waited = since.elapsed();
+        if let Some(s) = hal.state() {
+            let report = crate::StatusReport {
+                t: waited.as_secs_f64(),
+                law: None,
+                solve_ms: 0.0,
+                phase: ipc::PHASE_ARMED,
+                flown: (plan_id, waited.as_secs_f64()),
+            };
+            link.status.send(status_message(&s, &report, [0, 0, 0]));
+        }
+        // The heartbeat that says "armed" may trail the arming acknowledgement.
+        if waited > Duration::from_secs(1) && !hal.link().armed {
+            return Ok(Start::Disarmed(
+                "the flight controller disarmed before the start".into(),
+            ));
+        }
+        let why = match ipc::latest_command(link.commands) {
+            Some(ipc::COMMAND_START) => return Ok(Start::Race),
+            Some(ipc::COMMAND_DISARM) => "disarm command".to_string(),
+            Some(_) => "land command before the start".to_string(),
+            None if waited > timeout => {
+                format!("no race start within {:.0} s", timeout.as_secs_f64())
+            }
+            None => continue,
+        };
+        hal.arm(false)?;
+        return Ok(Start::Disarmed(why));
+    }
+}
