@@ -60,7 +60,7 @@ fn daemon_notifies_systemd_restarts_a_killed_worker_and_stops_on_sigterm() {
     let instance = format!("test-daemon-{}", std::process::id());
     let mut daemon = ChildGuard(
         binary("flightd", "flightd")
-            .args(["run", "--instance", &instance])
+            .args(["run", "--instance", &instance, "--perception", "none"])
             .env("NOTIFY_SOCKET", &path)
             .env("WATCHDOG_USEC", "400000")
             .spawn()
@@ -138,7 +138,7 @@ fn ground_station_commands_are_acknowledged_and_unlisted_senders_refused() {
     let instance = format!("test-gs-{}", std::process::id());
     let _daemon = ChildGuard(
         binary("flightd", "flightd")
-            .args(["run", "--instance", &instance])
+            .args(["run", "--instance", &instance, "--perception", "none"])
             .args(["--ground-station", &format!("udpout:127.0.0.1:{gs_port}")])
             .spawn()
             .unwrap(),

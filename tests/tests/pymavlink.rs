@@ -1,7 +1,10 @@
-//! `sim` against pymavlink, an independent MAVLink implementation (installed by `.ci/run`).
+//! `sim` and flightd's ground-station port against pymavlink, an independent MAVLink
+//! implementation (installed by `.ci/run`).
 
 use std::process::Command;
 use tests::{free_udp_port, spawn_sim, workspace};
+
+mod common;
 
 fn pymavlink_available() -> bool {
     Command::new("python3")
@@ -74,7 +77,7 @@ fn pymavlink_verifies_flightd_signatures_and_flightd_only_obeys_signed_commands(
     std::thread::sleep(std::time::Duration::from_millis(500));
     let _daemon = tests::ChildGuard(
         tests::binary("flightd", "flightd")
-            .arg("run")
+            .args(["run", "--perception", "none"])
             .arg("--config")
             .arg(&config)
             .args([
@@ -91,4 +94,40 @@ fn pymavlink_verifies_flightd_signatures_and_flightd_only_obeys_signed_commands(
     assert!(out.status.success(), "signing interop failed:\n{stdout}");
     assert!(stdout.contains("all checks passed"));
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// pymavlink as flightd's ground station during a lockstep daemon flight: it hears flightd's
+/// heartbeat, its command from an unlisted system id is refused, it arms and starts the race
+/// through flightd, and it follows positions and attitude up into the race and down to the
+/// landing.
+#[test]
+fn a_pymavlink_ground_station_arms_starts_and_follows_a_lockstep_daemon_flight() {
+    if !pymavlink_available() {
+        assert!(
+            std::env::var("CI").is_err(),
+            "pymavlink must be installed in CI (pip install pymavlink)"
+        );
+        eprintln!("skipped: pymavlink is not installed (pip install pymavlink)");
+        return;
+    }
+    let mut flight = common::DaemonFlight::start_with("pymavlink", true, false);
+    // Hand the ground station's port to pymavlink (flightd's datagrams bounce meanwhile).
+    let port = flight.ground.local_addr().unwrap().port();
+    flight.ground = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let out = Command::new("python3")
+        .arg(workspace().join("tests/python/pymavlink_interop.py"))
+        .args(["flightd", &port.to_string()])
+        .env("MAVLINK20", "1")
+        .output()
+        .expect("python3 runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    eprintln!("{stdout}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "pymavlink ground station failed:\n{stdout}"
+    );
+    assert!(stdout.contains("all checks passed"));
+    let outcome = flight.outcome();
+    assert_eq!(outcome["crashed"], false, "{outcome}");
+    assert_eq!(outcome["gates_passed"], 14, "{outcome}");
 }

@@ -6,7 +6,7 @@ use common::{assert_clean_race, sitl};
 
 #[test]
 fn lockstep_flight_in_rate_mode_passes_every_gate_and_lands() {
-    assert_clean_race(&sitl(&["--lockstep"]));
+    assert_clean_race(&sitl(&["--lockstep", "--perception", "none"]));
 }
 
 #[test]

@@ -11,9 +11,11 @@ static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 #[test]
 fn real_time_flight_passes_every_gate_and_lands() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    // The defaults: the configuration's perception-aware (PUM) plan.
     let r = sitl(&[]);
     assert_clean_race(&r);
     assert_eq!(r["lockstep"], false);
+    assert_eq!(r["perception"], "pum", "{r}");
 }
 
 /// In-flight replanning, as a ground station asks for it: `flightd run --fly` in real time,

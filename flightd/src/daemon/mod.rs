@@ -43,6 +43,10 @@ pub struct RunArgs {
     /// Ground-station address (overrides `flightd.ground_station.address`).
     #[arg(long)]
     pub ground_station: Option<String>,
+    /// Perception objectives to plan for (overrides `flightd.perception`): none, la, fov,
+    /// pum, fov-pum, la-fov, la-pum, la-fov-pum.
+    #[arg(long)]
+    pub perception: Option<planner_worker::perception::Objectives>,
 }
 
 /// What the shared-memory listener thread forwards.
@@ -126,7 +130,10 @@ fn listen(instance: String) -> Result<tokio::sync::mpsc::Receiver<Event>> {
 }
 
 pub fn run(args: &RunArgs) -> Result<()> {
-    let cfg = config::load_daemon(&args.config)?;
+    let mut cfg = config::load_daemon(&args.config)?;
+    if let Some(objectives) = args.perception {
+        cfg.perception = objectives.to_string();
+    }
     tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()

@@ -122,7 +122,7 @@ impl DaemonFlight {
         let instance = format!("test-{name}-{}", std::process::id());
         let mut daemon = binary("flightd", "flightd");
         daemon
-            .args(["run", "--instance", &instance])
+            .args(["run", "--instance", &instance, "--perception", "none"])
             .args(["--mavlink", &format!("udpout:127.0.0.1:{port}")])
             .args(["--ground-station", &format!("udpout:127.0.0.1:{gs_port}")]);
         if fly {
