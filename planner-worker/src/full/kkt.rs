@@ -1,5 +1,5 @@
 //! The primal-dual Newton system of one interior-point iteration, ordered by stages and
-//! solved by a banded LDLᵀ (paper eq. 53's structure; cost linear in the stage count).
+//! solved by an envelope LDLᵀ (paper eq. 53's structure; cost linear in the stage count).
 //!
 //! With the inequalities condensed (Σ = S⁻¹Z folded into the stage blocks), the system is
 //!
@@ -15,7 +15,7 @@
 //! The small regularisations keep the matrix quasi-definite (an LDLᵀ exists without
 //! pivoting); iterative refinement against the unregularised matrix removes their bias.
 
-use super::ldl::{BandedLdl, Inertia};
+use super::ldl::{EnvelopeLdl, Inertia};
 use super::ocp::{StageDims, StageEval};
 use nalgebra::DMatrix;
 
@@ -30,7 +30,10 @@ pub struct KktLayout {
     /// Offset of stage k's link multipliers (they sit in block k + 1).
     pub link: Vec<usize>,
     pub n: usize,
-    pub bandwidth: usize,
+    /// First structurally non-zero column of each row of the lower triangle (the
+    /// factorisation's envelope): a stage's primal and local rows start at its own y_k, the
+    /// link rows of stage k at y_k too (they see both stages they join).
+    pub first: Vec<usize>,
     /// Number of equality rows (the negative pivots a correct factorisation has).
     pub rows: usize,
 }
@@ -55,14 +58,11 @@ impl KktLayout {
         // The last stage's link rows (none in a well-formed problem) would go at the end.
         link[k_n - 1] = at;
         at += dims[k_n - 1].link;
-        let mut b = 0;
+        let mut first = vec![0; at];
         for k in 0..k_n {
-            b = b.max(dims[k].nv.saturating_sub(1));
-            if dims[k].local > 0 {
-                b = b.max(local[k] + dims[k].local - 1 - y[k]);
-            }
-            if dims[k].link > 0 {
-                b = b.max(link[k] + dims[k].link - 1 - y[k]);
+            let rows = (y[k]..local[k] + dims[k].local).chain(link[k]..link[k] + dims[k].link);
+            for i in rows {
+                first[i] = y[k];
             }
         }
         KktLayout {
@@ -71,7 +71,7 @@ impl KktLayout {
             local,
             link,
             n: at,
-            bandwidth: b,
+            first,
             rows,
         }
     }
@@ -81,8 +81,8 @@ impl KktLayout {
 pub struct Kkt {
     pub layout: KktLayout,
     /// The unregularised matrix (for refinement residuals).
-    matrix: BandedLdl,
-    factors: BandedLdl,
+    matrix: EnvelopeLdl,
+    factors: EnvelopeLdl,
     pub delta_w: f64,
     pub delta_c: f64,
     scratch: Vec<f64>,
@@ -90,10 +90,10 @@ pub struct Kkt {
 
 impl Kkt {
     pub fn new(layout: KktLayout) -> Kkt {
-        let (n, b) = (layout.n, layout.bandwidth);
+        let n = layout.n;
         Kkt {
-            matrix: BandedLdl::new(n, b),
-            factors: BandedLdl::new(n, b),
+            matrix: EnvelopeLdl::new(layout.first.clone()),
+            factors: EnvelopeLdl::new(layout.first.clone()),
             layout,
             delta_w: 0.0,
             delta_c: 0.0,
@@ -265,9 +265,7 @@ mod tests {
         let mut dense = DMatrix::zeros(n, n);
         for i in 0..n {
             for j in 0..n {
-                if i.abs_diff(j) <= layout.bandwidth {
-                    dense[(i, j)] = kkt.matrix.get(i, j);
-                }
+                dense[(i, j)] = kkt.matrix.get(i, j);
             }
         }
         let rhs = DVector::from_fn(n, |_, _| rng.uniform() * 2.0 - 1.0);

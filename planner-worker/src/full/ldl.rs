@@ -1,24 +1,28 @@
-//! Symmetric banded LDLᵀ without pivoting, for the stage-ordered KKT system of the
-//! multiple-shooting problem (primal blocks of stage k, then the multipliers of the rows
-//! that link stage k to k + 1, then stage k + 1, ...).
+//! Symmetric LDLᵀ without pivoting in envelope (skyline) storage, for the stage-ordered KKT
+//! system of the multiple-shooting problem (primal blocks of stage k, then the multipliers
+//! of the rows that link stage k to k + 1, then stage k + 1, ...).
 //!
 //! The KKT matrix `[H + δ_w I, Jᵀ; J, −δ_c I]` with `H + δ_w I` positive definite is
 //! quasi-definite (Vanderbei 1995): it has an LDLᵀ factorisation for every symmetric
 //! ordering, with exactly as many negative pivots as there are constraint rows. The stage
 //! order eliminates each stage's primal block before the multipliers that couple it to the
-//! next stage, which is the order a Riccati recursion eliminates in: the pivots stay away
-//! from the tiny `−δ_c` and the fill stays inside the band. Cost O(n b²) for bandwidth b,
-//! linear in the number of stages.
+//! next stage, which is the order a Riccati recursion eliminates in.
+//!
+//! Row i stores columns `first[i] ..= i`, from its first structural non-zero on: the fill of
+//! an LDLᵀ without pivoting stays inside that envelope (Jennings 1966). In the stage order
+//! only the link multipliers reach back a whole stage; a primal row starts at its own stage,
+//! so the envelope holds about half of what a uniform band of the widest row would, and
+//! the factorisation costs Σ_i (i − first[i])², linear in the number of stages.
 
-// Index loops over rows and band columns read clearer than iterator chains here.
+// Index loops over rows and envelope columns read clearer than iterator chains here.
 #![allow(clippy::needless_range_loop)]
 
 #[derive(Clone, Debug)]
-pub struct BandedLdl {
-    n: usize,
-    /// Lower bandwidth: entries (i, j) with i − b ≤ j ≤ i are stored.
-    b: usize,
-    /// Row-major: row i holds columns i − b ..= i at `i * (b + 1) + (j + b − i)`.
+pub struct EnvelopeLdl {
+    /// First stored column of each row (≤ the row).
+    first: Vec<usize>,
+    /// Where row i's columns `first[i] ..= i` start in `data`.
+    start: Vec<usize>,
     data: Vec<f64>,
     /// Pivots after `factor`.
     d: Vec<f64>,
@@ -53,66 +57,80 @@ pub struct Inertia {
     pub zero: usize,
 }
 
-impl BandedLdl {
-    pub fn new(n: usize, b: usize) -> BandedLdl {
-        BandedLdl {
-            n,
-            b,
-            data: vec![0.0; n * (b + 1)],
-            d: vec![0.0; n],
-            w: vec![0.0; b + 1],
+impl EnvelopeLdl {
+    /// A zero matrix whose row i may hold columns `first[i] ..= i` (and, by symmetry, the
+    /// column above). Panics if some `first[i] > i`: the envelope is the caller's layout.
+    pub fn new(first: Vec<usize>) -> EnvelopeLdl {
+        let mut start = Vec::with_capacity(first.len());
+        let mut at = 0;
+        let mut widest = 0;
+        for (i, &f) in first.iter().enumerate() {
+            assert!(f <= i, "row {i} cannot start at column {f}");
+            start.push(at);
+            at += i - f + 1;
+            widest = widest.max(i - f + 1);
         }
+        EnvelopeLdl {
+            d: vec![0.0; first.len()],
+            first,
+            start,
+            data: vec![0.0; at],
+            w: vec![0.0; widest],
+        }
+    }
+
+    /// The uniform band of lower bandwidth `b` as an envelope.
+    pub fn banded(n: usize, b: usize) -> EnvelopeLdl {
+        EnvelopeLdl::new((0..n).map(|i| i.saturating_sub(b)).collect())
     }
 
     pub fn clear(&mut self) {
         self.data.fill(0.0);
     }
 
-    fn at(&self, i: usize, j: usize) -> usize {
-        debug_assert!(j <= i && i - j <= self.b, "({i}, {j}) outside the band");
-        i * (self.b + 1) + (j + self.b - i)
+    /// Stored entries (the envelope's size).
+    pub fn stored(&self) -> usize {
+        self.data.len()
     }
 
-    /// Add `v` to the symmetric entry (i, j) (either triangle).
+    /// Add `v` to the symmetric entry (i, j) (either triangle). Panics outside the
+    /// envelope: a layout that places an entry there is a bug.
     pub fn add(&mut self, i: usize, j: usize, v: f64) {
         let (i, j) = if i >= j { (i, j) } else { (j, i) };
-        let k = self.at(i, j);
-        self.data[k] += v;
+        assert!(j >= self.first[i], "({i}, {j}) outside the envelope");
+        self.data[self.start[i] + j - self.first[i]] += v;
     }
 
     pub fn get(&self, i: usize, j: usize) -> f64 {
         let (i, j) = if i >= j { (i, j) } else { (j, i) };
-        if i - j > self.b {
+        if j < self.first[i] {
             return 0.0;
         }
-        self.data[self.at(i, j)]
+        self.data[self.start[i] + j - self.first[i]]
     }
 
     /// Factor in place; the inertia counts pivots by sign (|d| ≤ `zero_tol` counts as zero).
     pub fn factor(&mut self, zero_tol: f64) -> Inertia {
-        let (n, b) = (self.n, self.b);
-        let width = b + 1;
-        for i in 0..n {
-            let lo = i.saturating_sub(b);
-            let row_i = i * width;
+        for i in 0..self.first.len() {
+            let (lo, row_i) = (self.first[i], self.start[i]);
             // L_ij for j < i, left to right: L_ij d_j = A_ij − Σ_{k<j} L_ik d_k L_jk.
             for j in lo..i {
-                let row_j = j * width;
-                let klo = lo.max(j.saturating_sub(b));
-                let s = self.data[row_i + (j + b - i)]
+                let (lo_j, row_j) = (self.first[j], self.start[j]);
+                let klo = lo.max(lo_j);
+                let s = self.data[row_i + j - lo]
                     - dot(
                         &self.w[klo - lo..j - lo],
-                        &self.data[row_j + (klo + b - j)..row_j + b],
+                        &self.data[row_j + klo - lo_j..row_j + j - lo_j],
                     );
                 self.w[j - lo] = s;
-                self.data[row_i + (j + b - i)] = s / self.d[j];
+                self.data[row_i + j - lo] = s / self.d[j];
             }
-            let mut dii = self.data[row_i + b];
+            let mut dii = self.data[row_i + i - lo];
             for j in lo..i {
-                dii -= self.w[j - lo] * self.data[row_i + (j + b - i)];
+                dii -= self.w[j - lo] * self.data[row_i + j - lo];
             }
             self.d[i] = dii;
-            self.data[row_i + b] = 1.0;
+            self.data[row_i + i - lo] = 1.0;
         }
         let mut inertia = Inertia {
             positive: 0,
@@ -131,23 +149,22 @@ impl BandedLdl {
         inertia
     }
 
-    /// Overwrite with another matrix of the same shape (before `factor`).
-    pub fn copy_from(&mut self, other: &BandedLdl) {
-        assert!(self.n == other.n && self.b == other.b, "shapes differ");
+    /// Overwrite with another matrix of the same envelope (before `factor`).
+    pub fn copy_from(&mut self, other: &EnvelopeLdl) {
+        assert!(self.first == other.first, "envelopes differ");
         self.data.copy_from_slice(&other.data);
     }
 
     /// `out = A x` of the (unfactored) symmetric matrix.
     pub fn symmetric_matvec(&self, x: &[f64], out: &mut [f64]) {
-        let (n, b) = (self.n, self.b);
-        let width = b + 1;
+        let n = self.first.len();
         out[..n].fill(0.0);
         for i in 0..n {
-            let lo = i.saturating_sub(b);
-            let row = &self.data[i * width..(i + 1) * width];
-            let mut s = row[b] * x[i];
+            let lo = self.first[i];
+            let row = &self.data[self.start[i]..=self.start[i] + i - lo];
+            let mut s = row[i - lo] * x[i];
             for j in lo..i {
-                let a = row[j + b - i];
+                let a = row[j - lo];
                 s += a * x[j];
                 out[j] += a * x[i];
             }
@@ -157,26 +174,24 @@ impl BandedLdl {
 
     /// Solve `A x = rhs` in place with the factors.
     pub fn solve(&self, x: &mut [f64]) {
-        let (n, b) = (self.n, self.b);
-        let width = b + 1;
+        let n = self.first.len();
+        // L y = rhs, row by row.
         for i in 0..n {
-            let lo = i.saturating_sub(b);
-            let mut s = x[i];
-            for j in lo..i {
-                s -= self.data[i * width + (j + b - i)] * x[j];
-            }
-            x[i] = s;
+            let lo = self.first[i];
+            let row = &self.data[self.start[i]..self.start[i] + i - lo];
+            x[i] -= dot(row, &x[lo..i]);
         }
         for i in 0..n {
             x[i] /= self.d[i];
         }
+        // Lᵀ x = y: x_i is final once every later row has been subtracted; scatter it.
         for i in (0..n).rev() {
-            let hi = (i + b).min(n - 1);
-            let mut s = x[i];
-            for j in i + 1..=hi {
-                s -= self.data[j * width + (i + b - j)] * x[j];
+            let lo = self.first[i];
+            let xi = x[i];
+            let row = &self.data[self.start[i]..self.start[i] + i - lo];
+            for (xj, l) in x[lo..i].iter_mut().zip(row) {
+                *xj -= l * xi;
             }
-            x[i] = s;
         }
     }
 }
@@ -227,7 +242,7 @@ mod tests {
         let mut rng = Rng::new(3);
         for &(n, b) in &[(7, 2), (30, 6), (61, 9)] {
             let (a, negatives) = random_kkt(&mut rng, n, b);
-            let mut ldl = BandedLdl::new(n, b);
+            let mut ldl = EnvelopeLdl::banded(n, b);
             for i in 0..n {
                 for j in i.saturating_sub(b)..=i {
                     ldl.add(i, j, a[(i, j)]);
@@ -243,5 +258,55 @@ mod tests {
             let err = (DVector::from_vec(x) - dense).amax();
             assert!(err < 1e-8, "n {n} b {b}: error {err}");
         }
+    }
+
+    /// A ragged envelope (rows starting anywhere up to 9 columns back, not monotone) with
+    /// primal and dual rows, diagonally dominant so that it is quasi-definite.
+    #[test]
+    fn an_envelope_solve_matches_a_dense_solve_and_counts_the_inertia() {
+        let mut rng = Rng::new(11);
+        let n = 60;
+        let dual = |i: usize| i % 4 == 3;
+        let first: Vec<usize> = (0..n)
+            .map(|i| i - ((rng.uniform() * 10.0) as usize).min(i))
+            .collect();
+        let mut a = DMatrix::<f64>::zeros(n, n);
+        for i in 0..n {
+            for j in first[i]..i {
+                if !(dual(i) && dual(j)) {
+                    let v = rng.uniform() - 0.5;
+                    a[(i, j)] = v;
+                    a[(j, i)] = v;
+                }
+            }
+        }
+        for i in 0..n {
+            let off: f64 = (0..n).filter(|&j| j != i).map(|j| a[(i, j)].abs()).sum();
+            a[(i, i)] = if dual(i) { -(off + 0.5) } else { off + 0.5 };
+        }
+        let mut ldl = EnvelopeLdl::new(first.clone());
+        for i in 0..n {
+            for j in first[i]..=i {
+                ldl.add(i, j, a[(i, j)]);
+            }
+        }
+        assert_eq!(ldl.get(5, n - 1), a[(5, n - 1)]);
+        let rhs = DVector::from_fn(n, |i, _| (i as f64 * 0.61).cos());
+        let mut product = vec![0.0; n];
+        ldl.symmetric_matvec(rhs.as_slice(), &mut product);
+        assert!((DVector::from_vec(product) - &a * &rhs).amax() < 1e-12);
+        let inertia = ldl.factor(1e-14);
+        let negatives = (0..n).filter(|&i| dual(i)).count();
+        assert_eq!((inertia.negative, inertia.positive), (negatives, n - negatives));
+        let dense = a.clone().lu().solve(&rhs).unwrap();
+        let mut x: Vec<f64> = rhs.iter().copied().collect();
+        ldl.solve(&mut x);
+        assert!((DVector::from_vec(x) - dense).amax() < 1e-10);
+    }
+
+    #[test]
+    #[should_panic(expected = "outside the envelope")]
+    fn an_entry_outside_the_envelope_is_a_bug_not_a_silent_write() {
+        EnvelopeLdl::new(vec![0, 1, 1]).add(1, 0, 1.0);
     }
 }

@@ -57,17 +57,19 @@ impl StageEval {
         }
     }
 
-    /// Zero everything a stage writes (evaluators may then add terms).
+    /// Zero everything a stage writes (evaluators may then add terms). The matrices are
+    /// zeroed through their slices (one memset each): `DMatrix::fill` goes element by
+    /// element, and the finite-difference Hessians clear a stage 23 times per iteration.
     pub fn clear(&mut self) {
         self.cost = 0.0;
         self.grad.fill(0.0);
         self.local.fill(0.0);
-        self.local_jac.fill(0.0);
+        self.local_jac.as_mut_slice().fill(0.0);
         self.link.fill(0.0);
-        self.link_jac.fill(0.0);
-        self.link_jac_next.fill(0.0);
+        self.link_jac.as_mut_slice().fill(0.0);
+        self.link_jac_next.as_mut_slice().fill(0.0);
         self.ineq.fill(0.0);
-        self.ineq_jac.fill(0.0);
+        self.ineq_jac.as_mut_slice().fill(0.0);
     }
 }
 
