@@ -286,26 +286,42 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
     if args.json {
         println!("{}", serde_json::to_string(&rows)?);
     } else {
+        let (what, baseline) = if args.stage == crate::plan::StageArg::Full {
+            ("stages 1-3", "stages 1-2")
+        } else {
+            ("stages 1-2", "stage 1")
+        };
         println!(
-            "stages 1-2, median of {} runs (baseline: stage 1 alone, same run)",
+            "{what}, median of {} runs (baseline: {baseline} alone, same runs)",
             args.runs
         );
         println!(
-            "{:<14} {:<4} {:<5} {:<8} {:>9} {:>11} {:>13} {:>7} {:>7} {:>7}",
+            "{:<14} {:<4} {:<5} {:<8} {:>9} {:>11} {:>14} {:>7} {:>7} {:>7}{}",
             "track",
             "veh",
             "mode",
             "profile",
             "time [s]",
             "compute [s]",
-            "stage 1 [s]",
+            format!("{baseline} [s]"),
             "ratio",
             "thrust",
-            "rate"
+            "rate",
+            if args.stage == crate::plan::StageArg::Full {
+                "  stage 2 [s]  status       iter  nodes"
+            } else {
+                ""
+            }
         );
         for r in &rows {
+            let stage3 = r.stage3.as_ref().map_or(String::new(), |s| {
+                format!(
+                    "  {:>11.3}  {:<11} {:>5} {:>6}",
+                    s.stage2_time_s, s.status, s.iterations, s.nodes
+                )
+            });
             println!(
-                "{:<14} {:<4} {:<5} {:<8} {:>9.3} {:>11.3} {:>13.3} {:>7.2} {:>6.1}% {:>6.1}%",
+                "{:<14} {:<4} {:<5} {:<8} {:>9.3} {:>11.3} {:>14.3} {:>7.2} {:>6.1}% {:>6.1}%{stage3}",
                 r.track,
                 r.vehicle,
                 r.mode,

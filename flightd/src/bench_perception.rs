@@ -9,7 +9,7 @@ use crate::plan::{ModeArg, PerceptionRequest, full_and_report, plan_and_report};
 use anyhow::Result;
 use model::config;
 use planner_worker::full::FullSettings;
-use planner_worker::perception::{Objectives, PerceptionWeights, warm_start_heading};
+use planner_worker::perception::{Objectives, PerceptionWeights, stage3_settings};
 use serde::Serialize;
 use std::path::Path;
 
@@ -72,10 +72,7 @@ pub fn run(args: &BenchPerceptionArgs) -> Result<()> {
                     m,
                     &poly,
                     base_report.clone(),
-                    &FullSettings {
-                        warm_start_heading: warm_start_heading(objectives, &request.weights),
-                        ..FullSettings::default()
-                    },
+                    &stage3_settings(objectives, &request.weights, FullSettings::default()),
                     Some(&request),
                 )?;
                 let e = crate::vision::evaluate_trajectory(&full.trajectory, &track, &camera);

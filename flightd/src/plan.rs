@@ -7,7 +7,7 @@ use model::perception::{Scene, UncertaintySettings};
 use model::track::Mode;
 use planner_worker::full::race::StageCost;
 use planner_worker::full::{FullPlan, FullSettings, plan_full};
-use planner_worker::perception::{Objectives, PerceptionWeights, race_costs, warm_start_heading};
+use planner_worker::perception::{Objectives, PerceptionWeights, race_costs, stage3_settings};
 use planner_worker::poly::planner::{PolyPlan, PolySettings, plan};
 use serde::Serialize;
 use std::path::PathBuf;
@@ -293,15 +293,17 @@ pub fn run(args: &PlanArgs) -> Result<()> {
             (report, traj)
         }
         StageArg::Full => {
-            let heading = match args.warm_start_heading {
-                Some(h) => (h > 0.0).then_some(h),
-                None => warm_start_heading(args.perception, &args.weights()),
-            };
-            let settings = FullSettings {
-                output_dt: args.dt,
-                warm_start_heading: heading,
-                ..Default::default()
-            };
+            let mut settings = stage3_settings(
+                args.perception,
+                &args.weights(),
+                FullSettings {
+                    output_dt: args.dt,
+                    ..Default::default()
+                },
+            );
+            if let Some(h) = args.warm_start_heading {
+                settings.warm_start_heading = (h > 0.0).then_some(h);
+            }
             let request = camera.as_ref().map(|camera| PerceptionRequest {
                 camera,
                 objectives: args.perception,

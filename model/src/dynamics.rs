@@ -150,6 +150,58 @@ impl Dynamics {
         (a, b)
     }
 
+    /// `(∂f/∂x)ᵀ w` without forming ∂f/∂x: the blocks of [`Dynamics::jacobians`] applied
+    /// transposed (the reverse-mode sweeps of the shooting problem's Hessians call this
+    /// four times per RK4 step; the 17 × 17 matrix and its product cost several times more).
+    pub fn jacobian_transpose_times(&self, x: &StateVector, w: &StateVector) -> StateVector {
+        let q: Vector4<f64> = x.fixed_rows::<4>(idx::Q).into_owned();
+        let v: Vector3<f64> = x.fixed_rows::<3>(idx::V).into_owned();
+        let om: Vector3<f64> = x.fixed_rows::<3>(idx::W).into_owned();
+        let f: Vector4<f64> = x.fixed_rows::<4>(idx::F).into_owned();
+        let (wp, wq, wv, ww) = (
+            w.fixed_rows::<3>(idx::P).into_owned(),
+            w.fixed_rows::<4>(idx::Q).into_owned(),
+            w.fixed_rows::<3>(idx::V).into_owned(),
+            w.fixed_rows::<3>(idx::W).into_owned(),
+        );
+        let r = rotation(&q);
+        let m = self.vehicle.mass;
+        let mut out = StateVector::zeros();
+        // q̇ = ½ q ⊗ [0, ω]
+        let omega_right = 0.5
+            * nalgebra::Matrix4::new(
+                0.0, -om.x, -om.y, -om.z, //
+                om.x, 0.0, om.z, -om.y, //
+                om.y, -om.z, 0.0, om.x, //
+                om.z, om.y, -om.x, 0.0,
+            );
+        let dq_dw = 0.5
+            * nalgebra::Matrix4x3::new(
+                -q[1], -q[2], -q[3], //
+                q[0], -q[3], q[2], //
+                q[3], q[0], -q[1], //
+                -q[2], q[1], q[0],
+            );
+        // v̇ = R e_z f_T/m + g − R D Rᵀ v
+        let body_v = r.transpose() * v;
+        let d_v_dq = d_rotate_dq(&q, &Vector3::z()) * (f.sum() / m)
+            - d_rotate_dq(&q, &(self.drag * body_v))
+            - r * self.drag * d_rotate_transpose_dq(&q, &v);
+        let bar_q = omega_right.tr_mul(&wq) + d_v_dq.tr_mul(&wv);
+        let bar_v = wp - (r * self.drag * r.transpose()).tr_mul(&wv);
+        // ω̇ = J⁻¹ (τ − ω × J ω)
+        let jw = self.inertia * om;
+        let d_gyro = skew(&om) * self.inertia - skew(&jw);
+        let jinv_w = self.inertia_inv.tr_mul(&ww);
+        let bar_w = dq_dw.tr_mul(&wq) - d_gyro.tr_mul(&jinv_w);
+        let bar_f = Vector4::repeat(r.column(2).dot(&wv) / m) + self.torque_alloc.tr_mul(&jinv_w);
+        out.fixed_rows_mut::<4>(idx::Q).copy_from(&bar_q);
+        out.fixed_rows_mut::<3>(idx::V).copy_from(&bar_v);
+        out.fixed_rows_mut::<3>(idx::W).copy_from(&bar_w);
+        out.fixed_rows_mut::<4>(idx::F).copy_from(&bar_f);
+        out
+    }
+
     /// One classical Runge-Kutta 4 step of length `dt` with the input held constant.
     ///
     /// The quaternion is renormalised afterwards: the optimisers must not be able to gain
@@ -322,6 +374,26 @@ mod tests {
             um[c] -= h;
             let col = (dyn_.derivative(&x, &up) - dyn_.derivative(&x, &um)) / (2.0 * h);
             assert!((b.column(c) - col).amax() < 1e-6, "input column {c}");
+        }
+    }
+
+    #[test]
+    fn the_transposed_jacobian_product_equals_the_jacobians_transpose_applied() {
+        let dyn_ = model();
+        let mut rng = crate::rng::Rng::new(5);
+        for _ in 0..20 {
+            let (mut x, u) = sample_state();
+            for v in x.iter_mut() {
+                *v += rng.uniform() - 0.5;
+            }
+            let w = StateVector::from_fn(|_, _| rng.uniform() * 2.0 - 1.0);
+            let (a, _) = dyn_.jacobians(&x, &u);
+            let want = a.tr_mul(&w);
+            let got = dyn_.jacobian_transpose_times(&x, &w);
+            assert!(
+                (got - want).amax() < 1e-12 * want.amax().max(1.0),
+                "{got} vs {want}"
+            );
         }
     }
 }

@@ -95,9 +95,8 @@ pub fn plan_perception_for_flight(
     let landmarks = track.landmarks();
     // Bounded: stage 3 stops after two minutes (checked at each iteration, after stages 1–2
     // took their seconds); a newer request cancels it, as it does stages 1–2.
-    let full_settings = crate::full::FullSettings {
+    let base = crate::full::FullSettings {
         output_dt: settings.dt,
-        warm_start_heading: crate::perception::warm_start_heading(objectives, weights),
         solver: crate::full::IpmSettings {
             time_limit: Some(STAGE3_TIME_LIMIT_S),
             cancel: settings
@@ -110,6 +109,7 @@ pub fn plan_perception_for_flight(
         },
         ..Default::default()
     };
+    let full_settings = crate::perception::stage3_settings(objectives, weights, base);
     // Time only: no costs, and stage 3 must then beat stage 2 to be taken.
     let costs = objectives
         .any()

@@ -11,7 +11,7 @@
 //!   structure keeps its size.
 //! - LA (eqs. 14–15): w_LA (1 − exp(−λ a²)) with a = arccos(bᵀ z_c), b the unit vector
 //!   from the vehicle to the warm start's position t_LA ahead (a fixed target, which keeps
-//!   the banded structure), z_c the optical axis; squaring a keeps the cost smooth at a = 0.
+//!   the stage structure), z_c the optical axis; squaring a keeps the cost smooth at a = 0.
 //! - PUM: w_PUM (L_PUM − L_floor) with L_floor = 6 ln(0.01 m), i.e. the log-volume of the
 //!   covariance above a 1 cm sphere: L_PUM itself turns negative below 1 m of uncertainty,
 //!   and a negative integrand would reward flying slower.
@@ -183,6 +183,25 @@ pub fn warm_start_heading(objectives: Objectives, weights: &PerceptionWeights) -
         .any()
         .then_some(weights.look_ahead_horizon_s)
         .filter(|h| *h > 0.0)
+}
+
+/// Stage 3's settings for a plan with these objectives, from `base`: the warm-start heading
+/// of [`warm_start_heading`], and for any perception objective the solver's step damping
+/// (`IpmSettings::step_damping`: the perception costs change faster along a Newton step
+/// than their quadratic model; split_s TOWP with PUM took 246 iterations without it).
+pub fn stage3_settings(
+    objectives: Objectives,
+    weights: &PerceptionWeights,
+    base: crate::full::FullSettings,
+) -> crate::full::FullSettings {
+    crate::full::FullSettings {
+        warm_start_heading: warm_start_heading(objectives, weights),
+        solver: crate::full::IpmSettings {
+            step_damping: objectives.any(),
+            ..base.solver
+        },
+        ..base
+    }
 }
 
 /// L_floor of the PUM integrand: the log-volume of a 1 cm covariance sphere.

@@ -3,7 +3,7 @@
 //! The barrier problem  min Σ cost_k − μ Σ ln s  s.t.  c = 0, l = 0, g + s = 0  is solved
 //! by Newton steps on its KKT conditions for a decreasing μ (Fiacco–McCormick, the update
 //! of Wächter & Biegler 2006), with
-//! - the stage-ordered KKT system of [`super::kkt`], one banded factorisation per step;
+//! - the stage-ordered KKT system of [`super::kkt`], one envelope factorisation per step;
 //! - the partitioned damped-BFGS Hessian of [`super::bfgs`];
 //! - an ℓ1 merit line search with the fraction-to-boundary rule and a second-order
 //!   correction of the constraints when the full step is rejected (Maratos effect).
@@ -348,6 +348,8 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
     }
     let mut nu: f64 = 1.0;
     let mut delta_w: f64 = 0.0;
+    // Step-length feedback on the proximal term (Levenberg–Marquardt style; see step 6).
+    let mut damping: f64 = 0.0;
     let tau_min: f64 = 0.99;
     let mu_min = settings.tolerance / 10.0;
     let status;
@@ -445,13 +447,15 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
         let mut factored = false;
         for _ in 0..40 {
             let inertia = kkt.factor(
-                trial_w.max(settings.primal_regularization),
+                trial_w.max(settings.primal_regularization).max(damping),
                 settings.delta_c,
             );
             if kkt.inertia_is_correct(inertia) {
                 factored = true;
                 break;
             }
+            // Below the damping a larger trial would factor the same matrix again.
+            trial_w = trial_w.max(damping);
             trial_w = if trial_w == 0.0 {
                 if last == 0.0 { 1e-4 } else { last / 3.0 }
             } else {
@@ -584,8 +588,20 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
             continue;
         };
         failures = 0;
+        // A step the line search cut below a tenth of what the bounds allow trusted the
+        // quadratic model too far: damp the next ones (shorter, closer to steepest descent,
+        // accepted whole) instead of crawling along a long direction at 1/64 of it; full
+        // steps take the damping back (`IpmSettings::step_damping`).
+        let floor = 10.0 * settings.primal_regularization;
+        if settings.step_damping {
+            if alpha < 0.1 * alpha_p {
+                damping = (damping * 10.0).clamp(floor, 1e6);
+            } else if alpha >= 0.5 * alpha_p {
+                damping = if damping > floor { damping / 10.0 } else { 0.0 };
+            }
+        }
         tracing::debug!(
-            "ipm {iterations:3}: objective {:.6} error {:.1e} violation {:.1e} mu {mu:.1e} nu {nu:.1e} alpha {alpha:.1e} (max {alpha_p:.1e}) delta_w {delta_w:.1e} |dy| {:.1e}",
+            "ipm {iterations:3}: objective {:.6} error {:.1e} violation {:.1e} mu {mu:.1e} nu {nu:.1e} alpha {alpha:.1e} (max {alpha_p:.1e}) delta_w {delta_w:.1e} damping {damping:.1e} |dy| {:.1e}",
             evals.iter().map(|e| e.cost).sum::<f64>(),
             res0.error(),
             res0.violation,

@@ -280,7 +280,7 @@ mod tests {
                 want[i]
             );
         }
-        // Every entry placed by the layout is inside the band: the dense matrix has the
+        // Every entry placed by the layout is inside the envelope: the dense matrix has the
         // blocks where the layout says (a link row sees both of its stages).
         assert!(dense[(layout.link[0], layout.y[1])].abs() > 0.0);
         assert!(dense[(layout.link[0], layout.y[0])].abs() > 0.0);

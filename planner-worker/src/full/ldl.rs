@@ -297,7 +297,10 @@ mod tests {
         assert!((DVector::from_vec(product) - &a * &rhs).amax() < 1e-12);
         let inertia = ldl.factor(1e-14);
         let negatives = (0..n).filter(|&i| dual(i)).count();
-        assert_eq!((inertia.negative, inertia.positive), (negatives, n - negatives));
+        assert_eq!(
+            (inertia.negative, inertia.positive),
+            (negatives, n - negatives)
+        );
         let dense = a.clone().lu().solve(&rhs).unwrap();
         let mut x: Vec<f64> = rhs.iter().copied().collect();
         ldl.solve(&mut x);

@@ -4,7 +4,7 @@
 //! - [`ocp`]: the staged NLP the solver sees (local, link and inequality rows per stage).
 //! - [`step`]: the discrete dynamics F (RK4 with substeps, q renormalised), exact Jacobians.
 //! - [`race`]: the race as a staged NLP: nodes, gates, limits, scaling, the warm start.
-//! - [`ldl`], [`kkt`]: the stage-ordered KKT system and its banded LDLᵀ.
+//! - [`ldl`], [`kkt`]: the stage-ordered KKT system and its envelope LDLᵀ.
 //! - [`bfgs`]: the partitioned damped-BFGS Hessian.
 //! - [`settings`], [`ipm`]: the interior-point method and its documented defaults.
 //! - [`verify`]: re-integration at 0.1 ms, limits between nodes, sampling for output.

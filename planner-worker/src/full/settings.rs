@@ -39,6 +39,14 @@ pub struct IpmSettings {
     /// 10 s lap; the last iterations of the proximal-regularised Newton steps creep). The plan is
     /// then verified by re-integration like a converged one.
     pub acceptable_objective_change: f64,
+    /// Step-length feedback on the proximal term (default off): after a step the line search
+    /// cut below a tenth of what the bounds allowed, the next ones are damped (δ_w ≥ 10×
+    /// `primal_regularization`, ×10 per further cut, at most 1e6), and steps of at least half
+    /// what the bounds allowed take it back (÷10).
+    /// Perception plans turn it on: their costs change faster than the quadratic model
+    /// over a Newton step (split_s TOWP with PUM: 246 iterations without, 145 with); the
+    /// time-optimal problems do not need it (split_s TOGT: 71 without, 155 with).
+    pub step_damping: bool,
     /// Wall-clock budget [s] (default none).
     pub time_limit: Option<f64>,
     /// Checked every iteration: once set, the solve stops with `Cancelled` (a newer plan
@@ -77,6 +85,7 @@ impl Default for IpmSettings {
             acceptable_violation: 1e-4,
             acceptable_iterations: 10,
             acceptable_objective_change: 1e-5,
+            step_damping: false,
             time_limit: None,
             cancel: None,
         }

@@ -174,8 +174,7 @@ pub fn step_vjp(
         }
         let mut bar_x = bar;
         for (i, c) in [0.0, 0.5, 0.5, 1.0].into_iter().enumerate().rev() {
-            let (a, _) = d.jacobians(&xi[i], u);
-            let bar_xi = a.tr_mul(&bar_k[i]);
+            let bar_xi = d.jacobian_transpose_times(&xi[i], &bar_k[i]);
             bar_u += bar_k[i].fixed_rows::<4>(idx::F);
             bar_x += bar_xi;
             if i > 0 {
