@@ -133,6 +133,21 @@ fn run(cli: Cli) -> Result<()> {
         bail!("--start-timeout must be a positive number of seconds");
     }
     let cfg = config::load_daemon(&cli.config)?;
+    // With a flight-stack instance, the status goes to the daemon (and its ground station),
+    // and commands come from it: subscribed before the (long) wait for the plan.
+    let status_node = match &cli.ipc_instance {
+        Some(instance) => {
+            let outbox = outbox::StatusOutbox::start(instance)?;
+            let node = ipc::node("controller-commands")?;
+            let commands = ipc::command_subscriber(&node, instance)?;
+            Some((node, outbox, commands))
+        }
+        None => None,
+    };
+    let status = status_node.as_ref().map(|(_, o, c)| Link {
+        status: o,
+        commands: c,
+    });
     let mut plan_source: Option<plans::IpcPlans> = None;
     let race = match (&cli.trajectory, &cli.ipc_instance) {
         (Some(path), _) => {
@@ -194,20 +209,6 @@ fn run(cli: Cli) -> Result<()> {
     } else {
         "not requested".into()
     };
-    // With a flight-stack instance, the status goes to the daemon (and its ground station).
-    let status_node = match &cli.ipc_instance {
-        Some(instance) => {
-            let outbox = outbox::StatusOutbox::start(instance)?;
-            let node = ipc::node("controller-commands")?;
-            let commands = ipc::command_subscriber(&node, instance)?;
-            Some((node, outbox, commands))
-        }
-        None => None,
-    };
-    let status = status_node.as_ref().map(|(_, o, c)| Link {
-        status: o,
-        commands: c,
-    });
     hal.handshake(&neutral, Duration::from_secs(20))
         .context("handshake with the flight controller")?;
     if cli.wait_for_start

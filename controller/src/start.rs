@@ -1,7 +1,9 @@
 //! Armed on the ground until the ground station's race start (`--wait-for-start`): the
 //! ground station's ARM starts the controller this way, its MISSION_START (flightd's START
 //! command) lets the race's take-off begin, and DISARM, LAND or the start timeout disarm the
-//! vehicle instead, as PX4 disarms a vehicle left armed on the ground.
+//! vehicle instead. PX4 itself disarms a vehicle left armed on the ground after
+//! COM_DISARM_PRFLT (10 s by default): against a real PX4 set it above `--start-timeout`, or
+//! the wait ends with "the flight controller disarmed before the start".
 
 use crate::{Link, status_message};
 use anyhow::Result;
@@ -31,6 +33,8 @@ pub fn wait_for_start(
     let since = Instant::now();
     let mut next = since;
     let mut last_time = hal.state().map_or(-1.0, |s| s.time);
+    let (mut answered, mut unanswered_since) = (true, Instant::now());
+    let mut silent_since: Option<Instant> = None;
     tracing::info!(
         "armed on the ground: waiting up to {:.0} s for the race start",
         timeout.as_secs_f64()
@@ -38,11 +42,23 @@ pub fn wait_for_start(
     let mut cycle = 0u64;
     loop {
         cycle += 1;
-        hal.send(neutral)?;
-        if lockstep && let Some(s) = hal.wait_state(last_time, Duration::from_millis(50)) {
-            last_time = s.time;
+        if lockstep {
+            // One setpoint, one simulator step: a setpoint is sent again only once the last
+            // one was answered (or after 2 s, taken for lost), never twice for one step.
+            if answered || unanswered_since.elapsed() > Duration::from_secs(2) {
+                hal.send(neutral)?;
+                answered = false;
+                unanswered_since = Instant::now();
+            }
+            if let Some(s) = hal.wait_state(last_time, Duration::from_millis(50)) {
+                last_time = s.time;
+                answered = true;
+            }
+        } else {
+            hal.send(neutral)?;
         }
-        next += PERIOD;
+        // Behind after a stall: the next cycle starts now, not in a burst of catch-ups.
+        next = (next + PERIOD).max(Instant::now());
         loop {
             let left = next.saturating_duration_since(Instant::now());
             if left.is_zero() {
@@ -54,6 +70,11 @@ pub fn wait_for_start(
             continue;
         }
         let waited = since.elapsed();
+        if hal.link().connected {
+            silent_since = None;
+        } else if silent_since.get_or_insert_with(Instant::now).elapsed() > Duration::from_secs(3) {
+            anyhow::bail!("lost the flight controller for 3 s while armed on the ground");
+        }
         if let Some(s) = hal.state() {
             let report = crate::StatusReport {
                 t: waited.as_secs_f64(),

@@ -21,6 +21,7 @@ pub mod jet;
 pub mod math;
 pub mod perception;
 pub mod rng;
+pub mod solid_gate;
 pub mod state;
 pub mod track;
 pub mod track_gen;

@@ -7,9 +7,10 @@ use model::Vehicle;
 use model::dynamics::{Dynamics, Input, StateVector};
 use model::math::rotation;
 use model::rng::Rng;
+use model::solid_gate::SolidGate;
 use model::state::{State, idx};
-use model::track::{GateShape, Track};
-use nalgebra::{Matrix3, Vector2, Vector3, Vector4};
+use model::track::Track;
+use nalgebra::{Matrix3, Vector3, Vector4};
 
 /// Why the flight ended.
 #[derive(Clone, Debug, PartialEq)]
@@ -32,91 +33,6 @@ impl std::fmt::Display for Crash {
             Crash::NonFinite => write!(f, "the state became non-finite"),
         }
     }
-}
-
-/// A gate as a solid object: its opening and the border around it.
-#[derive(Clone, Debug)]
-struct SolidGate {
-    name: String,
-    origin: Vector3<f64>,
-    rotation: Matrix3<f64>,
-    /// Outward edge normals and offsets of the opening in local (y, z): n·q ≤ b inside.
-    edges: Vec<(Vector2<f64>, f64)>,
-    frame_width: f64,
-    frame_depth: f64,
-    length: f64,
-    /// Balls and waypoints: passed when within this radius.
-    radius: Option<f64>,
-}
-
-impl SolidGate {
-    fn local(&self, p: &Vector3<f64>) -> Vector3<f64> {
-        self.rotation.transpose() * (p - self.origin)
-    }
-
-    /// Signed distance (a lower bound outside) of an in-plane point to the opening's border.
-    fn opening_distance(&self, q: &Vector2<f64>) -> f64 {
-        self.edges
-            .iter()
-            .map(|(n, b)| n.dot(q) - b)
-            .fold(f64::NEG_INFINITY, f64::max)
-    }
-
-    /// Does a ball of radius `r` at `p` touch the frame or a tunnel wall? The frame's cross
-    /// section is the rectangle `|x| ≤ (length + depth)/2`, `0 ≤ d ≤ frame_width` in (distance
-    /// along the passage, signed distance outward from the opening's edge); the ball touches
-    /// it when its centre is closer than r to that rectangle.
-    fn collides(&self, p: &Vector3<f64>, r: f64) -> bool {
-        if self.radius.is_some() {
-            return false;
-        }
-        let l = self.local(p);
-        let dx = (l.x.abs() - 0.5 * (self.length + self.frame_depth)).max(0.0);
-        if dx >= r {
-            return false;
-        }
-        let d = self.opening_distance(&Vector2::new(l.y, l.z));
-        let dd = (-d).max(d - self.frame_width).max(0.0);
-        dx * dx + dd * dd < r * r
-    }
-
-    /// Distance from `p` to the frame's cross-section (what `collides` compares with the
-    /// radius); infinite for balls and waypoints, which have no frame.
-    fn frame_distance(&self, p: &Vector3<f64>) -> f64 {
-        if self.radius.is_some() {
-            return f64::INFINITY;
-        }
-        let l = self.local(p);
-        let dx = (l.x.abs() - 0.5 * (self.length + self.frame_depth)).max(0.0);
-        let d = self.opening_distance(&Vector2::new(l.y, l.z));
-        let dd = (-d).max(d - self.frame_width).max(0.0);
-        (dx * dx + dd * dd).sqrt()
-    }
-
-    /// Crossed the exit plane inside the opening (or came within a ball's radius).
-    fn passed(&self, from: &Vector3<f64>, to: &Vector3<f64>) -> bool {
-        if let Some(radius) = self.radius {
-            return (to - self.origin).norm() <= radius;
-        }
-        let exit = 0.5 * self.length;
-        let (a, b) = (self.local(from), self.local(to));
-        if !(a.x < exit && b.x >= exit) {
-            return false;
-        }
-        let s = (exit - a.x) / (b.x - a.x);
-        let c = a + (b - a) * s;
-        self.opening_distance(&Vector2::new(c.y, c.z)) <= 0.0
-    }
-}
-
-fn edges(v: &[Vector2<f64>]) -> Vec<(Vector2<f64>, f64)> {
-    (0..v.len())
-        .map(|i| {
-            let d = v[(i + 1) % v.len()] - v[i];
-            let n = Vector2::new(d.y, -d.x) / d.norm();
-            (n, n.dot(&v[i]))
-        })
-        .collect()
 }
 
 pub struct Physics {
@@ -158,32 +74,7 @@ impl Physics {
         );
         start.q = Vector4::new(1.0, 0.0, 0.0, 0.0);
         let gates: Vec<SolidGate> = track
-            .map(|t| {
-                t.gates
-                    .iter()
-                    .map(|g| {
-                        let (edges_, length, radius) = match &g.shape {
-                            GateShape::Polygon {
-                                vertices, length, ..
-                            } => (edges(vertices), *length, None),
-                            GateShape::Ball { radius } => (Vec::new(), 0.0, Some(*radius)),
-                            GateShape::Waypoint { tolerance } => {
-                                (Vec::new(), 0.0, Some(*tolerance))
-                            }
-                        };
-                        SolidGate {
-                            name: g.name.clone(),
-                            origin: g.position,
-                            rotation: g.rotation,
-                            edges: edges_,
-                            frame_width: g.frame_width,
-                            frame_depth: g.frame_depth,
-                            length,
-                            radius,
-                        }
-                    })
-                    .collect()
-            })
+            .map(|t| t.gates.iter().map(SolidGate::new).collect())
             .unwrap_or_default();
         let sequence = track
             .map(|t| (0..t.laps).flat_map(|_| 0..t.gates.len()).collect())
@@ -236,7 +127,7 @@ impl Physics {
     pub fn nearest_frame(&self, p: &Vector3<f64>) -> Option<(&str, f64)> {
         self.gates
             .iter()
-            .map(|g| (g.name.as_str(), g.frame_distance(p)))
+            .map(|g| (g.name(), g.frame_distance(p)))
             .filter(|(_, d)| d.is_finite())
             .min_by(|a, b| a.1.total_cmp(&b.1))
     }
@@ -250,7 +141,7 @@ impl Physics {
             if let Some(&next) = self.sequence.get(passed.len())
                 && self.gates[next].passed(&w[0].1, &w[1].1)
             {
-                passed.push((self.gates[next].name.clone(), w[1].0));
+                passed.push((self.gates[next].name().to_string(), w[1].0));
             }
         }
         passed
@@ -356,14 +247,15 @@ impl Physics {
         let radius = self.dynamics.vehicle.collision_radius;
         if let Some(gate) = self.gates.iter().find(|gt| gt.collides(&p, radius)) {
             self.crash = Some(Crash::GateFrame {
-                gate: gate.name.clone(),
+                gate: gate.name().to_string(),
             });
             return;
         }
         if let Some(&next) = self.sequence.get(self.passed.len())
             && self.gates[next].passed(&before, &p)
         {
-            self.passed.push((self.gates[next].name.clone(), self.time));
+            self.passed
+                .push((self.gates[next].name().to_string(), self.time));
         }
     }
 

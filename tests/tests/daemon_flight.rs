@@ -63,6 +63,15 @@ fn daemon_flies_split_s_and_a_ground_station_sees_it() {
     );
     assert!(texts.iter().any(|t| t.contains("ready")), "{texts:?}");
     assert!(
+        texts.iter().any(|t| t.starts_with("plan 1 ready: ")),
+        "{texts:?}"
+    );
+    // Every gate, in order, from the positions the controller reported.
+    let gates: Vec<&String> = texts.iter().filter(|t| t.starts_with("gate ")).collect();
+    assert_eq!(gates.len(), 14, "{texts:?}");
+    assert_eq!(gates[0], "gate g1 passed (1/14)", "{texts:?}");
+    assert!(gates[13].ends_with("passed (14/14)"), "{texts:?}");
+    assert!(
         texts.iter().any(|t| t == "flight finished: landed"),
         "{texts:?}"
     );
@@ -231,7 +240,7 @@ fn a_dropped_and_restored_ground_station_link_does_not_touch_the_flight() {
 
 /// What a ground station saw while it armed the vehicle through flightd (no `--fly`) and,
 /// after `on_ground` position reports from the armed vehicle, sent `then` (repeated every
-/// 0.3 s until accepted); in flight, `in_flight` once.
+/// 0.3 s until accepted); a metre up in the air, `in_flight` once.
 #[derive(Default, Debug)]
 struct ArmedSession {
     texts: Vec<String>,
@@ -242,6 +251,8 @@ struct ArmedSession {
     /// Highest altitude reported before `then` was accepted.
     waiting_altitude_max: f32,
     positions_waiting: usize,
+    /// From `then` accepted to the daemon's closing text.
+    then_to_end: Option<Duration>,
 }
 
 fn armed_session(
@@ -254,6 +265,7 @@ fn armed_session(
     let mut r = ArmedSession::default();
     let (mut daemon, mut last_sent) = (None, Instant::now());
     let (mut in_flight_sent, mut stats) = (false, RxStats::default());
+    let mut then_accepted: Option<Instant> = None;
     let mut frames = Vec::new();
     let mut buf = [0u8; 2048];
     let then_param = if then == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM {
@@ -303,6 +315,7 @@ fn armed_session(
                         r.then_rejected += 1;
                     } else if r.then.is_none() {
                         r.then = Some(a.result);
+                        then_accepted = Some(Instant::now());
                     } else {
                         r.in_flight = Some(a.result);
                     }
@@ -319,7 +332,10 @@ fn armed_session(
                     r.positions_waiting += 1;
                     r.waiting_altitude_max = r.waiting_altitude_max.max(-p.z);
                 }
-                m if is_contour(m) && !in_flight_sent && r.then.is_some() => {
+                // Up in the air (a metre above the ground): the in-flight command.
+                MavMessage::LOCAL_POSITION_NED(p)
+                    if r.then.is_some() && -p.z > 1.0 && !in_flight_sent =>
+                {
                     if let (Some(cmd), Some(to)) = (in_flight, daemon) {
                         in_flight_sent = true;
                         common::send_command_with(ground, to, 255, cmd, 0.0);
@@ -329,6 +345,7 @@ fn armed_session(
             }
         }
     }
+    r.then_to_end = then_accepted.map(|t| t.elapsed());
     eprintln!("{r:?}");
     r
 }
@@ -386,7 +403,77 @@ fn a_vehicle_armed_from_the_ground_station_is_disarmed_on_the_ground_without_fly
         r.texts.iter().any(|t| t == "disarmed on the ground"),
         "{r:?}"
     );
+    // By the disarm, not by the controller's 60 s start timeout.
+    assert!(
+        r.then_to_end.is_some_and(|d| d < Duration::from_secs(10)),
+        "{r:?}"
+    );
     let outcome = flight.outcome();
     assert_eq!(outcome["crashed"], false, "{outcome}");
     assert_eq!(outcome["gates_passed"], 0, "{outcome}");
+}
+
+/// A ground station's replan that cannot be flown (a gate clearance no gate can keep, in
+/// MAV_CMD_USER_1's param2) during the take-off: flightd passes the planner's error, naming
+/// the gate, to the ground station, and the vehicle flies on with the plan it has.
+#[test]
+fn an_infeasible_replan_in_flight_is_reported_and_the_vehicle_flies_on() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    use mavlink::dialects::common::*;
+    let mut flight = common::DaemonFlight::start("infeasible", true);
+    let ground = flight.ground.try_clone().unwrap();
+    let (mut sent, mut ack) = (false, None);
+    let mut texts = common::StatusTexts::default();
+    let mut stats = RxStats::default();
+    let mut frames = Vec::new();
+    let mut buf = [0u8; 2048];
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while Instant::now() < deadline && !texts.any(|t| t.starts_with("flight finished")) {
+        let Ok((n, from)) = ground.recv_from(&mut buf) else {
+            continue;
+        };
+        frames.clear();
+        wire::decode(&buf[..n], false, &mut stats, &mut frames);
+        for f in &frames {
+            match &f.message {
+                m if is_contour(m) && !sent => {
+                    sent = true;
+                    let (margin, clearance) = (0.0, 0.6);
+                    let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                        target_system: 1,
+                        target_component: 191,
+                        command: MavCmd::MAV_CMD_USER_1,
+                        param1: margin,
+                        param2: clearance,
+                        ..Default::default()
+                    });
+                    let header = mavlink::MavHeader {
+                        system_id: 255,
+                        component_id: 190,
+                        sequence: 0,
+                    };
+                    let mut out = Vec::new();
+                    hal::wire::encode(header, &msg, &mut out);
+                    ground.send_to(&out, from).unwrap();
+                }
+                MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_USER_1 => {
+                    ack = Some(a.result);
+                }
+                MavMessage::STATUSTEXT(t) => texts.push(t),
+                _ => {}
+            }
+        }
+    }
+    eprintln!("{texts:?}");
+    assert_eq!(ack, Some(MavResult::MAV_RESULT_ACCEPTED), "{texts:?}");
+    let failure = texts
+        .texts
+        .iter()
+        .find(|t| t.starts_with("plan 2 failed; flying on: "))
+        .unwrap_or_else(|| panic!("no failure reported: {texts:?}"));
+    assert!(failure.contains("gate g"), "{failure}");
+    assert!(texts.any(|t| t == "flight finished: landed"), "{texts:?}");
+    let outcome = flight.outcome();
+    assert_eq!(outcome["crashed"], false, "{outcome}");
+    assert_eq!(outcome["gates_passed"], 14, "{outcome}");
 }

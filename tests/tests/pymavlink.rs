@@ -6,6 +6,10 @@ use tests::{free_udp_port, spawn_sim, workspace};
 
 mod common;
 
+/// The daemon flight below shares 2 cores with its planner worker: the other tests of this
+/// binary wait for it (a starved controller looks hung to its daemon).
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn pymavlink_available() -> bool {
     Command::new("python3")
         .args(["-c", "import pymavlink"])
@@ -15,6 +19,7 @@ fn pymavlink_available() -> bool {
 
 #[test]
 fn pymavlink_reads_heartbeat_and_position_arms_and_switches_mode() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     if !pymavlink_available() {
         // CI installs it; elsewhere say why nothing was checked.
         assert!(
@@ -42,6 +47,7 @@ fn pymavlink_reads_heartbeat_and_position_arms_and_switches_mode() {
 /// sends, flightd accepts pymavlink's signed command and ignores the same command unsigned.
 #[test]
 fn pymavlink_verifies_flightd_signatures_and_flightd_only_obeys_signed_commands() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     if !pymavlink_available() {
         assert!(
             std::env::var("CI").is_err(),
@@ -102,6 +108,7 @@ fn pymavlink_verifies_flightd_signatures_and_flightd_only_obeys_signed_commands(
 /// landing.
 #[test]
 fn a_pymavlink_ground_station_arms_starts_and_follows_a_lockstep_daemon_flight() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     if !pymavlink_available() {
         assert!(
             std::env::var("CI").is_err(),

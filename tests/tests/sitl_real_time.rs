@@ -16,6 +16,9 @@ fn real_time_flight_passes_every_gate_and_lands() {
     assert_clean_race(&r);
     assert_eq!(r["lockstep"], false);
     assert_eq!(r["perception"], "pum", "{r}");
+    // Planned with PUM (a stage-2 fallback would be about 0.52 m; docs/PERCEPTION.md).
+    let u = r["planned_mean_uncertainty_m"].as_f64().unwrap();
+    assert!(u > 0.0 && u < 0.35, "{r}");
 }
 
 /// In-flight replanning, as a ground station asks for it: `flightd run --fly` in real time,
@@ -78,17 +81,16 @@ fn a_replan_requested_in_flight_takes_over_and_the_race_is_finished() {
     assert_eq!(outcome["gates_passed"], 14, "{outcome}");
 }
 
-/// A hung controller (SIGSTOP mid-flight): the daemon notices its status has stopped, stops
-/// it and tells the ground station; the flight controller's failsafe lands the vehicle
-/// (holds, then lands and disarms) instead of it falling.
-#[test]
-fn a_hung_controller_is_stopped_and_the_flight_controller_lands_the_vehicle() {
+/// A controller that stops mid-flight, frozen (`signal` SIGSTOP) or killed (SIGKILL): the
+/// daemon says `reported` to the ground station, and the flight controller's failsafe lands
+/// the vehicle (holds, then lands and disarms) instead of it falling.
+fn controller_fault_in_take_off(name: &str, signal: i32, reported: &str) {
     use hal::wire::{self, RxStats};
     use mavlink::dialects::common::*;
     use std::time::{Duration, Instant};
 
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let mut flight = common::DaemonFlight::start("hung", false);
+    let mut flight = common::DaemonFlight::start(name, false);
     let ground = &flight.ground;
     let instance = flight.instance.clone();
     let mut contour = 0;
@@ -109,7 +111,7 @@ fn a_hung_controller_is_stopped_and_the_flight_controller_lands_the_vehicle() {
                     if v.name.to_str().unwrap_or("") == "contour_m" =>
                 {
                     contour += 1;
-                    // In the take-off climb: freeze the controller.
+                    // In the take-off climb: stop the controller.
                     if contour == 15 && stopped_pid.is_none() {
                         let out = std::process::Command::new("pgrep")
                             .args(["-f", &format!("controller.*--ipc-instance {instance}")])
@@ -120,9 +122,9 @@ fn a_hung_controller_is_stopped_and_the_flight_controller_lands_the_vehicle() {
                             .next()
                             .and_then(|l| l.trim().parse().ok())
                             .expect("the controller runs");
-                        // SAFETY: SIGSTOP to the controller this test's daemon started.
+                        // SAFETY: a signal to the controller this test's daemon started.
                         unsafe {
-                            libc::kill(pid, libc::SIGSTOP);
+                            libc::kill(pid, signal);
                         }
                         stopped_pid = Some(pid);
                     }
@@ -133,12 +135,40 @@ fn a_hung_controller_is_stopped_and_the_flight_controller_lands_the_vehicle() {
         }
     }
     eprintln!("{texts:?}");
-    assert!(stopped_pid.is_some(), "never froze the controller");
+    assert!(stopped_pid.is_some(), "never stopped the controller");
+    assert!(texts.iter().any(|t| t.starts_with(reported)), "{texts:?}");
+    // Not restarted: no controller of this instance runs any more.
+    std::thread::sleep(Duration::from_millis(500));
+    let running = std::process::Command::new("pgrep")
+        .args(["-f", &format!("controller.*--ipc-instance {instance}")])
+        .output()
+        .unwrap();
     assert!(
-        texts.iter().any(|t| t.starts_with("controller silent")),
-        "{texts:?}"
+        String::from_utf8_lossy(&running.stdout).trim().is_empty(),
+        "a controller runs again: {}",
+        String::from_utf8_lossy(&running.stdout)
     );
     // The simulated PX4 holds, lands and disarms; the simulator then stops by itself.
     let outcome = flight.outcome();
     assert_eq!(outcome["crashed"], false, "{outcome}");
+    assert_eq!(outcome["gates_passed"], 0, "{outcome}");
+}
+
+/// A hung controller (SIGSTOP mid-flight): the daemon notices its status has stopped, stops
+/// it and tells the ground station; the failsafe lands the vehicle.
+#[test]
+fn a_hung_controller_is_stopped_and_the_flight_controller_lands_the_vehicle() {
+    controller_fault_in_take_off("hung", libc::SIGSTOP, "controller silent");
+}
+
+/// A killed controller (SIGKILL mid-flight): the daemon reports it (and does not restart it:
+/// a controller restarted in the air must not take off again); the failsafe lands the
+/// vehicle.
+#[test]
+fn a_killed_controller_is_reported_and_the_flight_controller_lands_the_vehicle() {
+    controller_fault_in_take_off(
+        "killed",
+        libc::SIGKILL,
+        "controller stopped: flight controller failsafe",
+    );
 }

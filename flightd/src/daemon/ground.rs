@@ -20,8 +20,10 @@ use nalgebra::{Vector3, Vector4};
 pub struct GroundCommand {
     pub from: (u8, u8),
     pub command: MavCmd,
-    /// COMMAND_LONG's param1 (ARM_DISARM: 1 arms, 0 disarms).
+    /// COMMAND_LONG's param1 (ARM_DISARM: 1 arms, 0 disarms; USER_1: the margin).
     pub param1: f32,
+    /// param2 (USER_1: the gate clearance).
+    pub param2: f32,
 }
 
 pub struct GroundStation {
@@ -38,6 +40,8 @@ pub struct GroundStation {
     signing: Option<(Signer, Verifier)>,
     /// Commands refused for a missing or bad signature.
     pub unsigned_refused: u64,
+    /// The `id` of the last chunked STATUSTEXT.
+    text_id: u16,
 }
 
 impl GroundStation {
@@ -64,6 +68,7 @@ impl GroundStation {
             sequence: 0,
             buffer: Vec::with_capacity(300),
             send_errors: 0,
+            text_id: 0,
         })
     }
 
@@ -197,6 +202,7 @@ impl GroundStation {
                     from,
                     command: c.command,
                     param1: c.param1,
+                    param2: c.param2,
                 });
             }
         }
@@ -214,12 +220,78 @@ impl GroundStation {
         }));
     }
 
+    /// STATUSTEXT; a text longer than the field's 50 bytes goes out in MAVLink 2 chunks of
+    /// exactly 50 bytes (one non-zero `id`, `chunk_seq` from 0, the last chunk
+    /// NUL-terminated), which QGroundControl and MAVProxy put back together byte-wise.
     pub fn text(&mut self, severity: MavSeverity, text: &str) {
-        self.send(&MavMessage::STATUSTEXT(STATUSTEXT_DATA {
-            severity,
-            text: text.into(),
-            id: 0,
-            chunk_seq: 0,
-        }));
+        let chunks = text_chunks(text);
+        let id = if chunks.len() > 1 {
+            self.text_id = self.text_id.wrapping_add(1).max(1);
+            self.text_id
+        } else {
+            0
+        };
+        for (seq, chunk) in chunks.iter().enumerate() {
+            self.send(&MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+                severity,
+                text: (*chunk).into(),
+                id,
+                chunk_seq: seq as u8,
+            }));
+        }
+    }
+}
+
+/// STATUSTEXT's text field.
+const TEXT_BYTES: usize = 50;
+
+/// `text` cut into 50-byte pieces, NUL-padded (a multi-byte character may straddle two:
+/// receivers join the bytes before decoding); a text that fills its last piece exactly gets
+/// an empty one after it (the NUL that ends a chunked text).
+fn text_chunks(text: &str) -> Vec<[u8; TEXT_BYTES]> {
+    let bytes = text.as_bytes();
+    let mut chunks: Vec<[u8; TEXT_BYTES]> = bytes
+        .chunks(TEXT_BYTES)
+        .map(|c| {
+            let mut chunk = [0u8; TEXT_BYTES];
+            chunk[..c.len()].copy_from_slice(c);
+            chunk
+        })
+        .collect();
+    if chunks.is_empty() || (chunks.len() > 1 && bytes.len().is_multiple_of(TEXT_BYTES)) {
+        chunks.push([0u8; TEXT_BYTES]);
+    }
+    chunks
+}
+
+#[cfg(test)]
+mod tests {
+    use super::text_chunks;
+
+    #[test]
+    fn long_texts_are_cut_into_50_byte_chunks_that_join_back_into_the_text() {
+        let joined = |chunks: &[[u8; 50]]| {
+            let bytes: Vec<u8> = chunks.concat().into_iter().filter(|b| *b != 0).collect();
+            String::from_utf8(bytes).unwrap()
+        };
+        assert_eq!(joined(&text_chunks("plan ready")), "plan ready");
+        assert_eq!(text_chunks("plan ready").len(), 1);
+        let exact = "x".repeat(50);
+        assert_eq!(
+            text_chunks(&exact).len(),
+            1,
+            "one full chunk needs no NUL after it"
+        );
+        let long = format!("{}{}", "é".repeat(30), "tail");
+        let chunks = text_chunks(&long);
+        assert_eq!(chunks.len(), 2);
+        assert_eq!(joined(&chunks), long, "a character split over two chunks");
+        let chunks = text_chunks(&"y".repeat(100));
+        assert_eq!(
+            chunks.len(),
+            3,
+            "a full last chunk is followed by an empty one"
+        );
+        assert_eq!(chunks[2], [0u8; 50]);
     }
 }

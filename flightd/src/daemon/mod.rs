@@ -5,17 +5,20 @@
 //! SIGTERM / Ctrl-C stop the children cleanly.
 
 pub mod backoff;
+pub mod commands;
 pub mod ground;
 pub mod notify;
 
 use crate::children::{STOP_GRACE, request_stop, sibling};
 use anyhow::{Context, Result};
 use backoff::Backoff;
+use commands::{Action, Context as CommandContext, Flight, decide};
 use ground::GroundStation;
 use ipc::{MODE_TOGT, MODE_TOWP, PROFILE_QUALITY, PlanRequest, UpdateConnections};
-use mavlink::dialects::common::{MavCmd, MavResult, MavSeverity};
+use mavlink::dialects::common::MavSeverity;
 use model::config::{self, DaemonConfig};
 use model::perception::uncertainty::{Scene, UncertaintySettings, pum_of_vehicle, uncertainty_m};
+use model::solid_gate::GateSequence;
 use model::track::Mode;
 use nalgebra::{Vector3, Vector4};
 use notify::Notifier;
@@ -53,6 +56,11 @@ pub struct RunArgs {
 enum Event {
     Beat(ipc::Heartbeat),
     Status(ipc::ControllerStatus),
+    /// A plan result: its request id and the planned lap (total) time, or why it failed.
+    Plan {
+        id: u64,
+        outcome: Result<f64, String>,
+    },
 }
 
 fn spawn_worker(args: &RunArgs) -> Result<Child> {
@@ -76,8 +84,8 @@ async fn stop(child: &mut Child) {
     let _ = child.kill().await;
 }
 
-/// Heartbeats from shared memory, forwarded to the async supervisor (iceoryx2 ports stay on
-/// this thread).
+/// Heartbeats, controller status and plan results from shared memory, forwarded to the
+/// async supervisor (iceoryx2 ports stay on this thread).
 fn listen(instance: String) -> Result<tokio::sync::mpsc::Receiver<Event>> {
     let (tx, rx) = tokio::sync::mpsc::channel(256);
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
@@ -87,9 +95,10 @@ fn listen(instance: String) -> Result<tokio::sync::mpsc::Receiver<Event>> {
             let setup = ipc::node("flightd-listener").and_then(|n| {
                 let beats = ipc::heartbeat_subscriber(&n, &instance)?;
                 let status = ipc::status_subscriber(&n, &instance)?;
-                Ok((n, (beats, status)))
+                let results = ipc::result_subscriber(&n, &instance)?;
+                Ok((n, (beats, status, results)))
             });
-            let (node, (subscriber, status)) = match setup {
+            let (node, (subscriber, status, results)) = match setup {
                 Ok(v) => {
                     let _ = ready_tx.send(Ok(()));
                     v
@@ -100,6 +109,17 @@ fn listen(instance: String) -> Result<tokio::sync::mpsc::Receiver<Event>> {
                 }
             };
             while node.wait(Duration::from_millis(20)).is_ok() {
+                // Only the few bytes that matter leave the (megabyte) sample.
+                while let Ok(Some(r)) = results.receive() {
+                    let outcome = if r.status == ipc::PLAN_OK {
+                        Ok(r.total_time_s)
+                    } else {
+                        Err(ipc::read_text(&r.error))
+                    };
+                    if tx.blocking_send(Event::Plan { id: r.id, outcome }).is_err() {
+                        return;
+                    }
+                }
                 while let Ok(Some(s)) = status.receive() {
                     if tx.blocking_send(Event::Status(*s)).is_err() {
                         return;
@@ -185,14 +205,16 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
     let mut ready = false;
     let mut last_watchdog = Instant::now();
     let mut controller: Option<Child> = None;
-    // A controller started by the ground station's ARM waits on the ground for its START.
-    let mut waiting_for_start = false;
-    // Whether the running controller has left the ground (reported a phase past ARMED).
-    let mut raced = false;
+    // What the daemon knows of the controller's flight, and whether the newest plan failed.
+    let mut flight = Flight::IDLE;
+    let mut failed_plan: Option<u64> = None;
     let mut plan_id = 0u64;
     let mut replan_sent: Option<Instant> = None;
     let mut last_status_at: Option<Instant> = None;
     let mut error_since: Option<Instant> = None;
+    // The gates, passed by the positions the controller reports (the simulator's test).
+    let mut gates = GateSequence::new(&cfg.track);
+    let mut last_position: Option<Vector3<f64>> = None;
     tracing::info!(instance = args.instance, "supervising the planner worker");
     loop {
         tokio::select! {
@@ -232,9 +254,47 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                 ground.sys_status(healthy, load.clamp(0.0, 1000.0) as u16);
             }
             Some(event) = events.recv() => match event {
+                Event::Plan { id, outcome } => match outcome {
+                    Ok(total) => {
+                        failed_plan = None;
+                        ground.text(
+                            MavSeverity::MAV_SEVERITY_INFO,
+                            &format!("plan {id} ready: {total:.2} s"),
+                        );
+                    }
+                    Err(why) => {
+                        tracing::warn!(id, "plan failed: {why}");
+                        // A failed replan in the air leaves the flown plan; on the ground
+                        // there is nothing to start with until a plan succeeds.
+                        let flying = if flight.in_air() {
+                            "; flying on"
+                        } else {
+                            failed_plan = Some(id);
+                            ""
+                        };
+                        ground.text(
+                            MavSeverity::MAV_SEVERITY_ERROR,
+                            &format!("plan {id} failed{flying}: {why}"),
+                        );
+                    }
+                },
                 Event::Status(s) => {
                     last_status_at = Some(Instant::now());
-                    raced |= s.phase != ipc::PHASE_ARMED;
+                    if controller.as_ref().and_then(Child::id) == Some(s.pid) {
+                        flight.on_status(s.phase);
+                    }
+                    let p = Vector3::from(s.position);
+                    let total = gates.total();
+                    if s.phase != ipc::PHASE_ARMED
+                        && let Some(from) = last_position
+                        && let Some((name, n)) = gates.advance(&from, &p)
+                    {
+                        ground.text(
+                            MavSeverity::MAV_SEVERITY_INFO,
+                            &format!("gate {name} passed ({n}/{total})"),
+                        );
+                    }
+                    last_position = Some(p);
                     if last_status.is_some_and(|l| l.plan_id != s.plan_id) && s.plan_id > 0 {
                         ground.text(
                             MavSeverity::MAV_SEVERITY_INFO,
@@ -279,7 +339,9 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                             ipc::send_request(&requests, plan_request(cfg, plan_id))?;
                             if args.fly {
                                 controller = Some(spawn_controller(args, false)?);
-                                raced = false;
+                                flight = Flight::started(false);
+                                gates.reset();
+                                last_position = None;
                             }
                         }
                     }
@@ -288,89 +350,45 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
             _ = tick.tick() => {
                 requests.update_connections()?;
                 for cmd in ground.poll_commands(&gs.allowed_system_ids) {
-                    // Armed on the ground and saying so: the controller takes START and DISARM.
-                    let armed_on_ground = waiting_for_start
-                        && last_status.is_some_and(|s| {
-                            s.phase == ipc::PHASE_ARMED
-                                && controller.as_ref().and_then(Child::id) == Some(s.pid)
-                        });
-                    let result = match cmd.command {
-                        // Arm: start the controller, which arms the flight controller and
-                        // holds the vehicle on the ground until MISSION_START.
-                        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM if cmd.param1 > 0.5 => {
-                            if controller.is_some() {
-                                MavResult::MAV_RESULT_ACCEPTED
-                            } else if ready {
-                                controller = Some(spawn_controller(args, true)?);
-                                waiting_for_start = true;
-                                raced = false;
-                                ground.text(MavSeverity::MAV_SEVERITY_INFO, "arming: the race starts on MISSION_START");
-                                MavResult::MAV_RESULT_ACCEPTED
-                            } else {
-                                MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+                    let context = CommandContext { ready, failed_plan };
+                    let decision = decide(cmd.command, cmd.param1, cmd.param2, &flight, &context);
+                    if let Some(action) = &decision.action {
+                        match action {
+                            Action::StartController { wait_for_start } => {
+                                controller = Some(spawn_controller(args, *wait_for_start)?);
+                                gates.reset();
+                                last_position = None;
                             }
-                        }
-                        // Disarm: on the ground only; in the air, land first.
-                        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
-                            if controller.is_none() {
-                                MavResult::MAV_RESULT_ACCEPTED
-                            } else if armed_on_ground {
+                            Action::Send(kind) => {
                                 command_id += 1;
-                                ipc::send_command(&commands, ipc::ControllerCommand::disarm(command_id))?;
-                                waiting_for_start = false;
-                                MavResult::MAV_RESULT_ACCEPTED
-                            } else if waiting_for_start {
-                                // Still arming (taking the plan, the handshake).
-                                MavResult::MAV_RESULT_TEMPORARILY_REJECTED
-                            } else {
-                                ground.text(MavSeverity::MAV_SEVERITY_WARNING, "disarm refused in flight: land first");
-                                MavResult::MAV_RESULT_DENIED
+                                let command = match *kind {
+                                    ipc::COMMAND_START => ipc::ControllerCommand::start(command_id),
+                                    ipc::COMMAND_DISARM => ipc::ControllerCommand::disarm(command_id),
+                                    _ => ipc::ControllerCommand::land(command_id),
+                                };
+                                ipc::send_command(&commands, command)?;
+                            }
+                            // In the air: the rest of the flown plan from the state predicted
+                            // `replan_switch_ahead_s` ahead; on the ground, a fresh plan.
+                            Action::Plan { in_air, overrides } => {
+                                plan_id += 1;
+                                let mut request = match &last_status {
+                                    Some(s) if *in_air && s.plan_id > 0 => {
+                                        replan_sent = Some(Instant::now());
+                                        replan_request(cfg, plan_id, s)
+                                    }
+                                    _ => plan_request(cfg, plan_id),
+                                };
+                                overrides.apply(&mut request);
+                                ipc::send_request(&requests, request)?;
                             }
                         }
-                        // Start the race: the armed controller takes off, or without one a
-                        // controller is started that arms, takes off and flies the prepared plan.
-                        MavCmd::MAV_CMD_MISSION_START if armed_on_ground => {
-                            command_id += 1;
-                            ipc::send_command(&commands, ipc::ControllerCommand::start(command_id))?;
-                            waiting_for_start = false;
-                            ground.text(MavSeverity::MAV_SEVERITY_INFO, "race started");
-                            MavResult::MAV_RESULT_ACCEPTED
-                        }
-                        MavCmd::MAV_CMD_MISSION_START if ready && controller.is_none() => {
-                            controller = Some(spawn_controller(args, false)?);
-                            raced = false;
-                            ground.text(MavSeverity::MAV_SEVERITY_INFO, "race started");
-                            MavResult::MAV_RESULT_ACCEPTED
-                        }
-                        MavCmd::MAV_CMD_MISSION_START => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-                        // Replan: in flight, the rest of the track from the state predicted
-                        // `replan_switch_ahead_s` ahead; on the ground, a fresh plan.
-                        MavCmd::MAV_CMD_USER_1 if ready => {
-                            plan_id += 1;
-                            let request = match (&controller, &last_status) {
-                                (Some(_), Some(s)) if s.plan_id > 0 && raced => {
-                                    replan_sent = Some(Instant::now());
-                                    replan_request(cfg, plan_id, s)
-                                }
-                                _ => plan_request(cfg, plan_id),
-                            };
-                            ipc::send_request(&requests, request)?;
-                            ground.text(MavSeverity::MAV_SEVERITY_INFO, "replanning");
-                            MavResult::MAV_RESULT_ACCEPTED
-                        }
-                        MavCmd::MAV_CMD_USER_1 => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-                        // Land: the controller ends the race where the vehicle is and hands
-                        // over to the flight controller's landing (on the ground: disarms).
-                        MavCmd::MAV_CMD_NAV_LAND if controller.is_some() => {
-                            command_id += 1;
-                            ipc::send_command(&commands, ipc::ControllerCommand::land(command_id))?;
-                            waiting_for_start = false;
-                            ground.text(MavSeverity::MAV_SEVERITY_WARNING, "landing on command");
-                            MavResult::MAV_RESULT_ACCEPTED
-                        }
-                        MavCmd::MAV_CMD_NAV_LAND => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-                        _ => MavResult::MAV_RESULT_UNSUPPORTED,
-                    };
+                        flight = commands::after(&flight, action);
+                    }
+                    if let Some((severity, text)) = &decision.text {
+                        ground.text(*severity, text);
+                    }
+                    let result = decision.result;
                     tracing::info!(command = ?cmd.command, from = cmd.from.0, ?result, "ground station command");
                     ground.ack(cmd.from, cmd.command, result);
                 }
@@ -410,16 +428,21 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                     // Not restarted: a controller that stopped mid-flight must not take off
                     // again on its own; the flight controller's failsafe has the vehicle.
                     tracing::info!("the controller finished ({status})");
-                    let (severity, text) = if status.success() && !raced {
-                        (MavSeverity::MAV_SEVERITY_INFO, "disarmed on the ground")
-                    } else if status.success() {
-                        (MavSeverity::MAV_SEVERITY_INFO, "flight finished: landed")
-                    } else {
-                        (MavSeverity::MAV_SEVERITY_CRITICAL, "controller stopped: flight controller failsafe")
+                    let (severity, text) = match (status.success(), flight.left_ground) {
+                        (true, false) => (MavSeverity::MAV_SEVERITY_INFO, "disarmed on the ground"),
+                        (true, true) => (MavSeverity::MAV_SEVERITY_INFO, "flight finished: landed"),
+                        (false, false) => (
+                            MavSeverity::MAV_SEVERITY_ERROR,
+                            "controller stopped on the ground: see its log",
+                        ),
+                        (false, true) => (
+                            MavSeverity::MAV_SEVERITY_CRITICAL,
+                            "controller stopped: flight controller failsafe",
+                        ),
                     };
                     ground.text(severity, text);
                     controller = None;
-                    waiting_for_start = false;
+                    flight = Flight::IDLE;
                     last_status_at = None;
                 }
             }

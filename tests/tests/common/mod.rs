@@ -196,3 +196,37 @@ pub fn send_command_with(
     hal::wire::encode(header, &msg, &mut out);
     socket.send_to(&out, to).expect("a datagram to flightd");
 }
+
+/// STATUSTEXTs as a ground station shows them: chunked ones (MAVLink 2 `id` ≠ 0, the last
+/// chunk NUL-terminated) joined byte-wise, then decoded.
+#[allow(dead_code)]
+#[derive(Default, Debug)]
+pub struct StatusTexts {
+    pub texts: Vec<String>,
+    partial: std::collections::HashMap<u16, Vec<u8>>,
+}
+
+#[allow(dead_code)]
+impl StatusTexts {
+    pub fn push(&mut self, t: &mavlink::dialects::common::STATUSTEXT_DATA) {
+        let raw: &[u8; 50] = &t.text;
+        let end = raw.iter().position(|b| *b == 0).unwrap_or(raw.len());
+        if t.id == 0 {
+            self.texts
+                .push(String::from_utf8_lossy(&raw[..end]).into_owned());
+            return;
+        }
+        let bytes = self.partial.entry(t.id).or_default();
+        bytes.extend_from_slice(&raw[..end]);
+        if end < raw.len()
+            && let Some(whole) = self.partial.remove(&t.id)
+        {
+            self.texts
+                .push(String::from_utf8_lossy(&whole).into_owned());
+        }
+    }
+
+    pub fn any(&self, f: impl Fn(&str) -> bool) -> bool {
+        self.texts.iter().any(|t| f(t))
+    }
+}
