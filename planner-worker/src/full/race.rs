@@ -176,6 +176,11 @@ pub struct RaceSettings {
     /// Bounds of η = h / h̄ (defaults 0.3 and 3).
     pub eta_min: f64,
     pub eta_max: f64,
+    /// Lowest height of the nodes between the fixed start and end [m] (default 0.3, as
+    /// stage 2's `PolySettings::min_height`; lowered to the start's or end's height when
+    /// one of them is lower). Without it the time-optimal split_s dives through the floor
+    /// (z = −0.11 m) and a perception plan skims it at 0.22 m.
+    pub min_height: f64,
 }
 
 impl Default for RaceSettings {
@@ -187,6 +192,7 @@ impl Default for RaceSettings {
             input_weight: 1e-4,
             eta_min: 0.3,
             eta_max: 3.0,
+            min_height: 0.3,
         }
     }
 }
@@ -280,6 +286,19 @@ impl<'a> RaceProblem<'a> {
     }
 
     /// Total number of intervals N.
+    /// The minimum-height row sits at every node between the fixed ends.
+    fn height_row(&self, k: usize) -> bool {
+        k > 0 && k < self.intervals()
+    }
+
+    /// The height floor: the setting, or the start's or end's height if lower.
+    fn height_floor(&self) -> f64 {
+        self.settings
+            .min_height
+            .min(self.spec.start[idx::P + 2])
+            .min(self.spec.end_position.z)
+    }
+
     pub fn intervals(&self) -> usize {
         self.segment_of.len()
     }
@@ -311,6 +330,9 @@ impl<'a> RaceProblem<'a> {
         let mut n = 8 + 6; // thrust, body rates
         if k < self.intervals() {
             n += 8 + 2 + 6; // thrust rates, η, body rates half-way to the next node
+        }
+        if self.height_row(k) {
+            n += 1;
         }
         if let Some(g) = self.gate_at[k] {
             n += self.spec.gates[g].inequalities();
@@ -647,6 +669,13 @@ impl RaceProblem<'_> {
                 }
             }
         }
+        if self.height_row(k) {
+            row(
+                self.height_floor() - p.z,
+                &[(idx::P + 2, -sc[idx::P + 2])],
+                out,
+            );
+        }
         if let Some(g) = self.gate_at[k] {
             match &self.spec.gates[g] {
                 GateRows::Halfspaces { sides, .. } => {
@@ -738,6 +767,30 @@ mod tests {
             g.h += c;
             h * c
         }
+    }
+
+    /// The floor row at the interior nodes only, at the start's height when that is lower
+    /// than the setting, and positive (violated) below it.
+    #[test]
+    fn interior_nodes_keep_above_a_floor_lowered_to_the_start() {
+        let mut p = small_problem(vec![]);
+        p.settings.min_height = 1.5;
+        assert_eq!(p.height_floor(), 1.0, "the start hovers at 1 m");
+        let n = p.intervals();
+        assert!(!p.height_row(0) && !p.height_row(n) && p.height_row(1));
+        // Stage 1 has no gate: its floor row is the last inequality.
+        let k = 1;
+        let d = p.dims(k);
+        let mut y = vec![0.0; d.nv];
+        p.initial(k, &mut y);
+        let mut next = vec![0.0; p.dims(k + 1).nv];
+        p.initial(k + 1, &mut next);
+        y[idx::P + 2] = 0.8 / p.scale[idx::P + 2];
+        let mut e = StageEval::new(d, next.len());
+        p.eval(k, &y, Some(&next), &mut e, true);
+        let r = d.ineq - 1;
+        assert!((e.ineq[r] - 0.2).abs() < 1e-12, "{}", e.ineq[r]);
+        assert_eq!(e.ineq_jac[(r, idx::P + 2)], -p.scale[idx::P + 2]);
     }
 
     #[test]
