@@ -438,23 +438,14 @@ fn an_infeasible_replan_in_flight_is_reported_and_the_vehicle_flies_on() {
             match &f.message {
                 m if is_contour(m) && !sent => {
                     sent = true;
-                    let (margin, clearance) = (0.0, 0.6);
-                    let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-                        target_system: 1,
-                        target_component: 191,
-                        command: MavCmd::MAV_CMD_USER_1,
-                        param1: margin,
-                        param2: clearance,
-                        ..Default::default()
-                    });
-                    let header = mavlink::MavHeader {
-                        system_id: 255,
-                        component_id: 190,
-                        sequence: 0,
-                    };
-                    let mut out = Vec::new();
-                    hal::wire::encode(header, &msg, &mut out);
-                    ground.send_to(&out, from).unwrap();
+                    // param1 0: the configured margin; param2: the clearance.
+                    common::send_command_params(
+                        &ground,
+                        from,
+                        255,
+                        MavCmd::MAV_CMD_USER_1,
+                        [0.0, 0.6],
+                    );
                 }
                 MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_USER_1 => {
                     ack = Some(a.result);

@@ -10,23 +10,27 @@ mod common;
 /// binary wait for it (a starved controller looks hung to its daemon).
 static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
-fn pymavlink_available() -> bool {
-    Command::new("python3")
+/// Whether pymavlink is missing (then the test says so and checks nothing); CI installs it
+/// and fails here without it.
+fn pymavlink_missing() -> bool {
+    let available = Command::new("python3")
         .args(["-c", "import pymavlink"])
         .status()
-        .is_ok_and(|s| s.success())
-}
-
-#[test]
-fn pymavlink_reads_heartbeat_and_position_arms_and_switches_mode() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    if !pymavlink_available() {
-        // CI installs it; elsewhere say why nothing was checked.
+        .is_ok_and(|s| s.success());
+    if !available {
         assert!(
             std::env::var("CI").is_err(),
             "pymavlink must be installed in CI (pip install pymavlink)"
         );
         eprintln!("skipped: pymavlink is not installed (pip install pymavlink)");
+    }
+    !available
+}
+
+#[test]
+fn pymavlink_reads_heartbeat_and_position_arms_and_switches_mode() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    if pymavlink_missing() {
         return;
     }
     let port = free_udp_port();
@@ -48,12 +52,7 @@ fn pymavlink_reads_heartbeat_and_position_arms_and_switches_mode() {
 #[test]
 fn pymavlink_verifies_flightd_signatures_and_flightd_only_obeys_signed_commands() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    if !pymavlink_available() {
-        assert!(
-            std::env::var("CI").is_err(),
-            "pymavlink must be installed in CI (pip install pymavlink)"
-        );
-        eprintln!("skipped: pymavlink is not installed (pip install pymavlink)");
+    if pymavlink_missing() {
         return;
     }
     let _ = tests::binary("planner-worker", "planner-worker");
@@ -109,12 +108,7 @@ fn pymavlink_verifies_flightd_signatures_and_flightd_only_obeys_signed_commands(
 #[test]
 fn a_pymavlink_ground_station_arms_starts_and_follows_a_lockstep_daemon_flight() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    if !pymavlink_available() {
-        assert!(
-            std::env::var("CI").is_err(),
-            "pymavlink must be installed in CI (pip install pymavlink)"
-        );
-        eprintln!("skipped: pymavlink is not installed (pip install pymavlink)");
+    if pymavlink_missing() {
         return;
     }
     let mut flight = common::DaemonFlight::start_with("pymavlink", true, false);

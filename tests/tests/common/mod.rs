@@ -179,6 +179,18 @@ pub fn send_command_with(
     command: mavlink::dialects::common::MavCmd,
     param1: f32,
 ) {
+    send_command_params(socket, to, system_id, command, [param1, 0.0])
+}
+
+/// [`send_command`] with COMMAND_LONG's param1 and param2 (USER_1: margin, gate clearance).
+#[allow(dead_code)]
+pub fn send_command_params(
+    socket: &std::net::UdpSocket,
+    to: std::net::SocketAddr,
+    system_id: u8,
+    command: mavlink::dialects::common::MavCmd,
+    [param1, param2]: [f32; 2],
+) {
     use mavlink::dialects::common::{COMMAND_LONG_DATA, MavMessage};
     let mut out = Vec::new();
     let header = mavlink::MavHeader {
@@ -191,6 +203,7 @@ pub fn send_command_with(
         target_component: 191,
         command,
         param1,
+        param2,
         ..Default::default()
     });
     hal::wire::encode(header, &msg, &mut out);
