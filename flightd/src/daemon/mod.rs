@@ -265,8 +265,9 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                     Err(why) => {
                         tracing::warn!(id, "plan failed: {why}");
                         // A failed replan in the air leaves the flown plan; on the ground
+                        // (a `--fly` controller still waiting for its first plan too)
                         // there is nothing to start with until a plan succeeds.
-                        let flying = if flight.in_air() {
+                        let flying = if flight.left_ground {
                             "; flying on"
                         } else {
                             failed_plan = Some(id);
