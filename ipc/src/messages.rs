@@ -135,7 +135,8 @@ pub struct ControllerCommand {
 }
 
 impl ControllerCommand {
-    fn new(id: u64, command: u32) -> ControllerCommand {
+    /// Command `command` (one of `COMMAND_*`) with this id.
+    pub fn new(id: u64, command: u32) -> ControllerCommand {
         ControllerCommand {
             id,
             version: PROTOCOL_VERSION,

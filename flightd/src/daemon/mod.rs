@@ -339,10 +339,8 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                             plan_id += 1;
                             ipc::send_request(&requests, plan_request(cfg, plan_id))?;
                             if args.fly {
-                                controller = Some(spawn_controller(args, false)?);
+                                controller = Some(start_flight(args, false, &mut gates, &mut last_position)?);
                                 flight = Flight::started(false);
-                                gates.reset();
-                                last_position = None;
                             }
                         }
                     }
@@ -356,18 +354,11 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                     if let Some(action) = &decision.action {
                         match action {
                             Action::StartController { wait_for_start } => {
-                                controller = Some(spawn_controller(args, *wait_for_start)?);
-                                gates.reset();
-                                last_position = None;
+                                controller = Some(start_flight(args, *wait_for_start, &mut gates, &mut last_position)?);
                             }
                             Action::Send(kind) => {
                                 command_id += 1;
-                                let command = match *kind {
-                                    ipc::COMMAND_START => ipc::ControllerCommand::start(command_id),
-                                    ipc::COMMAND_DISARM => ipc::ControllerCommand::disarm(command_id),
-                                    _ => ipc::ControllerCommand::land(command_id),
-                                };
-                                ipc::send_command(&commands, command)?;
+                                ipc::send_command(&commands, ipc::ControllerCommand::new(command_id, *kind))?;
                             }
                             // In the air: the rest of the flown plan from the state predicted
                             // `replan_switch_ahead_s` ahead; on the ground, a fresh plan.
@@ -490,6 +481,18 @@ fn replan_request(cfg: &DaemonConfig, id: u64, s: &ipc::ControllerStatus) -> Pla
         base.margin,
         base.gate_clearance,
     )
+}
+
+/// A new flight: its controller, and the gates counted from the first again.
+fn start_flight(
+    args: &RunArgs,
+    wait_for_start: bool,
+    gates: &mut GateSequence,
+    last_position: &mut Option<Vector3<f64>>,
+) -> Result<Child> {
+    gates.reset();
+    *last_position = None;
+    spawn_controller(args, wait_for_start)
 }
 
 /// The controller for this instance; `wait_for_start`: it arms and waits on the ground for
