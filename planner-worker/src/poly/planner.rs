@@ -31,7 +31,9 @@ pub struct PolySettings {
     pub rate_weight: f64,
     pub speed_weight: f64,
     pub height_weight: f64,
-    /// Smoothed-ReLU width (default 0.01, TOGT-Planner's smoothingEps).
+    /// Smoothed-ReLU width (default 0.03; TOGT-Planner's smoothingEps is 0.01). The wider
+    /// ramp is less stiff for L-BFGS: at the same 5500 iterations uzh_19g reached 16.796 s
+    /// against 16.87 s with 0.01, with peaks still inside the 1 ms check's 1%.
     pub smoothing: f64,
     /// Penalised limits sit this fraction inside the real ones (default 0.003).
     pub margin: f64,
@@ -43,7 +45,7 @@ pub struct PolySettings {
     pub escalations: usize,
     /// The 1 ms check accepts limits exceeded by at most this fraction (default 0.01).
     pub check_tolerance: f64,
-    /// Iteration cap of stage 1 (default 4500; stage 2's is `lbfgs.max_iterations`, 5000).
+    /// Iteration cap of stage 1 (default 4500; stage 2's is `lbfgs.max_iterations`, 5500).
     /// Stage 1 only warm-starts stage 2, but a low cap can cost a lot: on the flight plan of
     /// split_s (gates as clearance slabs) a cap of 600 gave 14.1 s instead of 11.6 s.
     pub stage1_max_iterations: usize,
@@ -67,7 +69,7 @@ impl Default for PolySettings {
             rate_weight: 1e3,
             speed_weight: 1e3,
             height_weight: 1e3,
-            smoothing: 1e-2,
+            smoothing: 3e-2,
             margin: 0.003,
             max_speed: 60.0,
             min_height: 0.3,
@@ -78,7 +80,10 @@ impl Default for PolySettings {
             stage1_window: 100,
             stage1_delta: 1e-4,
             lbfgs: LbfgsSettings {
-                max_iterations: 5000,
+                // Memory 64 costs 0.31 instead of 0.37 ms an iteration on uzh_19g, with
+                // about the same progress per iteration as 128.
+                memory: 64,
+                max_iterations: 5500,
                 delta: 1e-9,
                 ..LbfgsSettings::default()
             },
