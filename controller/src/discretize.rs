@@ -39,40 +39,50 @@ pub type InputMatrix = SMatrix<f64, NX, 4>;
 /// `m · a` for an `a` with the block pattern of the model's Jacobian (entries outside the
 /// pattern are ignored).
 pub fn mul_model_pattern(m: &Square, a: &Square) -> Square {
+    mul_model_pattern_scaled(m, a, 1.0)
+}
+
+/// `(m · a) · s`, the scale applied to the small block products (not to a 17 × 17 result).
+fn mul_model_pattern_scaled(m: &Square, a: &Square, s: f64) -> Square {
     let (p, q, v, w, f) = (idx::P, idx::Q, idx::V, idx::W, idx::F);
     let mut out = Square::zeros();
     // Columns of q: from rows q and v of a.
     let cq = m.fixed_columns::<4>(q) * a.fixed_view::<4, 4>(q, q)
         + m.fixed_columns::<3>(v) * a.fixed_view::<3, 4>(v, q);
-    out.fixed_columns_mut::<4>(q).copy_from(&cq);
+    out.fixed_columns_mut::<4>(q).copy_from(&(cq * s));
     // Columns of v: from rows p (ṗ = v) and v (drag).
     let cv = m.fixed_columns::<3>(p) * a.fixed_view::<3, 3>(p, v)
         + m.fixed_columns::<3>(v) * a.fixed_view::<3, 3>(v, v);
-    out.fixed_columns_mut::<3>(v).copy_from(&cv);
+    out.fixed_columns_mut::<3>(v).copy_from(&(cv * s));
     // Columns of ω: from rows q (q̇ depends on ω) and ω (gyroscopic term).
     let cw = m.fixed_columns::<4>(q) * a.fixed_view::<4, 3>(q, w)
         + m.fixed_columns::<3>(w) * a.fixed_view::<3, 3>(w, w);
-    out.fixed_columns_mut::<3>(w).copy_from(&cw);
+    out.fixed_columns_mut::<3>(w).copy_from(&(cw * s));
     // Columns of f: from rows v (thrust → acceleration) and ω (thrust → torque).
     let cf = m.fixed_columns::<3>(v) * a.fixed_view::<3, 4>(v, f)
         + m.fixed_columns::<3>(w) * a.fixed_view::<3, 4>(w, f);
-    out.fixed_columns_mut::<4>(f).copy_from(&cf);
+    out.fixed_columns_mut::<4>(f).copy_from(&(cf * s));
     out
 }
 
 /// `(A_d, B_d)` for the continuous Jacobian `a` (model pattern) and `B = [0; I]` on the thrust
-/// rows, over an interval `h`.
+/// rows, over an interval `h`. The first term of the series is `A h` itself (no product), and
+/// of the integral only the thrust columns are summed: they are `B_d`.
 pub fn discretize(a: &Square, h: f64) -> (Square, InputMatrix) {
     let ah = a * h;
-    let mut term = Square::identity();
-    let mut ad = term;
-    let mut phi = term * h; // Σ (A h)^n h / (n + 1)!
-    for n in 1..=5 {
-        term = mul_model_pattern(&term, &ah) / n as f64;
-        ad += term;
-        phi += term * (h / (n + 1) as f64);
+    let mut term = ah;
+    let mut ad = Square::identity() + term;
+    // Σ (A h)^n h / (n + 1)!, thrust columns: h I on the thrust rows, then the series.
+    let mut bd = term.fixed_columns::<4>(idx::F) * (h / 2.0);
+    for i in 0..4 {
+        bd[(idx::F + i, i)] += h;
     }
-    (ad, phi.fixed_columns::<4>(idx::F).into_owned())
+    for n in 2..=5 {
+        term = mul_model_pattern_scaled(&term, &ah, 1.0 / n as f64);
+        ad += term;
+        bd += term.fixed_columns::<4>(idx::F) * (h / (n + 1) as f64);
+    }
+    (ad, bd)
 }
 
 #[cfg(test)]

@@ -256,6 +256,7 @@ fn run(cli: Cli) -> Result<()> {
         &vehicle,
         MpctcSettings {
             period: 1.0 / cfg.controller.rate_hz,
+            weights: cfg.controller.weights.clone(),
             motor_time_constant: cli.motor_time_constant,
             ..MpctcSettings::default()
         },

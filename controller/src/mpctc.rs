@@ -10,6 +10,7 @@ use crate::estimator::{EstimatorSettings, ParameterEstimator};
 use crate::qp::{Mpc, QpSettings, QpStatus};
 use crate::reference::{ClosestPoint, closest_time, contouring_error, reference_nodes};
 use model::Vehicle;
+pub use model::config::TrackingWeights;
 use model::dynamics::{Dynamics, Input, StateVector};
 use model::state::{NU as MODEL_NU, NX as MODEL_NX, idx};
 use model::trajectory::{Trajectory, TrajectorySample};
@@ -27,13 +28,9 @@ pub struct MpctcSettings {
     pub dt: f64,
     /// Control period [s] (default 0.01).
     pub period: f64,
-    pub q_lag: f64,
-    pub q_contour: f64,
-    pub q_attitude: f64,
-    pub q_velocity: f64,
-    pub q_rate: f64,
-    pub q_thrust: f64,
-    pub q_input: f64,
+    /// Q_l, Q_c, Q_q, Q_v, Q_ω, Q_f, Q_u and the clock pull, from `[flightd.controller.weights]`
+    /// (defaults in [`TrackingWeights`]).
+    pub weights: TrackingWeights,
     /// Below this reference speed the previous tangent is kept [m/s] (default 0.5).
     pub min_speed: f64,
     /// Samples the closest-point search may move per tick (default 100).
@@ -58,13 +55,7 @@ impl Default for MpctcSettings {
         MpctcSettings {
             dt: 0.05,
             period: 0.01,
-            q_lag: 100.0,
-            q_contour: 300.0,
-            q_attitude: 200.0,
-            q_velocity: 1.0,
-            q_rate: 1.0,
-            q_thrust: 1.0,
-            q_input: 1e-2,
+            weights: TrackingWeights::default(),
             min_speed: 0.5,
             search_window: 100,
             baseline: false,
@@ -106,6 +97,8 @@ pub struct Mpctc {
     qp: Mpc<NX, NU, HORIZON>,
     closest: ClosestPoint,
     refs: [TrajectorySample; HORIZON + 1],
+    /// Clock time minus the closest point's time, clamped to ±`catch_up_s` (0 for the baseline).
+    behind: f64,
     tangent: Vector3<f64>,
     last: Option<Command>,
     warm: bool,
@@ -146,6 +139,7 @@ impl Mpctc {
             qp,
             closest: ClosestPoint::new(),
             refs: [zero; HORIZON + 1],
+            behind: 0.0,
             tangent: Vector3::x(),
             last: None,
             warm: false,
@@ -222,6 +216,18 @@ impl Mpctc {
             } else {
                 t
             }
+        };
+        self.behind = if s.baseline {
+            0.0
+        } else {
+            // Up to `catch_up_s` behind (or ahead of) the clock, the progress target of every node
+            // moves along the path by the reference speed times the lag, so that Q_l pulls the
+            // vehicle back onto the schedule along the path, not across it. The paper's pure
+            // MPCTC (0) re-anchors at the closest point and never makes up a delay: under the
+            // controller issue's mismatch it fell 0.02–0.04 s behind, a 0.2–0.5 m time-indexed
+            // error at split_s speeds, while contouring 0.03 m.
+            let c = s.weights.catch_up_s;
+            (t_now.min(traj.duration()) - t0).clamp(-c, c)
         };
         reference_nodes(traj, t0, s.dt, &mut self.refs);
         let err = contouring_error(
@@ -329,6 +335,7 @@ impl Mpctc {
         let Mpctc {
             settings: s,
             refs,
+            behind,
             tangent,
             qp,
             ..
@@ -338,31 +345,37 @@ impl Mpctc {
         for k in 0..=HORIZON {
             let r = &refs[k].state;
             // Position: progress along the tangent, contouring across it (the baseline weighs
-            // both alike).
-            let w_pos: Matrix3<f64> = if s.baseline {
-                Matrix3::identity() * s.q_contour
+            // both alike). The progress target sits `behind` seconds further along the path.
+            let (w_pos, ahead): (Matrix3<f64>, Vector3<f64>) = if s.baseline {
+                (Matrix3::identity() * s.weights.q_contour, Vector3::zeros())
             } else {
                 let t = if r.v.norm() > s.min_speed {
                     r.v.normalize()
                 } else {
                     tangent
                 };
-                t * t.transpose() * s.q_lag
-                    + (Matrix3::identity() - t * t.transpose()) * s.q_contour
+                (
+                    t * t.transpose() * s.weights.q_lag
+                        + (Matrix3::identity() - t * t.transpose()) * s.weights.q_contour,
+                    r.v * *behind,
+                )
             };
             // Written in place: the QP's 17 × 17 blocks are too big to build and copy per node.
             let q = &mut d.q[k];
             q.fill(0.0);
             q.fixed_view_mut::<3, 3>(idx::P, idx::P).copy_from(&w_pos);
             for i in 0..4 {
-                q[(idx::Q + i, idx::Q + i)] = s.q_attitude;
-                q[(idx::F + i, idx::F + i)] = s.q_thrust;
+                q[(idx::Q + i, idx::Q + i)] = s.weights.q_attitude;
+                q[(idx::F + i, idx::F + i)] = s.weights.q_thrust;
             }
             for i in 0..3 {
-                q[(idx::V + i, idx::V + i)] = s.q_velocity;
-                q[(idx::W + i, idx::W + i)] = s.q_rate;
+                q[(idx::V + i, idx::V + i)] = s.weights.q_velocity;
+                q[(idx::W + i, idx::W + i)] = s.weights.q_rate;
             }
             let mut xr = r.to_vector();
+            for i in 0..3 {
+                xr[idx::P + i] += ahead[i];
+            }
             // q and −q are the same attitude: track the sign nearest to the prediction.
             let qk: SVector<f64, 4> = if k == 0 {
                 d.x0.fixed_rows::<4>(idx::Q).into_owned()
@@ -375,8 +388,8 @@ impl Mpctc {
             }
             d.qv[k] = -(d.q[k] * xr);
             if k < HORIZON {
-                d.r[k] = SMatrix::identity() * s.q_input;
-                d.rv[k] = -(refs[k].input * s.q_input);
+                d.r[k] = SMatrix::identity() * s.weights.q_input;
+                d.rv[k] = -(refs[k].input * s.weights.q_input);
                 d.s[k] = SMatrix::zeros();
             }
         }
@@ -454,6 +467,62 @@ mod tests {
         }
         let err = (x.fixed_rows::<3>(idx::P).into_owned() - p).norm();
         assert!(err < 0.05, "error after 3 s: {err}");
+    }
+
+    /// A vehicle on the path but `delay` behind the clock, flown for 4 s along a 1 m/s line:
+    /// the distance to the clock's reference point at the end.
+    fn error_to_the_clock_after_a_delay(catch_up: f64, delay: f64) -> f64 {
+        let v = rpg();
+        let hover = v.hover_thrusts().unwrap();
+        let line = |t: f64| Vector3::new(t, 0.0, 2.0);
+        let samples = (0..=1000)
+            .map(|k| {
+                let t = k as f64 * 0.01;
+                let mut state = State::at_rest(line(t), hover);
+                state.v = Vector3::x();
+                TrajectorySample {
+                    t,
+                    state,
+                    input: Vector4::zeros(),
+                }
+            })
+            .collect();
+        let traj = Trajectory {
+            samples,
+            dt: 0.01,
+            segment_durations: vec![],
+            traversal_points: vec![],
+        };
+        let dyn_ = Dynamics::new(v.clone());
+        let settings = MpctcSettings {
+            weights: TrackingWeights {
+                catch_up_s: catch_up,
+                ..TrackingWeights::default()
+            },
+            ..MpctcSettings::default()
+        };
+        let mut law = Mpctc::new(&v, settings);
+        let mut x = State::at_rest(line(0.0), hover).to_vector();
+        x[idx::V] = 1.0;
+        let ticks = 400;
+        for tick in 0..ticks {
+            let cmd = law.step(&x, &traj, delay + tick as f64 * 0.01);
+            let f = x.fixed_rows::<4>(idx::F).into_owned();
+            let u = (cmd.rotor_thrusts - f) / 0.01;
+            for _ in 0..10 {
+                x = dyn_.rk4(&x, &u, 0.001);
+            }
+        }
+        (x.fixed_rows::<3>(idx::P).into_owned() - line(delay + ticks as f64 * 0.01)).norm()
+    }
+
+    #[test]
+    fn catches_up_with_the_clock_along_the_path_when_behind() {
+        // The paper's pure MPCTC re-anchors at the closest point and keeps the delay.
+        let pure = error_to_the_clock_after_a_delay(0.0, 0.3);
+        assert!(pure > 0.25, "pure MPCTC made up the delay: {pure} m");
+        let pulled = error_to_the_clock_after_a_delay(0.1, 0.3);
+        assert!(pulled < 0.05, "still {pulled} m from the clock's reference");
     }
 
     #[test]

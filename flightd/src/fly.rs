@@ -2,7 +2,7 @@
 //! baseline) in the in-process lockstep simulator with model mismatch, and report.
 
 use anyhow::{Context, Result};
-use controller::mpctc::{Mpctc, MpctcSettings};
+use controller::mpctc::{Mpctc, MpctcSettings, TrackingWeights};
 use hal::{Command, Hal};
 use model::config;
 use model::track::Mode;
@@ -51,6 +51,14 @@ pub struct FlyArgs {
     pub plot: Option<PathBuf>,
     #[arg(long)]
     pub json: bool,
+    /// Override the MPCTC weights Q_l and Q_c (the standard MPC's isotropic position weight
+    /// is Q_c) and the clock pull (defaults: `[flightd.controller.weights]`'s).
+    #[arg(long)]
+    pub q_lag: Option<f64>,
+    #[arg(long)]
+    pub q_contour: Option<f64>,
+    #[arg(long)]
+    pub catch_up_s: Option<f64>,
 }
 
 /// How a flight plan leaves the controller room (`fly`, `sim`).
@@ -147,12 +155,24 @@ pub fn run(args: &FlyArgs) -> Result<()> {
         mismatch(args.seed)
     };
     let baseline = args.baseline.is_some();
+    let defaults = TrackingWeights::default();
+    let weights = TrackingWeights {
+        q_lag: args.q_lag.unwrap_or(defaults.q_lag),
+        q_contour: args.q_contour.unwrap_or(defaults.q_contour),
+        catch_up_s: args.catch_up_s.unwrap_or(defaults.catch_up_s),
+        ..defaults
+    };
+    anyhow::ensure!(
+        weights.q_lag > 0.0 && weights.q_contour > 0.0 && (0.0..=1.0).contains(&weights.catch_up_s),
+        "--q-lag and --q-contour must be positive and --catch-up-s within [0, 1] s"
+    );
     let flight = fly_plan(
         &v,
         &track,
         &traj,
         settings.clone(),
         baseline,
+        &weights,
         args.plan.margin,
     )?;
     if let Some(path) = &args.log {
@@ -166,7 +186,15 @@ pub fn run(args: &FlyArgs) -> Result<()> {
         std::fs::write(path, log).with_context(|| format!("cannot write {}", path.display()))?;
     }
     if let Some(path) = &args.plot {
-        let other = fly_plan(&v, &track, &traj, settings, !baseline, args.plan.margin)?;
+        let other = fly_plan(
+            &v,
+            &track,
+            &traj,
+            settings,
+            !baseline,
+            &weights,
+            args.plan.margin,
+        )?;
         let (mpctc, mpc) = if baseline {
             (&other, &flight)
         } else {
@@ -207,6 +235,7 @@ pub fn fly_plan(
     traj: &Trajectory,
     settings: SimSettings,
     baseline: bool,
+    weights: &TrackingWeights,
     margin: f64,
 ) -> Result<Flight> {
     let mut hal = LockstepHal::new(Sim::new(v, Some(track), settings), 0.01, v.thrust_max);
@@ -222,6 +251,7 @@ pub fn fly_plan(
         v,
         MpctcSettings {
             baseline,
+            weights: weights.clone(),
             motor_time_constant,
             ..MpctcSettings::default()
         },
@@ -231,6 +261,7 @@ pub fn fly_plan(
     let mut clearance = f64::INFINITY;
     let mut path = Vec::new();
     let ticks = (traj.duration() / 0.01).round() as usize;
+    let mut path_search = controller::reference::ClosestPoint::new();
     for tick in 0..ticks {
         let Some(s) = hal.state() else { break };
         // Rotor thrusts are not measured: the controller uses what it commanded.
@@ -250,8 +281,15 @@ pub fn fly_plan(
         let e = (p - r).norm();
         sum += e;
         max = max.max(e);
-        csum += cmd.contour_error;
-        cmax = cmax.max(cmd.contour_error);
+        // Distance to the planned path, measured here the same way for both controllers (the
+        // law's own contour error is relative to its reference, the clock point for the MPC).
+        let i = path_search.update(&traj.samples, &p, 100);
+        let on_path = traj
+            .interpolate(controller::reference::closest_time(&traj.samples, i, &p))
+            .map_or(r, |s| s.state.p);
+        let c = (p - on_path).norm();
+        csum += c;
+        cmax = cmax.max(c);
         n += 1;
         if let Some((_, d)) = hal.sim.physics.nearest_frame(&p) {
             clearance = clearance.min(d - v.collision_radius);

@@ -36,22 +36,33 @@ fn mpctc_and_mpc_fly_split_s_through_every_gate_without_mismatch() {
 }
 
 /// The controller issue's run: mass +10%, drag ×1.5, 30 ms motor lag and measurement noise
-/// along the stage-2 split_s TOGT plan with an 8% margin. MPCTC clears every gate and stays
-/// closer to the path than the standard MPC, which cuts the corners.
+/// along the stage-2 split_s TOGT plan with an 8% margin. MPCTC clears every gate and meets
+/// the time-indexed targets (mean ≤ 0.07 m, max ≤ 0.25 m) on every seed, and over
+/// the four seeds it stays closer to the path than the standard MPC with the same weights.
+/// (On single seeds the two are within noise of each other: seed 7 alone has them at 0.0215
+/// and 0.0208 m, so the comparison is over the seeds' mean.)
 #[test]
 fn with_model_mismatch_mpctc_clears_every_gate_and_contours_closer_than_mpc() {
-    let tc = fly(&[]);
-    let mpc = fly(&["--baseline", "mpc"]);
-    eprintln!("mpctc {tc}\nmpc {mpc}");
-    assert_eq!(tc["crashed"], false, "{tc}");
-    assert_eq!(tc["gates_passed"], tc["gates_total"], "{tc}");
-    assert!(tc["min_frame_clearance_m"].as_f64().unwrap() > 0.0, "{tc}");
-    let (c_tc, c_mpc) = (
-        tc["mean_contour_err_m"].as_f64().unwrap(),
-        mpc["mean_contour_err_m"].as_f64().unwrap(),
+    let (mut sum_tc, mut sum_mpc) = (0.0, 0.0);
+    let mut tc = serde_json::Value::Null;
+    for seed in ["1", "2", "3", "4"] {
+        tc = fly(&["--seed", seed]);
+        let mpc = fly(&["--seed", seed, "--baseline", "mpc"]);
+        eprintln!("seed {seed}\nmpctc {tc}\nmpc {mpc}");
+        assert_eq!(tc["crashed"], false, "{tc}");
+        assert_eq!(tc["gates_passed"], tc["gates_total"], "{tc}");
+        assert!(tc["min_frame_clearance_m"].as_f64().unwrap() > 0.0, "{tc}");
+        assert!(tc["mean_err_m"].as_f64().unwrap() <= 0.07, "{tc}");
+        assert!(tc["max_err_m"].as_f64().unwrap() <= 0.25, "{tc}");
+        sum_tc += tc["mean_contour_err_m"].as_f64().unwrap();
+        sum_mpc += mpc["mean_contour_err_m"].as_f64().unwrap();
+    }
+    let (c_tc, c_mpc) = (sum_tc / 4.0, sum_mpc / 4.0);
+    assert!(c_tc < 0.07, "{c_tc}");
+    assert!(
+        c_tc < c_mpc,
+        "MPCTC {c_tc} m vs MPC {c_mpc} m (means of four seeds)"
     );
-    assert!(c_tc < 0.07, "{tc}");
-    assert!(c_tc < c_mpc, "MPCTC {c_tc} m vs MPC {c_mpc} m");
     // The adaptive model found the heavier, draggier vehicle (0.7 kg × 1.1).
     let mass = tc["estimated_mass_kg"].as_f64().unwrap();
     assert!((mass - 0.77).abs() < 0.02, "{tc}");

@@ -66,6 +66,46 @@ pub struct ControllerSettings {
     /// Command sent to the flight controller: "rates" (body rates + collective thrust, for a
     /// current PX4) or "rotor_thrusts" (per-motor, for flight controllers that accept it).
     pub command: String,
+    /// The MPCTC weights, `[flightd.controller.weights]`.
+    pub weights: TrackingWeights,
+}
+
+/// The MPCTC's cost weights (paper eq. 60) and its clock pull; the controller's defaults are
+/// these (`controller::mpctc::MpctcSettings`).
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrackingWeights {
+    /// Q_l, progress along the reference tangent (default 300).
+    pub q_lag: f64,
+    /// Q_c, contouring across it (default 800; the standard MPC weighs its whole position
+    /// error with this).
+    pub q_contour: f64,
+    /// Q_q, Q_v, Q_ω, Q_f on quaternion, velocity, body rates, rotor thrusts (defaults 200,
+    /// 1, 1, 1).
+    pub q_attitude: f64,
+    pub q_velocity: f64,
+    pub q_rate: f64,
+    pub q_thrust: f64,
+    /// Q_u on the rotor thrust rates (default 0.01).
+    pub q_input: f64,
+    /// Lag behind (or lead on) the clock [s] up to which the progress target moves along the
+    /// path to win it back (default 0.1; 0 is the paper's pure MPCTC, which keeps a delay).
+    pub catch_up_s: f64,
+}
+
+impl Default for TrackingWeights {
+    fn default() -> Self {
+        TrackingWeights {
+            q_lag: 300.0,
+            q_contour: 800.0,
+            q_attitude: 200.0,
+            q_velocity: 1.0,
+            q_rate: 1.0,
+            q_thrust: 1.0,
+            q_input: 1e-2,
+            catch_up_s: 0.1,
+        }
+    }
 }
 
 impl Default for ControllerSettings {
@@ -75,6 +115,7 @@ impl Default for ControllerSettings {
             realtime: true,
             priority: 80,
             command: "rates".into(),
+            weights: TrackingWeights::default(),
         }
     }
 }
@@ -255,6 +296,20 @@ pub(crate) fn parse(source: &Source) -> Result<DaemonConfig, ConfigError> {
             ),
         ));
     }
+    let w = c.key("weights");
+    let weights = &s.controller.weights;
+    for (name, val) in [
+        ("q_lag", weights.q_lag),
+        ("q_contour", weights.q_contour),
+        ("q_attitude", weights.q_attitude),
+        ("q_velocity", weights.q_velocity),
+        ("q_rate", weights.q_rate),
+        ("q_thrust", weights.q_thrust),
+        ("q_input", weights.q_input),
+    ] {
+        v.positive(&w.key(name), val)?;
+    }
+    v.in_range(&w.key("catch_up_s"), weights.catch_up_s, 0.0, 1.0)?;
     let l = root.key("link");
     check_mavlink_address(&s.link.address).map_err(|m| v.fail(&l.key("address"), m))?;
     v.positive(&l.key("timeout_s"), s.link.timeout_s)?;

@@ -51,6 +51,24 @@ fn every_shipped_config_loads() {
     let daemon = load_daemon(&configs_dir().join("flightd.toml")).unwrap();
     assert_eq!(daemon.track.name, "split_s");
     assert_eq!(daemon.mode, Mode::Togt);
+    // The shipped file spells out the defaults.
+    assert_eq!(daemon.controller.weights, TrackingWeights::default());
+}
+
+#[test]
+fn bad_tracking_weights_are_rejected_by_name() {
+    let text = shipped("flightd.toml").replace("q_contour = 800.0", "q_contour = -1.0");
+    expect_error(
+        &text,
+        "flightd.controller.weights.q_contour",
+        "q_contour = -1.0",
+    );
+    let text = shipped("flightd.toml").replace("catch_up_s = 0.1", "catch_up_s = 5.0");
+    expect_error(
+        &text,
+        "flightd.controller.weights.catch_up_s",
+        "catch_up_s = 5.0",
+    );
 }
 
 #[test]
