@@ -12,7 +12,10 @@
 //! step), so one iteration costs O(N (NX + NU)³). The iteration count is capped, `solve`
 //! cannot fail and says what happened in a [`QpStatus`]; set-up rejects non-finite data.
 
-use nalgebra::{Cholesky, Const, SMatrix, SVector};
+mod small_cholesky;
+
+use nalgebra::{SMatrix, SVector};
+use small_cholesky::SmallCholesky;
 
 /// What the solver found.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -252,7 +255,7 @@ pub struct Mpc<const NX: usize, const NU: usize, const N: usize> {
     kv: Vec<SVector<f64, NU>>,
     /// Per stage: Cholesky factor of the reduced Hessian H_k and the cross term G_k, kept so
     /// the corrector re-uses the predictor's factorisation (only the right-hand side changes).
-    chol: Vec<Cholesky<f64, Const<NU>>>,
+    chol: Vec<SmallCholesky<NU>>,
     g: Vec<SMatrix<f64, NU, NX>>,
     xn: Vec<SVector<f64, NX>>,
     un: Vec<SVector<f64, NU>>,
@@ -309,11 +312,7 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
             pv: vec![zx; N + 1],
             k: vec![SMatrix::zeros(); N],
             kv: vec![zu; N],
-            chol: vec![
-                Cholesky::new(SMatrix::<f64, NU, NU>::identity())
-                    .expect("the identity is positive definite");
-                N
-            ],
+            chol: vec![SmallCholesky::identity(); N],
             g: vec![SMatrix::zeros(); N],
             xn: vec![zx; N + 1],
             un: vec![zu; N],
@@ -528,7 +527,7 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
             let pb = pn * d.b[k];
             let h = rk + d.b[k].transpose() * pb;
             let g = d.s[k] + pb.transpose() * d.a[k];
-            let Some(chol) = Cholesky::new(h) else {
+            let Some(chol) = SmallCholesky::new(&h) else {
                 return false;
             };
             self.k[k] = -chol.solve(&g);

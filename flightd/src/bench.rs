@@ -340,9 +340,13 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
 
 #[derive(clap::Args, Debug)]
 pub struct BenchControllerArgs {
-    /// Ticks to time (default 10 000).
+    /// Ticks to time per run (default 10 000).
     #[arg(long, default_value_t = 10_000)]
     pub ticks: usize,
+    /// Runs (default 5): the figures are medians over the runs, each run timing `--ticks`
+    /// ticks and, right after, its own RK4 baseline.
+    #[arg(long, default_value_t = 5)]
+    pub runs: usize,
     #[arg(long)]
     pub json: bool,
 }
@@ -357,39 +361,47 @@ struct ControllerBench {
     qp_iterations_p99: f64,
     ticks: usize,
     baseline_rk4_step_us: f64,
+    runs: usize,
+    /// Each run's tick median [ms], in run order.
+    tick_median_ms_per_run: Vec<f64>,
+    /// Median over the runs of tick median / RK4 step, both from the same run.
+    tick_per_rk4_step: f64,
 }
 
-/// MPCTC ticks along a split_s TOGT trajectory (RPG), closed loop on the model, flown again
-/// from the start whenever it ends; the process allocator counts allocations after start-up.
-pub fn controller(args: &BenchControllerArgs) -> Result<()> {
+/// One run's figures.
+struct ControllerRun {
+    median_ms: f64,
+    p99_ms: f64,
+    max_ms: f64,
+    allocations: u64,
+    iterations_median: f64,
+    iterations_p99: f64,
+    rk4_us: f64,
+}
+
+fn quantile(v: &mut [f64], p: f64) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[((v.len() - 1) as f64 * p).round() as usize]
+}
+
+/// `ticks` MPCTC ticks along `traj` (closed loop on the model, flown again from the start
+/// whenever it ends, after 100 untimed ticks), then 10 000 RK4 steps as the baseline.
+fn controller_run(
+    v: &model::Vehicle,
+    traj: &model::trajectory::Trajectory,
+    ticks: usize,
+) -> ControllerRun {
     use controller::mpctc::{Mpctc, MpctcSettings};
     use model::dynamics::{Dynamics, Input};
     use model::state::idx;
-    anyhow::ensure!(args.ticks >= 100, "--ticks must be at least 100");
-    let v = config::load_vehicle(Path::new("configs/vehicles/rpg.toml"))?;
-    let track = config::load_track(Path::new("configs/tracks/split_s.toml"))?;
-    let planning = model::Vehicle {
-        collision_radius: v.collision_radius + 0.1,
-        ..v.clone()
-    };
-    let planned = planner_worker::poly::planner::plan(
-        &planning,
-        &track,
-        model::track::Mode::Togt,
-        &PolySettings {
-            margin: 0.15,
-            ..PolySettings::default()
-        },
-    )?;
-    let traj = planned.stage2.sample(&v, planned.yaw, 0.01);
     let dyn_ = Dynamics::new(v.clone());
-    let mut law = Mpctc::new(&v, MpctcSettings::default());
+    let mut law = Mpctc::new(v, MpctcSettings::default());
     let mut x = traj.samples[0].state.to_vector();
-    let mut times = Vec::with_capacity(args.ticks);
-    let mut iterations = Vec::with_capacity(args.ticks);
+    let mut times = Vec::with_capacity(ticks);
+    let mut iterations = Vec::with_capacity(ticks);
     let laps = traj.samples.len() - 1;
     let mut counted = 0u64;
-    for tick in 0..args.ticks + 100 {
+    for tick in 0..ticks + 100 {
         let local = tick % laps;
         if local == 0 {
             x = traj.samples[0].state.to_vector();
@@ -397,7 +409,7 @@ pub fn controller(args: &BenchControllerArgs) -> Result<()> {
         }
         let before = controller::alloc_count::allocations();
         let t = std::time::Instant::now();
-        let cmd = law.step(&x, &traj, local as f64 * 0.01);
+        let cmd = law.step(&x, traj, local as f64 * 0.01);
         let elapsed = t.elapsed().as_secs_f64();
         let after = controller::alloc_count::allocations();
         if tick >= 100 {
@@ -418,31 +430,79 @@ pub fn controller(args: &BenchControllerArgs) -> Result<()> {
         rk.push(t.elapsed().as_secs_f64());
     }
     std::hint::black_box(y);
-    let q = |v: &mut Vec<f64>, p: f64| {
-        v.sort_by(|a, b| a.total_cmp(b));
-        v[((v.len() - 1) as f64 * p).round() as usize]
+    ControllerRun {
+        median_ms: quantile(&mut times, 0.5) * 1e3,
+        p99_ms: quantile(&mut times, 0.99) * 1e3,
+        max_ms: quantile(&mut times, 1.0) * 1e3,
+        allocations: counted,
+        iterations_median: quantile(&mut iterations, 0.5),
+        iterations_p99: quantile(&mut iterations, 0.99),
+        rk4_us: quantile(&mut rk, 0.5) * 1e6,
+    }
+}
+
+/// MPCTC ticks along a split_s TOGT trajectory (RPG), closed loop on the model; the process
+/// allocator counts allocations after start-up. Medians over `--runs` runs.
+pub fn controller(args: &BenchControllerArgs) -> Result<()> {
+    anyhow::ensure!(args.ticks >= 100, "--ticks must be at least 100");
+    anyhow::ensure!(args.runs >= 1, "--runs must be at least 1");
+    let v = config::load_vehicle(Path::new("configs/vehicles/rpg.toml"))?;
+    let track = config::load_track(Path::new("configs/tracks/split_s.toml"))?;
+    let planning = model::Vehicle {
+        collision_radius: v.collision_radius + 0.1,
+        ..v.clone()
+    };
+    let planned = planner_worker::poly::planner::plan(
+        &planning,
+        &track,
+        model::track::Mode::Togt,
+        &PolySettings {
+            margin: 0.15,
+            ..PolySettings::default()
+        },
+    )?;
+    let traj = planned.stage2.sample(&v, planned.yaw, 0.01);
+    let runs: Vec<ControllerRun> = (0..args.runs)
+        .map(|_| controller_run(&v, &traj, args.ticks))
+        .collect();
+    let median_of = |f: &dyn Fn(&ControllerRun) -> f64| {
+        let mut v: Vec<f64> = runs.iter().map(f).collect();
+        quantile(&mut v, 0.5)
     };
     let r = ControllerBench {
-        tick_median_ms: q(&mut times, 0.5) * 1e3,
-        tick_p99_ms: q(&mut times, 0.99) * 1e3,
-        tick_max_ms: q(&mut times, 1.0) * 1e3,
-        allocations_after_init: counted,
-        qp_iterations_median: q(&mut iterations, 0.5),
-        qp_iterations_p99: q(&mut iterations, 0.99),
+        tick_median_ms: median_of(&|r| r.median_ms),
+        tick_p99_ms: median_of(&|r| r.p99_ms),
+        tick_max_ms: runs.iter().map(|r| r.max_ms).fold(0.0, f64::max),
+        allocations_after_init: runs.iter().map(|r| r.allocations).sum(),
+        qp_iterations_median: median_of(&|r| r.iterations_median),
+        qp_iterations_p99: median_of(&|r| r.iterations_p99),
         ticks: args.ticks,
-        baseline_rk4_step_us: q(&mut rk, 0.5) * 1e6,
+        baseline_rk4_step_us: median_of(&|r| r.rk4_us),
+        runs: args.runs,
+        tick_median_ms_per_run: runs.iter().map(|r| r.median_ms).collect(),
+        tick_per_rk4_step: median_of(&|r| r.median_ms * 1e3 / r.rk4_us),
     };
     if args.json {
         println!("{}", serde_json::to_string(&r)?);
     } else {
         println!(
-            "MPCTC tick (N = 20) along split_s, {} ticks: median {:.3} ms, p99 {:.3} ms, max {:.3} ms; {} allocations after start-up",
-            r.ticks, r.tick_median_ms, r.tick_p99_ms, r.tick_max_ms, r.allocations_after_init
+            "MPCTC tick (N = 20) along split_s, {} ticks, median of {} runs: median {:.3} ms, p99 {:.3} ms, max {:.3} ms (all runs); {} allocations after start-up",
+            r.ticks,
+            r.runs,
+            r.tick_median_ms,
+            r.tick_p99_ms,
+            r.tick_max_ms,
+            r.allocations_after_init
         );
+        let per_run: Vec<String> = r
+            .tick_median_ms_per_run
+            .iter()
+            .map(|m| format!("{m:.3}"))
+            .collect();
+        println!("each run's median [ms]: {}", per_run.join(", "));
         println!(
-            "baseline: one RK4 step of the model {:.2} µs (tick / step = {:.0})",
-            r.baseline_rk4_step_us,
-            r.tick_median_ms * 1e3 / r.baseline_rk4_step_us
+            "baseline: one RK4 step of the model {:.2} µs (tick / step = {:.0}, median of the runs' own ratios)",
+            r.baseline_rk4_step_us, r.tick_per_rk4_step
         );
     }
     Ok(())
