@@ -33,7 +33,8 @@ impl<const D: usize> SmallCholesky<D> {
             for k in 0..j {
                 pivot -= l[(j, k)] * l[(j, k)];
             }
-            if !(pivot > 0.0) {
+            // `pivot > 0` is false for NaN too.
+            if pivot.is_nan() || pivot <= 0.0 {
                 return None;
             }
             let ljj = pivot.sqrt();
