@@ -33,7 +33,7 @@ impl<const D: usize> SmallCholesky<D> {
             for k in 0..j {
                 pivot -= l[(j, k)] * l[(j, k)];
             }
-            // `pivot > 0` is false for NaN too.
+            // A NaN pivot is rejected too.
             if pivot.is_nan() || pivot <= 0.0 {
                 return None;
             }

@@ -163,12 +163,18 @@ pub struct RaceSpec {
 /// Discretisation and limits of the problem.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RaceSettings {
-    /// Target node spacing [s] (default 0.02; each segment gets ⌈T_s/dt⌉ nodes).
+    /// Target node spacing [s] (default 0.03; each segment gets ⌈T_s/dt⌉ nodes). Measured
+    /// against 0.02 on the five reference plans: laps 0.000–0.003 s longer, a third fewer
+    /// nodes, a third to half the iterations (uzh_19g: 16.465 s in 79 iterations and 12 s
+    /// → 16.468 s in 36 and 2.7 s); the largest defect stays below 6e-6 m. At 0.04 the rates
+    /// overshoot 8% between the nodes on uzh_19g, and the check rejects the plan.
     pub dt: f64,
     /// RK4 steps per shooting interval (default 2).
     pub substeps: usize,
     /// Fraction of the body-rate limit kept free at the nodes, so the rates between them
-    /// stay inside the limit too (default 0.02; the rates are also bounded half-way between the nodes: uzh_19g still overshot 1.2% past a 1% margin).
+    /// stay inside the limit too (default 0.03; the rates are also bounded half-way between
+    /// the nodes. At dt 0.02, uzh_19g still overshot 1.2% past a 1% margin; at dt 0.03,
+    /// cpc_19wp overshot 0.4% past 2%).
     pub rate_margin: f64,
     /// Weight of Σ h ‖û‖² (motion regularisation; default 1e-4): it makes the singular
     /// arcs of a minimum-time problem well-posed.
@@ -186,9 +192,9 @@ pub struct RaceSettings {
 impl Default for RaceSettings {
     fn default() -> Self {
         RaceSettings {
-            dt: 0.02,
+            dt: 0.03,
             substeps: 2,
-            rate_margin: 0.02,
+            rate_margin: 0.03,
             input_weight: 1e-4,
             eta_min: 0.3,
             eta_max: 3.0,
