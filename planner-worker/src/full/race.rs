@@ -172,9 +172,11 @@ pub struct RaceSettings {
     /// RK4 steps per shooting interval (default 2).
     pub substeps: usize,
     /// Fraction of the body-rate limit kept free at the nodes, so the rates between them
-    /// stay inside the limit too (default 0.03; the rates are also bounded half-way between
-    /// the nodes. At dt 0.02, uzh_19g still overshot 1.2% past a 1% margin; at dt 0.03,
-    /// cpc_19wp overshot 0.4% past 2%).
+    /// stay inside the limit too (default 0.05; the rates are also bounded half-way between
+    /// the nodes). At dt 0.02, uzh_19g still overshot 1.2% past a 1% margin. At dt 0.03,
+    /// cpc_19wp overshot 0.4% past 2%, and with 3%, 20 of 50 random RPG tracks overshot by
+    /// up to 1.9% (49 of 50 pass with 5%). The rates are rarely what binds a lap: uzh_19g
+    /// is 16.468 s with 3% and 16.469 s with 5%.
     pub rate_margin: f64,
     /// Weight of Σ h ‖û‖² (motion regularisation; default 1e-4): it makes the singular
     /// arcs of a minimum-time problem well-posed.
@@ -194,7 +196,7 @@ impl Default for RaceSettings {
         RaceSettings {
             dt: 0.03,
             substeps: 2,
-            rate_margin: 0.03,
+            rate_margin: 0.05,
             input_weight: 1e-4,
             eta_min: 0.3,
             eta_max: 3.0,
