@@ -140,6 +140,9 @@ pub struct PlanReport {
     /// Why the result is stage 2's although stage 3 was asked for.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub fallback: Option<String>,
+    /// Stage 3's body-rate margin at the nodes (wider than the default 0.03 after a retry).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rate_margin: Option<f64>,
     /// The perception objectives planned for (`none` for time only).
     pub perception: String,
     /// With --camera: the perception figures of the planned trajectory.
@@ -186,6 +189,7 @@ pub fn plan_and_report(
         nodes: None,
         stage3_time_s: None,
         fallback: None,
+        rate_margin: None,
         perception: "none".into(),
         vision: None,
     };
@@ -254,6 +258,7 @@ pub fn full_and_report(
         report.segment_durations_s = full.trajectory.segment_durations.clone();
     }
     report.fallback = full.fallback.clone();
+    report.rate_margin = Some(full.rate_margin);
     Ok((report, full))
 }
 

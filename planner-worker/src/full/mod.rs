@@ -100,6 +100,9 @@ pub struct FullPlan {
     pub verification: Verification,
     /// Why the trajectory is stage 2's, if it is.
     pub fallback: Option<String>,
+    /// The body-rate margin of the solve that was checked: `RaceSettings::rate_margin`, or
+    /// wider after a retry.
+    pub rate_margin: f64,
 }
 
 /// The rows of the traversal sets in stage 2's order.
@@ -187,20 +190,49 @@ pub fn plan_full(
     }
     // Perception costs trade lap time for seeing: only a time-only plan must beat stage 2.
     let costs_empty = costs.is_empty();
-    let problem = RaceProblem::new(
-        Dynamics::new(vehicle.clone()),
-        spec,
-        settings.race.clone(),
-        guess,
-        costs,
-    );
-    let result = ipm::solve(&problem, &settings.solver);
-    let (trajectory, verification) = verify::reintegrate(&problem, &result.y, output_dt);
+    let solve = |race: RaceSettings, solver: &IpmSettings| {
+        let problem = RaceProblem::new(
+            Dynamics::new(vehicle.clone()),
+            spec.clone(),
+            race,
+            guess,
+            costs.clone(),
+        );
+        let result = ipm::solve(&problem, solver);
+        let (trajectory, verification) = verify::reintegrate(&problem, &result.y, output_dt);
+        (result, trajectory, verification, problem.intervals())
+    };
+    let mut race = settings.race.clone();
+    let (mut result, mut trajectory, mut verification, nodes) =
+        solve(race.clone(), &settings.solver);
+    let mut iterations = result.iterations;
+    // The rates are bounded at the nodes and half-way between them; where they overshoot
+    // further between, solve once more with the margin widened by the overshoot and 1%
+    // (`RaceSettings::rate_retry`), in what is left of the time limit.
+    let solved =
+        |r: &ipm::IpmResult| matches!(r.status, SolverStatus::Converged | SolverStatus::Acceptable);
+    let overshoot = verification.peak_rate_frac - 1.0;
+    let remaining = settings
+        .solver
+        .time_limit
+        .map(|t| t - started.elapsed().as_secs_f64());
+    if race.rate_retry
+        && solved(&result)
+        && overshoot > 1e-4
+        && verification.rate_overshoot_only(vehicle.thrust_min, vehicle.thrust_max)
+        && remaining.is_none_or(|t| t > 0.0)
+    {
+        race.rate_margin += overshoot + 0.01;
+        let solver = IpmSettings {
+            time_limit: remaining,
+            ..settings.solver.clone()
+        };
+        let again = solve(race.clone(), &solver);
+        iterations += again.0.iterations;
+        (result, trajectory, verification, _) = again;
+    }
     let total = trajectory.segment_durations.iter().sum::<f64>();
-    let fallback = if !matches!(
-        result.status,
-        SolverStatus::Converged | SolverStatus::Acceptable
-    ) {
+    let fallback = if !solved(&result) {
         Some(format!("the solver stopped: {}", result.status.as_str()))
     } else if let Err(e) = verification.holds(vehicle.thrust_min, vehicle.thrust_max) {
         Some(format!("the solution fails its check: {e}"))
@@ -211,7 +243,6 @@ pub fn plan_full(
     } else {
         None
     };
-    let nodes = problem.intervals();
     let compute_time = started.elapsed().as_secs_f64();
     let (trajectory, flown) = match &fallback {
         None => (trajectory, total),
@@ -223,8 +254,9 @@ pub fn plan_full(
         stage2_time: t2,
         stage3_time: total,
         status: result.status,
-        iterations: result.iterations,
+        iterations,
         nodes,
+        rate_margin: race.rate_margin,
         compute_time,
         verification,
         fallback,

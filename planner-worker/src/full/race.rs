@@ -172,12 +172,16 @@ pub struct RaceSettings {
     /// RK4 steps per shooting interval (default 2).
     pub substeps: usize,
     /// Fraction of the body-rate limit kept free at the nodes, so the rates between them
-    /// stay inside the limit too (default 0.05; the rates are also bounded half-way between
+    /// stay inside the limit too (default 0.03; the rates are also bounded half-way between
     /// the nodes). At dt 0.02, uzh_19g still overshot 1.2% past a 1% margin. At dt 0.03,
-    /// cpc_19wp overshot 0.4% past 2%, and with 3%, 20 of 50 random RPG tracks overshot by
-    /// up to 1.9% (49 of 50 pass with 5%). The rates are rarely what binds a lap: uzh_19g
-    /// is 16.468 s with 3% and 16.469 s with 5%.
+    /// cpc_19wp overshot 0.4% past 2%; with 3%, 20 of 50 random RPG tracks overshot by up
+    /// to 1.9% (49 of 50 pass with a blanket 5%, but cpc_19wp then needs 45 iterations
+    /// instead of 32).
     pub rate_margin: f64,
+    /// When the check finds the rates past their limit between the nodes (and nothing
+    /// else wrong), solve once more with `rate_margin` widened by the overshoot and 1%
+    /// (default true).
+    pub rate_retry: bool,
     /// Weight of Σ h ‖û‖² (motion regularisation; default 1e-4): it makes the singular
     /// arcs of a minimum-time problem well-posed.
     pub input_weight: f64,
@@ -196,7 +200,8 @@ impl Default for RaceSettings {
         RaceSettings {
             dt: 0.03,
             substeps: 2,
-            rate_margin: 0.05,
+            rate_margin: 0.03,
+            rate_retry: true,
             input_weight: 1e-4,
             eta_min: 0.3,
             eta_max: 3.0,

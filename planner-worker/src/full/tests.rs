@@ -158,3 +158,49 @@ fn a_cancelled_solve_stops_at_once_with_its_status() {
     assert_eq!(r.status, SolverStatus::Cancelled);
     assert_eq!(r.iterations, 0);
 }
+
+/// The random track of seed 1 (6 gates, RPG vehicle) overshoots the body-rate limit between
+/// the nodes at the default 3% margin; the retry with the margin widened passes the check.
+#[test]
+fn a_rate_overshoot_between_the_nodes_is_solved_again_with_a_wider_margin() {
+    use super::race::RaceSettings;
+    use super::{FullSettings, plan_full};
+    use crate::poly::planner::{PolySettings, plan};
+    use model::track::Mode;
+    let vehicle = model::config::load_vehicle(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/vehicles/rpg.toml"),
+    )
+    .expect("the shipped RPG vehicle loads");
+    let track = model::track_gen::random_track(1, 6);
+    let poly = plan(&vehicle, &track, Mode::Togt, &PolySettings::default()).expect("stage 2");
+    let once = FullSettings {
+        race: RaceSettings {
+            rate_retry: false,
+            ..RaceSettings::default()
+        },
+        ..FullSettings::default()
+    };
+    let first = plan_full(&vehicle, &track, Mode::Togt, &poly, &once, Vec::new()).expect("stage 3");
+    assert!(
+        first
+            .fallback
+            .as_deref()
+            .is_some_and(|f| f.contains("body rates")),
+        "{:?}",
+        first.fallback
+    );
+    let retried = plan_full(
+        &vehicle,
+        &track,
+        Mode::Togt,
+        &poly,
+        &FullSettings::default(),
+        Vec::new(),
+    )
+    .expect("stage 3");
+    assert_eq!(retried.fallback, None);
+    assert!(retried.rate_margin > 0.04, "{}", retried.rate_margin);
+    assert!(retried.verification.peak_rate_frac <= 1.0 + 1e-4);
+    assert!(retried.total_time < retried.stage2_time);
+    assert!(retried.iterations > first.iterations);
+}
