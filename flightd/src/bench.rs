@@ -465,9 +465,16 @@ pub fn controller(args: &BenchControllerArgs) -> Result<()> {
     let runs: Vec<ControllerRun> = (0..args.runs)
         .map(|_| controller_run(&v, &traj, args.ticks))
         .collect();
+    // The middle run, or the mean of the two middle ones for an even count.
     let median_of = |f: &dyn Fn(&ControllerRun) -> f64| {
         let mut v: Vec<f64> = runs.iter().map(f).collect();
-        quantile(&mut v, 0.5)
+        v.sort_by(|a, b| a.total_cmp(b));
+        let n = v.len();
+        if n % 2 == 1 {
+            v[n / 2]
+        } else {
+            0.5 * (v[n / 2 - 1] + v[n / 2])
+        }
     };
     let r = ControllerBench {
         tick_median_ms: median_of(&|r| r.median_ms),

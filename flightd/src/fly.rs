@@ -52,7 +52,8 @@ pub struct FlyArgs {
     #[arg(long)]
     pub json: bool,
     /// Override the MPCTC weights Q_l and Q_c (the standard MPC's isotropic position weight
-    /// is Q_c) and the clock pull (defaults: `[flightd.controller.weights]`'s).
+    /// is Q_c) and the clock pull. Defaults: `TrackingWeights::default()`, which the shipped
+    /// `[flightd.controller.weights]` spells out; `fly` does not read flightd.toml.
     #[arg(long)]
     pub q_lag: Option<f64>,
     #[arg(long)]
@@ -163,8 +164,12 @@ pub fn run(args: &FlyArgs) -> Result<()> {
         ..defaults
     };
     anyhow::ensure!(
-        weights.q_lag > 0.0 && weights.q_contour > 0.0 && (0.0..=1.0).contains(&weights.catch_up_s),
-        "--q-lag and --q-contour must be positive and --catch-up-s within [0, 1] s"
+        weights.q_lag.is_finite()
+            && weights.q_lag > 0.0
+            && weights.q_contour.is_finite()
+            && weights.q_contour > 0.0
+            && (0.0..=1.0).contains(&weights.catch_up_s),
+        "--q-lag and --q-contour must be positive and finite, --catch-up-s within [0, 1] s"
     );
     let flight = fly_plan(
         &v,

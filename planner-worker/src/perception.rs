@@ -185,21 +185,37 @@ pub fn warm_start_heading(objectives: Objectives, weights: &PerceptionWeights) -
         .filter(|h| *h > 0.0)
 }
 
+/// Stage 3's body-rate margin for perception plans (see [`stage3_settings`]).
+pub const PERCEPTION_RATE_MARGIN: f64 = 0.05;
+
 /// Stage 3's settings for a plan with these objectives, from `base`: the warm-start heading
 /// of [`warm_start_heading`], and for any perception objective the solver's step damping
 /// (`IpmSettings::step_damping`: the perception costs change faster along a Newton step
-/// than their quadratic model; split_s TOWP with PUM took 246 iterations without it).
+/// than their quadratic model; split_s TOWP with PUM took 246 iterations without it), and
+/// at least [`PERCEPTION_RATE_MARGIN`] of the body-rate limits free at the nodes.
 pub fn stage3_settings(
     objectives: Objectives,
     weights: &PerceptionWeights,
     base: crate::full::FullSettings,
 ) -> crate::full::FullSettings {
+    // A perception plan takes 2–3× a time-only one, so a second solve for a rate overshoot
+    // between the nodes costs it most: keep a 5% rate margin from the start instead. With
+    // 3% and the retry, PUM on split_s TOGT took 21–24 s instead of 14 s.
+    let race = if objectives.any() {
+        crate::full::race::RaceSettings {
+            rate_margin: base.race.rate_margin.max(PERCEPTION_RATE_MARGIN),
+            ..base.race
+        }
+    } else {
+        base.race
+    };
     crate::full::FullSettings {
         warm_start_heading: warm_start_heading(objectives, weights),
         solver: crate::full::IpmSettings {
             step_damping: objectives.any(),
             ..base.solver
         },
+        race,
         ..base
     }
 }

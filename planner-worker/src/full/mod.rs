@@ -216,13 +216,22 @@ pub fn plan_full(
         .solver
         .time_limit
         .map(|t| t - started.elapsed().as_secs_f64());
+    // What the first solve's check found, when the retry's answer is what gets checked.
+    let mut retried: Option<String> = None;
     if race.rate_retry
         && solved(&result)
         && overshoot > 1e-4
         && verification.rate_overshoot_only(vehicle.thrust_min, vehicle.thrust_max)
         && remaining.is_none_or(|t| t > 0.0)
     {
+        let first_margin = race.rate_margin;
         race.rate_margin += overshoot + 0.01;
+        retried = Some(format!(
+            "body rates reached {:.4} of their limit with a {:.1}% margin, and the retry with {:.1}% ",
+            verification.peak_rate_frac,
+            100.0 * first_margin,
+            100.0 * race.rate_margin
+        ));
         let solver = IpmSettings {
             time_limit: remaining,
             ..settings.solver.clone()
@@ -242,6 +251,11 @@ pub fn plan_full(
         ))
     } else {
         None
+    };
+    // A failed retry names the first failure too (the retry's alone would hide it).
+    let fallback = match (fallback, retried) {
+        (Some(why), Some(first)) => Some(format!("{first}failed: {why}")),
+        (fallback, _) => fallback,
     };
     let compute_time = started.elapsed().as_secs_f64();
     let (trajectory, flown) = match &fallback {

@@ -164,10 +164,11 @@ pub struct RaceSpec {
 #[derive(Clone, Debug, PartialEq)]
 pub struct RaceSettings {
     /// Target node spacing [s] (default 0.03; each segment gets ⌈T_s/dt⌉ nodes). Measured
-    /// against 0.02 on the five reference plans: laps 0.000–0.003 s longer, a third fewer
-    /// nodes, a third to half the iterations (uzh_19g: 16.465 s in 79 iterations and 12 s
-    /// → 16.468 s in 36 and 2.7 s); the largest defect stays below 6e-6 m. At 0.04 the rates
-    /// overshoot 8% between the nodes on uzh_19g, and the check rejects the plan.
+    /// against 0.02 on the five reference plans (`flightd bench plan --stage full`): laps at
+    /// most 0.005 s longer, a third fewer nodes, up to half the iterations (uzh_19g: 16.465 s
+    /// in 70 iterations and 11.5 s for stages 1–3 → 16.468 s in 36 and 5.0 s); the largest
+    /// defect stays below 6e-6 m. At 0.04 the rates overshoot 8% between the nodes on
+    /// uzh_19g, and the check rejects the plan.
     pub dt: f64,
     /// RK4 steps per shooting interval (default 2).
     pub substeps: usize,

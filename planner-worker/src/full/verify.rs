@@ -28,8 +28,6 @@ pub struct Verification {
 }
 
 impl Verification {
-    /// Whether the solution meets the accuracy: defects ≤ 1e-4 m, thrust and rates
-    /// within 1e-4 of their limits, gates within 1e-4 m.
     /// True when the body rates are the only check that fails (a wider rate margin may then
     /// fix the plan; other failures it would not).
     pub fn rate_overshoot_only(&self, thrust_min: f64, thrust_max: f64) -> bool {
@@ -41,6 +39,8 @@ impl Verification {
             && rates_within.holds(thrust_min, thrust_max).is_ok()
     }
 
+    /// Whether the solution meets the accuracy: defects ≤ 1e-4 m, thrust and rates
+    /// within 1e-4 of their limits, gates within 1e-4 m.
     pub fn holds(&self, thrust_min: f64, thrust_max: f64) -> Result<(), String> {
         let tol = 1e-4;
         if !(self.max_defect_m <= tol) {

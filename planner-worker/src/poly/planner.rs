@@ -32,8 +32,8 @@ pub struct PolySettings {
     pub speed_weight: f64,
     pub height_weight: f64,
     /// Smoothed-ReLU width (default 0.03; TOGT-Planner's smoothingEps is 0.01). The wider
-    /// ramp is less stiff for L-BFGS: at the same 5500 iterations uzh_19g reached 16.796 s
-    /// against 16.87 s with 0.01, with peaks still inside the 1 ms check's 1%.
+    /// ramp is less stiff for L-BFGS: with memory 64 and 6000 iterations uzh_19g reached
+    /// 16.782 s against 16.849 s with 0.01, with peaks still inside the 1 ms check's 1%.
     pub smoothing: f64,
     /// Penalised limits sit this fraction inside the real ones (default 0.003).
     pub margin: f64,
