@@ -525,27 +525,32 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
             let rk = d.r[k] + SMatrix::from_diagonal(&usig);
             let pn = &self.p[k + 1];
             let pb = pn * d.b[k];
-            let h = rk + d.b[k].transpose() * pb;
-            let g = d.s[k] + pb.transpose() * d.a[k];
+            // `xᵀ y` by `tr_mul`: `x.transpose() * y` copies the transpose first (callgrind:
+            // the copies of these four products were a sixth of the QP's instructions).
+            let h = rk + d.b[k].tr_mul(&pb);
+            let g = d.s[k] + pb.tr_mul(&d.a[k]);
             let Some(chol) = SmallCholesky::new(&h) else {
                 return false;
             };
             self.k[k] = -chol.solve(&g);
+            self.chol[k] = chol;
+            self.g[k] = g;
+            // P_0 is never used: x_0 is fixed, and the rollout needs only K_0 and k_0.
+            if k == 0 {
+                break;
+            }
             // P A over A's skyline only (column j of A has a_rows[j] leading nonzeros).
             let a = &d.a[k];
             let mut pa = SMatrix::<f64, NX, NX>::zeros();
             for j in 0..NX {
                 let mut col = pa.column_mut(j);
                 for l in 0..d.a_rows[j] {
-                    let alj = a[(l, j)];
-                    if alj != 0.0 {
-                        col.axpy(alj, &pn.column(l), 1.0);
-                    }
+                    col.axpy(a[(l, j)], &pn.column(l), 1.0);
                 }
             }
             // P_k = Q + Aᵀ P A + Gᵀ K is symmetric: its upper triangle by column dot products
             // (each as long as A's column), mirrored.
-            let gk = g.transpose() * self.k[k];
+            let gk = g.tr_mul(&self.k[k]);
             let p = &mut self.p[k];
             for j in 0..NX {
                 for i in 0..=j {
@@ -559,8 +564,6 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
                     p[(j, i)] = v;
                 }
             }
-            self.chol[k] = chol;
-            self.g[k] = g;
         }
         true
     }
@@ -581,9 +584,12 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
             let (usig, ulin) = Self::barrier(&self.u[k], &d.u_lo[k], &d.u_hi[k], &self.ud[k]);
             let rvk = d.rv[k] + ulin - usig.component_mul(&self.u[k]);
             let next = self.p[k + 1] * d.c[k] + self.pv[k + 1];
-            let hv = rvk + d.b[k].transpose() * next;
+            let hv = rvk + d.b[k].tr_mul(&next);
             self.kv[k] = -self.chol[k].solve(&hv);
-            self.pv[k] = qvk + d.a[k].transpose() * next + self.g[k].transpose() * self.kv[k];
+            // p_0, like P_0, is never used.
+            if k > 0 {
+                self.pv[k] = qvk + d.a[k].tr_mul(&next) + self.g[k].tr_mul(&self.kv[k]);
+            }
         }
         self.xn[0] = d.x0;
         for k in 0..N {
