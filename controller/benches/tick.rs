@@ -31,12 +31,7 @@ fn main() {
             input: Vector4::zeros(),
         })
         .collect();
-    let traj = Trajectory {
-        samples,
-        dt: 0.01,
-        segment_durations: vec![],
-        traversal_points: vec![],
-    };
+    let traj = Trajectory::from_samples(samples, 0.01);
     let dyn_ = Dynamics::new(v.clone());
     let (mut med, mut p99, mut max, mut base) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for run in 0..5 {

@@ -415,12 +415,7 @@ mod tests {
                 input: Vector4::zeros(),
             })
             .collect();
-        Trajectory {
-            samples,
-            dt: 0.01,
-            segment_durations: vec![],
-            traversal_points: vec![],
-        }
+        Trajectory::from_samples(samples, 0.01)
     }
 
     #[test]
@@ -489,12 +484,7 @@ mod tests {
                 }
             })
             .collect();
-        let traj = Trajectory {
-            samples,
-            dt: 0.01,
-            segment_durations: vec![],
-            traversal_points: vec![],
-        };
+        let traj = Trajectory::from_samples(samples, 0.01);
         let dyn_ = Dynamics::new(v.clone());
         let settings = MpctcSettings {
             weights: TrackingWeights {
@@ -564,12 +554,7 @@ mod prediction {
                 input: Vector4::zeros(),
             })
             .collect();
-        let traj = Trajectory {
-            samples,
-            dt: 0.01,
-            segment_durations: vec![],
-            traversal_points: vec![],
-        };
+        let traj = Trajectory::from_samples(samples, 0.01);
         let mut law = Mpctc::new(&v, MpctcSettings::default());
         let x0 = State::at_rest(p + Vector3::new(0.5, -0.3, 0.2), hover).to_vector();
         let _ = law.step(&x0, &traj, 0.0);

@@ -158,12 +158,7 @@ mod tests {
                 }
             })
             .collect();
-        Trajectory {
-            samples,
-            dt: 0.01,
-            segment_durations: vec![],
-            traversal_points: vec![],
-        }
+        Trajectory::from_samples(samples, 0.01)
     }
 
     #[test]

@@ -36,12 +36,7 @@ fn ten_thousand_ticks_allocate_nothing() {
             }
         })
         .collect();
-    let traj = Trajectory {
-        samples,
-        dt: 0.01,
-        segment_durations: vec![],
-        traversal_points: vec![],
-    };
+    let traj = Trajectory::from_samples(samples, 0.01);
     let dyn_ = Dynamics::new(v.clone());
     let mut law = Mpctc::new(&v, MpctcSettings::default());
     let mut x = traj.samples[0].state.to_vector();

@@ -30,6 +30,17 @@ pub struct Trajectory {
 pub const CSV_HEADER: &str = "t,px,py,pz,qw,qx,qy,qz,vx,vy,vz,wx,wy,wz,f1,f2,f3,f4,u1,u2,u3,u4";
 
 impl Trajectory {
+    /// A trajectory of bare samples (no segments or traversal points): references built in
+    /// tests and benchmarks.
+    pub fn from_samples(samples: Vec<TrajectorySample>, dt: f64) -> Trajectory {
+        Trajectory {
+            samples,
+            dt,
+            segment_durations: Vec::new(),
+            traversal_points: Vec::new(),
+        }
+    }
+
     pub fn duration(&self) -> f64 {
         self.samples.last().map_or(0.0, |s| s.t)
     }
@@ -159,12 +170,7 @@ mod tests {
                 input: Vector4::new(1.0, -2.0, 3.0, 0.5),
             })
             .collect();
-        let t = Trajectory {
-            samples,
-            dt: 0.01,
-            segment_durations: vec![],
-            traversal_points: vec![],
-        };
+        let t = Trajectory::from_samples(samples, 0.01);
         let csv = t.to_csv();
         assert!(csv.starts_with(CSV_HEADER));
         let back = Trajectory::from_csv(&csv).unwrap();
