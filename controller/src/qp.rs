@@ -505,7 +505,7 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
         self.factor() && self.solve_rhs()
     }
 
-    /// The matrix half of the Riccati recursion: cost-to-go Hessians P_k, reduced Hessians
+    /// The matrix half of the Riccati recursion: cost-to-go Hessians P_k (k ≥ 1), reduced Hessians
     /// H_k = R_k + Σ_u + Bᵀ P B (factorised), G_k = S + Bᵀ P A and gains K_k. Depends on the
     /// iterate through the barrier diagonals only, so one factorisation serves the predictor
     /// and the corrector of an iteration.
@@ -526,7 +526,7 @@ impl<const NX: usize, const NU: usize, const N: usize> Mpc<NX, NU, N> {
             let pn = &self.p[k + 1];
             let pb = pn * d.b[k];
             // `xᵀ y` by `tr_mul`: `x.transpose() * y` copies the transpose first (callgrind:
-            // the copies of these four products were a sixth of the QP's instructions).
+            // these products by `tr_mul` took 2.6% off the tick's instructions).
             let h = rk + d.b[k].tr_mul(&pb);
             let g = d.s[k] + pb.tr_mul(&d.a[k]);
             let Some(chol) = SmallCholesky::new(&h) else {
