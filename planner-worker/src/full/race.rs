@@ -382,9 +382,14 @@ impl StagedNlp for RaceProblem<'_> {
         }
     }
 
-    /// The exact Hessian by forward differences of the stage Lagrangian's analytic gradient
-    /// (dynamics, gate ball, regularisation, and the plug-in costs unless every one of them
-    /// supplies its own Hessian, which is then added in the stage's scaled units).
+    /// The exact Hessian: the stage's quadratic terms (the regularisation, the waypoint ball,
+    /// plug-in costs that supply their own Hessian) analytically, the rest by forward
+    /// differences of the analytic gradient of its nonlinear terms alone: the dynamics and
+    /// the half-way body rates through reverse mode, and the plug-in costs unless every one
+    /// of them supplies its Hessian. The linear rows (bounds, gate planes and sides, the
+    /// fixed ends) have none and are left out of the differences, which then need no stage
+    /// evaluation at all; without differenced costs the position columns are skipped too,
+    /// since RK4 on the full model does not depend on where the vehicle is.
     fn hessian(
         &self,
         k: usize,
@@ -393,12 +398,13 @@ impl StagedNlp for RaceProblem<'_> {
         out: &mut DMatrix<f64>,
     ) -> bool {
         let d = self.dims(k);
-        let next_nv = if k < self.intervals() {
-            self.dims(k + 1).nv
+        let n = self.intervals();
+        let sc = &self.scale;
+        let href = if k < n {
+            self.h_ref[self.segment_of[k]]
         } else {
-            0
+            0.0
         };
-        let mut e = StageEval::new(d, next_nv);
         // Plug-in costs with a Hessian of their own are added below, not differentiated.
         let (x0, h0, u0) = self.unscale(k, y);
         let mut cost_hessian = CostHessian::zeros();
@@ -406,23 +412,27 @@ impl StagedNlp for RaceProblem<'_> {
             .costs
             .iter()
             .all(|c| c.hessian(k, &x0, &u0, h0, &mut cost_hessian));
-        if !own {
-            cost_hessian.fill(0.0);
-        }
-        // ∇ of cost + λ_localᵀc + zᵀg (analytic, cheap) + λ_linkᵀl (reverse mode).
-        let gradient = |y: &[f64], e: &mut StageEval| {
-            e.clear();
-            self.eval_stage(k, y, None, e, false, !own);
-            let mut g = nalgebra::DVector::from_column_slice(&e.grad);
-            g += e
-                .local_jac
-                .tr_mul(&nalgebra::DVector::from_column_slice(m.local));
-            g += e
-                .ineq_jac
-                .tr_mul(&nalgebra::DVector::from_column_slice(m.ineq));
-            if k < self.intervals() {
-                let (x, h, u) = self.unscale(k, y);
-                let sc = &self.scale;
+        // ∇ of the nonlinear terms: differenced costs + λ_linkᵀl (dynamics) + zᵀg (the
+        // half-way rates), both by reverse mode.
+        let gradient = |y: &[f64]| {
+            let mut g = nalgebra::DVector::<f64>::zeros(d.nv);
+            let (x, h, u) = self.unscale(k, y);
+            if !own {
+                let mut cg = CostGradient::default();
+                for c in &self.costs {
+                    c.eval(k, &x, &u, h, &mut cg);
+                }
+                for i in 0..17 {
+                    g[i] += cg.x[i] * sc[i];
+                }
+                if k < n {
+                    g[ETA] += cg.h * href;
+                    for i in 0..4 {
+                        g[U + i] += cg.u[i] * sc[U + i];
+                    }
+                }
+            }
+            if k < n {
                 let w = StateVector::from_fn(|i, _| m.link[i] / sc[i]);
                 let (gx, gh, gu) = crate::full::step::step_vjp(
                     &self.dynamics,
@@ -435,12 +445,9 @@ impl StagedNlp for RaceProblem<'_> {
                 for i in 0..17 {
                     g[i] -= gx[i] * sc[i];
                 }
-                g[ETA] -= gh * self.h_ref[self.segment_of[k]];
+                g[ETA] -= gh * href;
                 for i in 0..4 {
                     g[U + i] -= gu[i] * sc[U + i];
-                }
-                if m.link.len() > 17 {
-                    g[ETA] -= m.link[17];
                 }
                 // The half-way body-rate rows (their Jacobian is not formed without
                 // derivatives): zᵀg through the half step, by reverse mode as well.
@@ -457,33 +464,52 @@ impl StagedNlp for RaceProblem<'_> {
                 for i in 0..17 {
                     g[i] += gx[i] * sc[i];
                 }
-                g[ETA] += 0.5 * gh * self.h_ref[self.segment_of[k]];
+                g[ETA] += 0.5 * gh * href;
                 for i in 0..4 {
                     g[U + i] += gu[i] * sc[U + i];
                 }
             }
             g
         };
-        let g0 = gradient(y, &mut e);
-        let mut yp = y.to_vec();
-        let eps = 1e-6;
-        for j in 0..d.nv {
-            yp[j] = y[j] + eps;
-            let g = gradient(&yp, &mut e);
-            yp[j] = y[j];
-            for i in 0..d.nv {
-                out[(i, j)] = (g[i] - g0[i]) / eps;
+        out.fill(0.0);
+        // The last stage has no dynamics: only differenced costs need differences there.
+        if k < n || !own {
+            let first = if own { idx::P + 3 } else { 0 };
+            let g0 = gradient(y);
+            let mut yp = y.to_vec();
+            let eps = 1e-6;
+            for j in first..d.nv {
+                yp[j] = y[j] + eps;
+                let g = gradient(&yp);
+                yp[j] = y[j];
+                for i in 0..d.nv {
+                    out[(i, j)] = (g[i] - g0[i]) / eps;
+                }
+            }
+            let sym = (&*out + out.transpose()) * 0.5;
+            out.copy_from(&sym);
+        }
+        // The regularisation w h ‖û‖² = w h̄ η Σ û_i² (in the scaled inputs).
+        if k < n {
+            let w = self.settings.input_weight;
+            for i in 0..4 {
+                out[(U + i, U + i)] += 2.0 * w * href * y[ETA];
+                out[(U + i, ETA)] += 2.0 * w * href * y[U + i];
+                out[(ETA, U + i)] += 2.0 * w * href * y[U + i];
             }
         }
-        let sym = (&*out + out.transpose()) * 0.5;
-        out.copy_from(&sym);
+        // The waypoint ball (‖p − c‖² − r²)/r², the stage's last inequality.
+        if let Some(g) = self.gate_at[k]
+            && let GateRows::Ball { radius, .. } = &self.spec.gates[g]
+        {
+            let z = m.ineq[d.ineq - 1];
+            for j in 0..3 {
+                out[(idx::P + j, idx::P + j)] +=
+                    2.0 * z * sc[idx::P + j] * sc[idx::P + j] / (radius * radius);
+            }
+        }
         if own {
             // z = [x, u, h] → y = [x̂, η, û]: scale both sides.
-            let href = if k < self.intervals() {
-                self.h_ref[self.segment_of[k]]
-            } else {
-                0.0
-            };
             let column = |z: usize| -> Option<(usize, f64)> {
                 match z {
                     z if z < 17 => Some((z, self.scale[z])),
@@ -914,12 +940,27 @@ mod tests {
     }
 
     fn stage_hessian_matches_differences(cost: &dyn StageCost) {
-        let p = small_problem(vec![cost]);
-        let k = 4;
+        let mut p = small_problem(vec![cost]);
+        // A square gate's node, the waypoint ball's (its row has curvature), a plain node
+        // and the last one (no dynamics); then with a regularisation large enough to see.
+        assert!(matches!(p.gate_at(8).map(|g| &p.spec.gates[g]), Some(GateRows::Ball { .. })));
+        for input_weight in [p.settings.input_weight, 1.0] {
+            p.settings.input_weight = input_weight;
+            for k in [4, 8, 9, p.intervals()] {
+                stage_hessian_matches_differences_at(&p, k);
+            }
+        }
+    }
+
+    fn stage_hessian_matches_differences_at(p: &RaceProblem<'_>, k: usize) {
         let d = p.dims(k);
         let mut y = vec![0.0; d.nv];
         p.initial(k, &mut y);
-        let next = vec![0.0; p.dims(k + 1).nv];
+        let next = if k < p.intervals() {
+            vec![0.0; p.dims(k + 1).nv]
+        } else {
+            Vec::new()
+        };
         let (local, link, ineq) = (
             vec![0.0; d.local],
             (0..d.link)
@@ -937,7 +978,7 @@ mod tests {
         // Reference: central differences of the full Jacobian's transpose times λ.
         let grad = |y: &[f64]| {
             let mut e = StageEval::new(d, next.len());
-            p.eval(k, y, Some(&next), &mut e, true);
+            p.eval(k, y, (!next.is_empty()).then_some(&next[..]), &mut e, true);
             let mut g = nalgebra::DVector::from_column_slice(&e.grad);
             g += e
                 .link_jac
