@@ -46,10 +46,12 @@ pub struct SimArgs {
     /// la-fov-pum (default: the configuration's `perception`).
     #[arg(long)]
     pub perception: Option<planner_worker::perception::Objectives>,
-    /// `poly` (stage 2; default) or `full` (stage 3 on the full model, time-optimal when no
-    /// perception objective is asked for; perception objectives always plan with stage 3).
-    #[arg(long, value_enum, default_value = "poly")]
-    pub stage: crate::plan::StageArg,
+    /// `full` (stage 3 on the full model, time-optimal when no perception objective is
+    /// asked for; stage 2, with a warning in the worker's log, when it does not converge) or
+    /// `poly` (stage 2). Default: the configuration's `stage` (shipped: `poly`). Perception
+    /// objectives always plan with stage 3.
+    #[arg(long, value_enum)]
+    pub stage: Option<crate::plan::StageArg>,
 }
 
 /// The figures `flightd sim` prints (JSON field names are a contract).
@@ -96,6 +98,10 @@ pub struct SitlReport {
     /// analytical position uncertainty with the configured camera (eq. 48, every 0.05 s).
     pub perception: String,
     pub planned_mean_uncertainty_m: f64,
+    /// The planner that made the flown plan: `full` (stage 3) or `poly` (stage 2), and
+    /// whether stage 3 was asked for and the worker fell back to stage 2 (its log says why).
+    pub planned_stage: String,
+    pub stage3_fallback: bool,
 }
 
 /// The objectives to plan for: the command line's, else the configuration's.
@@ -239,9 +245,10 @@ fn plan_with_worker(
     mode: Mode,
     objectives: planner_worker::perception::Objectives,
     args: &SimArgs,
+    full_model: bool,
     worker: &mut Child,
     log: &Path,
-) -> Result<Trajectory> {
+) -> Result<(Trajectory, u32)> {
     let node = ipc::node("flightd")?;
     let requests = ipc::request_publisher(&node, instance)?;
     let results = ipc::result_subscriber(&node, instance)?;
@@ -258,7 +265,7 @@ fn plan_with_worker(
         args.plan.gate_clearance,
     );
     request.perception = objectives.bits() as u8;
-    request.full_model = u8::from(args.stage == crate::plan::StageArg::Full);
+    request.full_model = u8::from(full_model);
     ipc::send_request(&requests, request)?;
     // A perception plan (stage 3) may take the worker its whole budget of two minutes.
     let deadline = Instant::now() + Duration::from_secs(240);
@@ -267,9 +274,10 @@ fn plan_with_worker(
         requests.update_connections()?;
         while let Some(sample) = results.receive()? {
             if sample.id == id {
-                return sample
+                let traj = sample
                     .to_trajectory()
-                    .with_context(|| format!("the planner worker (log: {})", log.display()));
+                    .with_context(|| format!("the planner worker (log: {})", log.display()))?;
+                return Ok((traj, sample.stage));
             }
         }
         if let Some(status) = worker.try_wait()? {
@@ -310,11 +318,18 @@ pub fn run(args: &SimArgs) -> Result<()> {
         .spawn()
         .context("cannot start planner-worker")?;
     let mut worker = Guard(Some(worker));
-    let traj = plan_with_worker(
+    let objectives = perception_of(args, &cfg);
+    let full_model = args
+        .stage
+        .map_or(cfg.stage == config::PlanStage::Full, |s| {
+            s == crate::plan::StageArg::Full
+        });
+    let (traj, planned_stage) = plan_with_worker(
         &instance,
         cfg.mode,
-        perception_of(args, &cfg),
+        objectives,
         args,
+        full_model,
         worker.0.as_mut().context("planner worker gone")?,
         &worker_log,
     )?;
@@ -478,7 +493,9 @@ pub fn run(args: &SimArgs) -> Result<()> {
         sim_clock_slip_s: f(&outcome, "clock_slip_s"),
         sim_clock_slips: u(&outcome, "clock_slips"),
         controller_error,
-        perception: perception_of(args, &cfg).to_string(),
+        perception: objectives.to_string(),
+        planned_stage: if planned_stage == 3 { "full" } else { "poly" }.into(),
+        stage3_fallback: (full_model || objectives.any()) && planned_stage != 3,
         planned_mean_uncertainty_m: crate::vision::evaluate_analytical(
             &traj,
             &cfg.track,
@@ -504,7 +521,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
         println!("{}", serde_json::to_string(&report)?);
     } else {
         println!(
-            "{}: {}/{} gates{}, {}; race {:.2} s planned{}",
+            "{}: {}/{} gates{}, {}; race {:.2} s planned by stage {}{}{}",
             cfg.track.name,
             report.gates_passed,
             report.gates_total,
@@ -519,6 +536,12 @@ pub fn run(args: &SimArgs) -> Result<()> {
                 "NOT landed"
             },
             report.planned_race_time_s,
+            if report.planned_stage == "full" { 3 } else { 2 },
+            if report.stage3_fallback {
+                " (stage 3 did not converge in time; the worker's log says why)"
+            } else {
+                ""
+            },
             match (report.planned_time_s, report.flown_time_s) {
                 (Some(p), Some(f)) =>
                     format!("; lap (first to last gate) {p:.2} s planned, {f:.2} s flown"),

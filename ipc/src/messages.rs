@@ -75,7 +75,9 @@ pub struct PlanResult {
     pub version: u32,
     pub status: u32,
     pub sample_count: u32,
-    pub _reserved: u32,
+    /// Which planner made the trajectory: 2 (stages 1–2, polynomial) or 3 (stage 3, the
+    /// full model); 0 on failure.
+    pub stage: u32,
     /// On failure: what went wrong (names the gate where the planner does).
     pub error: [u8; TEXT],
 }

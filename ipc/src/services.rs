@@ -290,12 +290,18 @@ pub fn send_result(
     publisher: &ResultPublisher,
     id: u64,
     continues: Option<(u64, f64)>,
+    stage: u32,
     outcome: Result<(&model::trajectory::Trajectory, f64, f64), &str>,
 ) -> Result<(), IpcError> {
+    let outcome_is_ok = outcome.is_ok();
     let mut sample = publisher.loan_uninit().map_err(err("loan"))?;
     let out = sample.payload_mut().as_mut_ptr();
     // SAFETY: the loaned payload is valid, aligned memory for one PlanResult.
     let written = unsafe { PlanResult::write_into(out, id, outcome) };
+    if written.is_ok() && outcome_is_ok {
+        // SAFETY: initialised by write_into just above.
+        unsafe { (*out).stage = stage };
+    }
     if let Some((of, at)) = continues {
         // SAFETY: initialised by write_into just above.
         unsafe {
@@ -348,7 +354,7 @@ mod tests {
             dt: 0.01,
             ..Trajectory::default()
         };
-        send_result(&res_pub, 3, None, Ok((&traj, 5.0, 0.2))).unwrap();
+        send_result(&res_pub, 3, None, 3, Ok((&traj, 5.0, 0.2))).unwrap();
         // A subscriber that arrives after the result still gets it (history 1).
         let res_sub = result_subscriber(&a, &instance).unwrap();
         // iceoryx2 hands the history to new subscribers when the publisher next updates its
@@ -356,6 +362,7 @@ mod tests {
         res_pub.update_connections().unwrap();
         let msg = res_sub.receive().unwrap().expect("the kept result");
         assert_eq!(msg.id, 3);
+        assert_eq!(msg.stage, 3);
         assert_eq!(msg.to_trajectory().unwrap().samples, traj.samples);
         assert!(matches!(
             service_name("bad/name", "x"),

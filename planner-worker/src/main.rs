@@ -226,7 +226,7 @@ fn run(cli: Cli) -> Result<()> {
             let request = *sample;
             if let Err(e) = request.check() {
                 tracing::warn!(id = request.id, "refused plan request: {e}");
-                ipc::send_result(&results, request.id, None, Err(&e.to_string()))?;
+                ipc::send_result(&results, request.id, None, 0, Err(&e.to_string()))?;
                 continue;
             }
             if let Some(r) = &running {
@@ -257,6 +257,7 @@ fn run(cli: Cli) -> Result<()> {
                         &results,
                         id,
                         continues,
+                        if plan.stage3 { 3 } else { 2 },
                         Ok((&plan.trajectory, plan.total_time, plan.compute_time)),
                     )?;
                     plans.push((id, plan));
@@ -266,7 +267,7 @@ fn run(cli: Cli) -> Result<()> {
                 }
                 Err(e) => {
                     tracing::warn!(id, "planning failed: {e}");
-                    ipc::send_result(&results, id, None, Err(&e))?;
+                    ipc::send_result(&results, id, None, 0, Err(&e))?;
                 }
             }
         }

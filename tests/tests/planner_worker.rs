@@ -23,12 +23,21 @@ fn answer(
     results: &ResultSubscriber,
     id: u64,
 ) -> Result<model::trajectory::Trajectory, ipc::MessageError> {
+    answer_with_stage(requests, results, id).map(|(traj, _)| traj)
+}
+
+/// The answer and the stage that planned it (2 polynomial, 3 full model).
+fn answer_with_stage(
+    requests: &ipc::RequestPublisher,
+    results: &ResultSubscriber,
+    id: u64,
+) -> Result<(model::trajectory::Trajectory, u32), ipc::MessageError> {
     let deadline = Instant::now() + Duration::from_secs(60);
     while Instant::now() < deadline {
         requests.update_connections().unwrap();
         while let Some(sample) = results.receive().unwrap() {
             if sample.id == id {
-                return sample.to_trajectory();
+                return sample.to_trajectory().map(|traj| (traj, sample.stage));
             }
         }
         std::thread::sleep(Duration::from_millis(10));
@@ -49,9 +58,25 @@ fn worker_plans_refuses_bad_requests_and_survives_a_crashed_predecessor() {
         PlanRequest::new(1, MODE_TOGT, PROFILE_FAST, 0.08, 0.1),
     )
     .unwrap();
-    let traj = answer(&requests, &results, 1).expect("a trajectory");
+    let (traj, stage) = answer_with_stage(&requests, &results, 1).expect("a trajectory");
     assert!(traj.samples.len() > 500, "{} samples", traj.samples.len());
     assert!((traj.dt - 0.01).abs() < 1e-12);
+    assert_eq!(
+        stage, 2,
+        "a time-only request without full_model is stage 2's"
+    );
+    // The same with full_model: stage 3, faster than stage 2 on the same limits.
+    let mut full = PlanRequest::new(5, MODE_TOGT, PROFILE_FAST, 0.08, 0.1);
+    full.full_model = 1;
+    send_request(&requests, full).unwrap();
+    let (full_traj, stage) = answer_with_stage(&requests, &results, 5).expect("a trajectory");
+    assert_eq!(stage, 3);
+    assert!(
+        full_traj.duration() < traj.duration(),
+        "stage 3 {} s, stage 2 {} s",
+        full_traj.duration(),
+        traj.duration()
+    );
 
     let mut bad = PlanRequest::new(2, MODE_TOGT, PROFILE_FAST, 0.08, 0.1);
     bad.margin = f64::NAN;

@@ -50,6 +50,10 @@ pub struct RunArgs {
     /// pum, fov-pum, la-fov, la-pum, la-fov-pum.
     #[arg(long)]
     pub perception: Option<planner_worker::perception::Objectives>,
+    /// `full` or `poly` (overrides `flightd.stage`): how far the planner goes for a race
+    /// from the track's start (replans in flight are always stage 2).
+    #[arg(long, value_enum)]
+    pub stage: Option<crate::plan::StageArg>,
 }
 
 /// What the shared-memory listener thread forwards.
@@ -153,6 +157,12 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let mut cfg = config::load_daemon(&args.config)?;
     if let Some(objectives) = args.perception {
         cfg.perception = objectives.to_string();
+    }
+    if let Some(stage) = args.stage {
+        cfg.stage = match stage {
+            crate::plan::StageArg::Poly => config::PlanStage::Poly,
+            crate::plan::StageArg::Full => config::PlanStage::Full,
+        };
     }
     tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -467,6 +477,7 @@ fn plan_request(cfg: &DaemonConfig, id: u64) -> PlanRequest {
         .perception
         .parse::<planner_worker::perception::Objectives>()
         .map_or(0, |o| o.bits() as u8);
+    request.full_model = u8::from(cfg.stage == config::PlanStage::Full);
     request
 }
 

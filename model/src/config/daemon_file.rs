@@ -35,6 +35,8 @@ struct Section {
     mode: String,
     #[serde(default = "default_perception")]
     perception: String,
+    #[serde(default = "default_stage")]
+    stage: String,
     #[serde(default)]
     controller: ControllerSettings,
     #[serde(default)]
@@ -51,6 +53,36 @@ fn default_mode() -> String {
 
 fn default_perception() -> String {
     "none".into()
+}
+
+fn default_stage() -> String {
+    "poly".into()
+}
+
+/// How far the planner goes for a time-only race flown from the track's start (perception
+/// objectives always plan with stage 3; replans in flight always with stage 2).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PlanStage {
+    /// Stages 1–2, the polynomial planner (the default): seconds, on the vehicle's limits
+    /// less the margin at the sampled points. The default because our controller does not
+    /// yet track the time-optimal stage-3 plan safely: on split_s at the 8% margin, ideal
+    /// model, it flies it with 0.39 m of contouring error in rate mode and hits g2 with
+    /// rotor-thrust commands (at a 15% margin, the reverse: it hits g4 in rate mode).
+    Poly,
+    /// Stages 1–3, multiple shooting on the full model: time-optimal on the limits less the
+    /// margin; stage 2's plan, with a warning, when stage 3 does not converge to a verified
+    /// plan in time.
+    Full,
+}
+
+impl PlanStage {
+    pub fn parse(s: &str) -> Option<PlanStage> {
+        match s {
+            "poly" => Some(PlanStage::Poly),
+            "full" => Some(PlanStage::Full),
+            _ => None,
+        }
+    }
 }
 
 /// Controller loop settings.
@@ -213,6 +245,8 @@ pub struct DaemonConfig {
     pub track: Track,
     pub mode: Mode,
     pub perception: String,
+    /// `[flightd] stage` (default `poly`).
+    pub stage: PlanStage,
     pub controller: ControllerSettings,
     pub link: LinkSettings,
     pub ground_station: GroundStationSettings,
@@ -279,6 +313,12 @@ pub(crate) fn parse(source: &Source) -> Result<DaemonConfig, ConfigError> {
             ),
         ));
     }
+    let stage = PlanStage::parse(&s.stage).ok_or_else(|| {
+        v.fail(
+            &root.key("stage"),
+            format!("must be `poly` or `full`, got `{}`", s.stage),
+        )
+    })?;
     let c = root.key("controller");
     v.in_range(&c.key("rate_hz"), s.controller.rate_hz, 10.0, 1000.0)?;
     if !(1..=99).contains(&s.controller.priority) {
@@ -373,6 +413,7 @@ pub(crate) fn parse(source: &Source) -> Result<DaemonConfig, ConfigError> {
         track,
         mode,
         perception: s.perception,
+        stage,
         controller: s.controller,
         link: s.link,
         ground_station: s.ground_station,

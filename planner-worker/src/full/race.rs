@@ -943,7 +943,10 @@ mod tests {
         let mut p = small_problem(vec![cost]);
         // A square gate's node, the waypoint ball's (its row has curvature), a plain node
         // and the last one (no dynamics); then with a regularisation large enough to see.
-        assert!(matches!(p.gate_at(8).map(|g| &p.spec.gates[g]), Some(GateRows::Ball { .. })));
+        assert!(matches!(
+            p.gate_at(8).map(|g| &p.spec.gates[g]),
+            Some(GateRows::Ball { .. })
+        ));
         for input_weight in [p.settings.input_weight, 1.0] {
             p.settings.input_weight = input_weight;
             for k in [4, 8, 9, p.intervals()] {
