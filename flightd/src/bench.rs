@@ -111,7 +111,8 @@ fn random_tracks(n: usize, json: bool, three: bool) -> Result<()> {
     let v = config::load_vehicle(Path::new("configs/vehicles/rpg.toml"))?;
     let settings = PolySettings::default();
     let (mut ok, mut times, mut failures) = (0usize, Vec::new(), Vec::new());
-    let mut slower = 0usize;
+    let (mut slower, mut retried) = (0usize, 0usize);
+    let first_margin = planner_worker::full::race::RaceSettings::default().rate_margin;
     for seed in 0..n as u64 {
         let gates = 5 + (seed as usize % 16);
         let track = model::track_gen::random_track(seed, gates);
@@ -123,6 +124,10 @@ fn random_tracks(n: usize, json: bool, three: bool) -> Result<()> {
                 Some((_, full)) => {
                     if full.total_time > full.stage2_time + 1e-9 {
                         slower += 1;
+                    }
+                    // The checked solve kept a wider rate margin: the rate retry ran.
+                    if full.rate_margin > first_margin + 1e-12 {
+                        retried += 1;
                     }
                     match full.fallback {
                         None => ok += 1,
@@ -145,13 +150,16 @@ fn random_tracks(n: usize, json: bool, three: bool) -> Result<()> {
     }
     if three && !json {
         println!("stage 3: {slower} of {n} results longer than their stage-2 warm start");
+        println!(
+            "stage 3: {retried} of {n} solved again with a wider rate margin (the rate retry)"
+        );
     }
     times.sort_by(|a, b| a.total_cmp(b));
     let pick = |q: f64| times[((times.len() - 1) as f64 * q).round() as usize];
     if json {
         println!(
             "{}",
-            serde_json::json!({ "tracks": n, "converged": ok, "compute_min_s": pick(0.0), "compute_median_s": pick(0.5), "compute_max_s": pick(1.0), "failures": failures })
+            serde_json::json!({ "tracks": n, "converged": ok, "compute_min_s": pick(0.0), "compute_median_s": pick(0.5), "compute_max_s": pick(1.0), "failures": failures, "stage3_longer_than_stage2": three.then_some(slower), "rate_retries": three.then_some(retried) })
         );
     } else {
         println!("random tracks (RPG, TOGT, 5-20 gates): {ok} of {n} planned within the limits");

@@ -47,7 +47,8 @@ pub struct SimArgs {
     #[arg(long)]
     pub perception: Option<planner_worker::perception::Objectives>,
     /// `full` (stage 3 on the full model, time-optimal when no perception objective is
-    /// asked for; stage 2, with a warning in the worker's log, when it does not converge) or
+    /// asked for; stage 2, with a warning in the worker's log, when it does not converge in
+    /// time to a verified plan faster than stage 2's) or
     /// `poly` (stage 2). Default: the configuration's `stage` (shipped: `poly`). Perception
     /// objectives always plan with stage 3.
     #[arg(long, value_enum)]

@@ -6,7 +6,7 @@ use model::state::{NU, NX};
 use model::trajectory::{Trajectory, TrajectorySample};
 
 /// Bumped whenever a payload's layout or meaning changes.
-pub const PROTOCOL_VERSION: u32 = 4;
+pub const PROTOCOL_VERSION: u32 = 5;
 
 /// Samples one trajectory message holds: 60 s at the controller's 100 Hz (several laps).
 pub const MAX_SAMPLES: usize = 6000;

@@ -54,8 +54,9 @@ pub struct FlightPlan {
     pub gates: Vec<model::track::Gate>,
     /// Per segment end (traversal set), the index into `gates` it belongs to.
     pub set_gates: Vec<usize>,
-    /// The trajectory is stage 3's (a perception plan), not the polynomial's: a replan
-    /// starts from the flown trajectory's state and keeps its heading.
+    /// The trajectory is stage 3's (a perception plan, or a time-only one on the full model),
+    /// not the polynomial's: a replan starts from the flown trajectory's state and keeps its
+    /// heading.
     pub stage3: bool,
 }
 

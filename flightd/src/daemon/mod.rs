@@ -63,7 +63,8 @@ enum Event {
     /// A plan result: its request id and the planned lap (total) time, or why it failed.
     Plan {
         id: u64,
-        outcome: Result<f64, String>,
+        /// The planned total time and the stage that planned it, or why there is no plan.
+        outcome: Result<(f64, u32), String>,
     },
 }
 
@@ -116,7 +117,7 @@ fn listen(instance: String) -> Result<tokio::sync::mpsc::Receiver<Event>> {
                 // Only the few bytes that matter leave the (megabyte) sample.
                 while let Ok(Some(r)) = results.receive() {
                     let outcome = if r.status == ipc::PLAN_OK {
-                        Ok(r.total_time_s)
+                        Ok((r.total_time_s, r.stage))
                     } else {
                         Err(ipc::read_text(&r.error))
                     };
@@ -265,11 +266,11 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
             }
             Some(event) = events.recv() => match event {
                 Event::Plan { id, outcome } => match outcome {
-                    Ok(total) => {
+                    Ok((total, stage)) => {
                         failed_plan = None;
                         ground.text(
                             MavSeverity::MAV_SEVERITY_INFO,
-                            &format!("plan {id} ready: {total:.2} s"),
+                            &format!("plan {id} ready: {total:.2} s (stage {stage})"),
                         );
                     }
                     Err(why) => {

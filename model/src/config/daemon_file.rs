@@ -70,8 +70,8 @@ pub enum PlanStage {
     /// rotor-thrust commands (at a 15% margin, the reverse: it hits g4 in rate mode).
     Poly,
     /// Stages 1–3, multiple shooting on the full model: time-optimal on the limits less the
-    /// margin; stage 2's plan, with a warning, when stage 3 does not converge to a verified
-    /// plan in time.
+    /// margin; stage 2's plan, with a warning, when stage 3 does not converge in time to a
+    /// verified plan faster than stage 2's.
     Full,
 }
 

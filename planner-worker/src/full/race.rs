@@ -382,7 +382,7 @@ impl StagedNlp for RaceProblem<'_> {
         }
     }
 
-    /// The exact Hessian: the stage's quadratic terms (the regularisation, the waypoint ball,
+    /// The stage Hessian (exact up to the forward differences, ε = 1e-6): the stage's quadratic terms (the regularisation, the waypoint ball,
     /// plug-in costs that supply their own Hessian) analytically, the rest by forward
     /// differences of the analytic gradient of its nonlinear terms alone: the dynamics and
     /// the half-way body rates through reverse mode, and the plug-in costs unless every one
@@ -474,6 +474,7 @@ impl StagedNlp for RaceProblem<'_> {
         out.fill(0.0);
         // The last stage has no dynamics: only differenced costs need differences there.
         if k < n || !own {
+            const { assert!(idx::P == 0, "the skipped position columns lead the state") };
             let first = if own { idx::P + 3 } else { 0 };
             let g0 = gradient(y);
             let mut yp = y.to_vec();
@@ -969,7 +970,11 @@ mod tests {
             (0..d.link)
                 .map(|i| 0.1 * i as f64 - 0.7)
                 .collect::<Vec<_>>(),
-            vec![0.3; d.ineq],
+            // Distinct multipliers: the half-way rates enter as z⁺ − z⁻, and the ball's
+            // row must be read from its own index.
+            (0..d.ineq)
+                .map(|i| 0.05 + 0.03 * i as f64)
+                .collect::<Vec<_>>(),
         );
         let m = StageMultipliers {
             local: &local,
