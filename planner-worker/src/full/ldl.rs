@@ -30,21 +30,21 @@ pub struct EnvelopeLdl {
     w: Vec<f64>,
 }
 
-/// Σ a_i b_i with four accumulators (the factorisation's inner loop; lets the compiler
-/// vectorise it).
+/// Σ a_i b_i with four accumulators (the factorisation's inner loop): exact chunks, so the
+/// compiler drops the bounds checks and vectorises it.
 fn dot(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len().min(b.len());
-    let (a, b) = (&a[..n], &b[..n]);
+    let (a, b) = (a[..n].chunks_exact(4), b[..n].chunks_exact(4));
+    let (tail_a, tail_b) = (a.remainder(), b.remainder());
     let mut acc = [0.0f64; 4];
-    let chunks = n / 4;
-    for c in 0..chunks {
+    for (x, y) in a.zip(b) {
         for l in 0..4 {
-            acc[l] += a[4 * c + l] * b[4 * c + l];
+            acc[l] += x[l] * y[l];
         }
     }
     let mut s = (acc[0] + acc[1]) + (acc[2] + acc[3]);
-    for i in 4 * chunks..n {
-        s += a[i] * b[i];
+    for (x, y) in tail_a.iter().zip(tail_b) {
+        s += x * y;
     }
     s
 }

@@ -10,7 +10,7 @@
 //! state" of the issue).
 
 use super::ocp::{StageDims, StageEval, StageMultipliers, StagedNlp};
-use super::step::{stage_jacobian, step, step_with_jacobian};
+use super::step::{stage_jacobian, step, step_vjp, step_vjp_with_midpoint, step_with_jacobian};
 use model::dynamics::{Dynamics, Input, StateVector};
 use model::state::idx;
 use nalgebra::DMatrix;
@@ -433,25 +433,12 @@ impl StagedNlp for RaceProblem<'_> {
                 }
             }
             if k < n {
+                // −λ_linkᵀF (the link rows are x̂_{k+1} − F/D) and zᵀg of the half-way
+                // body-rate rows (their Jacobian is not formed without derivatives), both
+                // by reverse mode: in one pass when the half step is the first of two
+                // sub-steps, as by default.
                 let w = StateVector::from_fn(|i, _| m.link[i] / sc[i]);
-                let (gx, gh, gu) = crate::full::step::step_vjp(
-                    &self.dynamics,
-                    &x,
-                    &u,
-                    h,
-                    self.settings.substeps,
-                    &w,
-                );
-                for i in 0..17 {
-                    g[i] -= gx[i] * sc[i];
-                }
-                g[ETA] -= gh * href;
-                for i in 0..4 {
-                    g[U + i] -= gu[i] * sc[U + i];
-                }
-                // The half-way body-rate rows (their Jacobian is not formed without
-                // derivatives): zᵀg through the half step, by reverse mode as well.
-                let w = StateVector::from_fn(|i, _| {
+                let w_mid = StateVector::from_fn(|i, _| {
                     if (idx::W..idx::W + 3).contains(&i) {
                         let a = i - idx::W;
                         (m.ineq[MID_RATE_ROWS + 2 * a] - m.ineq[MID_RATE_ROWS + 2 * a + 1]) / sc[i]
@@ -459,14 +446,26 @@ impl StagedNlp for RaceProblem<'_> {
                         0.0
                     }
                 });
-                let (gx, gh, gu) =
-                    crate::full::step::step_vjp(&self.dynamics, &x, &u, 0.5 * h, 1, &w);
-                for i in 0..17 {
-                    g[i] += gx[i] * sc[i];
-                }
-                g[ETA] += 0.5 * gh * href;
-                for i in 0..4 {
-                    g[U + i] += gu[i] * sc[U + i];
+                let substeps = self.settings.substeps;
+                let mut add = |(gx, gh, gu): (StateVector, f64, Input), sign: f64| {
+                    for i in 0..17 {
+                        g[i] += sign * gx[i] * sc[i];
+                    }
+                    g[ETA] += sign * gh * href;
+                    for i in 0..4 {
+                        g[U + i] += sign * gu[i] * sc[U + i];
+                    }
+                };
+                if substeps == 2 {
+                    add(
+                        step_vjp_with_midpoint(&self.dynamics, &x, &u, h, 2, &w, Some(&-w_mid)),
+                        -1.0,
+                    );
+                } else {
+                    add(step_vjp(&self.dynamics, &x, &u, h, substeps, &w), -1.0);
+                    let (gx, gh, gu) = step_vjp(&self.dynamics, &x, &u, 0.5 * h, 1, &w_mid);
+                    // The half step's h is half the node's.
+                    add((gx, 0.5 * gh, gu), 1.0);
                 }
             }
             g

@@ -24,7 +24,9 @@ pub struct IpmSettings {
     /// under the quasi-Newton curvature, so that stages whose Lagrangian is (nearly) linear
     /// keep the LDLᵀ pivots away from zero.
     pub primal_regularization: f64,
-    /// Iterative refinement steps per solve (default 2).
+    /// Iterative refinement steps per solve (default 1; with 2 the five reference plans of
+    /// `flightd bench plan --stage full` took the same iterations to the same laps, and the
+    /// solver's own thread 8% more instructions on multishape_7g).
     pub refinements: usize,
     /// Smallest initial slack of an inequality that holds at the start (default 1e-2):
     /// a warm start that touches a bound must not start on the barrier's wall.
@@ -80,7 +82,7 @@ impl Default for IpmSettings {
             hessian_init: 1e-2,
             delta_c: 1e-9,
             primal_regularization: 1e-3,
-            refinements: 2,
+            refinements: 1,
             slack_floor: 1e-2,
             acceptable_violation: 1e-4,
             acceptable_iterations: 10,

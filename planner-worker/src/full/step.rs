@@ -141,7 +141,28 @@ pub fn step_vjp(
     substeps: usize,
     w: &StateVector,
 ) -> (StateVector, f64, Input) {
+    step_vjp_with_midpoint(d, x, u, h, substeps, w, None)
+}
+
+/// [`step_vjp`] of `wᵀF + w_midᵀ x_mid`, where x_mid is the state after the first half of
+/// the sub-steps (an even count): one forward and one adjoint pass for both. With two
+/// sub-steps x_mid is one RK4 step of h/2 from x, the half-way state of the body-rate rows,
+/// so their term of the stage Hessian costs no pass of its own. The quaternion is
+/// renormalised only at the end, so `w_mid` must not weigh q (the rows weigh only ω).
+pub fn step_vjp_with_midpoint(
+    d: &Dynamics,
+    x: &StateVector,
+    u: &Input,
+    h: f64,
+    substeps: usize,
+    w: &StateVector,
+    w_mid: Option<&StateVector>,
+) -> (StateVector, f64, Input) {
     let n = substeps.max(1);
+    debug_assert!(
+        w_mid.is_none_or(|m| n.is_multiple_of(2) && m.fixed_rows::<4>(idx::Q).amax() == 0.0),
+        "a midpoint seed needs an even sub-step count and no weight on q"
+    );
     let hs = h / n as f64;
     // Forward: every sub-step's stage points and slopes.
     let mut points = Vec::with_capacity(n);
@@ -165,7 +186,13 @@ pub fn step_vjp(
     bar.fixed_rows_mut::<4>(idx::Q)
         .copy_from(&((wq - qh * qh.dot(&wq)) / norm));
     let (mut bar_hs, mut bar_u) = (0.0, Input::zeros());
-    for (xi, k) in points.iter().rev() {
+    for (j, (xi, k)) in points.iter().enumerate().rev() {
+        // `bar` is the adjoint of the state after sub-step j: the midpoint's seed joins it.
+        if let Some(m) = w_mid
+            && j + 1 == n / 2
+        {
+            bar += m;
+        }
         let weights = [1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0];
         let mut bar_k = [StateVector::zeros(); 4];
         for i in 0..4 {
@@ -279,6 +306,30 @@ mod tests {
             assert!((gh - j.dh.dot(&w)).abs() < 1e-9, "h");
             assert!((gu - j.du.tr_mul(&w)).amax() < 1e-12, "u");
         }
+    }
+
+    #[test]
+    fn a_midpoint_seed_adds_the_half_step_gradient_in_the_same_pass() {
+        let d = dynamics();
+        let x = agile_state();
+        let u = Input::new(40.0, -25.0, 10.0, -60.0);
+        let w = StateVector::from_fn(|i, _| ((i * 7 % 5) as f64 - 2.0) * 0.3);
+        let mut w_mid = StateVector::zeros();
+        w_mid
+            .fixed_rows_mut::<3>(idx::W)
+            .copy_from(&Vector3::new(0.7, -1.1, 0.4));
+        let h = 0.03;
+        let (gx, gh, gu) = step_vjp_with_midpoint(&d, &x, &u, h, 2, &w, Some(&w_mid));
+        let (ax, ah, au) = step_vjp(&d, &x, &u, h, 2, &w);
+        // The half-way state: one RK4 step of h/2; its h derivative is half of h/2's.
+        let (bx, bh, bu) = step_vjp(&d, &x, &u, 0.5 * h, 1, &w_mid);
+        assert!((gx - ax - bx).amax() < 1e-10, "x");
+        assert!((gh - ah - 0.5 * bh).abs() < 1e-9, "h");
+        assert!((gu - au - bu).amax() < 1e-12, "u");
+        assert!(
+            bx.amax() > 0.1 && bh.abs() > 0.1,
+            "the midpoint term is not negligible"
+        );
     }
 
     #[test]
