@@ -113,24 +113,34 @@ impl EnvelopeLdl {
     pub fn factor(&mut self, zero_tol: f64) -> Inertia {
         for i in 0..self.first.len() {
             let (lo, row_i) = (self.first[i], self.start[i]);
-            // L_ij for j < i, left to right: L_ij d_j = A_ij − Σ_{k<j} L_ik d_k L_jk.
-            for j in lo..i {
-                let (lo_j, row_j) = (self.first[j], self.start[j]);
+            // The rows above i are stored before it: read them while row i is written.
+            let (above, rest) = self.data.split_at_mut(row_i);
+            let row = &mut rest[..=i - lo];
+            let w = &mut self.w[..i - lo];
+            // L_ij for j < i, left to right: L_ij d_j = A_ij − Σ_{k<j} L_ik d_k L_jk. The
+            // row's columns j, their rows' starts and pivots, zipped: no index checks per j.
+            let columns = self.first[lo..i]
+                .iter()
+                .zip(&self.start[lo..i])
+                .zip(&self.d[lo..i]);
+            for (c, ((&lo_j, &row_j), &d_j)) in columns.enumerate() {
+                let j = lo + c;
                 let klo = lo.max(lo_j);
-                let s = self.data[row_i + j - lo]
+                let s = row[c]
                     - dot(
-                        &self.w[klo - lo..j - lo],
-                        &self.data[row_j + klo - lo_j..row_j + j - lo_j],
+                        &w[klo - lo..c],
+                        &above[row_j + klo - lo_j..row_j + j - lo_j],
                     );
-                self.w[j - lo] = s;
-                self.data[row_i + j - lo] = s / self.d[j];
+                w[c] = s;
+                row[c] = s / d_j;
             }
-            let mut dii = self.data[row_i + i - lo];
-            for j in lo..i {
-                dii -= self.w[j - lo] * self.data[row_i + j - lo];
+            let (l_i, diagonal) = row.split_at_mut(i - lo);
+            let mut dii = diagonal[0];
+            for (w_j, l_ij) in w.iter().zip(l_i.iter()) {
+                dii -= w_j * l_ij;
             }
             self.d[i] = dii;
-            self.data[row_i + i - lo] = 1.0;
+            diagonal[0] = 1.0;
         }
         let mut inertia = Inertia {
             positive: 0,
