@@ -48,9 +48,9 @@ pub struct SimArgs {
     pub perception: Option<planner_worker::perception::Objectives>,
     /// `full` (stage 3 on the full model, time-optimal when no perception objective is
     /// asked for; stage 2, with a warning in the worker's log, when it does not converge in
-    /// time to a verified plan faster than stage 2's) or
-    /// `poly` (stage 2). Default: the configuration's `stage` (shipped: `poly`). Perception
-    /// objectives always plan with stage 3.
+    /// time to a verified plan faster than stage 2's) or `poly` (stage 2). Default: the
+    /// configuration's `stage` (shipped: `poly`). Perception objectives always plan with
+    /// stage 3.
     #[arg(long, value_enum)]
     pub stage: Option<crate::plan::StageArg>,
 }
@@ -539,7 +539,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
             report.planned_race_time_s,
             if report.planned_stage == "full" { 3 } else { 2 },
             if report.stage3_fallback {
-                " (stage 3 did not converge in time; the worker's log says why)"
+                " (stage 3 was asked for and not taken; the worker's log says why)"
             } else {
                 ""
             },

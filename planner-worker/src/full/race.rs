@@ -382,11 +382,12 @@ impl StagedNlp for RaceProblem<'_> {
         }
     }
 
-    /// The stage Hessian (exact up to the forward differences, ε = 1e-6): the stage's quadratic terms (the regularisation, the waypoint ball,
-    /// plug-in costs that supply their own Hessian) analytically, the rest by forward
-    /// differences of the analytic gradient of its nonlinear terms alone: the dynamics and
-    /// the half-way body rates through reverse mode, and the plug-in costs unless every one
-    /// of them supplies its Hessian. The linear rows (bounds, gate planes and sides, the
+    /// The stage Hessian, exact up to forward differences (ε = 1e-6). The stage's quadratic
+    /// terms (the regularisation, the waypoint ball, plug-in costs that supply their own
+    /// Hessian) are added analytically; the rest are forward differences of the analytic
+    /// gradient of its nonlinear terms alone: the dynamics and the half-way body rates
+    /// through reverse mode, and the plug-in costs unless every one of them supplies its
+    /// Hessian. The linear rows (bounds, gate planes and sides, the
     /// fixed ends) have none and are left out of the differences, which then need no stage
     /// evaluation at all; without differenced costs the position columns are skipped too,
     /// since RK4 on the full model does not depend on where the vehicle is.
