@@ -60,6 +60,10 @@ pub struct FlyArgs {
     pub q_contour: Option<f64>,
     #[arg(long)]
     pub catch_up_s: Option<f64>,
+    /// `poly` (stage 2, the default) or `full`: fly the time-optimal stage-3 plan on the
+    /// same limits less the margin (stage 2, with a warning, when stage 3 is not taken).
+    #[arg(long, value_enum, default_value = "poly")]
+    pub stage: crate::plan::StageArg,
 }
 
 /// How a flight plan leaves the controller room (`fly`, `sim`).
@@ -145,7 +149,18 @@ pub fn run(args: &FlyArgs) -> Result<()> {
         crate::plan::ModeArg::Towp => Mode::Towp,
         crate::plan::ModeArg::Togt => Mode::Togt,
     };
-    let traj = plan_for_flight(&v, &track, mode, args.plan.margin, args.plan.gate_clearance)?;
+    let traj = match args.stage {
+        crate::plan::StageArg::Poly => {
+            plan_for_flight(&v, &track, mode, args.plan.margin, args.plan.gate_clearance)?
+        }
+        crate::plan::StageArg::Full => full_model_plan_for_flight(
+            &v,
+            &track,
+            mode,
+            args.plan.margin,
+            args.plan.gate_clearance,
+        )?,
+    };
     let settings = if args.ideal {
         SimSettings {
             seed: args.seed,
@@ -230,6 +245,36 @@ pub fn plan_for_flight(
             .with_context(|| format!("planning {}", track.name))?
             .trajectory,
     )
+}
+
+/// [`plan_for_flight`] then stage 3, time-optimal on the full model; stage 2's plan, with a
+/// warning on stderr, when stage 3 is not taken.
+fn full_model_plan_for_flight(
+    v: &model::Vehicle,
+    track: &model::Track,
+    mode: Mode,
+    margin: f64,
+    gate_clearance: f64,
+) -> Result<Trajectory> {
+    let settings = FlightPlanSettings {
+        margin,
+        gate_clearance,
+        ..FlightPlanSettings::default()
+    };
+    let (plan, fallback) = planner_worker::flight::plan_perception_for_flight(
+        v,
+        track,
+        mode,
+        &settings,
+        None,
+        planner_worker::perception::Objectives::default(),
+        &Default::default(),
+    )
+    .with_context(|| format!("planning {}", track.name))?;
+    if let Some(why) = fallback {
+        eprintln!("flightd fly: stage 3 not taken, flying stage 2: {why}");
+    }
+    Ok(plan.trajectory)
 }
 
 /// Fly `traj` in the lockstep simulator with MPCTC (or the standard MPC), from its first

@@ -69,19 +69,22 @@ pub fn plan_for_flight(
     plan_poly_for_flight(vehicle, track, mode, settings).map(|(plan, _)| plan)
 }
 
-/// A stage-3 flight plan, perception-aware with any objectives (time-optimal with none):
-/// stage 3 on the planning vehicle of [`plan_for_flight`] with its limits reduced by the
-/// margin (stage 3 flies at them), from that plan's stage 2. Returns the plan and, if it is
-/// stage 2's after all, why.
+/// A stage-3 flight plan, perception-aware with any objectives (time-optimal with none; the
+/// camera is then not needed): stage 3 on the planning vehicle of [`plan_for_flight`] with
+/// its limits reduced by the margin (stage 3 flies at them), from that plan's stage 2.
+/// Returns the plan and, if it is stage 2's after all, why.
 pub fn plan_perception_for_flight(
     vehicle: &Vehicle,
     track: &Track,
     mode: Mode,
     settings: &FlightPlanSettings,
-    camera: &model::Camera,
+    camera: Option<&model::Camera>,
     objectives: crate::perception::Objectives,
     weights: &crate::perception::PerceptionWeights,
 ) -> Result<(FlightPlan, Option<String>), PlanError> {
+    if objectives.any() && camera.is_none() {
+        return Err(PlanError::NoCamera(objectives.to_string()));
+    }
     let started = std::time::Instant::now();
     let (mut flight, poly) = plan_poly_for_flight(vehicle, track, mode, settings)?;
     let m = 1.0 - settings.margin;
@@ -112,9 +115,9 @@ pub fn plan_perception_for_flight(
     };
     let full_settings = crate::perception::stage3_settings(objectives, weights, base);
     // Time only: no costs, and stage 3 must then beat stage 2 to be taken.
-    let costs = objectives
-        .any()
-        .then(|| {
+    let costs = camera
+        .filter(|_| objectives.any())
+        .map(|camera| {
             crate::perception::race_costs(
                 model::perception::Scene {
                     camera,
@@ -464,6 +467,42 @@ mod tests {
             (third.yaw - (first.yaw + 0.4)).abs() < 0.15,
             "heading {}",
             third.yaw
+        );
+    }
+
+    #[test]
+    fn a_time_only_stage_three_plan_needs_no_camera_and_a_perception_plan_does() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+        let v = config::load_vehicle(&root.join("vehicles/rpg.toml")).unwrap();
+        let track = config::load_track(&root.join("tracks/split_s.toml")).unwrap();
+        let settings = FlightPlanSettings::default();
+        let pum = crate::perception::Objectives {
+            pum: true,
+            ..Default::default()
+        };
+        let weights = crate::perception::PerceptionWeights::default();
+        let err =
+            plan_perception_for_flight(&v, &track, Mode::Togt, &settings, None, pum, &weights)
+                .unwrap_err();
+        assert!(matches!(err, PlanError::NoCamera(_)), "{err}");
+        assert!(err.to_string().contains("pum"), "{err}");
+        let (plan, fallback) = plan_perception_for_flight(
+            &v,
+            &track,
+            Mode::Togt,
+            &settings,
+            None,
+            Default::default(),
+            &weights,
+        )
+        .unwrap();
+        assert_eq!(fallback, None);
+        assert!(plan.stage3);
+        // Faster than its own stage-2 warm start.
+        assert!(
+            plan.total_time < plan.poly.duration(),
+            "{}",
+            plan.total_time
         );
     }
 }

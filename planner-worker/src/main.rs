@@ -153,7 +153,7 @@ fn start(
                     &track,
                     mode,
                     &settings,
-                    &camera,
+                    Some(&camera),
                     objectives,
                     &PerceptionWeights::default(),
                 )

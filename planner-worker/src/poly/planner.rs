@@ -124,6 +124,8 @@ pub enum PlanError {
     Numerical(LbfgsStatus, String),
     #[error("cancelled: a newer request superseded this plan")]
     Cancelled,
+    #[error("perception objectives {0} need a camera")]
+    NoCamera(String),
 }
 
 /// A piecewise polynomial result with its bookkeeping.
