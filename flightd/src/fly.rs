@@ -149,18 +149,14 @@ pub fn run(args: &FlyArgs) -> Result<()> {
         crate::plan::ModeArg::Towp => Mode::Towp,
         crate::plan::ModeArg::Togt => Mode::Togt,
     };
-    let traj = match args.stage {
-        crate::plan::StageArg::Poly => {
-            plan_for_flight(&v, &track, mode, args.plan.margin, args.plan.gate_clearance)?
-        }
-        crate::plan::StageArg::Full => full_model_plan_for_flight(
-            &v,
-            &track,
-            mode,
-            args.plan.margin,
-            args.plan.gate_clearance,
-        )?,
-    };
+    let traj = plan_for_flight(
+        &v,
+        &track,
+        mode,
+        args.plan.margin,
+        args.plan.gate_clearance,
+        args.stage,
+    )?;
     let settings = if args.ideal {
         SimSettings {
             seed: args.seed,
@@ -227,53 +223,45 @@ pub fn run(args: &FlyArgs) -> Result<()> {
 }
 
 /// The plan a flight tracks (`planner_worker::flight`): stage 2 with a thrust and rate
-/// `margin`, gates shrunk and frames cleared by `gate_clearance` beyond the radius.
+/// `margin`, gates shrunk and frames cleared by `gate_clearance` beyond the radius; with
+/// `Full`, then stage 3, time-optimal on the same limits (stage 2's plan, with a warning on
+/// stderr, when stage 3 is not taken).
 pub fn plan_for_flight(
     v: &model::Vehicle,
     track: &model::Track,
     mode: Mode,
     margin: f64,
     gate_clearance: f64,
+    stage: crate::plan::StageArg,
 ) -> Result<Trajectory> {
     let settings = FlightPlanSettings {
         margin,
         gate_clearance,
         ..FlightPlanSettings::default()
     };
-    Ok(
-        planner_worker::flight::plan_for_flight(v, track, mode, &settings)
-            .with_context(|| format!("planning {}", track.name))?
-            .trajectory,
-    )
-}
-
-/// [`plan_for_flight`] then stage 3, time-optimal on the full model; stage 2's plan, with a
-/// warning on stderr, when stage 3 is not taken.
-fn full_model_plan_for_flight(
-    v: &model::Vehicle,
-    track: &model::Track,
-    mode: Mode,
-    margin: f64,
-    gate_clearance: f64,
-) -> Result<Trajectory> {
-    let settings = FlightPlanSettings {
-        margin,
-        gate_clearance,
-        ..FlightPlanSettings::default()
+    let planning = || format!("planning {}", track.name);
+    let plan = match stage {
+        crate::plan::StageArg::Poly => {
+            planner_worker::flight::plan_for_flight(v, track, mode, &settings)
+                .with_context(planning)?
+        }
+        crate::plan::StageArg::Full => {
+            let (plan, fallback) = planner_worker::flight::plan_perception_for_flight(
+                v,
+                track,
+                mode,
+                &settings,
+                None,
+                planner_worker::perception::Objectives::default(),
+                &Default::default(),
+            )
+            .with_context(planning)?;
+            if let Some(why) = fallback {
+                eprintln!("flightd fly: stage 3 not taken, flying stage 2: {why}");
+            }
+            plan
+        }
     };
-    let (plan, fallback) = planner_worker::flight::plan_perception_for_flight(
-        v,
-        track,
-        mode,
-        &settings,
-        None,
-        planner_worker::perception::Objectives::default(),
-        &Default::default(),
-    )
-    .with_context(|| format!("planning {}", track.name))?;
-    if let Some(why) = fallback {
-        eprintln!("flightd fly: stage 3 not taken, flying stage 2: {why}");
-    }
     Ok(plan.trajectory)
 }
 
