@@ -27,6 +27,15 @@ pub enum StageArg {
     Full,
 }
 
+impl From<StageArg> for model::config::PlanStage {
+    fn from(stage: StageArg) -> Self {
+        match stage {
+            StageArg::Poly => model::config::PlanStage::Poly,
+            StageArg::Full => model::config::PlanStage::Full,
+        }
+    }
+}
+
 #[derive(clap::Args, Debug)]
 pub struct PlanArgs {
     #[arg(long)]

@@ -320,11 +320,8 @@ pub fn run(args: &SimArgs) -> Result<()> {
         .context("cannot start planner-worker")?;
     let mut worker = Guard(Some(worker));
     let objectives = perception_of(args, &cfg);
-    let full_model = args
-        .stage
-        .map_or(cfg.stage == config::PlanStage::Full, |s| {
-            s == crate::plan::StageArg::Full
-        });
+    let full_model =
+        args.stage.map_or(cfg.stage, config::PlanStage::from) == config::PlanStage::Full;
     let (traj, planned_stage) = plan_with_worker(
         &instance,
         cfg.mode,
@@ -537,7 +534,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
                 "NOT landed"
             },
             report.planned_race_time_s,
-            if report.planned_stage == "full" { 3 } else { 2 },
+            if planned_stage == 3 { 3 } else { 2 },
             if report.stage3_fallback {
                 " (stage 3 was asked for and not taken; the worker's log says why)"
             } else {

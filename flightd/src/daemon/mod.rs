@@ -160,10 +160,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         cfg.perception = objectives.to_string();
     }
     if let Some(stage) = args.stage {
-        cfg.stage = match stage {
-            crate::plan::StageArg::Poly => config::PlanStage::Poly,
-            crate::plan::StageArg::Full => config::PlanStage::Full,
-        };
+        cfg.stage = stage.into();
     }
     tokio::runtime::Builder::new_current_thread()
         .enable_all()

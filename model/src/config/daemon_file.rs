@@ -65,9 +65,9 @@ fn default_stage() -> String {
 pub enum PlanStage {
     /// Stages 1–2, the polynomial planner (the default): seconds, on the vehicle's limits
     /// less the margin at the sampled points. The default because our controller does not
-    /// yet track the time-optimal stage-3 plan safely: on split_s at the 8% margin, ideal
-    /// model, it flies it with 0.39 m of contouring error in rate mode and hits g2 with
-    /// rotor-thrust commands (at a 15% margin, the reverse: it hits g4 in rate mode).
+    /// yet track the time-optimal stage-3 plan dependably: on split_s, ideal model, it hits
+    /// a gate frame at the 8% margin or passes, depending on the solver's last digits
+    /// (README, "Plan stage of a flight").
     Poly,
     /// Stages 1–3, multiple shooting on the full model: time-optimal on the limits less the
     /// margin; stage 2's plan, with a warning, when stage 3 does not converge in time to a
