@@ -24,7 +24,11 @@ pub const HORIZON: usize = 20;
 /// Weights and timing (eq. 60), with defaults.
 #[derive(Clone, Debug)]
 pub struct MpctcSettings {
-    /// Node spacing of the prediction [s] (default 0.05: a 1 s horizon).
+    /// Node spacing of the prediction [s] (default 0.03: a 0.6 s horizon). Stage 3's nodes
+    /// are at most 30 ms apart and its thrust rates switch sign from node to node on the
+    /// bang-bang arcs; a prediction that holds an input for 50 ms cannot follow them (the
+    /// time-optimal split_s plan hit a gate frame in-process with MPCTC and with the standard
+    /// MPC at 0.05, and flies through every gate at 0.03). Stage-2 plans fly as well or better.
     pub dt: f64,
     /// Control period [s] (default 0.01).
     pub period: f64,
@@ -53,7 +57,7 @@ pub struct MpctcSettings {
 impl Default for MpctcSettings {
     fn default() -> Self {
         MpctcSettings {
-            dt: 0.05,
+            dt: 0.03,
             period: 0.01,
             weights: TrackingWeights::default(),
             min_speed: 0.5,

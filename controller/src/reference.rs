@@ -88,6 +88,13 @@ pub fn closest_time(samples: &[TrajectorySample], i: usize, p: &Vector3<f64>) ->
 
 /// Eq. (55): the reference at `t0 + k dt` for the N + 1 nodes, interpolated between samples
 /// (clamped at the end).
+///
+/// The input of node k is the mean thrust rate from node k to node k + 1, `(f_{k+1} − f_k) / dt`,
+/// not the rate sampled at `t0 + k dt`: the prediction holds each input for a whole `dt`, and a
+/// time-optimal plan's thrust rates switch sign faster than that (stage 3's nodes are 30 ms,
+/// the prediction's 50 ms). The sampled rate then contradicts the reference thrusts it is
+/// meant to reach, and the input weight pulls the prediction off them (on split_s's stage-3
+/// plan by up to 2.5 N per 10 ms). The last node keeps its sampled input.
 pub fn reference_nodes<const M: usize>(
     traj: &Trajectory,
     t0: f64,
@@ -97,6 +104,12 @@ pub fn reference_nodes<const M: usize>(
     for (k, o) in out.iter_mut().enumerate() {
         if let Some(s) = traj.interpolate(t0 + k as f64 * dt) {
             *o = s;
+        }
+    }
+    if dt > 0.0 {
+        for k in 1..M {
+            let rate = (out[k].state.f - out[k - 1].state.f) / dt;
+            out[k - 1].input = rate;
         }
     }
 }
@@ -188,6 +201,46 @@ mod tests {
             100,
         );
         assert_eq!(i, 750);
+    }
+
+    /// A bang-bang thrust: up at 400 N/s for 30 ms, down for 30 ms, sampled every 10 ms with
+    /// the rate of the interval each sample starts (as stage 3's samples carry their node's).
+    #[test]
+    fn node_inputs_are_the_mean_thrust_rates_the_reference_thrusts_imply() {
+        let samples: Vec<TrajectorySample> = (0..=30)
+            .map(|k| {
+                let t = k as f64 * 0.01;
+                let phase = (t / 0.03 + 1e-9).floor() as i64;
+                let into = t - phase as f64 * 0.03;
+                let (f, rate) = if phase % 2 == 0 {
+                    (1.0 + 400.0 * into, 400.0)
+                } else {
+                    (13.0 - 400.0 * into, -400.0)
+                };
+                TrajectorySample {
+                    t,
+                    state: State::at_rest(Vector3::zeros(), Vector4::repeat(f)),
+                    input: Vector4::repeat(rate),
+                }
+            })
+            .collect();
+        let traj = Trajectory::from_samples(samples, 0.01);
+        let mut nodes = [traj.samples[0]; 5];
+        let dt = 0.05;
+        reference_nodes(&traj, 0.0, dt, &mut nodes);
+        for k in 0..4 {
+            let mean = (nodes[k + 1].state.f - nodes[k].state.f) / dt;
+            assert!((nodes[k].input - mean).norm() < 1e-9, "node {k}");
+        }
+        // From 0 to 50 ms the thrust goes up 30 ms and down 20 ms: a mean of +80 N/s, where
+        // the sample at 0 says +400 N/s.
+        assert!(
+            (nodes[0].input[0] - 80.0).abs() < 1e-6,
+            "{}",
+            nodes[0].input
+        );
+        // The last node has no successor and keeps the sampled rate (t = 0.2 s: rising).
+        assert_eq!(nodes[4].input[0], 400.0);
     }
 
     #[test]

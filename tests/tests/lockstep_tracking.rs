@@ -35,6 +35,25 @@ fn mpctc_and_mpc_fly_split_s_through_every_gate_without_mismatch() {
     }
 }
 
+/// The time-optimal plan on the full model (stage 3, bang-bang rotor thrusts on the limits
+/// less the 8% margin) is flown by both controllers, ideal model. With a 50 ms prediction
+/// step both hit a gate frame on it (MPCTC g4, the standard MPC g3).
+#[test]
+fn mpctc_and_mpc_fly_the_time_optimal_stage_three_plan_through_every_gate() {
+    for extra in [
+        &["--ideal", "--stage", "full"][..],
+        &["--ideal", "--stage", "full", "--baseline", "mpc"][..],
+    ] {
+        let r = fly(extra);
+        eprintln!("{extra:?}: {r}");
+        assert_eq!(r["crashed"], false, "{r}");
+        assert_eq!(r["gates_passed"], r["gates_total"], "{r}");
+        assert!(r["mean_contour_err_m"].as_f64().unwrap() < 0.05, "{r}");
+        // The full-model plan was flown, not stage 2's (10.68 s against 11.63 s from the start).
+        assert!(r["planned_time_s"].as_f64().unwrap() < 11.0, "{r}");
+    }
+}
+
 /// The controller issue's run: mass +10%, drag ×1.5, 30 ms motor lag and measurement noise
 /// along the stage-2 split_s TOGT plan with an 8% margin. MPCTC clears every gate and meets
 /// the time-indexed targets (mean ≤ 0.07 m, max ≤ 0.25 m) on every seed, and over
