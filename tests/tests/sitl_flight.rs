@@ -6,17 +6,40 @@ use common::{assert_clean_race, sitl};
 
 #[test]
 fn lockstep_flight_in_rate_mode_passes_every_gate_and_lands() {
-    assert_clean_race(&sitl(&["--lockstep", "--perception", "none"]));
+    let r = sitl(&["--lockstep", "--perception", "none", "--stage", "poly"]);
+    assert_clean_race(&r);
+    assert_eq!(r["planned_stage"], "poly", "{r}");
 }
 
+/// The time-optimal stage-3 plan, without model mismatch: its thrusts ride the limits less
+/// the 8% margin, and the controller follows them through every gate.
 #[test]
-fn lockstep_flight_with_rotor_thrusts_and_model_mismatch_passes_every_gate() {
-    assert_clean_race(&sitl(&[
+fn lockstep_flight_of_the_time_optimal_stage_three_plan_with_rotor_thrusts_passes_every_gate() {
+    let r = sitl(&[
         "--lockstep",
-        "--mismatch",
         "--config",
         "configs/flightd_rotor_thrusts.toml",
-    ]));
+    ]);
+    assert_clean_race(&r);
+    assert_eq!(r["planned_stage"], "full", "{r}");
+}
+
+/// Mass +10%, drag ×1.5, 30 ms motors, noise. A time-optimal plan leaves the controller only
+/// the margin, so it must exceed the mass error: at the default 8% the vehicle hits g4's
+/// frame (it needs 1.1 × 92% of the thrust limit); 20% passes. The stage-2 plan at 8% is
+/// flown under the same mismatch in `lockstep_tracking`.
+#[test]
+fn lockstep_flight_with_rotor_thrusts_and_model_mismatch_passes_every_gate() {
+    let r = sitl(&[
+        "--lockstep",
+        "--mismatch",
+        "--margin",
+        "0.2",
+        "--config",
+        "configs/flightd_rotor_thrusts.toml",
+    ]);
+    assert_clean_race(&r);
+    assert_eq!(r["planned_stage"], "full", "{r}");
 }
 
 /// A perception-aware race (stage 3 with PUM, planned by the worker) is flown like any
