@@ -62,6 +62,8 @@ pub struct FlyArgs {
     pub catch_up_s: Option<f64>,
     /// `poly` (stage 2, the default) or `full`: fly the time-optimal stage-3 plan on the
     /// same limits less the margin (stage 2, with a warning, when stage 3 is not taken).
+    /// Not `full` by default as in `flightd sim`: `fly` flies a 10% heavier vehicle unless
+    /// `--ideal`, and a stage-3 plan leaves it only the margin (8% is too little there).
     #[arg(long, value_enum, default_value = "poly")]
     pub stage: crate::plan::StageArg,
 }
