@@ -66,6 +66,11 @@ pub struct FlyArgs {
     /// `--ideal`, and a stage-3 plan leaves it only the margin (8% is too little there).
     #[arg(long, value_enum, default_value = "poly")]
     pub stage: crate::plan::StageArg,
+    /// Replan the rest of the track from this time of the plan [s], as the daemon does in
+    /// flight (`planner_worker::flight::replan`), and fly the plan up to the switch, then
+    /// the replan.
+    #[arg(long)]
+    pub replan_at: Option<f64>,
 }
 
 /// How a flight plan leaves the controller room (`fly`, `sim`).
@@ -151,14 +156,21 @@ pub fn run(args: &FlyArgs) -> Result<()> {
         crate::plan::ModeArg::Towp => Mode::Towp,
         crate::plan::ModeArg::Togt => Mode::Togt,
     };
-    let traj = plan_for_flight(
-        &v,
-        &track,
-        mode,
-        args.plan.margin,
-        args.plan.gate_clearance,
-        args.stage,
-    )?;
+    let plan_settings = FlightPlanSettings {
+        margin: args.plan.margin,
+        gate_clearance: args.plan.gate_clearance,
+        ..FlightPlanSettings::default()
+    };
+    let plan = plan_for_flight(&v, &track, mode, &plan_settings, args.stage)?;
+    let traj = match args.replan_at {
+        None => plan.trajectory,
+        Some(at) => {
+            let (rest, switch) =
+                planner_worker::flight::replan(&v, &track, mode, &plan_settings, &plan, at)
+                    .with_context(|| format!("replanning {} from {at} s", track.name))?;
+            splice(&plan.trajectory, &rest.trajectory, switch)
+        }
+    };
     let settings = if args.ideal {
         SimSettings {
             seed: args.seed,
@@ -232,19 +244,13 @@ pub fn plan_for_flight(
     v: &model::Vehicle,
     track: &model::Track,
     mode: Mode,
-    margin: f64,
-    gate_clearance: f64,
+    settings: &FlightPlanSettings,
     stage: crate::plan::StageArg,
-) -> Result<Trajectory> {
-    let settings = FlightPlanSettings {
-        margin,
-        gate_clearance,
-        ..FlightPlanSettings::default()
-    };
+) -> Result<planner_worker::flight::FlightPlan> {
     let planning = || format!("planning {}", track.name);
     let plan = match stage {
         crate::plan::StageArg::Poly => {
-            planner_worker::flight::plan_for_flight(v, track, mode, &settings)
+            planner_worker::flight::plan_for_flight(v, track, mode, settings)
                 .with_context(planning)?
         }
         crate::plan::StageArg::Full => {
@@ -252,7 +258,7 @@ pub fn plan_for_flight(
                 v,
                 track,
                 mode,
-                &settings,
+                settings,
                 None,
                 planner_worker::perception::Objectives::default(),
                 &Default::default(),
@@ -264,7 +270,27 @@ pub fn plan_for_flight(
             plan
         }
     };
-    Ok(plan.trajectory)
+    Ok(plan)
+}
+
+/// The flown reference of a replan: `first` up to `switch`, then `rest` (which starts
+/// there), on `first`'s sample grid, as the controller switches between them in flight.
+fn splice(first: &Trajectory, rest: &Trajectory, switch: f64) -> Trajectory {
+    let end = switch + rest.duration();
+    let n = (end / first.dt).ceil() as usize;
+    let samples = (0..=n)
+        .filter_map(|k| {
+            let t = k as f64 * first.dt;
+            let mut s = if t < switch {
+                first.interpolate(t)?
+            } else {
+                rest.interpolate(t - switch)?
+            };
+            s.t = t;
+            Some(s)
+        })
+        .collect();
+    Trajectory::from_samples(samples, first.dt)
 }
 
 /// Fly `traj` in the lockstep simulator with MPCTC (or the standard MPC), from its first

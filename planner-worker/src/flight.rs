@@ -4,7 +4,7 @@
 //! controller nothing to correct with; one that only crosses the gate planes can clip a frame
 //! just before or after (`Track::with_frame_clearance`).
 
-use crate::poly::planner::{PlanError, PolySettings, PolyTrajectory, plan};
+use crate::poly::planner::{PlanError, PolySettings, PolyTrajectory, PolyWarmStart, plan};
 use model::Vehicle;
 use model::track::TrackState;
 use model::track::{Mode, Track};
@@ -290,9 +290,9 @@ fn replan_once(
     } else {
         previous.poly.segment_durations()
     };
-    let mut ends = Vec::with_capacity(previous.set_gates.len());
+    let mut ends = Vec::with_capacity(durations.len());
     let mut t = 0.0;
-    for d in durations {
+    for d in &durations {
         t += d;
         ends.push(t);
     }
@@ -334,15 +334,43 @@ fn replan_once(
         ..track.clone()
     };
     // The new polynomial keeps the heading the vehicle has at the switch (at a constant yaw:
-    // a stage-3 plan turning there sees its yaw rate reference step to zero).
+    // a stage-3 plan turning there sees its yaw rate reference step to zero), and starts
+    // from the flown plan's timing and traversal points of what is left: the rest of the
+    // current segment, then its segments (one per set, and the last to the end).
+    let points = if previous.stage3 {
+        &previous.trajectory.traversal_points
+    } else {
+        &previous.poly.traversal_points
+    };
+    let mut warm = PolyWarmStart {
+        durations: vec![ends[k] - at],
+        points: points.get(k..).map(<[_]>::to_vec).unwrap_or_default(),
+    };
+    warm.durations
+        .extend_from_slice(durations.get(k + 1..).unwrap_or_default());
     let settings = FlightPlanSettings {
         poly: PolySettings {
             yaw,
+            warm_start: Some(warm),
             ..settings.poly.clone()
         },
         ..settings.clone()
     };
-    let plan = plan_for_flight(vehicle, &rest, mode, &settings)?;
+    // The warm start fails where the flown state is at the limits stage 2 keeps inside
+    // (split_s 0.2 s before g4, in a stage-3 plan's bang-bang): then from the speed guess.
+    let plan = match plan_for_flight(vehicle, &rest, mode, &settings) {
+        Err(e) if e != PlanError::Cancelled => {
+            let cold = FlightPlanSettings {
+                poly: PolySettings {
+                    warm_start: None,
+                    ..settings.poly.clone()
+                },
+                ..settings.clone()
+            };
+            plan_for_flight(vehicle, &rest, mode, &cold).map_err(|_| e)?
+        }
+        result => result?,
+    };
     Ok((plan, at))
 }
 

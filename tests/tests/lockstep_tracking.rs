@@ -54,6 +54,19 @@ fn mpctc_and_mpc_fly_the_time_optimal_stage_three_plan_through_every_gate() {
     }
 }
 
+/// A replan in flight from the stage-3 plan, 4 s in, 0.3 s before g6 at 17 m/s, as the
+/// daemon makes it (`planner_worker::flight::replan`, stage 2 from the flown state). Its
+/// polynomial started from the speed guess (4 m/s: 0.85 s for the 3.4 m to g6) looped back
+/// through g6's frame; from the flown plan's own timing and traversal points it goes on.
+#[test]
+fn a_replan_of_the_stage_three_plan_in_flight_is_flown_through_every_gate() {
+    let r = fly(&["--ideal", "--stage", "full", "--replan-at", "4.0"]);
+    eprintln!("{r}");
+    assert_eq!(r["crashed"], false, "{r}");
+    assert_eq!(r["gates_passed"], r["gates_total"], "{r}");
+    assert!(r["min_frame_clearance_m"].as_f64().unwrap() > 0.05, "{r}");
+}
+
 /// The controller issue's run: mass +10%, drag ×1.5, 30 ms motor lag and measurement noise
 /// along the stage-2 split_s TOGT plan with an 8% margin. MPCTC clears every gate and meets
 /// the time-indexed targets (mean ≤ 0.07 m, max ≤ 0.25 m) on every seed, and over

@@ -17,6 +17,8 @@ fn lockstep_flight_in_rate_mode_passes_every_gate_and_lands() {
 fn lockstep_flight_of_the_time_optimal_stage_three_plan_with_rotor_thrusts_passes_every_gate() {
     let r = sitl(&[
         "--lockstep",
+        "--stage",
+        "full",
         "--config",
         "configs/flightd_rotor_thrusts.toml",
     ]);
@@ -24,17 +26,31 @@ fn lockstep_flight_of_the_time_optimal_stage_three_plan_with_rotor_thrusts_passe
     assert_eq!(r["planned_stage"], "full", "{r}");
 }
 
-/// Mass +10%, drag ×1.5, 30 ms motors, noise. A time-optimal plan leaves the controller only
-/// the margin, so it must exceed the mass error: at the default 8% the vehicle hits g4's
-/// frame (it needs 1.1 × 92% of the thrust limit); 20% passes. The stage-2 plan at 8% is
-/// flown under the same mismatch in `lockstep_tracking`.
+/// Mass +10%, drag ×1.5, 30 ms motors, noise, on the stage-2 plan at the default 8% margin.
 #[test]
 fn lockstep_flight_with_rotor_thrusts_and_model_mismatch_passes_every_gate() {
     let r = sitl(&[
         "--lockstep",
         "--mismatch",
+        "--config",
+        "configs/flightd_rotor_thrusts.toml",
+    ]);
+    assert_clean_race(&r);
+    assert_eq!(r["planned_stage"], "poly", "{r}");
+}
+
+/// The same mismatch on the stage-3 plan: a time-optimal plan leaves the controller only the
+/// margin, so it must exceed the mass error. At 8% the vehicle hits g4's frame (it would
+/// need 1.1 × 92% of the thrust limit); at 20% it passes.
+#[test]
+fn lockstep_flight_of_the_stage_three_plan_with_model_mismatch_passes_at_a_20_percent_margin() {
+    let r = sitl(&[
+        "--lockstep",
+        "--mismatch",
         "--margin",
         "0.2",
+        "--stage",
+        "full",
         "--config",
         "configs/flightd_rotor_thrusts.toml",
     ]);

@@ -16,6 +16,15 @@ use std::time::Instant;
 
 /// Settings with their defaults (stage 1 and stage 2 as in TOGT-Planner's CPC configs and the
 /// seed's Table II).
+/// Where stage 1 starts (see [`PolySettings::warm_start`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PolyWarmStart {
+    /// One per segment: start → each set → end [s].
+    pub durations: Vec<f64>,
+    /// One per traversal set, in track order.
+    pub points: Vec<Vector3<f64>>,
+}
+
 #[derive(Clone, Debug)]
 pub struct PolySettings {
     /// Pieces per segment in stage 2 (default 5, Table II); 1 runs stage 1 alone.
@@ -25,6 +34,10 @@ pub struct PolySettings {
     pub samples_stage2: usize,
     /// Initial average speed for the time allocation [m/s] (default 4).
     pub speed_guess: f64,
+    /// Stage 1's initial timing and traversal points, instead of distance over
+    /// `speed_guess` and the sets' centres (default none; ignored unless its counts match
+    /// the track's sets). A replan in flight continues the flown plan from its own.
+    pub warm_start: Option<PolyWarmStart>,
     /// Weights: time 1 (per second); penalties per second of relative violation.
     pub time_weight: f64,
     pub thrust_weight: f64,
@@ -64,6 +77,7 @@ impl Default for PolySettings {
             samples_stage1: 16,
             samples_stage2: 8,
             speed_guess: 4.0,
+            warm_start: None,
             time_weight: 1.0,
             thrust_weight: 1e3,
             rate_weight: 1e3,
@@ -389,16 +403,33 @@ fn run_stage(
     })
 }
 
-/// Stage-1 initial variables: traversal points at their guesses, durations from distance.
+/// Stage-1 initial variables: traversal points at their guesses, durations from distance;
+/// or the warm start's, when it fits the sets. With the speed guess, a replan of a vehicle
+/// arriving at 17 m/s 3.4 m before a gate got 0.85 s for it, and the optimum found from
+/// there looped back through the gate's frame. (A first segment at the start's speed
+/// instead made other replans of the same flight infeasible.)
 fn initial_stage1(su: &Setup, settings: &PolySettings) -> Vec<f64> {
+    let warm = settings.warm_start.as_ref().filter(|w| {
+        w.points.len() == su.guesses.len()
+            && w.durations.len() == su.guesses.len() + 1
+            && w.durations.iter().all(|d| d.is_finite() && *d > 0.0)
+            && w.points.iter().all(|p| p.iter().all(|c| c.is_finite()))
+    });
+    let guesses = warm.map_or(&su.guesses, |w| &w.points);
     let mut pts = vec![su.head[0]];
-    pts.extend(&su.guesses);
+    pts.extend(guesses);
     pts.push(su.tail[0]);
     let mut x: Vec<f64> = pts
         .windows(2)
-        .map(|w| duration_inverse(((w[1] - w[0]).norm() / settings.speed_guess).max(0.1)))
+        .enumerate()
+        .map(|(i, w)| {
+            let guess = warm.map_or((w[1] - w[0]).norm() / settings.speed_guess, |warm| {
+                warm.durations[i]
+            });
+            duration_inverse(guess.max(0.1))
+        })
         .collect();
-    for (s, g) in su.sets.iter().zip(&su.guesses) {
+    for (s, g) in su.sets.iter().zip(guesses) {
         x.extend(s.inverse(g));
     }
     x
