@@ -86,6 +86,11 @@ pub struct LoopSettings {
     /// a stalled host pauses its world, and a reference that ran on would leave the vehicle
     /// behind its own plan (and a replan's switch time ahead of the vehicle).
     pub follow_vehicle_clock: Option<f64>,
+    /// A replan offered more than this after its switch time is refused [s] (default 0.05).
+    /// It starts where the old plan was at the switch; the vehicle has flown on since, and
+    /// a reference that slower replan puts behind it by then is a jump: in real time a
+    /// stage-2 replan of a stage-3 plan that came 0.3 s late left the vehicle 3–4 m off.
+    pub max_switch_delay: f64,
 }
 
 impl Default for LoopSettings {
@@ -95,6 +100,7 @@ impl Default for LoopSettings {
             state_timeout: 0.1,
             command: CommandKind::Rates,
             follow_vehicle_clock: None,
+            max_switch_delay: 0.05,
         }
     }
 }
@@ -187,6 +193,8 @@ pub struct ControlLoop<C: Clock> {
     last_command: Command,
     pending: Option<TrajectorySwitch>,
     pub switches: u64,
+    /// Replans refused for coming too late (see [`LoopSettings::max_switch_delay`]).
+    pub late_switches: u64,
     /// Our clock minus the vehicle's, when the mission clock last moved with it.
     vehicle_skew: Option<f64>,
     /// Time the mission clock waited for the vehicle's [s].
@@ -219,6 +227,7 @@ impl<C: Clock> ControlLoop<C> {
             last_command: neutral,
             pending: None,
             switches: 0,
+            late_switches: 0,
             vehicle_skew: None,
             vehicle_clock_waits_s: 0.0,
         }
@@ -245,8 +254,18 @@ impl<C: Clock> ControlLoop<C> {
     }
 
     /// Take a trajectory that replaces the current one at its switch time (a later offer
-    /// supersedes an earlier one that has not taken over yet).
+    /// supersedes an earlier one that has not taken over yet); refused, and counted, when
+    /// that time is more than `max_switch_delay` past (or not a number).
     pub fn offer(&mut self, switch: TrajectorySwitch) {
+        let late = self.reference_time() - switch.at;
+        if late.is_nan() || late > self.settings.max_switch_delay {
+            self.late_switches += 1;
+            tracing::warn!(
+                late_s = late,
+                "replan refused: it came after its switch time; flying on with the current plan"
+            );
+            return;
+        }
         self.pending = Some(switch);
     }
 
@@ -596,6 +615,34 @@ mod tests {
             panic!("rate commands expected")
         };
         assert!((a - b).abs() < 0.05 * a, "collective {a} → {b}");
+    }
+
+    #[test]
+    fn a_switch_offered_after_its_time_is_refused_and_the_plan_flown_on() {
+        let (mut l, mut hal) = hover_setup();
+        for _ in 0..50 {
+            l.wait_and_tick(&mut hal).unwrap();
+        }
+        let now = l.reference_time();
+        let before = l.trajectory.samples.len();
+        let mut next = l.trajectory.clone();
+        next.samples.truncate(200);
+        // Due 0.2 s ago: refused. Due one period ago: still taken.
+        l.offer(TrajectorySwitch {
+            trajectory: next.clone(),
+            at: now - 0.2,
+        });
+        l.wait_and_tick(&mut hal).unwrap();
+        assert_eq!((l.switches, l.late_switches), (0, 1));
+        assert_eq!(l.trajectory.samples.len(), before);
+        let at = l.reference_time() - 0.01;
+        l.offer(TrajectorySwitch {
+            trajectory: next,
+            at,
+        });
+        l.wait_and_tick(&mut hal).unwrap();
+        assert_eq!((l.switches, l.late_switches), (1, 1));
+        assert_eq!(l.trajectory.samples.len(), 200);
     }
 
     #[test]

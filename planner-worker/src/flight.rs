@@ -215,6 +215,11 @@ pub enum ReplanError {
 /// How much later each retry of a failed or poor replan switches [s], and how many retries.
 const REPLAN_RETRY_STEP: f64 = 0.1;
 const REPLAN_RETRIES: usize = 2;
+/// Wall time after which no further retry starts once a plan is found [s]: half the
+/// daemon's default switch lead (`replan_switch_ahead_s`, 0.5 s). A replan of split_s's
+/// stage-3 plan with all its retries took 1.45 s and reached the controller 0.9 s after its
+/// switch time (which the controller then refuses).
+const REPLAN_BUDGET_S: f64 = 0.25;
 
 /// Replan the rest of `previous` from its state at time `at` (the switch time): the flat
 /// output there (position to jerk) is the new start, so the new trajectory joins the old one
@@ -234,13 +239,23 @@ pub fn replan(
     previous: &FlightPlan,
     at: f64,
 ) -> Result<(FlightPlan, f64), ReplanError> {
+    let started = std::time::Instant::now();
     let mut best: Option<(FlightPlan, f64)> = None;
     let mut first_error = None;
+    // A stage-2 replan is measured against what stage 2 needs for the rest: the remainder of
+    // a stage-3 plan scaled by the whole plan's stage-2 / stage-3 ratio. Against the stage-3
+    // remainder itself every replan of split_s was "poor", all retries ran, and the result
+    // reached the controller after its switch time.
+    let stage_ratio = if previous.stage3 && previous.total_time > 0.0 {
+        (previous.poly.duration() / previous.total_time).max(1.0)
+    } else {
+        1.0
+    };
     for retry in 0..=REPLAN_RETRIES {
         let from = at + retry as f64 * REPLAN_RETRY_STEP;
         match replan_once(vehicle, track, mode, settings, previous, from) {
             Ok((plan, used)) => {
-                let left = previous.total_time - used;
+                let left = (previous.total_time - used) * stage_ratio;
                 let good = plan.total_time <= 1.1 * left;
                 if best.as_ref().is_none_or(|(b, u)| {
                     plan.total_time - (previous.total_time - used)
@@ -248,7 +263,7 @@ pub fn replan(
                 }) {
                     best = Some((plan, used));
                 }
-                if good {
+                if good || started.elapsed().as_secs_f64() > REPLAN_BUDGET_S {
                     break;
                 }
             }
@@ -266,7 +281,11 @@ pub fn replan(
         }
     }
     match (best, first_error) {
-        (Some(b), _) => Ok(b),
+        (Some((mut plan, used)), _) => {
+            // The whole replan's time, retries and fallbacks included.
+            plan.compute_time = started.elapsed().as_secs_f64();
+            Ok((plan, used))
+        }
         (None, Some(e)) => Err(e),
         (None, None) => Err(ReplanError::NothingLeft(at)),
     }
