@@ -49,7 +49,7 @@ pub struct SimArgs {
     /// `full` (stage 3 on the full model, time-optimal when no perception objective is
     /// asked for; stage 2, with a warning in the worker's log, when it does not converge in
     /// time to a verified plan faster than stage 2's) or `poly` (stage 2). Default: the
-    /// configuration's `stage` (shipped: `poly`). Perception objectives always plan with
+    /// configuration's `stage` (shipped: `full`). Perception objectives always plan with
     /// stage 3.
     #[arg(long, value_enum)]
     pub stage: Option<crate::plan::StageArg>,

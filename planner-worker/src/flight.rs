@@ -215,8 +215,8 @@ pub enum ReplanError {
 /// How much later each retry of a failed or poor replan switches [s], and how many retries.
 const REPLAN_RETRY_STEP: f64 = 0.1;
 const REPLAN_RETRIES: usize = 2;
-/// Wall time after which no further retry starts once a plan is found [s]: half the
-/// daemon's default switch lead (`replan_switch_ahead_s`, 0.5 s). A replan of split_s's
+/// Wall time after which no further retry starts once a plan is found [s] (the daemon's
+/// default switch lead, `replan_switch_ahead_s`, is 1.2 s). A replan of split_s's
 /// stage-3 plan with all its retries took 1.45 s and reached the controller 0.9 s after its
 /// switch time (which the controller then refuses).
 const REPLAN_BUDGET_S: f64 = 0.25;
@@ -379,6 +379,9 @@ fn replan_once(
     // (split_s 0.2 s before g4, in a stage-3 plan's bang-bang): then from the speed guess.
     let plan = match plan_for_flight(vehicle, &rest, mode, &settings) {
         Err(e) if e != PlanError::Cancelled => {
+            tracing::debug!(
+                "replan from {at:.3} s: the warm start failed ({e}); from the speed guess"
+            );
             let cold = FlightPlanSettings {
                 poly: PolySettings {
                     warm_start: None,

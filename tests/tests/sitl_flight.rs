@@ -32,6 +32,8 @@ fn lockstep_flight_with_rotor_thrusts_and_model_mismatch_passes_every_gate() {
     let r = sitl(&[
         "--lockstep",
         "--mismatch",
+        "--stage",
+        "poly",
         "--config",
         "configs/flightd_rotor_thrusts.toml",
     ]);

@@ -56,21 +56,22 @@ fn default_perception() -> String {
 }
 
 fn default_stage() -> String {
-    "poly".into()
+    "full".into()
 }
 
 /// How far the planner goes for a time-only race flown from the track's start (perception
 /// objectives always plan with stage 3; replans in flight always with stage 2).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum PlanStage {
-    /// Stages 1–2, the polynomial planner (the default): seconds, on the vehicle's limits
-    /// less the margin at the sampled points. Its plans leave the controller more than the
-    /// margin (they touch the limits at a few points only). The default because a replan in
-    /// flight from a stage-3 plan still fails in real time (README, "Plan stage of a flight").
+    /// Stages 1–2, the polynomial planner: seconds, on the vehicle's limits less the margin
+    /// at the sampled points. Its plans leave the controller more than the margin (they
+    /// touch the limits at a few points only): the choice for a vehicle known less well
+    /// than its model (README, "Plan stage of a flight").
     Poly,
-    /// Stages 1–3, multiple shooting on the full model: time-optimal on the limits less the
-    /// margin, which is then all the controller has left; stage 2's plan, with a warning,
-    /// when stage 3 does not converge in time to a verified plan faster than stage 2's.
+    /// Stages 1–3, multiple shooting on the full model (the default): time-optimal on the
+    /// limits less the margin, which is then all the controller has left; stage 2's plan,
+    /// with a warning, when stage 3 does not converge in time to a verified plan faster
+    /// than stage 2's.
     Full,
 }
 
@@ -228,7 +229,7 @@ impl Default for SupervisorSettings {
             restart_backoff_max_s: 5.0,
             replan_error_bound_m: 0.5,
             replan_error_duration_s: 0.3,
-            replan_switch_ahead_s: 0.5,
+            replan_switch_ahead_s: 1.2,
         }
     }
 }
@@ -244,7 +245,7 @@ pub struct DaemonConfig {
     pub track: Track,
     pub mode: Mode,
     pub perception: String,
-    /// `[flightd] stage` (default `poly`).
+    /// `[flightd] stage` (default `full`).
     pub stage: PlanStage,
     pub controller: ControllerSettings,
     pub link: LinkSettings,

@@ -239,22 +239,22 @@ fn bad_daemon_address_and_missing_reference_are_rejected() {
 }
 
 #[test]
-fn daemon_plan_stage_is_read_defaults_to_stage_two_and_nonsense_is_named() {
+fn daemon_plan_stage_is_read_defaults_to_stage_three_and_nonsense_is_named() {
     let ConfigFile::Daemon(cfg) = parse_text(&shipped("flightd.toml")).unwrap() else {
         panic!("flightd.toml is a daemon config");
     };
-    assert_eq!(cfg.stage, PlanStage::Poly);
-    let without = shipped("flightd.toml").replace("stage = \"poly\"", "");
+    assert_eq!(cfg.stage, PlanStage::Full);
+    let without = shipped("flightd.toml").replace("stage = \"full\"", "");
     let ConfigFile::Daemon(cfg) = parse_text(&without).unwrap() else {
         panic!("still a daemon config");
     };
-    assert_eq!(cfg.stage, PlanStage::Poly);
-    let full = shipped("flightd.toml").replace("stage = \"poly\"", "stage = \"full\"");
-    let ConfigFile::Daemon(cfg) = parse_text(&full).unwrap() else {
+    assert_eq!(cfg.stage, PlanStage::Full);
+    let poly = shipped("flightd.toml").replace("stage = \"full\"", "stage = \"poly\"");
+    let ConfigFile::Daemon(cfg) = parse_text(&poly).unwrap() else {
         panic!("still a daemon config");
     };
-    assert_eq!(cfg.stage, PlanStage::Full);
-    let text = shipped("flightd.toml").replace("stage = \"poly\"", "stage = \"three\"");
+    assert_eq!(cfg.stage, PlanStage::Poly);
+    let text = shipped("flightd.toml").replace("stage = \"full\"", "stage = \"three\"");
     let err = expect_error(&text, "flightd.stage", "three");
     assert!(err.to_string().contains("`poly` or `full`"), "{err}");
 }
