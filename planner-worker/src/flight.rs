@@ -215,11 +215,6 @@ pub enum ReplanError {
 /// How much later each retry of a failed or poor replan switches [s], and how many retries.
 const REPLAN_RETRY_STEP: f64 = 0.1;
 const REPLAN_RETRIES: usize = 2;
-/// Wall time after which no further retry starts once a plan is found [s] (the daemon's
-/// default switch lead, `replan_switch_ahead_s`, is 1.2 s). A replan of split_s's
-/// stage-3 plan with all its retries took 1.45 s and reached the controller 0.9 s after its
-/// switch time (which the controller then refuses).
-const REPLAN_BUDGET_S: f64 = 0.25;
 
 /// Replan the rest of `previous` from its state at time `at` (the switch time): the flat
 /// output there (position to jerk) is the new start, so the new trajectory joins the old one
@@ -263,7 +258,10 @@ pub fn replan(
                 }) {
                     best = Some((plan, used));
                 }
-                if good || started.elapsed().as_secs_f64() > REPLAN_BUDGET_S {
+                // No wall-clock budget: one that cut the retries short made the result
+                // depend on the host's load (on a loaded host the first, looping replan
+                // of split_s 4 s in was kept and hit g6).
+                if good {
                     break;
                 }
             }
