@@ -11,34 +11,33 @@ fn lockstep_flight_in_rate_mode_passes_every_gate_and_lands() {
     assert_eq!(r["planned_stage"], "poly", "{r}");
 }
 
+/// A clean lockstep race with rotor-thrust commands, planned by `stage` (`full` or `poly`),
+/// with `extra` flags; the worker must have used that planner.
+fn rotor_thrust_race(stage: &str, extra: &[&str]) {
+    let mut args = vec![
+        "--lockstep",
+        "--stage",
+        stage,
+        "--config",
+        "configs/flightd_rotor_thrusts.toml",
+    ];
+    args.extend_from_slice(extra);
+    let r = sitl(&args);
+    assert_clean_race(&r);
+    assert_eq!(r["planned_stage"], stage, "{r}");
+}
+
 /// The time-optimal stage-3 plan, without model mismatch: its thrusts ride the limits less
 /// the 8% margin, and the controller follows them through every gate.
 #[test]
 fn lockstep_flight_of_the_time_optimal_stage_three_plan_with_rotor_thrusts_passes_every_gate() {
-    let r = sitl(&[
-        "--lockstep",
-        "--stage",
-        "full",
-        "--config",
-        "configs/flightd_rotor_thrusts.toml",
-    ]);
-    assert_clean_race(&r);
-    assert_eq!(r["planned_stage"], "full", "{r}");
+    rotor_thrust_race("full", &[]);
 }
 
 /// Mass +10%, drag ×1.5, 30 ms motors, noise, on the stage-2 plan at the default 8% margin.
 #[test]
 fn lockstep_flight_with_rotor_thrusts_and_model_mismatch_passes_every_gate() {
-    let r = sitl(&[
-        "--lockstep",
-        "--mismatch",
-        "--stage",
-        "poly",
-        "--config",
-        "configs/flightd_rotor_thrusts.toml",
-    ]);
-    assert_clean_race(&r);
-    assert_eq!(r["planned_stage"], "poly", "{r}");
+    rotor_thrust_race("poly", &["--mismatch"]);
 }
 
 /// The same mismatch on the stage-3 plan: a time-optimal plan leaves the controller only the
@@ -46,18 +45,7 @@ fn lockstep_flight_with_rotor_thrusts_and_model_mismatch_passes_every_gate() {
 /// need 1.1 × 92% of the thrust limit); at 20% it passes.
 #[test]
 fn lockstep_flight_of_the_stage_three_plan_with_model_mismatch_passes_at_a_20_percent_margin() {
-    let r = sitl(&[
-        "--lockstep",
-        "--mismatch",
-        "--margin",
-        "0.2",
-        "--stage",
-        "full",
-        "--config",
-        "configs/flightd_rotor_thrusts.toml",
-    ]);
-    assert_clean_race(&r);
-    assert_eq!(r["planned_stage"], "full", "{r}");
+    rotor_thrust_race("full", &["--mismatch", "--margin", "0.2"]);
 }
 
 /// A perception-aware race (stage 3 with PUM, planned by the worker) is flown like any
