@@ -18,6 +18,8 @@ pub struct IpcPlans {
     offset: f64,
     hover_after: f64,
     pub replans: u64,
+    /// `current` and `offset` before the latest offer, restored if the loop refuses it.
+    before_offer: (u64, f64),
 }
 
 impl IpcPlans {
@@ -43,6 +45,7 @@ impl IpcPlans {
                     offset: 0.0,
                     hover_after: mission::MissionSettings::default().hover_after,
                     replans: 0,
+                    before_offer: (id, 0.0),
                 };
                 return Ok((plans, t));
             }
@@ -82,6 +85,7 @@ impl TrajectorySource for IpcPlans {
                 Ok(t) => {
                     let at = self.offset + sample.switch_at_s;
                     tracing::info!(id = sample.id, at, "replan received");
+                    self.before_offer = (self.current, self.offset);
                     self.current = sample.id;
                     // The new trajectory's t = 0 becomes the loop's zero when it takes over.
                     self.offset = 0.0;
@@ -95,5 +99,12 @@ impl TrajectorySource for IpcPlans {
             }
         }
         offer
+    }
+
+    /// The loop flies on with the plan before the refused replan: its replans are the ones to
+    /// take, timed on its clock.
+    fn refused(&mut self) {
+        (self.current, self.offset) = self.before_offer;
+        self.replans = self.replans.saturating_sub(1);
     }
 }

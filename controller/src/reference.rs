@@ -91,8 +91,8 @@ pub fn closest_time(samples: &[TrajectorySample], i: usize, p: &Vector3<f64>) ->
 ///
 /// The input of node k is the mean thrust rate from node k to node k + 1, `(f_{k+1} − f_k) / dt`,
 /// not the rate sampled at `t0 + k dt`: the prediction holds each input for a whole `dt`, and a
-/// time-optimal plan's thrust rates switch sign faster than that (stage 3's nodes are 30 ms,
-/// the prediction's 50 ms). The sampled rate then contradicts the reference thrusts it is
+/// time-optimal plan's thrust rates switch sign from node to node (stage 3's nodes are up
+/// to 30 ms apart, the prediction's exactly 30 ms, and they do not line up). The sampled rate then contradicts the reference thrusts it is
 /// meant to reach, and the input weight pulls the prediction off them (on split_s's stage-3
 /// plan by up to 2.5 N per 10 ms). The last node keeps its sampled input.
 pub fn reference_nodes<const M: usize>(

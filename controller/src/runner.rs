@@ -51,6 +51,9 @@ pub struct TrajectorySwitch {
 /// once per tick; receiving may allocate, the loop itself does not.
 pub trait TrajectorySource {
     fn poll(&mut self) -> Option<TrajectorySwitch>;
+    /// The loop refused the switch `poll` just returned (it came after its time): the
+    /// source goes on from the plan still flown (default: nothing to undo).
+    fn refused(&mut self) {}
 }
 
 /// No replanning: the loop flies the trajectory it was given.
@@ -254,9 +257,9 @@ impl<C: Clock> ControlLoop<C> {
     }
 
     /// Take a trajectory that replaces the current one at its switch time (a later offer
-    /// supersedes an earlier one that has not taken over yet); refused, and counted, when
-    /// that time is more than `max_switch_delay` past (or not a number).
-    pub fn offer(&mut self, switch: TrajectorySwitch) {
+    /// supersedes an earlier one that has not taken over yet); refused, counted and `false`
+    /// when that time is more than `max_switch_delay` past (or not a number).
+    pub fn offer(&mut self, switch: TrajectorySwitch) -> bool {
         let late = self.reference_time() - switch.at;
         if late.is_nan() || late > self.settings.max_switch_delay {
             self.late_switches += 1;
@@ -264,9 +267,10 @@ impl<C: Clock> ControlLoop<C> {
                 late_s = late,
                 "replan refused: it came after its switch time; flying on with the current plan"
             );
-            return;
+            return false;
         }
         self.pending = Some(switch);
+        true
     }
 
     /// [`Self::wait_and_tick`] after polling `source` for a new trajectory.
@@ -276,7 +280,12 @@ impl<C: Clock> ControlLoop<C> {
         source: &mut S,
     ) -> Result<Tick, HalError> {
         if let Some(switch) = source.poll() {
-            self.offer(switch);
+            // Lateness on the mission clock as this tick will use it (after a host stall
+            // the clock waits for the vehicle's first).
+            self.follow_vehicle_clock(hal);
+            if !self.offer(switch) {
+                source.refused();
+            }
         }
         self.wait_and_tick(hal)
     }
@@ -615,6 +624,32 @@ mod tests {
             panic!("rate commands expected")
         };
         assert!((a - b).abs() < 0.05 * a, "collective {a} → {b}");
+    }
+
+    #[test]
+    fn a_source_is_told_when_its_switch_is_refused() {
+        let (mut l, mut hal) = hover_setup();
+        for _ in 0..50 {
+            l.wait_and_tick(&mut hal).unwrap();
+        }
+        struct Late(Option<TrajectorySwitch>, u32);
+        impl TrajectorySource for Late {
+            fn poll(&mut self) -> Option<TrajectorySwitch> {
+                self.0.take()
+            }
+            fn refused(&mut self) {
+                self.1 += 1;
+            }
+        }
+        let mut source = Late(
+            Some(TrajectorySwitch {
+                trajectory: l.trajectory.clone(),
+                at: l.reference_time() - 0.3,
+            }),
+            0,
+        );
+        l.wait_and_tick_with(&mut hal, &mut source).unwrap();
+        assert_eq!((source.1, l.switches, l.late_switches), (1, 0, 1));
     }
 
     #[test]

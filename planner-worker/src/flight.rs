@@ -387,7 +387,14 @@ fn replan_once(
                 },
                 ..settings.clone()
             };
-            plan_for_flight(vehicle, &rest, mode, &cold).map_err(|_| e)?
+            // The warm start's error names what went wrong first; a cancellation stays one.
+            plan_for_flight(vehicle, &rest, mode, &cold).map_err(|cold| {
+                if cold == PlanError::Cancelled {
+                    cold
+                } else {
+                    e
+                }
+            })?
         }
         result => result?,
     };

@@ -14,8 +14,6 @@ use model::trajectory::{Trajectory, TrajectorySample};
 use nalgebra::Vector3;
 use std::time::Instant;
 
-/// Settings with their defaults (stage 1 and stage 2 as in TOGT-Planner's CPC configs and the
-/// seed's Table II).
 /// Where stage 1 starts (see [`PolySettings::warm_start`]).
 #[derive(Clone, Debug, PartialEq)]
 pub struct PolyWarmStart {
@@ -25,6 +23,8 @@ pub struct PolyWarmStart {
     pub points: Vec<Vector3<f64>>,
 }
 
+/// Settings with their defaults (stage 1 and stage 2 as in TOGT-Planner's CPC configs and the
+/// seed's Table II).
 #[derive(Clone, Debug)]
 pub struct PolySettings {
     /// Pieces per segment in stage 2 (default 5, Table II); 1 runs stage 1 alone.
