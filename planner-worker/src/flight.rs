@@ -235,12 +235,13 @@ pub fn replan(
     at: f64,
 ) -> Result<(FlightPlan, f64), ReplanError> {
     let started = std::time::Instant::now();
-    let mut best: Option<(FlightPlan, f64)> = None;
+    // The best plan so far, its switch time, and how much longer than the old remainder.
+    let mut best: Option<(FlightPlan, f64, f64)> = None;
     let mut first_error = None;
     // A stage-2 replan is measured against what stage 2 needs for the rest: the remainder of
     // a stage-3 plan scaled by the whole plan's stage-2 / stage-3 ratio. Against the stage-3
-    // remainder itself every replan of split_s was "poor", all retries ran, and the result
-    // reached the controller after its switch time.
+    // remainder itself, stage 2 falls short wherever stage 3 gains most, and every retry
+    // runs (each a full stage-2 plan) while the switch time approaches.
     let stage_ratio = if previous.stage3 && previous.total_time > 0.0 {
         (previous.poly.duration() / previous.total_time).max(1.0)
     } else {
@@ -250,13 +251,11 @@ pub fn replan(
         let from = at + retry as f64 * REPLAN_RETRY_STEP;
         match replan_once(vehicle, track, mode, settings, previous, from) {
             Ok((plan, used)) => {
-                let left = (previous.total_time - used) * stage_ratio;
-                let good = plan.total_time <= 1.1 * left;
-                if best.as_ref().is_none_or(|(b, u)| {
-                    plan.total_time - (previous.total_time - used)
-                        < b.total_time - (previous.total_time - u)
-                }) {
-                    best = Some((plan, used));
+                let left = previous.total_time - used;
+                let good = plan.total_time <= 1.1 * left * stage_ratio;
+                let excess = plan.total_time - left;
+                if best.as_ref().is_none_or(|(_, _, e)| excess < *e) {
+                    best = Some((plan, used, excess));
                 }
                 // No wall-clock budget: one that cut the retries short made the result
                 // depend on the host's load (on a loaded host the first, looping replan
@@ -279,7 +278,7 @@ pub fn replan(
         }
     }
     match (best, first_error) {
-        (Some((mut plan, used)), _) => {
+        (Some((mut plan, used, _)), _) => {
             // The whole replan's time, retries and fallbacks included.
             plan.compute_time = started.elapsed().as_secs_f64();
             Ok((plan, used))
@@ -359,12 +358,12 @@ fn replan_once(
     } else {
         &previous.poly.traversal_points
     };
-    let mut warm = PolyWarmStart {
-        durations: vec![ends[k] - at],
-        points: points.get(k..).map(<[_]>::to_vec).unwrap_or_default(),
+    let warm = PolyWarmStart {
+        durations: std::iter::once(ends[k] - at)
+            .chain(durations.iter().skip(k + 1).copied())
+            .collect(),
+        points: points.iter().skip(k).copied().collect(),
     };
-    warm.durations
-        .extend_from_slice(durations.get(k + 1..).unwrap_or_default());
     let settings = FlightPlanSettings {
         poly: PolySettings {
             yaw,
