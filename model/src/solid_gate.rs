@@ -4,6 +4,7 @@
 //! by the same test on the positions the controller reports.
 
 use crate::track::{Gate, GateShape, Track};
+use crate::trajectory::Trajectory;
 use nalgebra::{Matrix3, Vector2, Vector3};
 
 /// A gate as a solid object: its opening and the border around it.
@@ -166,6 +167,67 @@ impl GateSequence {
     }
 }
 
+/// What is wrong with a planned path among a track's solid gates.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum PathFault {
+    #[error(
+        "the path comes within {distance:.3} m of gate {gate}'s frame at {t:.2} s (the vehicle's radius is {radius:.3} m)"
+    )]
+    TouchesFrame {
+        gate: String,
+        t: f64,
+        distance: f64,
+        radius: f64,
+    },
+    #[error("the path does not pass gate {gate} (number {index} of {total} in flight order)")]
+    MissesGate {
+        gate: String,
+        index: usize,
+        total: usize,
+    },
+}
+
+/// The first sample of `path` where a ball of `radius` touches a frame of `gates` (the same
+/// test as the simulator's crash). Samples 10 ms apart at 15 m/s are 0.15 m apart: a path
+/// that clears every frame at its samples comes no closer than 0.075 m less between them.
+pub fn frame_contact(gates: &[Gate], path: &Trajectory, radius: f64) -> Option<PathFault> {
+    let solids: Vec<SolidGate> = gates.iter().map(SolidGate::new).collect();
+    path.samples.iter().find_map(|s| {
+        solids.iter().find_map(|g| {
+            let distance = g.frame_distance(&s.state.p);
+            (distance < radius).then(|| PathFault::TouchesFrame {
+                gate: g.name().to_string(),
+                t: s.t,
+                distance,
+                radius,
+            })
+        })
+    })
+}
+
+/// The first gate of `track`'s sequence that `path` does not pass, by the flight's own test
+/// (the exit plane crossed inside the opening, in order).
+pub fn missed_gate(track: &Track, path: &Trajectory) -> Option<PathFault> {
+    let mut sequence = GateSequence::new(track);
+    for w in path.samples.windows(2) {
+        sequence.advance(&w[0].state.p, &w[1].state.p);
+    }
+    (sequence.passed() < sequence.total()).then(|| {
+        let gate = &sequence.gates[sequence.order[sequence.passed()]];
+        PathFault::MissesGate {
+            gate: gate.name().to_string(),
+            index: sequence.passed() + 1,
+            total: sequence.total(),
+        }
+    })
+}
+
+/// A plan is flyable among the gates when the vehicle's ball touches no frame and it passes
+/// every gate in order: what the optimiser only imposes at its traversal points.
+pub fn path_fault(track: &Track, path: &Trajectory, radius: f64) -> Option<PathFault> {
+    frame_contact(&track.gates, path, radius).or_else(|| missed_gate(track, path))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -231,6 +293,62 @@ frame_width = 0.3
         let (c, d) = (Vector3::new(-0.8, 0.5, 1.0), Vector3::new(0.8, 0.5, 1.0));
         assert!(!g.passed(&c, &d));
         assert!(g.passed(&Vector3::new(0.1, 0.0, 1.0), &Vector3::new(0.1, 0.0, 1.0)));
+    }
+
+    /// A straight path at 1 m height along x, sampled every 10 ms, offset by `y`.
+    fn straight_path(y: f64, x0: f64, x1: f64) -> Trajectory {
+        let n = 200;
+        let samples = (0..=n)
+            .map(|k| {
+                let s = k as f64 / n as f64;
+                let mut state = crate::State::at_rest(
+                    Vector3::new(x0 + (x1 - x0) * s, y, 1.0),
+                    nalgebra::Vector4::zeros(),
+                );
+                state.v = Vector3::new((x1 - x0) / 2.0, 0.0, 0.0);
+                crate::trajectory::TrajectorySample {
+                    t: 2.0 * s,
+                    state,
+                    input: nalgebra::Vector4::zeros(),
+                }
+            })
+            .collect();
+        Trajectory::from_samples(samples, 0.01)
+    }
+
+    #[test]
+    fn a_path_through_the_opening_is_clear_and_one_through_the_frame_is_named() {
+        let mut t = square_track();
+        t.laps = 1;
+        assert_eq!(path_fault(&t, &straight_path(0.0, -5.0, 5.0), 0.2), None);
+        // 0.6 m off centre: the 0.2 m ball overlaps the frame (opening ±0.5 m).
+        match path_fault(&t, &straight_path(0.6, -5.0, 5.0), 0.2) {
+            Some(PathFault::TouchesFrame {
+                gate, t, distance, ..
+            }) => {
+                assert_eq!(gate, "g1");
+                assert!((t - 1.0).abs() < 0.05, "at the gate, half-way: {t}");
+                assert!(distance < 0.2);
+            }
+            other => panic!("expected a frame contact, got {other:?}"),
+        }
+        // Well beside the gate: no frame, but the gate is not passed.
+        let beside = straight_path(3.0, -5.0, 5.0);
+        assert_eq!(frame_contact(&t.gates, &beside, 0.2), None);
+        assert_eq!(
+            path_fault(&t, &beside, 0.2),
+            Some(PathFault::MissesGate {
+                gate: "g1".into(),
+                index: 1,
+                total: 1
+            })
+        );
+        // Two laps need two passes: one straight pass leaves the second.
+        t.laps = 2;
+        assert!(matches!(
+            missed_gate(&t, &straight_path(0.0, -5.0, 5.0)),
+            Some(PathFault::MissesGate { index: 2, .. })
+        ));
     }
 
     #[test]

@@ -2,10 +2,13 @@
 //! 2 with a thrust and rate margin for the controller, and the gates shrunk (and their frames
 //! cleared) by more than the vehicle's radius. A trajectory at the limits leaves the
 //! controller nothing to correct with; one that only crosses the gate planes can clip a frame
-//! just before or after (`Track::with_frame_clearance`).
+//! just before or after (`Track::with_frame_clearance`). Every plan is then checked along its
+//! whole path among the real gates (`model::solid_gate::path_fault`): a plan that would touch
+//! a frame or go round a gate is an error (stage 3: a fallback to stage 2), never flown.
 
 use crate::poly::planner::{PlanError, PolySettings, PolyTrajectory, PolyWarmStart, plan};
 use model::Vehicle;
+use model::solid_gate::{frame_contact, path_fault};
 use model::track::TrackState;
 use model::track::{Mode, Track};
 use model::trajectory::Trajectory;
@@ -148,10 +151,15 @@ pub fn plan_perception_for_flight(
     }
     let fallback = match outcome {
         Ok(full) if full.fallback.is_none() => {
-            flight.trajectory = full.trajectory;
-            flight.total_time = full.total_time;
-            flight.stage3 = true;
-            None
+            match path_fault(track, &full.trajectory, vehicle.collision_radius) {
+                Some(fault) => Some(format!("stage 3's plan is not flown: {fault}")),
+                None => {
+                    flight.trajectory = full.trajectory;
+                    flight.total_time = full.total_time;
+                    flight.stage3 = true;
+                    None
+                }
+            }
         }
         Ok(full) => full.fallback,
         Err(e) => Some(e),
@@ -189,8 +197,14 @@ fn plan_poly_for_flight(
         .iter()
         .map(|s| s.sequence_index)
         .collect();
+    let trajectory = planned.stage2.sample(vehicle, planned.yaw, settings.dt);
+    // The optimiser keeps the gates at its traversal points; in between, the path must not
+    // clip a frame nor go round a gate (the real gates, at the vehicle's own radius).
+    if let Some(fault) = path_fault(track, &trajectory, vehicle.collision_radius) {
+        return Err(PlanError::Path(fault));
+    }
     let flight = FlightPlan {
-        trajectory: planned.stage2.sample(vehicle, planned.yaw, settings.dt),
+        trajectory,
         total_time: planned.stage2.duration(),
         compute_time: planned.compute_time,
         poly: planned.stage2.clone(),
@@ -225,7 +239,10 @@ const REPLAN_RETRIES: usize = 2;
 /// The old plan's own remainder is a feasible answer, so a replan that fails, or takes more
 /// than 10% longer than that remainder, is a poor local optimum of the short (fast-profile)
 /// search from that start: it is tried again from a switch 0.1 s later, twice at most, and
-/// the best plan found is returned.
+/// the best plan found is returned. A plan whose path touches a gate's frame or goes round
+/// a gate (`model::solid_gate::path_fault`, at the vehicle's own radius) counts as failed:
+/// the optimiser keeps the gates only at its traversal points, and a replan from a fast
+/// start can loop back through a frame (split_s 4.1 s into its stage-3 plan, g6).
 pub fn replan(
     vehicle: &Vehicle,
     track: &Track,
@@ -249,7 +266,16 @@ pub fn replan(
     };
     for retry in 0..=REPLAN_RETRIES {
         let from = at + retry as f64 * REPLAN_RETRY_STEP;
-        match replan_once(vehicle, track, mode, settings, previous, from) {
+        // `replan_once` checked the path among the gates still to fly; the ones behind
+        // have frames too (split_s flies g4 and g5, one above the other, twice).
+        let checked =
+            replan_once(vehicle, track, mode, settings, previous, from).and_then(|(plan, used)| {
+                match frame_contact(&track.gates, &plan.trajectory, vehicle.collision_radius) {
+                    Some(fault) => Err(ReplanError::Plan(PlanError::Path(fault))),
+                    None => Ok((plan, used)),
+                }
+            });
+        match checked {
             Ok((plan, used)) => {
                 let left = previous.total_time - used;
                 let good = plan.total_time <= 1.1 * left * stage_ratio;
@@ -478,6 +504,12 @@ mod tests {
                 "from {from}: {} vs {left}",
                 p.total_time
             );
+            // Clear of every frame, the gates already flown included.
+            assert_eq!(
+                frame_contact(&track.gates, &p.trajectory, v.collision_radius),
+                None,
+                "from {from}"
+            );
         }
         assert!(matches!(
             replan(
@@ -552,6 +584,10 @@ mod tests {
         .unwrap();
         assert_eq!(fallback, None);
         assert!(plan.stage3);
+        assert_eq!(
+            path_fault(&track, &plan.trajectory, v.collision_radius),
+            None
+        );
         // Faster than its own stage-2 warm start.
         assert!(
             plan.total_time < plan.poly.duration(),

@@ -140,6 +140,10 @@ pub enum PlanError {
     Cancelled,
     #[error("perception objectives {0} need a camera")]
     NoCamera(String),
+    /// The plan met its gates at the traversal points, but its path between them would
+    /// not be flown (`model::solid_gate::path_fault`).
+    #[error(transparent)]
+    Path(#[from] model::solid_gate::PathFault),
 }
 
 /// A piecewise polynomial result with its bookkeeping.
