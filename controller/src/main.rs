@@ -84,6 +84,9 @@ struct FlightSummary {
     /// Ticks whose computation exceeded the control period.
     compute_overruns: u64,
     held_commands: u64,
+    /// Replans that took over, and replans refused for arriving after their switch time.
+    replans_flown: u64,
+    refused_replans: u64,
     qp_not_converged: u64,
     tick_compute_median_ms: f64,
     tick_compute_p99_ms: f64,
@@ -315,7 +318,7 @@ fn run(cli: Cli) -> Result<()> {
             summary.max_contour_err_m
         );
         println!(
-            "{} ticks: compute median {:.3} ms, p99 {:.3} ms, max {:.3} ms; {} deadline misses (latest {:.1} ms), {} held; real time: {}",
+            "{} ticks: compute median {:.3} ms, p99 {:.3} ms, max {:.3} ms; {} deadline misses (latest {:.1} ms), {} held; replans: {} flown, {} refused as late; real time: {}",
             summary.ticks,
             summary.tick_compute_median_ms,
             summary.tick_compute_p99_ms,
@@ -323,6 +326,8 @@ fn run(cli: Cli) -> Result<()> {
             summary.deadline_misses,
             summary.max_lateness_ms,
             summary.held_commands,
+            summary.replans_flown,
+            summary.refused_replans,
             summary.realtime
         );
     }
@@ -352,16 +357,17 @@ fn publish_status<C: Clock>(
         control.stats.ticks,
         control.stats.deadline_misses,
         control.stats.held_commands,
+        control.late_switches,
     ];
     outbox.send(status_message(&s, &r, books));
 }
 
 /// The status message from the vehicle's reported state, the report, and the loop's books
-/// (ticks, deadline misses, held commands).
+/// (ticks, deadline misses, held commands, refused replans).
 pub(crate) fn status_message(
     s: &hal::ReportedState,
     r: &StatusReport,
-    [ticks, deadline_misses, held_commands]: [u64; 3],
+    [ticks, deadline_misses, held_commands, refused_replans]: [u64; 4],
 ) -> ipc::ControllerStatus {
     ipc::ControllerStatus {
         time_s: r.t,
@@ -379,7 +385,7 @@ pub(crate) fn status_message(
         version: ipc::PROTOCOL_VERSION,
         phase: r.phase,
         pid: std::process::id(),
-        _reserved: 0,
+        refused_replans: u32::try_from(refused_replans).unwrap_or(u32::MAX),
     }
 }
 
@@ -541,6 +547,8 @@ fn fly<C: Clock>(
         deadline_misses: s.deadline_misses,
         compute_overruns: s.compute_overruns,
         held_commands: s.held_commands,
+        replans_flown: control.switches,
+        refused_replans: control.late_switches,
         qp_not_converged: s.qp_not_converged,
         tick_compute_median_ms: s.compute_quantile(0.5) * 1e3,
         tick_compute_p99_ms: s.compute_quantile(0.99) * 1e3,

@@ -83,7 +83,7 @@ pub fn wait_for_start(
                 phase: ipc::PHASE_ARMED,
                 flown: (plan_id, waited.as_secs_f64()),
             };
-            link.status.send(status_message(&s, &report, [0, 0, 0]));
+            link.status.send(status_message(&s, &report, [0, 0, 0, 0]));
         }
         // The heartbeat that says "armed" may trail the arming acknowledgement.
         if waited > Duration::from_secs(1) && !hal.link().armed {

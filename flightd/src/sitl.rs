@@ -86,6 +86,10 @@ pub struct SitlReport {
     /// Ticks whose computation exceeded the period (in either mode).
     pub compute_overruns: u64,
     pub held_commands: u64,
+    /// Replans in flight (the daemon's, on a tracking error that stays above its bound)
+    /// that took over, and that the controller refused for arriving after their switch time.
+    pub replans_flown: u64,
+    pub refused_replans: u64,
     pub loop_allocations_per_tick: f64,
     pub lockstep: bool,
     pub mismatch: bool,
@@ -485,6 +489,8 @@ pub fn run(args: &SimArgs) -> Result<()> {
         tick_compute_p99_ms: f(&controller, "tick_compute_p99_ms"),
         compute_overruns: overruns,
         held_commands: u(&controller, "held_commands"),
+        replans_flown: u(&controller, "replans_flown"),
+        refused_replans: u(&controller, "refused_replans"),
         loop_allocations_per_tick: f(&controller, "loop_allocations_per_tick"),
         lockstep: args.lockstep,
         mismatch: args.mismatch,
@@ -555,6 +561,12 @@ pub fn run(args: &SimArgs) -> Result<()> {
             report.deadline_misses,
             report.held_commands
         );
+        if report.replans_flown + report.refused_replans > 0 {
+            println!(
+                "replans in flight: {} flown, {} refused (they arrived after their switch time)",
+                report.replans_flown, report.refused_replans
+            );
+        }
         if report.sim_clock_slips > 0 {
             println!(
                 "the simulator woke up late {} times; its world stood still for {:.0} ms in all (the host, not the flight)",

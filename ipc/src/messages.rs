@@ -6,7 +6,7 @@ use model::state::{NU, NX};
 use model::trajectory::{Trajectory, TrajectorySample};
 
 /// Bumped whenever a payload's layout or meaning changes.
-pub const PROTOCOL_VERSION: u32 = 5;
+pub const PROTOCOL_VERSION: u32 = 6;
 
 /// Samples one trajectory message holds: 60 s at the controller's 100 Hz (several laps).
 pub const MAX_SAMPLES: usize = 6000;
@@ -202,7 +202,9 @@ pub struct ControllerStatus {
     pub version: u32,
     pub phase: u32,
     pub pid: u32,
-    pub _reserved: u32,
+    /// Replans the control loop refused for arriving after their switch time (it flies on
+    /// with the plan it has; `controller::runner::LoopSettings::max_switch_delay`).
+    pub refused_replans: u32,
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

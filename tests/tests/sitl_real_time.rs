@@ -23,16 +23,54 @@ fn real_time_flight_passes_every_gate_and_lands() {
 
 /// In-flight replanning, as a ground station asks for it: `flightd run --fly` in real time,
 /// MAV_CMD_USER_1 a few seconds into the race; the worker replans the rest of the track from
-/// the state half a second ahead, the controller switches at that time stamp, and the flight
-/// still passes every gate and lands.
+/// the state `replan_switch_ahead_s` ahead, the controller switches at that time stamp, and
+/// the flight still passes every gate and lands.
 #[test]
 fn a_replan_requested_in_flight_takes_over_and_the_race_is_finished() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let mut flight = common::DaemonFlight::start("replan", false);
+    let texts = replan_from_the_ground(&flight);
+    assert!(texts.iter().any(|t| t == "flying plan 2"), "{texts:?}");
+    assert!(
+        !texts.iter().any(|t| t.starts_with("replan refused")),
+        "{texts:?}"
+    );
+    assert_finished(&mut flight, &texts);
+}
+
+/// A replan that reaches the controller after its switch time (here: asked for 1 ms ahead,
+/// planned in about 0.1 s) is refused; the ground station is told, and the vehicle flies the
+/// race on its first plan.
+#[test]
+fn a_replan_that_arrives_after_its_switch_time_is_refused_and_the_race_flown_on() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let mut flight = common::DaemonFlight::start_configured(
+        "late-replan",
+        false,
+        true,
+        &[(
+            "replan_switch_ahead_s = 1.2",
+            "replan_switch_ahead_s = 0.001",
+        )],
+    );
+    let texts = replan_from_the_ground(&flight);
+    assert!(
+        texts
+            .iter()
+            .any(|t| t == "replan refused, late; flying plan 1 on"),
+        "{texts:?}"
+    );
+    assert!(!texts.iter().any(|t| t == "flying plan 2"), "{texts:?}");
+    assert_finished(&mut flight, &texts);
+}
+
+/// Send MAV_CMD_USER_1 about 3.5 s into the race (take-off and hover take 3.5 s) and collect
+/// the ground station's texts until the flight ends; the command must be accepted.
+fn replan_from_the_ground(flight: &common::DaemonFlight) -> Vec<String> {
     use hal::wire::{self, RxStats};
     use mavlink::dialects::common::*;
     use std::time::{Duration, Instant};
 
-    let mut flight = common::DaemonFlight::start("replan", false);
     let ground = &flight.ground;
     let (mut contour, mut sent, mut accepted) = (0, false, false);
     let mut texts: Vec<String> = Vec::new();
@@ -55,7 +93,6 @@ fn a_replan_requested_in_flight_takes_over_and_the_race_is_finished() {
                     if v.name.to_str().unwrap_or("") == "contour_m" =>
                 {
                     contour += 1;
-                    // About 3.5 s into the race (take-off and hover take 3.5 s).
                     if contour == 70 && !sent {
                         sent = true;
                         common::send_command(ground, from, 255, MavCmd::MAV_CMD_USER_1);
@@ -71,7 +108,11 @@ fn a_replan_requested_in_flight_takes_over_and_the_race_is_finished() {
     }
     eprintln!("{texts:?}");
     assert!(sent && accepted, "replan not accepted: {texts:?}");
-    assert!(texts.iter().any(|t| t == "flying plan 2"), "{texts:?}");
+    texts
+}
+
+/// The flight landed, and the simulator saw every gate passed and no crash.
+fn assert_finished(flight: &mut common::DaemonFlight, texts: &[String]) {
     assert!(
         texts.iter().any(|t| t == "flight finished: landed"),
         "{texts:?}"

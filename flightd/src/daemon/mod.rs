@@ -304,6 +304,16 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                         );
                     }
                     last_position = Some(p);
+                    if last_status.is_some_and(|l| l.refused_replans < s.refused_replans) {
+                        // The replan came after its switch time: the controller flies on with
+                        // the plan it has, and a new replan may be asked for at once.
+                        ground.text(
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            // One STATUSTEXT holds 50 characters.
+                            &format!("replan refused, late; flying plan {} on", s.plan_id),
+                        );
+                        replan_sent = None;
+                    }
                     if last_status.is_some_and(|l| l.plan_id != s.plan_id) && s.plan_id > 0 {
                         ground.text(
                             MavSeverity::MAV_SEVERITY_INFO,

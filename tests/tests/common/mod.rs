@@ -94,6 +94,17 @@ impl DaemonFlight {
     /// `fly`: `flightd run --fly` (the race starts once planned); without, the daemon waits
     /// for the ground station's ARM and MISSION_START.
     pub fn start_with(name: &str, lockstep: bool, fly: bool) -> DaemonFlight {
+        DaemonFlight::start_configured(name, lockstep, fly, &[])
+    }
+
+    /// [`Self::start_with`] on the shipped daemon configuration with some of its lines
+    /// replaced: `(line as shipped, replacement)`, each found exactly once.
+    pub fn start_configured(
+        name: &str,
+        lockstep: bool,
+        fly: bool,
+        replace: &[(&str, &str)],
+    ) -> DaemonFlight {
         use std::time::Duration;
         use tests::{ChildGuard, config, free_udp_port};
         let _ = binary("planner-worker", "planner-worker");
@@ -130,6 +141,22 @@ impl DaemonFlight {
         }
         if lockstep {
             daemon.arg("--lockstep");
+        }
+        if !replace.is_empty() {
+            // A copy in the test's folder, its files named by absolute paths.
+            let shipped = config("flightd.toml");
+            let mut text = std::fs::read_to_string(&shipped).unwrap();
+            for (line, with) in replace {
+                assert_eq!(text.matches(line).count(), 1, "{line} in {shipped:?}");
+                text = text.replace(line, with);
+            }
+            for folder in ["vehicles/", "cameras/", "tracks/"] {
+                let absolute = format!("\"{}", config(folder).display());
+                text = text.replace(&format!("\"{folder}"), &absolute);
+            }
+            let copy = dir.join("flightd.toml");
+            std::fs::write(&copy, text).unwrap();
+            daemon.arg("--config").arg(&copy);
         }
         let daemon = ChildGuard(daemon.spawn().unwrap());
         DaemonFlight {
