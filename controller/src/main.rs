@@ -104,6 +104,8 @@ struct FlightSummary {
     /// Heap allocations per tick on the control loop's thread (law, MAVLink link, status
     /// hand-over; the status is published from a thread of its own): 0 once running.
     loop_allocations_per_tick: f64,
+    /// Allocations of taking over replans (their trajectories), not in the ticks above.
+    replan_allocations: u64,
     realtime: String,
     /// With `--wait-for-start`: disarmed on the ground instead of racing, and why.
     disarmed_before_start: Option<String>,
@@ -161,7 +163,10 @@ fn run(cli: Cli) -> Result<()> {
                 .with_context(|| format!("{}", path.display()))?
         }
         (None, Some(instance)) => {
-            let (source, race) = plans::IpcPlans::first(instance, cli.plan_timeout)?;
+            let (mut source, race) = plans::IpcPlans::first(instance, cli.plan_timeout)?;
+            if cli.lockstep {
+                source.watch_requests(instance)?;
+            }
             plan_source = Some(source);
             race
         }
@@ -342,6 +347,8 @@ pub(crate) struct StatusReport {
     phase: u32,
     /// The plan being flown and the loop time of its t = 0.
     flown: (u64, f64),
+    /// The law's online mass estimate [kg] (NaN when no law flies yet).
+    estimated_mass_kg: f64,
 }
 
 /// 10 Hz status for the daemon, handed to the status thread (which logs a failure to
@@ -382,6 +389,7 @@ pub(crate) fn status_message(
         held_commands,
         plan_id: r.flown.0,
         plan_time_s: r.t - r.flown.1,
+        estimated_mass_kg: r.estimated_mass_kg,
         version: ipc::PROTOCOL_VERSION,
         phase: r.phase,
         pid: std::process::id(),
@@ -394,6 +402,9 @@ pub(crate) struct Link<'a> {
     pub status: &'a outbox::StatusOutbox,
     pub commands: &'a ipc::CommandSubscriber,
 }
+
+/// Longest the lockstep world waits for a replan (a stage-2 replan takes 0.1–1.5 s here).
+const LOCKSTEP_REPLAN_WAIT: Duration = Duration::from_secs(30);
 
 /// Fly the mission, then switch the flight controller to landing and keep the setpoint
 /// stream (a lockstep simulator's clock) going until it disarms.
@@ -418,16 +429,38 @@ fn fly<C: Clock>(
     let mut last_time = -1.0;
     let mut race_reported = false;
     let alloc_before = thread_allocations();
+    // Taking over a replan allocates its trajectory: counted apart from the ticks.
+    let mut replan_allocations = 0u64;
     let mut ticks_in_flight = 0u64;
     let mut silent_since: Option<Instant> = None;
     // The end moves with replans: fly until the current trajectory (with its hover) ends.
     while control.reference_time() < control.trajectory.duration() {
+        let replan_alloc_before = thread_allocations();
         if let Some(p) = plans.as_deref_mut()
             && let Some(switch) = p.poll()
         {
             offered = (p.current, 0.0);
             control.offer(switch);
         }
+        // Lockstep: the simulated world waits for a replan of the flown plan as it waits for
+        // every tick (no setpoint, no step), so the replan meets its switch time.
+        if lockstep && let Some(p) = plans.as_deref_mut() {
+            let since = Instant::now();
+            while p.awaiting_replan() && since.elapsed() < LOCKSTEP_REPLAN_WAIT {
+                std::thread::sleep(Duration::from_millis(2));
+                if let Some(switch) = p.poll() {
+                    offered = (p.current, 0.0);
+                    control.offer(switch);
+                }
+            }
+            if p.awaiting_replan() {
+                tracing::warn!(
+                    "no answer to the replan within {LOCKSTEP_REPLAN_WAIT:?}; flying on"
+                );
+                p.stop_awaiting();
+            }
+        }
+        replan_allocations += thread_allocations() - replan_alloc_before;
         if lockstep {
             // One setpoint advances the simulator one period: wait for the state it produced.
             match hal.wait_state(last_time, Duration::from_secs(2)) {
@@ -472,6 +505,7 @@ fn fly<C: Clock>(
                 solve_ms: control.stats.last_compute_s * 1e3,
                 phase,
                 flown,
+                estimated_mass_kg: control.law.estimated_parameters().0,
             };
             publish_status(publisher, hal, &control, report);
         }
@@ -488,7 +522,7 @@ fn fly<C: Clock>(
             );
         }
     }
-    let loop_allocations = thread_allocations() - alloc_before;
+    let loop_allocations = thread_allocations() - alloc_before - replan_allocations;
     if !landed_on_command {
         tracing::info!("race finished; landing");
     }
@@ -513,6 +547,7 @@ fn fly<C: Clock>(
                 solve_ms: 0.0,
                 phase: ipc::PHASE_LANDING,
                 flown,
+                estimated_mass_kg: control.law.estimated_parameters().0,
             };
             publish_status(publisher, hal, &control, report);
         }
@@ -566,6 +601,7 @@ fn fly<C: Clock>(
         landed,
         landed_on_command,
         loop_allocations_per_tick: loop_allocations as f64 / ticks_in_flight.max(1) as f64,
+        replan_allocations,
         realtime: String::new(),
         disarmed_before_start: None,
     })

@@ -20,6 +20,10 @@ pub struct IpcPlans {
     pub replans: u64,
     /// `current` and `offset` before the latest offer, restored if the loop refuses it.
     before_offer: (u64, f64),
+    /// Lockstep only: the plan requests, to see a replan of the flown plan asked for ...
+    requests: Option<ipc::RequestSubscriber>,
+    /// ... and its id until the worker answers it (with a plan or a failure).
+    awaited: Option<u64>,
 }
 
 impl IpcPlans {
@@ -46,6 +50,8 @@ impl IpcPlans {
                     hover_after: mission::MissionSettings::default().hover_after,
                     replans: 0,
                     before_offer: (id, 0.0),
+                    requests: None,
+                    awaited: None,
                 };
                 return Ok((plans, t));
             }
@@ -60,6 +66,26 @@ impl IpcPlans {
         }
     }
 
+    /// Lockstep: watch the plan requests, so that the loop can hold the simulated world while
+    /// a replan of the flown plan is being made (`Self::awaiting_replan`). In real time the
+    /// switch lead covers the planning; in lockstep the world runs about 30 times faster
+    /// than real time and any replan would arrive after its switch time.
+    pub fn watch_requests(&mut self, instance: &str) -> Result<()> {
+        self.requests = Some(ipc::request_subscriber(&self._node, instance)?);
+        Ok(())
+    }
+
+    /// A replan of the flown plan was asked for and has no answer yet.
+    pub fn awaiting_replan(&self) -> bool {
+        self.awaited.is_some()
+    }
+
+    /// Stop waiting for the awaited replan (the loop waited long enough); a late answer is
+    /// then offered like any other, and refused if it is late.
+    pub fn stop_awaiting(&mut self) {
+        self.awaited = None;
+    }
+
     /// Where the race sits in the mission: replans of the first plan are timed on its clock.
     pub fn race_starts_at(&mut self, t: f64) {
         self.offset = t;
@@ -68,6 +94,19 @@ impl IpcPlans {
 
 impl TrajectorySource for IpcPlans {
     fn poll(&mut self) -> Option<TrajectorySwitch> {
+        while let Some(requests) = &self.requests {
+            match requests.receive() {
+                Ok(Some(r)) if r.replan_of == self.current && r.replan_of != 0 => {
+                    self.awaited = Some(r.id);
+                }
+                Ok(Some(_)) => {}
+                Ok(None) => break,
+                Err(e) => {
+                    tracing::warn!("plan requests: {e:?}");
+                    break;
+                }
+            }
+        }
         let mut offer = None;
         loop {
             let sample = match self.results.receive() {
@@ -78,6 +117,9 @@ impl TrajectorySource for IpcPlans {
                     break;
                 }
             };
+            if self.awaited == Some(sample.id) {
+                self.awaited = None;
+            }
             if sample.replan_of != self.current || sample.replan_of == 0 {
                 continue;
             }

@@ -82,6 +82,7 @@ pub fn wait_for_start(
                 solve_ms: 0.0,
                 phase: ipc::PHASE_ARMED,
                 flown: (plan_id, waited.as_secs_f64()),
+                estimated_mass_kg: f64::NAN,
             };
             link.status.send(status_message(&s, &report, [0, 0, 0, 0]));
         }

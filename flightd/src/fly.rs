@@ -275,7 +275,7 @@ pub fn plan_for_flight(
 
 /// The flown reference of a replan: `first` up to `switch`, then `rest` (which starts
 /// there), on `first`'s sample grid, as the controller switches between them in flight.
-fn splice(first: &Trajectory, rest: &Trajectory, switch: f64) -> Trajectory {
+pub(crate) fn splice(first: &Trajectory, rest: &Trajectory, switch: f64) -> Trajectory {
     let end = switch + rest.duration();
     let n = (end / first.dt).ceil() as usize;
     let samples = (0..=n)

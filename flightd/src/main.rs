@@ -9,6 +9,7 @@ mod check;
 mod children;
 mod daemon;
 mod fly;
+mod mass_check;
 mod plan;
 mod plot;
 mod sitl;

@@ -86,8 +86,14 @@ pub struct SitlReport {
     /// Ticks whose computation exceeded the period (in either mode).
     pub compute_overruns: u64,
     pub held_commands: u64,
-    /// Replans in flight (the daemon's, on a tracking error that stays above its bound)
-    /// that took over, and that the controller refused for arriving after their switch time.
+    /// The mass the controller measured, when it was over the configured one by more than
+    /// `supervisor.replan_mass_error` and the rest of the race was replanned for it.
+    pub measured_mass_kg: Option<f64>,
+    /// The controller's last mass estimate in the race [kg] (the configured vehicle's mass
+    /// is what was planned for).
+    pub estimated_mass_kg: f64,
+    /// Replans in flight (for the measured mass) that took over, and that the controller
+    /// refused for arriving after their switch time.
     pub replans_flown: u64,
     pub refused_replans: u64,
     pub loop_allocations_per_tick: f64,
@@ -153,13 +159,37 @@ fn json_of(stdout: &[u8], who: &str, log: &Path) -> Result<serde_json::Value> {
     serde_json::from_str(line).with_context(|| format!("{who}'s summary is not JSON"))
 }
 
+/// How `flightd sim` replans in flight for a vehicle heavier than planned, as the daemon
+/// does (`crate::mass_check`): the plan request's mode, margin and clearance, and the rule.
+struct MassReplan {
+    mode: u8,
+    margin: f64,
+    gate_clearance: f64,
+    planned_kg: f64,
+    supervisor: config::SupervisorSettings,
+}
+
 /// Wait for the controller to finish; meanwhile, with `show`, draw a progress bar from its
 /// status reports (phase, mission time, contouring error). The bar goes to stderr and only
-/// to a terminal.
-fn watch_flight(instance: &str, controller: &mut Child, race: f64, show: bool) -> Result<()> {
+/// to a terminal. Once in the race, a vehicle measured heavier than planned has the rest of
+/// the race replanned for its mass (once).
+fn watch_flight(
+    instance: &str,
+    controller: &mut Child,
+    race: f64,
+    show: bool,
+    rule: &MassReplan,
+) -> Result<InFlight> {
     use indicatif::{ProgressBar, ProgressStyle};
     let node = ipc::node("flightd-sim")?;
     let status = ipc::status_subscriber(&node, instance)?;
+    let requests = ipc::request_publisher(&node, instance)?;
+    let results = ipc::result_subscriber(&node, instance)?;
+    let mut seen = InFlight {
+        measured_mass: None,
+        estimated_mass: f64::NAN,
+        replan: None,
+    };
     // Take-off and hover (3.5 s), the race, the hover at the end (2 s); landing after.
     let mission = 3.5 + race + 2.0;
     let bar = if show {
@@ -183,6 +213,37 @@ fn watch_flight(instance: &str, controller: &mut Child, race: f64, show: bool) -
             };
             bar.set_prefix(phase);
             bar.set_position((s.time_s.max(0.0) * 10.0) as u64);
+            if s.phase == ipc::PHASE_RACE {
+                seen.estimated_mass = s.estimated_mass_kg;
+            }
+            if s.phase == ipc::PHASE_RACE
+                && seen.measured_mass.is_none()
+                && let Some(mass) = crate::mass_check::mass_to_replan_for(
+                    rule.planned_kg,
+                    s.estimated_mass_kg,
+                    rule.supervisor.replan_mass_error,
+                )
+            {
+                seen.measured_mass = Some(mass);
+                // Plan 1 is the race; this is plan 2, from the switch time on plan 1's clock.
+                let request = PlanRequest {
+                    mass_kg: mass,
+                    ..PlanRequest::replan(
+                        2,
+                        s.plan_id,
+                        s.plan_time_s.max(0.0) + rule.supervisor.replan_switch_ahead_s,
+                        rule.mode,
+                        rule.margin,
+                        rule.gate_clearance,
+                    )
+                };
+                ipc::send_request(&requests, request)?;
+                let text = crate::mass_check::replan_text(rule.planned_kg, mass);
+                tracing::warn!("{text}");
+                if show {
+                    bar.println(text);
+                }
+            }
             let err = if s.contour_error_m.is_finite() {
                 format!(", contouring error {:.3} m", s.contour_error_m)
             } else {
@@ -193,13 +254,30 @@ fn watch_flight(instance: &str, controller: &mut Child, race: f64, show: bool) -
                 s.time_s, s.solve_ms, s.deadline_misses
             ));
         }
+        while let Some(sample) = results.receive()? {
+            if sample.id == 2 && sample.replan_of == 1 {
+                // Converted right away: the sample is shared memory lent by the worker.
+                match sample.to_trajectory() {
+                    Ok(t) => seen.replan = Some((t, sample.switch_at_s)),
+                    Err(e) => tracing::warn!("the replan: {e}"),
+                }
+            }
+        }
         if node.wait(Duration::from_millis(50)).is_err() {
             bar.abandon();
             bail!("interrupted while flying");
         }
     }
     bar.finish_and_clear();
-    Ok(())
+    Ok(seen)
+}
+
+/// What `flightd sim` saw of the flight: the mass replanned for (if it was), the last mass
+/// estimate of the race, and the replan (its trajectory and switch time on plan 1's clock).
+struct InFlight {
+    measured_mass: Option<f64>,
+    estimated_mass: f64,
+    replan: Option<(Trajectory, f64)>,
 }
 
 /// Write `race.csv`, `flight.csv` (copied from the simulator's log) and `flight.png` into
@@ -245,6 +323,13 @@ fn write_flight_record(
 }
 
 /// Ask the instance's planner worker for the flight plan and wait for its answer.
+fn mode_byte(mode: Mode) -> u8 {
+    match mode {
+        Mode::Towp => MODE_TOWP,
+        Mode::Togt => MODE_TOGT,
+    }
+}
+
 fn plan_with_worker(
     instance: &str,
     mode: Mode,
@@ -257,10 +342,7 @@ fn plan_with_worker(
     let node = ipc::node("flightd")?;
     let requests = ipc::request_publisher(&node, instance)?;
     let results = ipc::result_subscriber(&node, instance)?;
-    let mode = match mode {
-        Mode::Towp => MODE_TOWP,
-        Mode::Togt => MODE_TOGT,
-    };
+    let mode = mode_byte(mode);
     let id = 1;
     let mut request = PlanRequest::new(
         id,
@@ -401,11 +483,19 @@ pub fn run(args: &SimArgs) -> Result<()> {
         .spawn()
         .context("cannot start controller")?;
     let mut ctl = Guard(Some(ctl));
-    watch_flight(
+    let rule = MassReplan {
+        mode: mode_byte(cfg.mode),
+        margin: args.plan.margin,
+        gate_clearance: args.plan.gate_clearance,
+        planned_kg: cfg.vehicle.mass,
+        supervisor: cfg.supervisor.clone(),
+    };
+    let seen = watch_flight(
         &instance,
         ctl.0.as_mut().context("controller gone")?,
         traj.duration(),
         !args.json,
+        &rule,
     )?;
     let ctl_out = ctl
         .0
@@ -442,6 +532,17 @@ pub fn run(args: &SimArgs) -> Result<()> {
     let flown_lap = gate_time(gates.last())
         .zip(gate_time(gates.first()))
         .map(|(b, a)| b - a);
+    // What the controller flew: the race, and from the switch on the replan it took.
+    let flown_plan = match &seen.replan {
+        Some((rest, at)) if u(&controller, "replans_flown") > 0 => {
+            let spliced = crate::fly::splice(&traj, rest, *at);
+            std::fs::write(&race, spliced.to_csv())
+                .with_context(|| format!("cannot write {}", race.display()))?;
+            spliced
+        }
+        _ => traj.clone(),
+    };
+    let traj = flown_plan;
     let planned_gates = sim::physics::Physics::new(
         &cfg.vehicle,
         Some(&cfg.track),
@@ -489,6 +590,8 @@ pub fn run(args: &SimArgs) -> Result<()> {
         tick_compute_p99_ms: f(&controller, "tick_compute_p99_ms"),
         compute_overruns: overruns,
         held_commands: u(&controller, "held_commands"),
+        measured_mass_kg: seen.measured_mass,
+        estimated_mass_kg: seen.estimated_mass,
         replans_flown: u(&controller, "replans_flown"),
         refused_replans: u(&controller, "refused_replans"),
         loop_allocations_per_tick: f(&controller, "loop_allocations_per_tick"),

@@ -42,6 +42,9 @@ pub struct PlanRequest {
     /// its state at `from_time_s` (its own clock).
     pub replan_of: u64,
     pub from_time_s: f64,
+    /// The vehicle's mass to plan for [kg]; 0: the configured vehicle's. A replan for the
+    /// mass the controller measured in flight (within half to twice the configured one).
+    pub mass_kg: f64,
     pub version: u32,
     pub mode: u8,
     pub profile: u8,
@@ -199,6 +202,9 @@ pub struct ControllerStatus {
     /// The plan being flown and the time on its own clock (what a replan request names).
     pub plan_id: u64,
     pub plan_time_s: f64,
+    /// The vehicle's mass as the controller's online estimate has it [kg] (NaN before the
+    /// controller flies; `controller::estimator`).
+    pub estimated_mass_kg: f64,
     pub version: u32,
     pub phase: u32,
     pub pid: u32,
@@ -245,6 +251,7 @@ impl PlanRequest {
             dt: 0.01,
             replan_of: 0,
             from_time_s: 0.0,
+            mass_kg: 0.0,
             version: PROTOCOL_VERSION,
             mode,
             profile,
@@ -279,10 +286,11 @@ impl PlanRequest {
             && (0.0..f64::INFINITY).contains(&self.gate_clearance)
             && self.dt > 0.0
             && self.dt <= 1.0
-            && self.from_time_s.is_finite();
+            && self.from_time_s.is_finite()
+            && (0.0..f64::INFINITY).contains(&self.mass_kg);
         if !in_range {
             return Err(MessageError::Malformed(
-                "margin, clearance or dt out of range",
+                "margin, clearance, dt or mass out of range",
             ));
         }
         Ok(())

@@ -21,6 +21,26 @@ pub const STAGE3_TIME_LIMIT_S: f64 = 120.0;
 /// Default clearance from gate frames beyond the collision radius [m].
 pub const DEFAULT_GATE_CLEARANCE: f64 = 0.1;
 
+/// The configured vehicle with the mass a plan request asks for (0: its own): a replan for
+/// the mass the controller measured in flight. Only the mass changes (the rotors, their
+/// limits and the inertia are what they were); outside half to twice the configured mass
+/// the request is refused, naming both.
+pub fn vehicle_of_mass(vehicle: &Vehicle, mass_kg: f64) -> Result<Vehicle, String> {
+    if mass_kg == 0.0 {
+        return Ok(vehicle.clone());
+    }
+    if !(mass_kg.is_finite() && (0.5 * vehicle.mass..=2.0 * vehicle.mass).contains(&mass_kg)) {
+        return Err(format!(
+            "a plan for {mass_kg} kg: the vehicle is configured at {} kg, and a measured mass must be within half to twice that",
+            vehicle.mass
+        ));
+    }
+    Ok(Vehicle {
+        mass: mass_kg,
+        ..vehicle.clone()
+    })
+}
+
 /// How to plan for flight, with the defaults `flightd fly` and `flightd sim` use.
 #[derive(Clone, Debug)]
 pub struct FlightPlanSettings {
@@ -554,6 +574,26 @@ mod tests {
             "heading {}",
             third.yaw
         );
+    }
+
+    #[test]
+    fn a_plan_for_a_measured_mass_changes_the_mass_only_and_refuses_nonsense() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+        let v = config::load_vehicle(&root.join("vehicles/rpg.toml")).unwrap();
+        assert_eq!(vehicle_of_mass(&v, 0.0).unwrap(), v);
+        let heavier = vehicle_of_mass(&v, 0.77).unwrap();
+        assert_eq!(heavier.mass, 0.77);
+        assert_eq!(
+            Vehicle {
+                mass: v.mass,
+                ..heavier
+            },
+            v
+        );
+        for bad in [0.3, 1.5, f64::NAN, -0.7, f64::INFINITY] {
+            let e = vehicle_of_mass(&v, bad).unwrap_err();
+            assert!(e.contains("0.7 kg"), "{e}");
+        }
     }
 
     #[test]

@@ -10,6 +10,7 @@ use model::config;
 use model::track::Mode;
 use planner_worker::flight::{
     FlightPlan, FlightPlanSettings, plan_for_flight, plan_perception_for_flight, replan,
+    vehicle_of_mass,
 };
 use planner_worker::perception::{Objectives, PerceptionWeights};
 
@@ -134,7 +135,9 @@ fn start(
                 .ok_or(of),
         ),
     };
-    let (vehicle, track, camera) = (cfg.vehicle.clone(), cfg.track.clone(), cfg.camera.clone());
+    // A mass out of range is this request's failure (answered), not the worker's.
+    let vehicle = vehicle_of_mass(&cfg.vehicle, request.mass_kg);
+    let (track, camera) = (cfg.track.clone(), cfg.camera.clone());
     let objectives = Objectives::from_bits(u32::from(request.perception));
     let full_model = request.full_model == 1;
     tracing::info!(
@@ -147,6 +150,7 @@ fn start(
     let thread = std::thread::Builder::new()
         .name(format!("plan-{}", request.id))
         .spawn(move || -> Outcome {
+            let vehicle = vehicle?;
             match previous {
                 None if objectives.any() || full_model => plan_perception_for_flight(
                     &vehicle,

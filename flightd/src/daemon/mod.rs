@@ -220,6 +220,8 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
     let mut replan_sent: Option<Instant> = None;
     let mut last_status_at: Option<Instant> = None;
     let mut error_since: Option<Instant> = None;
+    // The mass the controller measured this flight, once over the bound (then replanned for).
+    let mut measured_mass: Option<f64> = None;
     // The gates, passed by the positions the controller reports (the simulator's test).
     let mut gates = GateSequence::new(&cfg.track);
     let mut last_position: Option<Vector3<f64>> = None;
@@ -334,12 +336,30 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                         && replan_sent.is_none_or(|t| t.elapsed() > Duration::from_secs(3))
                     {
                         plan_id += 1;
-                        ipc::send_request(&requests, replan_request(cfg, plan_id, &s))?;
+                        ipc::send_request(&requests, replan_request(cfg, plan_id, &s, measured_mass))?;
                         replan_sent = Some(Instant::now());
                         error_since = None;
                         ground.text(
                             MavSeverity::MAV_SEVERITY_WARNING,
                             &format!("tracking error {:.2} m: replanning", s.contour_error_m),
+                        );
+                    }
+                    // A vehicle heavier than planned: the rest of the race for its mass, once.
+                    if s.phase == ipc::PHASE_RACE
+                        && measured_mass.is_none()
+                        && let Some(mass) = crate::mass_check::mass_to_replan_for(
+                            cfg.vehicle.mass,
+                            s.estimated_mass_kg,
+                            sup.replan_mass_error,
+                        )
+                    {
+                        measured_mass = Some(mass);
+                        plan_id += 1;
+                        ipc::send_request(&requests, replan_request(cfg, plan_id, &s, measured_mass))?;
+                        replan_sent = Some(Instant::now());
+                        ground.text(
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            &crate::mass_check::replan_text(cfg.vehicle.mass, mass),
                         );
                     }
                     last_status = Some(s);
@@ -357,7 +377,7 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                             plan_id += 1;
                             ipc::send_request(&requests, plan_request(cfg, plan_id))?;
                             if args.fly {
-                                controller = Some(start_flight(args, false, &mut gates, &mut last_position)?);
+                                controller = Some(start_flight(args, false, &mut gates, &mut last_position, &mut measured_mass)?);
                                 flight = Flight::started(false);
                             }
                         }
@@ -372,7 +392,7 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                     if let Some(action) = &decision.action {
                         match action {
                             Action::StartController { wait_for_start } => {
-                                controller = Some(start_flight(args, *wait_for_start, &mut gates, &mut last_position)?);
+                                controller = Some(start_flight(args, *wait_for_start, &mut gates, &mut last_position, &mut measured_mass)?);
                             }
                             Action::Send(kind) => {
                                 command_id += 1;
@@ -385,7 +405,7 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                                 let mut request = match &last_status {
                                     Some(s) if *in_air && s.plan_id > 0 => {
                                         replan_sent = Some(Instant::now());
-                                        replan_request(cfg, plan_id, s)
+                                        replan_request(cfg, plan_id, s, measured_mass)
                                     }
                                     _ => plan_request(cfg, plan_id),
                                 };
@@ -490,27 +510,40 @@ fn plan_request(cfg: &DaemonConfig, id: u64) -> PlanRequest {
 }
 
 /// Replan the rest of the flown plan from its state `replan_switch_ahead_s` from now.
-fn replan_request(cfg: &DaemonConfig, id: u64, s: &ipc::ControllerStatus) -> PlanRequest {
+/// `measured_mass`: the mass the controller measured, once it was found over the bound
+/// (`crate::mass_check`); every later replan is for it too.
+fn replan_request(
+    cfg: &DaemonConfig,
+    id: u64,
+    s: &ipc::ControllerStatus,
+    measured_mass: Option<f64>,
+) -> PlanRequest {
     let base = plan_request(cfg, id);
-    PlanRequest::replan(
-        id,
-        s.plan_id,
-        s.plan_time_s.max(0.0) + cfg.supervisor.replan_switch_ahead_s,
-        base.mode,
-        base.margin,
-        base.gate_clearance,
-    )
+    PlanRequest {
+        mass_kg: measured_mass.unwrap_or(0.0),
+        ..PlanRequest::replan(
+            id,
+            s.plan_id,
+            s.plan_time_s.max(0.0) + cfg.supervisor.replan_switch_ahead_s,
+            base.mode,
+            base.margin,
+            base.gate_clearance,
+        )
+    }
 }
 
-/// A new flight: its controller, and the gates counted from the first again.
+/// A new flight: its controller, the gates counted from the first again, and the vehicle's
+/// mass not yet measured.
 fn start_flight(
     args: &RunArgs,
     wait_for_start: bool,
     gates: &mut GateSequence,
     last_position: &mut Option<Vector3<f64>>,
+    measured_mass: &mut Option<f64>,
 ) -> Result<Child> {
     gates.reset();
     *last_position = None;
+    *measured_mass = None;
     spawn_controller(args, wait_for_start)
 }
 

@@ -219,6 +219,10 @@ pub struct SupervisorSettings {
     pub replan_error_duration_s: f64,
     /// A replanned trajectory takes over this far in the future [s].
     pub replan_switch_ahead_s: f64,
+    /// Replan the rest of the race for the measured mass once the controller's estimate
+    /// exceeds the configured mass by more than this fraction (default 0.04: half the
+    /// default plan margin).
+    pub replan_mass_error: f64,
 }
 
 impl Default for SupervisorSettings {
@@ -230,6 +234,7 @@ impl Default for SupervisorSettings {
             replan_error_bound_m: 0.5,
             replan_error_duration_s: 0.3,
             replan_switch_ahead_s: 1.2,
+            replan_mass_error: 0.04,
         }
     }
 }
@@ -382,6 +387,7 @@ pub(crate) fn parse(source: &Source) -> Result<DaemonConfig, ConfigError> {
             s.supervisor.replan_error_duration_s,
         ),
         ("replan_switch_ahead_s", s.supervisor.replan_switch_ahead_s),
+        ("replan_mass_error", s.supervisor.replan_mass_error),
     ] {
         v.positive(&sup.key(name), val)?;
     }
