@@ -406,6 +406,49 @@ pub(crate) struct Link<'a> {
 /// Longest the lockstep world waits for a replan (a stage-2 replan takes 0.1–1.5 s here).
 const LOCKSTEP_REPLAN_WAIT: Duration = Duration::from_secs(30);
 
+/// Lockstep: hold the simulated world while a replan of the flown plan is unanswered (no
+/// setpoint, no step), as it waits for every tick, so that the replan meets its switch time.
+/// The status goes on at 10 Hz meanwhile (the daemon takes a silent controller for hung).
+/// Returns the plan offered, if one came.
+fn hold_for_replan<C: Clock>(
+    plans: &mut plans::IpcPlans,
+    control: &mut ControlLoop<C>,
+    hal: &mut MavlinkHal,
+    status: Option<&outbox::StatusOutbox>,
+    flown: (u64, f64),
+    phase: u32,
+) -> Option<(u64, f64)> {
+    let since = Instant::now();
+    let mut last_status = since;
+    let mut offered = None;
+    while plans.awaiting_replan() && since.elapsed() < LOCKSTEP_REPLAN_WAIT {
+        std::thread::sleep(Duration::from_millis(2));
+        if let Some(switch) = plans.poll() {
+            offered = Some((plans.current, 0.0));
+            control.offer(switch);
+        }
+        if let Some(publisher) = status
+            && last_status.elapsed() >= Duration::from_millis(100)
+        {
+            last_status = Instant::now();
+            let report = StatusReport {
+                t: control.reference_time(),
+                law: None,
+                solve_ms: 0.0,
+                phase,
+                flown,
+                estimated_mass_kg: control.law.estimated_parameters().0,
+            };
+            publish_status(publisher, hal, control, report);
+        }
+    }
+    if plans.awaiting_replan() {
+        tracing::warn!("no answer to the replan within {LOCKSTEP_REPLAN_WAIT:?}; flying on");
+        plans.stop_awaiting();
+    }
+    offered
+}
+
 /// Fly the mission, then switch the flight controller to landing and keep the setpoint
 /// stream (a lockstep simulator's clock) going until it disarms.
 fn fly<C: Clock>(
@@ -442,22 +485,14 @@ fn fly<C: Clock>(
             offered = (p.current, 0.0);
             control.offer(switch);
         }
-        // Lockstep: the simulated world waits for a replan of the flown plan as it waits for
-        // every tick (no setpoint, no step), so the replan meets its switch time.
         if lockstep && let Some(p) = plans.as_deref_mut() {
-            let since = Instant::now();
-            while p.awaiting_replan() && since.elapsed() < LOCKSTEP_REPLAN_WAIT {
-                std::thread::sleep(Duration::from_millis(2));
-                if let Some(switch) = p.poll() {
-                    offered = (p.current, 0.0);
-                    control.offer(switch);
-                }
-            }
-            if p.awaiting_replan() {
-                tracing::warn!(
-                    "no answer to the replan within {LOCKSTEP_REPLAN_WAIT:?}; flying on"
-                );
-                p.stop_awaiting();
+            let phase = if control.reference_time() < m.race_start {
+                ipc::PHASE_TAKEOFF
+            } else {
+                ipc::PHASE_RACE
+            };
+            if let Some(taken) = hold_for_replan(p, &mut control, hal, status, flown, phase) {
+                offered = taken;
             }
         }
         replan_allocations += thread_allocations() - replan_alloc_before;

@@ -468,3 +468,47 @@ fn an_infeasible_replan_in_flight_is_reported_and_the_vehicle_flies_on() {
     assert_eq!(outcome["crashed"], false, "{outcome}");
     assert_eq!(outcome["gates_passed"], 14, "{outcome}");
 }
+
+/// The vehicle 10% heavier than its model (the simulator's `--mass-scale 1.1`): once in the
+/// race the controller's estimate has the mass, the daemon tells the ground station and
+/// replans the rest of the race for it, the controller takes the replan over (the lockstep
+/// world waits for it), and the race is finished.
+#[test]
+fn a_vehicle_heavier_than_its_model_is_replanned_for_in_flight_and_finishes_the_race() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let mut flight = common::DaemonFlight::start_configured(
+        "heavier",
+        true,
+        true,
+        &[],
+        &["--mass-scale", "1.1"],
+    );
+    let ground = flight.ground.try_clone().unwrap();
+    let mut texts = Vec::new();
+    listen(&ground, &mut texts, |_, texts| {
+        texts
+            .iter()
+            .any(|t| t.starts_with("flight finished") || t.starts_with("controller"))
+    });
+    eprintln!("{texts:?}");
+    let replanning = texts
+        .iter()
+        .find(|t| t.starts_with("mass 0.7") && t.ends_with("over plan: replanning"))
+        .unwrap_or_else(|| panic!("no replan for the mass: {texts:?}"));
+    let percent: f64 = replanning
+        .split(", ")
+        .nth(1)
+        .and_then(|p| p.split('%').next())
+        .and_then(|p| p.parse().ok())
+        .unwrap_or(f64::NAN);
+    // The estimate at the race's start: 0.77 kg within 2.5% (0.79 kg here).
+    assert!((7.0..=15.0).contains(&percent), "{replanning}");
+    assert!(texts.iter().any(|t| t == "flying plan 2"), "{texts:?}");
+    assert!(
+        texts.iter().any(|t| t == "flight finished: landed"),
+        "{texts:?}"
+    );
+    let outcome = flight.outcome();
+    assert_eq!(outcome["crashed"], false, "{outcome}");
+    assert_eq!(outcome["gates_passed"], 14, "{outcome}");
+}

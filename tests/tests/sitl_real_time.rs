@@ -52,6 +52,7 @@ fn a_replan_that_arrives_after_its_switch_time_is_refused_and_the_race_flown_on(
             "replan_switch_ahead_s = 1.2",
             "replan_switch_ahead_s = 0.001",
         )],
+        &[],
     );
     let texts = replan_from_the_ground(&flight);
     assert!(

@@ -94,16 +94,18 @@ impl DaemonFlight {
     /// `fly`: `flightd run --fly` (the race starts once planned); without, the daemon waits
     /// for the ground station's ARM and MISSION_START.
     pub fn start_with(name: &str, lockstep: bool, fly: bool) -> DaemonFlight {
-        DaemonFlight::start_configured(name, lockstep, fly, &[])
+        DaemonFlight::start_configured(name, lockstep, fly, &[], &[])
     }
 
     /// [`Self::start_with`] on the shipped daemon configuration with some of its lines
-    /// replaced: `(line as shipped, replacement)`, each found exactly once.
+    /// replaced (`(line as shipped, replacement)`, each found exactly once), and `sim_args`
+    /// for the simulator (a vehicle other than its model, say).
     pub fn start_configured(
         name: &str,
         lockstep: bool,
         fly: bool,
         replace: &[(&str, &str)],
+        sim_args: &[&str],
     ) -> DaemonFlight {
         use std::time::Duration;
         use tests::{ChildGuard, config, free_udp_port};
@@ -129,6 +131,7 @@ impl DaemonFlight {
         if lockstep {
             sim.arg("--lockstep");
         }
+        sim.args(sim_args);
         let sim = ChildGuard(sim.spawn().unwrap());
         let instance = format!("test-{name}-{}", std::process::id());
         let mut daemon = binary("flightd", "flightd");
