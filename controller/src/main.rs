@@ -424,8 +424,11 @@ fn hold_for_replan<C: Clock>(
     while plans.awaiting_replan() && since.elapsed() < LOCKSTEP_REPLAN_WAIT {
         std::thread::sleep(Duration::from_millis(2));
         if let Some(switch) = plans.poll() {
-            offered = Some((plans.current, 0.0));
-            control.offer(switch);
+            if control.offer(switch) {
+                offered = Some((plans.current, 0.0));
+            } else {
+                plans.refused();
+            }
         }
         if let Some(publisher) = status
             && last_status.elapsed() >= Duration::from_millis(100)
@@ -482,11 +485,16 @@ fn fly<C: Clock>(
         if let Some(p) = plans.as_deref_mut()
             && let Some(switch) = p.poll()
         {
-            offered = (p.current, 0.0);
-            control.offer(switch);
+            // A refused (late) replan: the source goes back to the plan flown, whose
+            // replans are the ones to take from now on.
+            if control.offer(switch) {
+                offered = (p.current, 0.0);
+            } else {
+                p.refused();
+            }
         }
         if lockstep && let Some(p) = plans.as_deref_mut() {
-            let phase = if control.reference_time() < m.race_start {
+            let phase = if control.reference_time() < m.race_start && flown.1 > 0.0 {
                 ipc::PHASE_TAKEOFF
             } else {
                 ipc::PHASE_RACE

@@ -2,14 +2,107 @@
 //! less the margin on its bang-bang arcs, so a vehicle heavier than its model by about the
 //! margin has no thrust left to correct with (split_s, 10% heavier, 8% margin: it hits g6's
 //! frame). The controller's online estimate (`controller::estimator`) has the mass within a
-//! few grams by the race (take-off and hover: 3.5 s); the rest of the race is then replanned
-//! for that mass, as stage 2 (the replan of any plan), which leaves the controller more room.
+//! few per cent by the race (take-off and hover: 3.5 s); once it has stayed over the bound
+//! for a while, the rest of the race is replanned for that mass, as stage 2 (the replan of
+//! any plan), which leaves the controller more room. The daemon and `flightd sim` share this.
 
-/// The mass to replan for [kg]: the controller's estimate, when it exceeds the planned mass
-/// by more than `bound` (a fraction of it). None for an estimate within the bound, a lighter
-/// vehicle (it has thrust to spare), or an estimate that is not a number yet.
-pub fn mass_to_replan_for(planned_kg: f64, estimated_kg: f64, bound: f64) -> Option<f64> {
-    (estimated_kg.is_finite() && estimated_kg > planned_kg * (1.0 + bound)).then_some(estimated_kg)
+/// When to replan for the measured mass.
+#[derive(Clone, Copy, Debug)]
+pub struct MassRule {
+    /// The mass the plan was made for [kg].
+    pub planned_kg: f64,
+    /// The estimate must exceed it by more than this fraction ...
+    pub bound: f64,
+    /// ... for this long of the race [s] (the estimate wanders while the loop is loaded).
+    pub persist_s: f64,
+}
+
+/// Mass replans asked for in one flight, at most this many (a replan that failed or came too
+/// late to be flown is asked for again).
+pub const MAX_ATTEMPTS: u32 = 3;
+
+/// One flight's replanning for the measured mass: fed the race's statuses, the plan
+/// failures and the controller's refusals, it says when to ask and for what mass.
+#[derive(Clone, Debug, Default)]
+pub struct MassReplans {
+    /// Race time at which the estimate went over the bound (and stayed).
+    over_since: Option<f64>,
+    /// A mass replan asked for and not yet flown or failed: (plan id, mass).
+    pending: Option<(u64, f64)>,
+    /// The mass of the replan that took over.
+    flown: Option<f64>,
+    attempts: u32,
+}
+
+impl MassReplans {
+    /// A race status with the controller's estimate at race time `t`: the mass to replan for
+    /// now, if the estimate has been over the bound (and within twice the planned mass, the
+    /// most a plan request takes) for `persist_s`, and no mass replan is pending or flown.
+    pub fn on_race_status(&mut self, rule: &MassRule, estimate_kg: f64, t: f64) -> Option<f64> {
+        let over = estimate_kg.is_finite()
+            && estimate_kg > rule.planned_kg * (1.0 + rule.bound)
+            && estimate_kg <= 2.0 * rule.planned_kg;
+        if !over {
+            self.over_since = None;
+            return None;
+        }
+        let since = *self.over_since.get_or_insert(t);
+        let due = t - since >= rule.persist_s
+            && self.pending.is_none()
+            && self.flown.is_none()
+            && self.attempts < MAX_ATTEMPTS;
+        due.then_some(estimate_kg)
+    }
+
+    /// Plan `id` was asked for `mass_kg`.
+    pub fn requested(&mut self, id: u64, mass_kg: f64) {
+        self.pending = Some((id, mass_kg));
+        self.attempts += 1;
+    }
+
+    /// The controller flies plan `plan_id`: a pending mass replan it took over is flown.
+    pub fn on_flying(&mut self, plan_id: u64) {
+        if let Some((id, mass)) = self.pending
+            && id == plan_id
+        {
+            self.flown = Some(mass);
+            self.pending = None;
+        }
+    }
+
+    /// Plan `id` failed: if it was the pending mass replan, it may be asked for again once the
+    /// estimate has stayed over the bound once more.
+    pub fn on_failed(&mut self, id: u64) {
+        if self.pending.is_some_and(|(p, _)| p == id) {
+            self.pending = None;
+            self.over_since = None;
+        }
+    }
+
+    /// The controller refused a replan as late: a pending mass replan was it (the only
+    /// replan in flight while one is pending, unless the ground station asked too).
+    pub fn on_refused(&mut self) {
+        if self.pending.take().is_some() {
+            self.over_since = None;
+        }
+    }
+
+    /// The mass of the mass replan that took over, if one did.
+    pub fn flown(&self) -> Option<f64> {
+        self.flown
+    }
+
+    /// The mass later replans are for: the flown mass replan's, else the pending one's.
+    pub fn mass(&self) -> Option<f64> {
+        self.flown.or(self.pending.map(|(_, m)| m))
+    }
+}
+
+/// The thrust and rate margin of a mass replan: the configured one widened by how far the
+/// mass was off (a vehicle that far from its model is likely off in other ways too: drag,
+/// motors), at most 0.3.
+pub fn replan_margin(margin: f64, planned_kg: f64, measured_kg: f64) -> f64 {
+    (margin + (measured_kg / planned_kg - 1.0).max(0.0)).min(0.3)
 }
 
 /// The ground station's word for it (one STATUSTEXT: 50 characters at most).
@@ -24,16 +117,85 @@ pub fn replan_text(planned_kg: f64, measured_kg: f64) -> String {
 mod tests {
     use super::*;
 
+    const RULE: MassRule = MassRule {
+        planned_kg: 0.7,
+        bound: 0.06,
+        persist_s: 0.5,
+    };
+
     #[test]
-    fn only_a_vehicle_heavier_than_the_bound_is_replanned_for() {
-        assert_eq!(mass_to_replan_for(0.7, 0.77, 0.04), Some(0.77));
-        assert_eq!(mass_to_replan_for(0.7, 0.72, 0.04), None, "within 4%");
-        assert_eq!(mass_to_replan_for(0.7, 0.6, 0.04), None, "lighter");
+    fn a_heavier_vehicle_is_replanned_for_once_its_estimate_has_stayed_over_the_bound() {
+        let mut m = MassReplans::default();
+        assert_eq!(m.on_race_status(&RULE, 0.77, 0.0), None, "not yet for long");
+        assert_eq!(m.on_race_status(&RULE, 0.77, 0.3), None);
+        assert_eq!(m.on_race_status(&RULE, 0.77, 0.5), Some(0.77));
+        m.requested(2, 0.77);
+        assert_eq!(m.on_race_status(&RULE, 0.77, 0.6), None, "pending");
+        assert_eq!(m.mass(), Some(0.77));
+        m.on_flying(2);
+        assert_eq!(m.on_race_status(&RULE, 0.78, 3.0), None, "flown: once");
+        assert_eq!(m.mass(), Some(0.77));
+    }
+
+    #[test]
+    fn a_wandering_estimate_within_the_bound_or_out_of_range_is_not_replanned_for() {
+        let mut m = MassReplans::default();
+        // Over the bound for 0.4 s, back under, over again: the clock starts over.
+        assert_eq!(m.on_race_status(&RULE, 0.75, 0.0), None);
+        assert_eq!(m.on_race_status(&RULE, 0.75, 0.4), None);
         assert_eq!(
-            mass_to_replan_for(0.7, f64::NAN, 0.04),
+            m.on_race_status(&RULE, 0.73, 0.5),
             None,
-            "no estimate yet"
+            "6% bound: 0.742 kg"
         );
+        assert_eq!(m.on_race_status(&RULE, 0.75, 0.6), None);
+        assert_eq!(m.on_race_status(&RULE, 0.75, 1.0), None);
+        assert_eq!(m.on_race_status(&RULE, 0.75, 1.1), Some(0.75));
+        let mut lighter = MassReplans::default();
+        for (t, kg) in [
+            (0.0, 0.6),
+            (1.0, 0.6),
+            (2.0, f64::NAN),
+            (3.0, 1.5),
+            (4.0, 1.5),
+        ] {
+            assert_eq!(lighter.on_race_status(&RULE, kg, t), None, "{kg} kg");
+        }
+    }
+
+    #[test]
+    fn a_failed_or_refused_mass_replan_is_asked_for_again_at_most_three_times() {
+        let mut m = MassReplans::default();
+        let mut t = 0.0;
+        for id in [2, 3, 4] {
+            let mut due = None;
+            while due.is_none() {
+                due = m.on_race_status(&RULE, 0.77, t);
+                t += 0.1;
+            }
+            m.requested(id, 0.77);
+            if id == 3 {
+                m.on_refused();
+            } else {
+                m.on_failed(id);
+            }
+            assert_eq!(m.mass(), None);
+        }
+        for _ in 0..20 {
+            assert_eq!(m.on_race_status(&RULE, 0.77, t), None, "three tries");
+            t += 0.1;
+        }
+        // Another plan's failure leaves a pending mass replan alone.
+        let mut m = MassReplans::default();
+        m.requested(5, 0.77);
+        m.on_failed(4);
+        assert_eq!(m.mass(), Some(0.77));
+    }
+
+    #[test]
+    fn a_mass_replan_keeps_a_margin_widened_by_the_mass_error() {
+        assert!((replan_margin(0.08, 0.7, 0.77) - 0.18).abs() < 1e-9);
+        assert_eq!(replan_margin(0.08, 0.7, 1.4), 0.3);
     }
 
     #[test]

@@ -4,6 +4,7 @@
 //! controller speaks), let it take off, race, hover and land, and report both sides.
 
 use crate::children::{STOP_GRACE, request_stop, sibling};
+use crate::mass_check::{MassReplans, MassRule};
 use anyhow::{Context, Result, bail};
 use ipc::{MODE_TOGT, MODE_TOWP, PROFILE_QUALITY, PlanRequest, UpdateConnections};
 use model::config;
@@ -105,7 +106,8 @@ pub struct SitlReport {
     pub sim_clock_slips: u64,
     /// Why the controller process stopped early, if it did (its last log line).
     pub controller_error: Option<String>,
-    /// The perception objectives the race was planned for, and the planned race's mean
+    /// The perception objectives the race was planned for, and the flown plan's mean (with a
+    /// replan in flight: plan 1 up to the switch, the replan after it, which is stage 2)
     /// analytical position uncertainty with the configured camera (eq. 48, every 0.05 s).
     pub perception: String,
     pub planned_mean_uncertainty_m: f64,
@@ -160,36 +162,37 @@ fn json_of(stdout: &[u8], who: &str, log: &Path) -> Result<serde_json::Value> {
 }
 
 /// How `flightd sim` replans in flight for a vehicle heavier than planned, as the daemon
-/// does (`crate::mass_check`): the plan request's mode, margin and clearance, and the rule.
+/// does (`crate::mass_check`): the plan request's mode, margin and clearance, the switch
+/// lead, and the rule.
 struct MassReplan {
     mode: u8,
     margin: f64,
     gate_clearance: f64,
-    planned_kg: f64,
-    supervisor: config::SupervisorSettings,
+    switch_ahead_s: f64,
+    rule: MassRule,
 }
 
 /// Wait for the controller to finish; meanwhile, with `show`, draw a progress bar from its
 /// status reports (phase, mission time, contouring error). The bar goes to stderr and only
 /// to a terminal. Once in the race, a vehicle measured heavier than planned has the rest of
-/// the race replanned for its mass (once).
+/// the race replanned for its mass.
 fn watch_flight(
     instance: &str,
     controller: &mut Child,
     race: f64,
     show: bool,
-    rule: &MassReplan,
+    how: &MassReplan,
 ) -> Result<InFlight> {
     use indicatif::{ProgressBar, ProgressStyle};
     let node = ipc::node("flightd-sim")?;
     let status = ipc::status_subscriber(&node, instance)?;
     let requests = ipc::request_publisher(&node, instance)?;
     let results = ipc::result_subscriber(&node, instance)?;
-    let mut seen = InFlight {
-        measured_mass: None,
-        estimated_mass: f64::NAN,
-        replan: None,
-    };
+    let mut mass_replans = MassReplans::default();
+    // Plan 1 is the race; replans are numbered from 2.
+    let mut next_id = 2;
+    let mut replans: Vec<(u64, Trajectory, f64)> = Vec::new();
+    let (mut flying, mut refused, mut estimate) = (1, 0, f64::NAN);
     // Take-off and hover (3.5 s), the race, the hover at the end (2 s); landing after.
     let mission = 3.5 + race + 2.0;
     let bar = if show {
@@ -204,7 +207,19 @@ fn watch_flight(
     );
     bar.set_prefix("waiting");
     while controller.try_wait()?.is_none() {
+        let mut newest = None;
         while let Some(s) = status.receive()? {
+            if s.plan_id != flying {
+                flying = s.plan_id;
+                mass_replans.on_flying(flying);
+            }
+            if s.refused_replans > refused {
+                refused = s.refused_replans;
+                mass_replans.on_refused();
+            }
+            newest = Some(*s);
+        }
+        if let Some(s) = newest {
             let phase = match s.phase {
                 ipc::PHASE_TAKEOFF => "take-off",
                 ipc::PHASE_LANDING => "landing",
@@ -214,31 +229,28 @@ fn watch_flight(
             bar.set_prefix(phase);
             bar.set_position((s.time_s.max(0.0) * 10.0) as u64);
             if s.phase == ipc::PHASE_RACE {
-                seen.estimated_mass = s.estimated_mass_kg;
+                estimate = s.estimated_mass_kg;
             }
+            // Decided on the newest status: in lockstep an older one may be a second behind.
             if s.phase == ipc::PHASE_RACE
-                && seen.measured_mass.is_none()
-                && let Some(mass) = crate::mass_check::mass_to_replan_for(
-                    rule.planned_kg,
-                    s.estimated_mass_kg,
-                    rule.supervisor.replan_mass_error,
-                )
+                && let Some(mass) =
+                    mass_replans.on_race_status(&how.rule, s.estimated_mass_kg, s.time_s)
             {
-                seen.measured_mass = Some(mass);
-                // Plan 1 is the race; this is plan 2, from the switch time on plan 1's clock.
                 let request = PlanRequest {
                     mass_kg: mass,
                     ..PlanRequest::replan(
-                        2,
+                        next_id,
                         s.plan_id,
-                        s.plan_time_s.max(0.0) + rule.supervisor.replan_switch_ahead_s,
-                        rule.mode,
-                        rule.margin,
-                        rule.gate_clearance,
+                        s.plan_time_s.max(0.0) + how.switch_ahead_s,
+                        how.mode,
+                        crate::mass_check::replan_margin(how.margin, how.rule.planned_kg, mass),
+                        how.gate_clearance,
                     )
                 };
                 ipc::send_request(&requests, request)?;
-                let text = crate::mass_check::replan_text(rule.planned_kg, mass);
+                mass_replans.requested(next_id, mass);
+                next_id += 1;
+                let text = crate::mass_check::replan_text(how.rule.planned_kg, mass);
                 tracing::warn!("{text}");
                 if show {
                     bar.println(text);
@@ -255,25 +267,36 @@ fn watch_flight(
             ));
         }
         while let Some(sample) = results.receive()? {
-            if sample.id == 2 && sample.replan_of == 1 {
+            if sample.status != ipc::PLAN_OK {
+                mass_replans.on_failed(sample.id);
+            } else if sample.replan_of != 0 {
                 // Converted right away: the sample is shared memory lent by the worker.
                 match sample.to_trajectory() {
-                    Ok(t) => seen.replan = Some((t, sample.switch_at_s)),
-                    Err(e) => tracing::warn!("the replan: {e}"),
+                    Ok(t) => replans.push((sample.id, t, sample.switch_at_s)),
+                    Err(e) => tracing::warn!("replan {}: {e}", sample.id),
                 }
             }
         }
-        if node.wait(Duration::from_millis(50)).is_err() {
+        // 5 ms: in lockstep the world runs about 30 times faster than real time.
+        if node.wait(Duration::from_millis(5)).is_err() {
             bar.abandon();
             bail!("interrupted while flying");
         }
     }
     bar.finish_and_clear();
-    Ok(seen)
+    Ok(InFlight {
+        measured_mass: mass_replans.flown(),
+        estimated_mass: estimate,
+        replan: replans
+            .into_iter()
+            .find(|(id, _, _)| *id == flying)
+            .map(|(_, t, at)| (t, at)),
+    })
 }
 
-/// What `flightd sim` saw of the flight: the mass replanned for (if it was), the last mass
-/// estimate of the race, and the replan (its trajectory and switch time on plan 1's clock).
+/// What `flightd sim` saw of the flight: the mass of the replan for it that was flown (if
+/// one was), the last mass estimate of the race, and the replan flown at the end (its
+/// trajectory and switch time on plan 1's clock).
 struct InFlight {
     measured_mass: Option<f64>,
     estimated_mass: f64,
@@ -322,7 +345,7 @@ fn write_flight_record(
     Ok(png)
 }
 
-/// Ask the instance's planner worker for the flight plan and wait for its answer.
+/// The plan request's byte for the mode.
 fn mode_byte(mode: Mode) -> u8 {
     match mode {
         Mode::Towp => MODE_TOWP,
@@ -330,6 +353,7 @@ fn mode_byte(mode: Mode) -> u8 {
     }
 }
 
+/// Ask the instance's planner worker for the flight plan and wait for its answer.
 fn plan_with_worker(
     instance: &str,
     mode: Mode,
@@ -487,8 +511,12 @@ pub fn run(args: &SimArgs) -> Result<()> {
         mode: mode_byte(cfg.mode),
         margin: args.plan.margin,
         gate_clearance: args.plan.gate_clearance,
-        planned_kg: cfg.vehicle.mass,
-        supervisor: cfg.supervisor.clone(),
+        switch_ahead_s: cfg.supervisor.replan_switch_ahead_s,
+        rule: MassRule {
+            planned_kg: cfg.vehicle.mass,
+            bound: cfg.supervisor.replan_mass_error,
+            persist_s: cfg.supervisor.replan_mass_duration_s,
+        },
     };
     let seen = watch_flight(
         &instance,

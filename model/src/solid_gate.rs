@@ -187,17 +187,36 @@ pub enum PathFault {
     },
 }
 
-/// The first sample of `path` where a ball of `radius` touches a frame of `gates` (the same
-/// test as the simulator's crash). Samples 10 ms apart at 15 m/s are 0.15 m apart: a path
-/// that clears every frame at its samples comes no closer than 0.075 m less between them.
+/// Checked points of a path at most this far apart in time [s]: at 15 m/s they are 0.15 m
+/// apart, and a path that clears every frame at them comes no closer than 0.075 m less
+/// between them.
+const CHECK_STEP_S: f64 = 0.01;
+
+/// The path's positions at most [`CHECK_STEP_S`] apart: its samples, or points
+/// interpolated between coarser ones.
+fn checked_points(path: &Trajectory) -> Vec<(f64, Vector3<f64>)> {
+    if path.dt <= CHECK_STEP_S + 1e-12 {
+        return path.samples.iter().map(|s| (s.t, s.state.p)).collect();
+    }
+    let n = (path.duration() / CHECK_STEP_S).ceil() as usize;
+    (0..=n)
+        .filter_map(|k| {
+            let t = (k as f64 * CHECK_STEP_S).min(path.duration());
+            path.interpolate(t).map(|s| (t, s.state.p))
+        })
+        .collect()
+}
+
+/// The first point of `path` where a ball of `radius` touches a frame of `gates` (the same
+/// test as the simulator's crash).
 pub fn frame_contact(gates: &[Gate], path: &Trajectory, radius: f64) -> Option<PathFault> {
     let solids: Vec<SolidGate> = gates.iter().map(SolidGate::new).collect();
-    path.samples.iter().find_map(|s| {
+    checked_points(path).into_iter().find_map(|(t, p)| {
         solids.iter().find_map(|g| {
-            let distance = g.frame_distance(&s.state.p);
+            let distance = g.frame_distance(&p);
             (distance < radius).then(|| PathFault::TouchesFrame {
                 gate: g.name().to_string(),
-                t: s.t,
+                t,
                 distance,
                 radius,
             })
@@ -209,8 +228,8 @@ pub fn frame_contact(gates: &[Gate], path: &Trajectory, radius: f64) -> Option<P
 /// (the exit plane crossed inside the opening, in order).
 pub fn missed_gate(track: &Track, path: &Trajectory) -> Option<PathFault> {
     let mut sequence = GateSequence::new(track);
-    for w in path.samples.windows(2) {
-        sequence.advance(&w[0].state.p, &w[1].state.p);
+    for w in checked_points(path).windows(2) {
+        sequence.advance(&w[0].1, &w[1].1);
     }
     (sequence.passed() < sequence.total()).then(|| {
         let gate = &sequence.gates[sequence.order[sequence.passed()]];
@@ -343,6 +362,16 @@ frame_width = 0.3
                 total: 1
             })
         );
+        // Sampled 0.5 s apart (2.5 m) with no sample near the gate, the same path through
+        // the frame is still caught.
+        let mut coarse = straight_path(0.6, -5.0, 5.0);
+        coarse.samples = coarse.samples.into_iter().skip(25).step_by(50).collect();
+        assert!(coarse.samples.iter().all(|s| s.state.p.x.abs() > 1.0));
+        coarse.dt = 0.5;
+        assert!(matches!(
+            frame_contact(&t.gates, &coarse, 0.2),
+            Some(PathFault::TouchesFrame { .. })
+        ));
         // Two laps need two passes: one straight pass leaves the second.
         t.laps = 2;
         assert!(matches!(

@@ -29,7 +29,7 @@ fn real_time_flight_passes_every_gate_and_lands() {
 fn a_replan_requested_in_flight_takes_over_and_the_race_is_finished() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let mut flight = common::DaemonFlight::start("replan", false);
-    let texts = replan_from_the_ground(&flight);
+    let texts = replan_from_the_ground(&flight, &[70]);
     assert!(texts.iter().any(|t| t == "flying plan 2"), "{texts:?}");
     assert!(
         !texts.iter().any(|t| t.starts_with("replan refused")),
@@ -40,7 +40,8 @@ fn a_replan_requested_in_flight_takes_over_and_the_race_is_finished() {
 
 /// A replan that reaches the controller after its switch time (here: asked for 1 ms ahead,
 /// planned in about 0.1 s) is refused; the ground station is told, and the vehicle flies the
-/// race on its first plan.
+/// race on its first plan. A second replan asked for after the refusal is a replan of that
+/// plan, and is refused in its turn (not dropped as a replan of the refused one).
 #[test]
 fn a_replan_that_arrives_after_its_switch_time_is_refused_and_the_race_flown_on() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
@@ -54,26 +55,26 @@ fn a_replan_that_arrives_after_its_switch_time_is_refused_and_the_race_flown_on(
         )],
         &[],
     );
-    let texts = replan_from_the_ground(&flight);
-    assert!(
-        texts
-            .iter()
-            .any(|t| t == "replan refused, late; flying plan 1 on"),
-        "{texts:?}"
-    );
+    let texts = replan_from_the_ground(&flight, &[70, 110]);
+    let refused = texts
+        .iter()
+        .filter(|t| *t == "replan refused, late; flying plan 1 on")
+        .count();
+    assert_eq!(refused, 2, "{texts:?}");
     assert!(!texts.iter().any(|t| t == "flying plan 2"), "{texts:?}");
     assert_finished(&mut flight, &texts);
 }
 
-/// Send MAV_CMD_USER_1 about 3.5 s into the race (take-off and hover take 3.5 s) and collect
-/// the ground station's texts until the flight ends; the command must be accepted.
-fn replan_from_the_ground(flight: &common::DaemonFlight) -> Vec<String> {
+/// Send MAV_CMD_USER_1 at each of `at` (counts of 10 Hz contouring reports: 70 is about
+/// 3.5 s into the race, after take-off and hover) and collect the ground station's texts
+/// until the flight ends; every command must be accepted.
+fn replan_from_the_ground(flight: &common::DaemonFlight, at: &[usize]) -> Vec<String> {
     use hal::wire::{self, RxStats};
     use mavlink::dialects::common::*;
     use std::time::{Duration, Instant};
 
     let ground = &flight.ground;
-    let (mut contour, mut sent, mut accepted) = (0, false, false);
+    let (mut contour, mut sent, mut accepted) = (0, 0, 0);
     let mut texts: Vec<String> = Vec::new();
     let mut stats = RxStats::default();
     let mut buf = [0u8; 2048];
@@ -94,13 +95,13 @@ fn replan_from_the_ground(flight: &common::DaemonFlight) -> Vec<String> {
                     if v.name.to_str().unwrap_or("") == "contour_m" =>
                 {
                     contour += 1;
-                    if contour == 70 && !sent {
-                        sent = true;
+                    if at.contains(&contour) {
+                        sent += 1;
                         common::send_command(ground, from, 255, MavCmd::MAV_CMD_USER_1);
                     }
                 }
                 MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_USER_1 => {
-                    accepted = a.result == MavResult::MAV_RESULT_ACCEPTED;
+                    accepted += usize::from(a.result == MavResult::MAV_RESULT_ACCEPTED);
                 }
                 MavMessage::STATUSTEXT(t) => texts.push(t.text.to_str().unwrap_or("").to_string()),
                 _ => {}
@@ -108,7 +109,11 @@ fn replan_from_the_ground(flight: &common::DaemonFlight) -> Vec<String> {
         }
     }
     eprintln!("{texts:?}");
-    assert!(sent && accepted, "replan not accepted: {texts:?}");
+    assert_eq!(
+        (sent, accepted),
+        (at.len(), at.len()),
+        "replans not accepted: {texts:?}"
+    );
     texts
 }
 

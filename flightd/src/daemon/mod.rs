@@ -10,6 +10,7 @@ pub mod ground;
 pub mod notify;
 
 use crate::children::{STOP_GRACE, request_stop, sibling};
+use crate::mass_check::{MassReplans, MassRule};
 use anyhow::{Context, Result};
 use backoff::Backoff;
 use commands::{Action, Context as CommandContext, Flight, decide};
@@ -113,7 +114,9 @@ fn listen(instance: String) -> Result<tokio::sync::mpsc::Receiver<Event>> {
                     return;
                 }
             };
-            while node.wait(Duration::from_millis(20)).is_ok() {
+            // 5 ms: in lockstep the simulated world runs about 30 times faster than real
+            // time, and a replan asked for from a status read late may miss its switch.
+            while node.wait(Duration::from_millis(5)).is_ok() {
                 // Only the few bytes that matter leave the (megabyte) sample.
                 while let Ok(Some(r)) = results.receive() {
                     let outcome = if r.status == ipc::PLAN_OK {
@@ -220,8 +223,13 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
     let mut replan_sent: Option<Instant> = None;
     let mut last_status_at: Option<Instant> = None;
     let mut error_since: Option<Instant> = None;
-    // The mass the controller measured this flight, once over the bound (then replanned for).
-    let mut measured_mass: Option<f64> = None;
+    // This flight's replanning for the mass the controller measures.
+    let mut mass_replans = MassReplans::default();
+    let mass_rule = MassRule {
+        planned_kg: cfg.vehicle.mass,
+        bound: sup.replan_mass_error,
+        persist_s: sup.replan_mass_duration_s,
+    };
     // The gates, passed by the positions the controller reports (the simulator's test).
     let mut gates = GateSequence::new(&cfg.track);
     let mut last_position: Option<Vector3<f64>> = None;
@@ -274,6 +282,7 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                     }
                     Err(why) => {
                         tracing::warn!(id, "plan failed: {why}");
+                        mass_replans.on_failed(id);
                         // A failed replan in the air leaves the flown plan; on the ground
                         // (a `--fly` controller still waiting for its first plan too)
                         // there is nothing to start with until a plan succeeds.
@@ -315,6 +324,7 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                             &format!("replan refused, late; flying plan {} on", s.plan_id),
                         );
                         replan_sent = None;
+                        mass_replans.on_refused();
                     }
                     if last_status.is_some_and(|l| l.plan_id != s.plan_id) && s.plan_id > 0 {
                         ground.text(
@@ -322,6 +332,7 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                             &format!("flying plan {}", s.plan_id),
                         );
                         replan_sent = None;
+                        mass_replans.on_flying(s.plan_id);
                     }
                     // Automatic replan when the tracking error stays above the bound.
                     let above = s.phase == ipc::PHASE_RACE
@@ -336,7 +347,7 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                         && replan_sent.is_none_or(|t| t.elapsed() > Duration::from_secs(3))
                     {
                         plan_id += 1;
-                        ipc::send_request(&requests, replan_request(cfg, plan_id, &s, measured_mass))?;
+                        ipc::send_request(&requests, replan_request(cfg, plan_id, &s, mass_replans.mass()))?;
                         replan_sent = Some(Instant::now());
                         error_since = None;
                         ground.text(
@@ -344,18 +355,15 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                             &format!("tracking error {:.2} m: replanning", s.contour_error_m),
                         );
                     }
-                    // A vehicle heavier than planned: the rest of the race for its mass, once.
+                    // A vehicle heavier than planned: the rest of the race for its mass.
                     if s.phase == ipc::PHASE_RACE
-                        && measured_mass.is_none()
-                        && let Some(mass) = crate::mass_check::mass_to_replan_for(
-                            cfg.vehicle.mass,
-                            s.estimated_mass_kg,
-                            sup.replan_mass_error,
-                        )
+                        && s.plan_id > 0
+                        && let Some(mass) =
+                            mass_replans.on_race_status(&mass_rule, s.estimated_mass_kg, s.time_s)
                     {
-                        measured_mass = Some(mass);
                         plan_id += 1;
-                        ipc::send_request(&requests, replan_request(cfg, plan_id, &s, measured_mass))?;
+                        mass_replans.requested(plan_id, mass);
+                        ipc::send_request(&requests, replan_request(cfg, plan_id, &s, Some(mass)))?;
                         replan_sent = Some(Instant::now());
                         ground.text(
                             MavSeverity::MAV_SEVERITY_WARNING,
@@ -377,7 +385,7 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                             plan_id += 1;
                             ipc::send_request(&requests, plan_request(cfg, plan_id))?;
                             if args.fly {
-                                controller = Some(start_flight(args, false, &mut gates, &mut last_position, &mut measured_mass)?);
+                                controller = Some(start_flight(args, false, &mut gates, &mut last_position, &mut mass_replans)?);
                                 flight = Flight::started(false);
                             }
                         }
@@ -392,7 +400,7 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                     if let Some(action) = &decision.action {
                         match action {
                             Action::StartController { wait_for_start } => {
-                                controller = Some(start_flight(args, *wait_for_start, &mut gates, &mut last_position, &mut measured_mass)?);
+                                controller = Some(start_flight(args, *wait_for_start, &mut gates, &mut last_position, &mut mass_replans)?);
                             }
                             Action::Send(kind) => {
                                 command_id += 1;
@@ -405,7 +413,7 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                                 let mut request = match &last_status {
                                     Some(s) if *in_air && s.plan_id > 0 => {
                                         replan_sent = Some(Instant::now());
-                                        replan_request(cfg, plan_id, s, measured_mass)
+                                        replan_request(cfg, plan_id, s, mass_replans.mass())
                                     }
                                     _ => plan_request(cfg, plan_id),
                                 };
@@ -510,7 +518,7 @@ fn plan_request(cfg: &DaemonConfig, id: u64) -> PlanRequest {
 }
 
 /// Replan the rest of the flown plan from its state `replan_switch_ahead_s` from now.
-/// `measured_mass`: the mass the controller measured, once it was found over the bound
+/// `measured_mass`: the mass the controller measured, once a replan was asked for it
 /// (`crate::mass_check`); every later replan is for it too.
 fn replan_request(
     cfg: &DaemonConfig,
@@ -519,6 +527,9 @@ fn replan_request(
     measured_mass: Option<f64>,
 ) -> PlanRequest {
     let base = plan_request(cfg, id);
+    let margin = measured_mass.map_or(base.margin, |kg| {
+        crate::mass_check::replan_margin(base.margin, cfg.vehicle.mass, kg)
+    });
     PlanRequest {
         mass_kg: measured_mass.unwrap_or(0.0),
         ..PlanRequest::replan(
@@ -526,7 +537,7 @@ fn replan_request(
             s.plan_id,
             s.plan_time_s.max(0.0) + cfg.supervisor.replan_switch_ahead_s,
             base.mode,
-            base.margin,
+            margin,
             base.gate_clearance,
         )
     }
@@ -539,11 +550,11 @@ fn start_flight(
     wait_for_start: bool,
     gates: &mut GateSequence,
     last_position: &mut Option<Vector3<f64>>,
-    measured_mass: &mut Option<f64>,
+    mass_replans: &mut MassReplans,
 ) -> Result<Child> {
     gates.reset();
     *last_position = None;
-    *measured_mass = None;
+    *mass_replans = MassReplans::default();
     spawn_controller(args, wait_for_start)
 }
 

@@ -220,9 +220,12 @@ pub struct SupervisorSettings {
     /// A replanned trajectory takes over this far in the future [s].
     pub replan_switch_ahead_s: f64,
     /// Replan the rest of the race for the measured mass once the controller's estimate
-    /// exceeds the configured mass by more than this fraction (default 0.04: half the
-    /// default plan margin).
+    /// exceeds the configured mass by more than this fraction (default 0.06, three quarters
+    /// of the default plan margin; under load the estimate of a well-modelled vehicle has
+    /// been seen 4% high at the race's start) ...
     pub replan_mass_error: f64,
+    /// ... for this long of the race [s] (default 0.5).
+    pub replan_mass_duration_s: f64,
 }
 
 impl Default for SupervisorSettings {
@@ -234,7 +237,8 @@ impl Default for SupervisorSettings {
             replan_error_bound_m: 0.5,
             replan_error_duration_s: 0.3,
             replan_switch_ahead_s: 1.2,
-            replan_mass_error: 0.04,
+            replan_mass_error: 0.06,
+            replan_mass_duration_s: 0.5,
         }
     }
 }
@@ -388,6 +392,10 @@ pub(crate) fn parse(source: &Source) -> Result<DaemonConfig, ConfigError> {
         ),
         ("replan_switch_ahead_s", s.supervisor.replan_switch_ahead_s),
         ("replan_mass_error", s.supervisor.replan_mass_error),
+        (
+            "replan_mass_duration_s",
+            s.supervisor.replan_mass_duration_s,
+        ),
     ] {
         v.positive(&sup.key(name), val)?;
     }
