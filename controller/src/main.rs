@@ -403,6 +403,32 @@ pub(crate) struct Link<'a> {
     pub commands: &'a ipc::CommandSubscriber,
 }
 
+/// The 10 Hz status while no law ticks (landing, a lockstep hold): `last` is when the last
+/// one went out.
+fn report_without_law<C: Clock>(
+    status: Option<&outbox::StatusOutbox>,
+    hal: &mut MavlinkHal,
+    control: &mut ControlLoop<C>,
+    last: &mut Instant,
+    phase: u32,
+    flown: (u64, f64),
+) {
+    let Some(publisher) = status else { return };
+    if last.elapsed() < Duration::from_millis(100) {
+        return;
+    }
+    *last = Instant::now();
+    let report = StatusReport {
+        t: control.reference_time(),
+        law: None,
+        solve_ms: 0.0,
+        phase,
+        flown,
+        estimated_mass_kg: control.law.estimated_parameters().0,
+    };
+    publish_status(publisher, hal, control, report);
+}
+
 /// Longest the lockstep world waits for a replan (a stage-2 replan takes 0.1–1.5 s here).
 const LOCKSTEP_REPLAN_WAIT: Duration = Duration::from_secs(30);
 
@@ -430,20 +456,7 @@ fn hold_for_replan<C: Clock>(
                 plans.refused();
             }
         }
-        if let Some(publisher) = status
-            && last_status.elapsed() >= Duration::from_millis(100)
-        {
-            last_status = Instant::now();
-            let report = StatusReport {
-                t: control.reference_time(),
-                law: None,
-                solve_ms: 0.0,
-                phase,
-                flown,
-                estimated_mass_kg: control.law.estimated_parameters().0,
-            };
-            publish_status(publisher, hal, control, report);
-        }
+        report_without_law(status, hal, control, &mut last_status, phase, flown);
     }
     if plans.awaiting_replan() {
         tracing::warn!("no answer to the replan within {LOCKSTEP_REPLAN_WAIT:?}; flying on");
@@ -580,20 +593,14 @@ fn fly<C: Clock>(
     let mut unanswered_since = Instant::now();
     while Instant::now() < land_deadline {
         // The daemon takes a silent controller for a hung one: keep reporting.
-        if let Some(publisher) = status
-            && last_status.elapsed() >= Duration::from_millis(100)
-        {
-            last_status = Instant::now();
-            let report = StatusReport {
-                t: control.reference_time(),
-                law: None,
-                solve_ms: 0.0,
-                phase: ipc::PHASE_LANDING,
-                flown,
-                estimated_mass_kg: control.law.estimated_parameters().0,
-            };
-            publish_status(publisher, hal, &control, report);
-        }
+        report_without_law(
+            status,
+            hal,
+            &mut control,
+            &mut last_status,
+            ipc::PHASE_LANDING,
+            flown,
+        );
         if !hal.link().armed {
             landed = true;
             break;

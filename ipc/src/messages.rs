@@ -8,6 +8,11 @@ use model::trajectory::{Trajectory, TrajectorySample};
 /// Bumped whenever a payload's layout or meaning changes.
 pub const PROTOCOL_VERSION: u32 = 6;
 
+// The layouts every process relies on (8-byte fields first, no padding): a field added,
+// removed or moved changes a size here, and `PROTOCOL_VERSION` must change with it.
+const _: () = assert!(std::mem::size_of::<PlanRequest>() == 64);
+const _: () = assert!(std::mem::size_of::<ControllerStatus>() == 176);
+
 /// Samples one trajectory message holds: 60 s at the controller's 100 Hz (several laps).
 pub const MAX_SAMPLES: usize = 6000;
 

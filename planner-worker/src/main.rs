@@ -237,7 +237,13 @@ fn run(cli: Cli) -> Result<()> {
                 tracing::info!(id = r.id, by = request.id, "superseded: cancelling");
                 r.cancel.store(true, Ordering::Relaxed);
             }
-            queued = Some(request);
+            // A queued request that never ran is answered too: its asker (a lockstep
+            // controller holding the world for it, the daemon) must not wait for it.
+            if let Some(old) = queued.replace(request) {
+                tracing::info!(id = old.id, by = request.id, "superseded before it ran");
+                let why = format!("superseded by plan request {}", request.id);
+                ipc::send_result(&results, old.id, None, 0, Err(&why))?;
+            }
         }
         if running.as_ref().is_some_and(|r| r.thread.is_finished())
             && let Some(r) = running.take()
