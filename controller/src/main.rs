@@ -434,20 +434,26 @@ const LOCKSTEP_REPLAN_WAIT: Duration = Duration::from_secs(30);
 
 /// Lockstep: hold the simulated world while a replan of the flown plan is unanswered (no
 /// setpoint, no step), as it waits for every tick, so that the replan meets its switch time.
-/// The status goes on at 10 Hz meanwhile (the daemon takes a silent controller for hung).
-/// Returns the plan offered, if one came.
+/// The status goes on at 10 Hz meanwhile (the daemon takes a silent controller for hung),
+/// and a land command ends the hold. Returns the plan offered, if one came, and whether a
+/// land command came.
 fn hold_for_replan<C: Clock>(
     plans: &mut plans::IpcPlans,
     control: &mut ControlLoop<C>,
     hal: &mut MavlinkHal,
-    status: Option<&outbox::StatusOutbox>,
+    link: Option<&Link<'_>>,
     flown: (u64, f64),
     phase: u32,
-) -> Option<(u64, f64)> {
+) -> (Option<(u64, f64)>, bool) {
     let since = Instant::now();
     let mut last_status = since;
     let mut offered = None;
+    let status = link.map(|l| l.status);
     while plans.awaiting_replan() && since.elapsed() < LOCKSTEP_REPLAN_WAIT {
+        if link.is_some_and(|l| ipc::land_requested(l.commands)) {
+            plans.stop_awaiting();
+            return (offered, true);
+        }
         std::thread::sleep(Duration::from_millis(2));
         if let Some(switch) = plans.poll() {
             if control.offer(switch) {
@@ -462,7 +468,7 @@ fn hold_for_replan<C: Clock>(
         tracing::warn!("no answer to the replan within {LOCKSTEP_REPLAN_WAIT:?}; flying on");
         plans.stop_awaiting();
     }
-    offered
+    (offered, false)
 }
 
 /// Fly the mission, then switch the flight controller to landing and keep the setpoint
@@ -506,17 +512,25 @@ fn fly<C: Clock>(
                 p.refused();
             }
         }
+        let mut land_in_hold = false;
         if lockstep && let Some(p) = plans.as_deref_mut() {
             let phase = if control.reference_time() < m.race_start && flown.1 > 0.0 {
                 ipc::PHASE_TAKEOFF
             } else {
                 ipc::PHASE_RACE
             };
-            if let Some(taken) = hold_for_replan(p, &mut control, hal, status, flown, phase) {
+            let (taken, land) = hold_for_replan(p, &mut control, hal, link, flown, phase);
+            if let Some(taken) = taken {
                 offered = taken;
             }
+            land_in_hold = land;
         }
         replan_allocations += thread_allocations() - replan_alloc_before;
+        if land_in_hold {
+            tracing::warn!("land command while waiting for a replan: ending the race here");
+            landed_on_command = true;
+            break;
+        }
         if lockstep {
             // One setpoint advances the simulator one period: wait for the state it produced.
             match hal.wait_state(last_time, Duration::from_secs(2)) {

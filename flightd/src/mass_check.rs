@@ -2,9 +2,11 @@
 //! less the margin on its bang-bang arcs, so a vehicle heavier than its model by about the
 //! margin has no thrust left to correct with (split_s, 10% heavier, 8% margin: it hits g6's
 //! frame). The controller's online estimate (`controller::estimator`) has the mass within a
-//! few per cent by the race (take-off and hover: 3.5 s); once it has stayed over the bound
-//! for a while, the rest of the race is replanned for that mass, as stage 2 (the replan of
-//! any plan), which leaves the controller more room. The daemon and `flightd sim` share this.
+//! few per cent about a second into the take-off; once it has stayed over the bound for a
+//! while, the race (from its start, if that is still ahead) is replanned for that mass, as
+//! stage 2 (the replan of any plan), which leaves the controller more room. Asked for only
+//! in the race, the replan came after the time-optimal plan's first gate (split_s, 1.1 s in).
+//! The daemon and `flightd sim` share this.
 
 /// When to replan for the measured mass.
 #[derive(Clone, Copy, Debug)]
@@ -96,6 +98,13 @@ impl MassReplans {
     pub fn mass(&self) -> Option<f64> {
         self.flown.or(self.pending.map(|(_, m)| m))
     }
+}
+
+/// Where on the flown plan's clock a replan asked for at plan time `now` takes over: `lead`
+/// ahead in the race; before it (take-off and hover: negative plan time) at the race's
+/// start, so that the replan is the whole race from rest.
+pub fn switch_time(now: f64, lead: f64) -> f64 {
+    if now < 0.0 { 0.0 } else { now + lead }
 }
 
 /// The thrust and rate margin of a mass replan: the configured one widened by how far the
@@ -190,6 +199,12 @@ mod tests {
         m.requested(5, 0.77);
         m.on_failed(4);
         assert_eq!(m.mass(), Some(0.77));
+    }
+
+    #[test]
+    fn a_replan_before_the_race_takes_over_at_its_start() {
+        assert_eq!(switch_time(-1.0, 1.2), 0.0);
+        assert_eq!(switch_time(2.0, 1.2), 3.2);
     }
 
     #[test]

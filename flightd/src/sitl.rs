@@ -174,8 +174,8 @@ struct MassReplan {
 
 /// Wait for the controller to finish; meanwhile, with `show`, draw a progress bar from its
 /// status reports (phase, mission time, contouring error). The bar goes to stderr and only
-/// to a terminal. Once in the race, a vehicle measured heavier than planned has the rest of
-/// the race replanned for its mass.
+/// to a terminal. From the take-off on, a vehicle measured heavier than planned has the race
+/// (or its rest) replanned for its mass.
 fn watch_flight(
     instance: &str,
     controller: &mut Child,
@@ -207,6 +207,9 @@ fn watch_flight(
     );
     bar.set_prefix("waiting");
     while controller.try_wait()?.is_none() {
+        // Connects subscribers that came after the publisher (the lockstep controller's,
+        // which holds the world while a replan of its plan is unanswered).
+        requests.update_connections()?;
         let mut newest = None;
         while let Some(s) = status.receive()? {
             if s.plan_id != flying {
@@ -232,7 +235,9 @@ fn watch_flight(
                 estimate = s.estimated_mass_kg;
             }
             // Decided on the newest status: in lockstep an older one may be a second behind.
-            if s.phase == ipc::PHASE_RACE
+            // From the take-off on: the first gate may come before a replan asked for in the
+            // race could take over.
+            if matches!(s.phase, ipc::PHASE_TAKEOFF | ipc::PHASE_RACE)
                 && let Some(mass) =
                     mass_replans.on_race_status(&how.rule, s.estimated_mass_kg, s.time_s)
             {
@@ -241,7 +246,7 @@ fn watch_flight(
                     ..PlanRequest::replan(
                         next_id,
                         s.plan_id,
-                        s.plan_time_s.max(0.0) + how.switch_ahead_s,
+                        crate::mass_check::switch_time(s.plan_time_s, how.switch_ahead_s),
                         how.mode,
                         crate::mass_check::replan_margin(how.margin, how.rule.planned_kg, mass),
                         how.gate_clearance,
@@ -692,6 +697,12 @@ pub fn run(args: &SimArgs) -> Result<()> {
             report.deadline_misses,
             report.held_commands
         );
+        if let Some(kg) = report.measured_mass_kg {
+            println!(
+                "the vehicle measured {kg:.3} kg against the {:.3} kg planned for: the rest of the race was replanned for it",
+                cfg.vehicle.mass
+            );
+        }
         if report.replans_flown + report.refused_replans > 0 {
             println!(
                 "replans in flight: {} flown, {} refused (they arrived after their switch time)",

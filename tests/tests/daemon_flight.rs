@@ -469,9 +469,9 @@ fn an_infeasible_replan_in_flight_is_reported_and_the_vehicle_flies_on() {
     assert_eq!(outcome["gates_passed"], 14, "{outcome}");
 }
 
-/// The vehicle 10% heavier than its model (the simulator's `--mass-scale 1.1`): once in the
-/// race the controller's estimate has the mass, the daemon tells the ground station and
-/// replans the rest of the race for it, the controller takes the replan over (the lockstep
+/// The vehicle 10% heavier than its model (the simulator's `--mass-scale 1.1`): in the
+/// take-off the controller's estimate has the mass, the daemon tells the ground station and
+/// replans the race for it, the controller takes the replan over (the lockstep
 /// world waits for it), and the race is finished.
 #[test]
 fn a_vehicle_heavier_than_its_model_is_replanned_for_in_flight_and_finishes_the_race() {
@@ -501,8 +501,8 @@ fn a_vehicle_heavier_than_its_model_is_replanned_for_in_flight_and_finishes_the_
         .and_then(|p| p.split('%').next())
         .and_then(|p| p.parse().ok())
         .unwrap_or(f64::NAN);
-    // The estimate at the race's start: 0.77 kg within 2.5% (0.79 kg here).
-    assert!((7.0..=15.0).contains(&percent), "{replanning}");
+    // The estimate in the take-off: 0.77 kg within 4%.
+    assert!((5.0..=15.0).contains(&percent), "{replanning}");
     assert!(texts.iter().any(|t| t == "flying plan 2"), "{texts:?}");
     assert!(
         texts.iter().any(|t| t == "flight finished: landed"),

@@ -63,10 +63,23 @@ fn lockstep_flight_of_the_pum_plan_with_model_mismatch_replans_for_the_measured_
     assert_replanned_for_the_heavier_vehicle(&r);
 }
 
-/// The simulated vehicle is 0.77 kg (0.7 × 1.1): the replan was for about that, and flown.
+/// The time-optimal plan with rate commands under the same mismatch: its first gate comes
+/// 1.1 s into the race, before a replan asked for in the race could take over (it hit g1's
+/// frame); the mass is measured in the take-off and the race replanned from its start.
+#[test]
+fn lockstep_flight_of_the_time_optimal_plan_in_rate_mode_with_model_mismatch_is_replanned_before_the_race()
+ {
+    let r = sitl(&["--lockstep", "--mismatch", "--perception", "none"]);
+    assert_clean_race(&r);
+    assert_eq!(r["planned_stage"], "full", "{r}");
+    assert_replanned_for_the_heavier_vehicle(&r);
+}
+
+/// The simulated vehicle is 0.77 kg (0.7 × 1.1): the replan was for about that (measured in
+/// the take-off, 0.76 kg here), and flown.
 fn assert_replanned_for_the_heavier_vehicle(r: &serde_json::Value) {
     let measured = r["measured_mass_kg"].as_f64().unwrap_or(f64::NAN);
-    assert!((measured - 0.77).abs() < 0.02, "{r}");
+    assert!((measured - 0.77).abs() < 0.03, "{r}");
     assert_eq!(r["replans_flown"], 1, "{r}");
     assert_eq!(r["refused_replans"], 0, "{r}");
 }

@@ -356,7 +356,7 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                         );
                     }
                     // A vehicle heavier than planned: the rest of the race for its mass.
-                    if s.phase == ipc::PHASE_RACE
+                    if matches!(s.phase, ipc::PHASE_TAKEOFF | ipc::PHASE_RACE)
                         && s.plan_id > 0
                         && let Some(mass) =
                             mass_replans.on_race_status(&mass_rule, s.estimated_mass_kg, s.time_s)
@@ -535,7 +535,7 @@ fn replan_request(
         ..PlanRequest::replan(
             id,
             s.plan_id,
-            s.plan_time_s.max(0.0) + cfg.supervisor.replan_switch_ahead_s,
+            crate::mass_check::switch_time(s.plan_time_s, cfg.supervisor.replan_switch_ahead_s),
             base.mode,
             margin,
             base.gate_clearance,
