@@ -9,9 +9,7 @@ use controller::alloc_count::{Counting, thread_allocations};
 use controller::mission::{MissionSettings, mission};
 use controller::mpctc::{Mpctc, MpctcSettings};
 use controller::realtime::{MonotonicClock, enable};
-use controller::runner::{
-    Clock, CommandKind, ControlLoop, LoopSettings, MockClock, TrajectorySource,
-};
+use controller::runner::{Clock, CommandKind, ControlLoop, LoopSettings, MockClock};
 use hal::messages::px4;
 use hal::{Command, Hal, HalSettings, MavlinkHal};
 use model::config;
@@ -429,6 +427,16 @@ fn report_without_law<C: Clock>(
     publish_status(publisher, hal, control, report);
 }
 
+/// The mission's phase at loop time `t` while the law flies: the take-off (and hover) until
+/// the race starts, unless a replan took over (its clock starts at zero), then the race.
+fn phase_at(t: f64, m: &controller::mission::Mission, flown: (u64, f64)) -> u32 {
+    if t < m.race_start && flown.1 > 0.0 {
+        ipc::PHASE_TAKEOFF
+    } else {
+        ipc::PHASE_RACE
+    }
+}
+
 /// Longest the lockstep world waits for a replan (a stage-2 replan takes 0.1–1.5 s here).
 const LOCKSTEP_REPLAN_WAIT: Duration = Duration::from_secs(30);
 
@@ -455,12 +463,8 @@ fn hold_for_replan<C: Clock>(
             return (offered, true);
         }
         std::thread::sleep(Duration::from_millis(2));
-        if let Some(switch) = plans.poll() {
-            if control.offer(switch) {
-                offered = Some((plans.current, 0.0));
-            } else {
-                plans.refused();
-            }
+        if control.take_offer(hal, plans) {
+            offered = Some((plans.current, 0.0));
         }
         report_without_law(status, hal, control, &mut last_status, phase, flown);
     }
@@ -502,23 +506,13 @@ fn fly<C: Clock>(
     while control.reference_time() < control.trajectory.duration() {
         let replan_alloc_before = thread_allocations();
         if let Some(p) = plans.as_deref_mut()
-            && let Some(switch) = p.poll()
+            && control.take_offer(hal, p)
         {
-            // A refused (late) replan: the source goes back to the plan flown, whose
-            // replans are the ones to take from now on.
-            if control.offer(switch) {
-                offered = (p.current, 0.0);
-            } else {
-                p.refused();
-            }
+            offered = (p.current, 0.0);
         }
         let mut land_in_hold = false;
         if lockstep && let Some(p) = plans.as_deref_mut() {
-            let phase = if control.reference_time() < m.race_start && flown.1 > 0.0 {
-                ipc::PHASE_TAKEOFF
-            } else {
-                ipc::PHASE_RACE
-            };
+            let phase = phase_at(control.reference_time(), m, flown);
             let (taken, land) = hold_for_replan(p, &mut control, hal, link, flown, phase);
             if let Some(taken) = taken {
                 offered = taken;
@@ -564,11 +558,7 @@ fn fly<C: Clock>(
         if let Some(publisher) = status
             && ticks_in_flight.is_multiple_of(10)
         {
-            let phase = if tick.t < m.race_start && flown.1 > 0.0 {
-                ipc::PHASE_TAKEOFF
-            } else {
-                ipc::PHASE_RACE
-            };
+            let phase = phase_at(tick.t, m, flown);
             let report = StatusReport {
                 t: tick.t,
                 law: tick.law,

@@ -279,15 +279,25 @@ impl<C: Clock> ControlLoop<C> {
         hal: &mut H,
         source: &mut S,
     ) -> Result<Tick, HalError> {
-        if let Some(switch) = source.poll() {
-            // Lateness on the mission clock as this tick will use it (after a host stall
-            // the clock waits for the vehicle's first).
-            self.follow_vehicle_clock(hal);
-            if !self.offer(switch) {
-                source.refused();
-            }
-        }
+        self.take_offer(hal, source);
         self.wait_and_tick(hal)
+    }
+
+    /// Poll `source` and offer what it has; a refused (late) trajectory is handed back
+    /// (`TrajectorySource::refused`). True when a trajectory was taken to switch to.
+    pub fn take_offer<H: Hal, S: TrajectorySource>(&mut self, hal: &mut H, source: &mut S) -> bool {
+        let Some(switch) = source.poll() else {
+            return false;
+        };
+        // Lateness on the mission clock as this tick will use it (after a host stall the
+        // clock waits for the vehicle's first).
+        self.follow_vehicle_clock(hal);
+        if self.offer(switch) {
+            true
+        } else {
+            source.refused();
+            false
+        }
     }
 
     /// Swap in a pending trajectory whose time has come: the reference clock moves so that

@@ -100,17 +100,43 @@ impl MassReplans {
     }
 }
 
+/// The replan `id` of the plan `s` reports flying, as the daemon and `flightd sim` ask for
+/// it: `base`'s mode, margin and clearance, switching `lead` ahead ([`switch_time`]); for a
+/// measured mass (kg, over the `planned_kg` of the plan), planned for it with the margin
+/// widened ([`replan_margin`]).
+pub fn replan_request(
+    id: u64,
+    s: &ipc::ControllerStatus,
+    base: &ipc::PlanRequest,
+    lead: f64,
+    planned_kg: f64,
+    measured_kg: Option<f64>,
+) -> ipc::PlanRequest {
+    let margin = measured_kg.map_or(base.margin, |kg| replan_margin(base.margin, planned_kg, kg));
+    ipc::PlanRequest {
+        mass_kg: measured_kg.unwrap_or(0.0),
+        ..ipc::PlanRequest::replan(
+            id,
+            s.plan_id,
+            switch_time(s.plan_time_s, lead),
+            base.mode,
+            margin,
+            base.gate_clearance,
+        )
+    }
+}
+
 /// Where on the flown plan's clock a replan asked for at plan time `now` takes over: `lead`
 /// ahead in the race; before it (take-off and hover: negative plan time) at the race's
 /// start, so that the replan is the whole race from rest.
-pub fn switch_time(now: f64, lead: f64) -> f64 {
+fn switch_time(now: f64, lead: f64) -> f64 {
     if now < 0.0 { 0.0 } else { now + lead }
 }
 
 /// The thrust and rate margin of a mass replan: the configured one widened by how far the
 /// mass was off (a vehicle that far from its model is likely off in other ways too: drag,
 /// motors), at most 0.3.
-pub fn replan_margin(margin: f64, planned_kg: f64, measured_kg: f64) -> f64 {
+fn replan_margin(margin: f64, planned_kg: f64, measured_kg: f64) -> f64 {
     (margin + (measured_kg / planned_kg - 1.0).max(0.0)).min(0.3)
 }
 

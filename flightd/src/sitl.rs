@@ -162,12 +162,11 @@ fn json_of(stdout: &[u8], who: &str, log: &Path) -> Result<serde_json::Value> {
 }
 
 /// How `flightd sim` replans in flight for a vehicle heavier than planned, as the daemon
-/// does (`crate::mass_check`): the plan request's mode, margin and clearance, the switch
-/// lead, and the rule.
+/// does (`crate::mass_check`): the race's plan request (its mode, margin and clearance),
+/// the switch lead, and the rule.
 struct MassReplan {
-    mode: u8,
-    margin: f64,
-    gate_clearance: f64,
+    /// Mode, margin and clearance of the race's plan request.
+    base: PlanRequest,
     switch_ahead_s: f64,
     rule: MassRule,
 }
@@ -241,17 +240,14 @@ fn watch_flight(
                 && let Some(mass) =
                     mass_replans.on_race_status(&how.rule, s.estimated_mass_kg, s.time_s)
             {
-                let request = PlanRequest {
-                    mass_kg: mass,
-                    ..PlanRequest::replan(
-                        next_id,
-                        s.plan_id,
-                        crate::mass_check::switch_time(s.plan_time_s, how.switch_ahead_s),
-                        how.mode,
-                        crate::mass_check::replan_margin(how.margin, how.rule.planned_kg, mass),
-                        how.gate_clearance,
-                    )
-                };
+                let request = crate::mass_check::replan_request(
+                    next_id,
+                    &s,
+                    &how.base,
+                    how.switch_ahead_s,
+                    how.rule.planned_kg,
+                    Some(mass),
+                );
                 ipc::send_request(&requests, request)?;
                 mass_replans.requested(next_id, mass);
                 next_id += 1;
@@ -513,9 +509,13 @@ pub fn run(args: &SimArgs) -> Result<()> {
         .context("cannot start controller")?;
     let mut ctl = Guard(Some(ctl));
     let rule = MassReplan {
-        mode: mode_byte(cfg.mode),
-        margin: args.plan.margin,
-        gate_clearance: args.plan.gate_clearance,
+        base: PlanRequest::new(
+            1,
+            mode_byte(cfg.mode),
+            PROFILE_QUALITY,
+            args.plan.margin,
+            args.plan.gate_clearance,
+        ),
         switch_ahead_s: cfg.supervisor.replan_switch_ahead_s,
         rule: MassRule {
             planned_kg: cfg.vehicle.mass,

@@ -526,21 +526,14 @@ fn replan_request(
     s: &ipc::ControllerStatus,
     measured_mass: Option<f64>,
 ) -> PlanRequest {
-    let base = plan_request(cfg, id);
-    let margin = measured_mass.map_or(base.margin, |kg| {
-        crate::mass_check::replan_margin(base.margin, cfg.vehicle.mass, kg)
-    });
-    PlanRequest {
-        mass_kg: measured_mass.unwrap_or(0.0),
-        ..PlanRequest::replan(
-            id,
-            s.plan_id,
-            crate::mass_check::switch_time(s.plan_time_s, cfg.supervisor.replan_switch_ahead_s),
-            base.mode,
-            margin,
-            base.gate_clearance,
-        )
-    }
+    crate::mass_check::replan_request(
+        id,
+        s,
+        &plan_request(cfg, id),
+        cfg.supervisor.replan_switch_ahead_s,
+        cfg.vehicle.mass,
+        measured_mass,
+    )
 }
 
 /// A new flight: its controller, the gates counted from the first again, and the vehicle's
