@@ -226,6 +226,8 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
         ("uzh_19g", "cpc", ModeArg::Togt, Quality),
         ("split_s", "rpg", ModeArg::Towp, Quality),
         ("split_s", "rpg", ModeArg::Togt, Quality),
+        ("split_s_seed", "rpg", ModeArg::Towp, Quality),
+        ("split_s_seed", "rpg", ModeArg::Togt, Quality),
         ("multishape_7g", "cpc", ModeArg::Togt, Fast),
     ];
     let mut rows = Vec::new();

@@ -113,3 +113,41 @@ fn plan_of_a_gate_the_vehicle_cannot_pass_names_it_and_exits_2() {
     );
     std::fs::remove_dir_all(dir).ok();
 }
+
+/// The seed's Table III on its own Split-S (`split_s_seed.toml`, RPG vehicle): gate traversal
+/// is at least 5% shorter than waypoint passing (seed: 6.3%), each beats the seed's figure,
+/// and the path lengths agree with the seed's, which is what says the track is the seed's.
+#[test]
+fn on_the_seeds_split_s_gate_traversal_is_five_percent_shorter_than_waypoint_passing() {
+    let (track, vehicle) = (
+        config("tracks/split_s_seed.toml"),
+        config("vehicles/rpg.toml"),
+    );
+    let plan = |mode: &str| {
+        let v = flightd_json(&[
+            "plan".as_ref(),
+            "--track".as_ref(),
+            track.as_os_str(),
+            "--vehicle".as_ref(),
+            vehicle.as_os_str(),
+            "--mode".as_ref(),
+            mode.as_ref(),
+            "--json".as_ref(),
+        ]);
+        assert!(v["fallback"].is_null(), "{mode}: {v}");
+        assert!(v["max_defect_m"].as_f64().unwrap() <= 1e-4, "{mode}: {v}");
+        (
+            v["total_time_s"].as_f64().unwrap(),
+            v["length_m"].as_f64().unwrap(),
+        )
+    };
+    let ((towp, towp_len), (togt, togt_len)) = (plan("towp"), plan("togt"));
+    assert!(
+        towp <= 14.22 && togt <= 13.33,
+        "TOWP {towp} s, TOGT {togt} s"
+    );
+    assert!(togt <= 0.95 * towp, "TOGT {togt} s against TOWP {towp} s");
+    for (len, seed) in [(towp_len, 209.27), (togt_len, 192.82)] {
+        assert!((len / seed - 1.0).abs() < 0.03, "{len} m (seed: {seed} m)");
+    }
+}
