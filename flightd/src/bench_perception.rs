@@ -1,8 +1,9 @@
-//! `flightd bench perception`: the seed's Table III on split_s with the RPG vehicle and
-//! camera: time-only and each of the seven perception combinations, in TOWP and TOGT, with
-//! the perception figures added: lap time, computation and their ratios to the time-only
-//! plan of the same mode in the same run are medians over the runs; the rest (length,
-//! uncertainties, gates, iterations, status) is deterministic and taken from the last run.
+//! `flightd bench perception`: the seed's Table III on split_s (or `--track`) with the RPG
+//! vehicle and camera: time-only and each of the seven perception combinations, in TOWP and
+//! TOGT, with the perception figures added: lap time, computation and their ratios to the
+//! time-only plan of the same mode in the same run are medians over the runs; the rest
+//! (length, uncertainties, gates, iterations, status) is deterministic and taken from the
+//! last run.
 
 use crate::bench::median;
 use crate::plan::{ModeArg, PerceptionRequest, full_and_report, plan_and_report};
@@ -24,6 +25,10 @@ pub struct BenchPerceptionArgs {
     /// Only these modes (default both).
     #[arg(long, value_enum)]
     pub mode: Option<ModeArg>,
+    /// The track (RPG vehicle and camera): the flights' split_s, or the seed's own
+    /// `configs/tracks/split_s_seed.toml`, whose figures compare with the seed's directly.
+    #[arg(long, default_value = "configs/tracks/split_s.toml")]
+    pub track: std::path::PathBuf,
 }
 
 #[derive(Serialize, Debug, Clone)]
@@ -47,7 +52,7 @@ struct Row {
 pub fn run(args: &BenchPerceptionArgs) -> Result<()> {
     anyhow::ensure!(args.runs >= 1, "--runs must be at least 1");
     let vehicle = config::load_vehicle(Path::new("configs/vehicles/rpg.toml"))?;
-    let track = config::load_track(Path::new("configs/tracks/split_s.toml"))?;
+    let track = config::load_track(&args.track)?;
     let camera = config::load_camera(Path::new("configs/cameras/rpg.toml"))?;
     let modes = match args.mode {
         Some(m) => vec![m],
@@ -120,8 +125,8 @@ pub fn run(args: &BenchPerceptionArgs) -> Result<()> {
         return Ok(());
     }
     println!(
-        "split_s, RPG vehicle and camera: medians of {} runs; ratios against time-only in the same run",
-        args.runs
+        "{}, RPG vehicle and camera: medians of {} runs; ratios against time-only in the same run",
+        track.name, args.runs
     );
     println!(
         "{:<5} {:<11} {:>9} {:>8} {:>9} {:>9} {:>8} {:>7} {:>6} {:>7} {:>5}  status",
