@@ -2,24 +2,31 @@
 
 use tests::{binary, config, flightd_json};
 
-#[test]
-fn plan_json_prints_exactly_one_object_with_the_contract_fields() {
-    let (track, vehicle) = (
-        config("tracks/multishape_7g.toml"),
-        config("vehicles/cpc.toml"),
-    );
-    let v = flightd_json(&[
+/// `flightd plan --json` of a shipped track and vehicle (paths under `configs/`).
+fn plan_json(track: &str, vehicle: &str, mode: &str, stage: &str) -> serde_json::Value {
+    let (track, vehicle) = (config(track), config(vehicle));
+    flightd_json(&[
         "plan".as_ref(),
         "--track".as_ref(),
         track.as_os_str(),
         "--vehicle".as_ref(),
         vehicle.as_os_str(),
         "--mode".as_ref(),
-        "togt".as_ref(),
+        mode.as_ref(),
         "--stage".as_ref(),
-        "poly".as_ref(),
+        stage.as_ref(),
         "--json".as_ref(),
-    ]);
+    ])
+}
+
+#[test]
+fn plan_json_prints_exactly_one_object_with_the_contract_fields() {
+    let v = plan_json(
+        "tracks/multishape_7g.toml",
+        "vehicles/cpc.toml",
+        "togt",
+        "poly",
+    );
     for key in [
         "total_time_s",
         "compute_time_s",
@@ -119,21 +126,13 @@ fn plan_of_a_gate_the_vehicle_cannot_pass_names_it_and_exits_2() {
 /// and the path lengths agree with the seed's, which is what says the track is the seed's.
 #[test]
 fn on_the_seeds_split_s_gate_traversal_is_five_percent_shorter_than_waypoint_passing() {
-    let (track, vehicle) = (
-        config("tracks/split_s_seed.toml"),
-        config("vehicles/rpg.toml"),
-    );
     let plan = |mode: &str| {
-        let v = flightd_json(&[
-            "plan".as_ref(),
-            "--track".as_ref(),
-            track.as_os_str(),
-            "--vehicle".as_ref(),
-            vehicle.as_os_str(),
-            "--mode".as_ref(),
-            mode.as_ref(),
-            "--json".as_ref(),
-        ]);
+        let v = plan_json(
+            "tracks/split_s_seed.toml",
+            "vehicles/rpg.toml",
+            mode,
+            "full",
+        );
         assert!(v["fallback"].is_null(), "{mode}: {v}");
         assert!(v["max_defect_m"].as_f64().unwrap() <= 1e-4, "{mode}: {v}");
         (
