@@ -163,7 +163,8 @@ fn run(cli: Cli) -> Result<()> {
         (None, Some(instance)) => {
             let (mut source, race) = plans::IpcPlans::first(instance, cli.plan_timeout)?;
             if cli.lockstep {
-                source.watch_requests(instance)?;
+                let worker_timeout = cfg.supervisor.heartbeat_timeout_s;
+                source.watch_requests(instance, Duration::from_secs_f64(worker_timeout))?;
             }
             plan_source = Some(source);
             race
@@ -443,7 +444,8 @@ const LOCKSTEP_REPLAN_WAIT: Duration = Duration::from_secs(30);
 /// Lockstep: hold the simulated world while a replan of the flown plan is unanswered (no
 /// setpoint, no step), as it waits for every tick, so that the replan meets its switch time.
 /// The status goes on at 10 Hz meanwhile (the daemon takes a silent controller for hung),
-/// and a land command ends the hold. Returns the plan offered, if one came, and whether a
+/// and a land command ends the hold, as does a planner worker without heartbeats (crashed:
+/// its answer will not come). Returns the plan offered, if one came, and whether a
 /// land command came.
 fn hold_for_replan<C: Clock>(
     plans: &mut plans::IpcPlans,
@@ -467,6 +469,12 @@ fn hold_for_replan<C: Clock>(
             offered = Some((plans.current, 0.0));
         }
         report_without_law(status, hal, control, &mut last_status, phase, flown);
+        if let Some(silence) = plans.worker_gone() {
+            tracing::warn!(
+                "the planner worker has sent no heartbeat for {silence:.1?}: flying on without the replan"
+            );
+            plans.stop_awaiting();
+        }
     }
     if plans.awaiting_replan() {
         tracing::warn!("no answer to the replan within {LOCKSTEP_REPLAN_WAIT:?}; flying on");

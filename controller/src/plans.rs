@@ -24,6 +24,10 @@ pub struct IpcPlans {
     requests: Option<ipc::RequestSubscriber>,
     /// ... and its id until the worker answers it (with a plan or a failure).
     awaited: Option<u64>,
+    /// Lockstep only: the planner worker's heartbeats, when the last one came (or the watch
+    /// began) and the silence after which the worker counts as gone, so that a hold for a
+    /// replan ends when the worker has crashed.
+    beats: Option<(ipc::HeartbeatSubscriber, Instant, Duration)>,
 }
 
 impl IpcPlans {
@@ -52,6 +56,7 @@ impl IpcPlans {
                     before_offer: (id, 0.0),
                     requests: None,
                     awaited: None,
+                    beats: None,
                 };
                 return Ok((plans, t));
             }
@@ -70,9 +75,32 @@ impl IpcPlans {
     /// a replan of the flown plan is being made (`Self::awaiting_replan`). In real time the
     /// switch lead covers the planning; in lockstep the world runs about 30 times faster
     /// than real time and any replan would arrive after its switch time.
-    pub fn watch_requests(&mut self, instance: &str) -> Result<()> {
+    /// `worker_timeout`: the heartbeat silence after which the worker counts as gone (the
+    /// supervisor's `heartbeat_timeout_s`).
+    pub fn watch_requests(&mut self, instance: &str, worker_timeout: Duration) -> Result<()> {
         self.requests = Some(ipc::request_subscriber(&self._node, instance)?);
+        let beats = ipc::heartbeat_subscriber(&self._node, instance)?;
+        self.beats = Some((beats, Instant::now(), worker_timeout));
         Ok(())
+    }
+
+    /// Lockstep: the planner worker has been without a heartbeat for longer than its
+    /// timeout (since the watch began, if none came): how long. A crashed worker answers
+    /// no replan. `None` while it beats, and when not watching.
+    pub fn worker_gone(&mut self) -> Option<Duration> {
+        let (beats, last, timeout) = self.beats.as_mut()?;
+        loop {
+            match beats.receive() {
+                Ok(Some(b)) if b.process == ipc::PROCESS_PLANNER_WORKER => *last = Instant::now(),
+                Ok(Some(_)) => {}
+                Ok(None) => break,
+                Err(e) => {
+                    tracing::warn!("heartbeats: {e:?}");
+                    break;
+                }
+            }
+        }
+        Some(last.elapsed()).filter(|silence| silence > timeout)
     }
 
     /// A replan of the flown plan was asked for and has no answer yet.

@@ -97,6 +97,8 @@ pub struct SitlReport {
     /// refused for arriving after their switch time.
     pub replans_flown: u64,
     pub refused_replans: u64,
+    /// How the planner worker ended, if it exited in flight (no replans after that).
+    pub planner_worker_exit: Option<String>,
     pub loop_allocations_per_tick: f64,
     pub lockstep: bool,
     pub mismatch: bool,
@@ -178,6 +180,7 @@ struct MassReplan {
 fn watch_flight(
     instance: &str,
     controller: &mut Child,
+    worker: &mut Child,
     race: f64,
     show: bool,
     how: &MassReplan,
@@ -192,6 +195,8 @@ fn watch_flight(
     let mut next_id = 2;
     let mut replans: Vec<(u64, Trajectory, f64)> = Vec::new();
     let (mut flying, mut refused, mut estimate) = (1, 0, f64::NAN);
+    // A worker that exits in flight answers no more replans; the race flies on without them.
+    let mut worker_exit: Option<String> = None;
     // Take-off and hover (3.5 s), the race, the hover at the end (2 s); landing after.
     let mission = 3.5 + race + 2.0;
     let bar = if show {
@@ -209,6 +214,17 @@ fn watch_flight(
         // Connects subscribers that came after the publisher (the lockstep controller's,
         // which holds the world while a replan of its plan is unanswered).
         requests.update_connections()?;
+        if worker_exit.is_none()
+            && let Some(status) = worker.try_wait()?
+        {
+            let text =
+                format!("the planner worker exited ({status}) in flight: no replans from here on");
+            tracing::warn!("{text}");
+            if show {
+                bar.println(&text);
+            }
+            worker_exit = Some(status.to_string());
+        }
         let mut newest = None;
         while let Some(s) = status.receive()? {
             if s.plan_id != flying {
@@ -237,6 +253,7 @@ fn watch_flight(
             // From the take-off on: the first gate may come before a replan asked for in the
             // race could take over.
             if matches!(s.phase, ipc::PHASE_TAKEOFF | ipc::PHASE_RACE)
+                && worker_exit.is_none()
                 && let Some(mass) =
                     mass_replans.on_race_status(&how.rule, s.estimated_mass_kg, s.time_s)
             {
@@ -286,6 +303,7 @@ fn watch_flight(
     }
     bar.finish_and_clear();
     Ok(InFlight {
+        worker_exit,
         measured_mass: mass_replans.flown(),
         estimated_mass: estimate,
         replan: replans
@@ -295,10 +313,12 @@ fn watch_flight(
     })
 }
 
-/// What `flightd sim` saw of the flight: the mass of the replan for it that was flown (if
-/// one was), the last mass estimate of the race, and the replan flown at the end (its
-/// trajectory and switch time on plan 1's clock).
+/// What `flightd sim` saw of the flight: how the planner worker ended if it exited in
+/// flight, the mass of the replan for it that was flown (if one was), the last mass
+/// estimate of the race, and the replan flown at the end (its trajectory and switch time on
+/// plan 1's clock).
 struct InFlight {
+    worker_exit: Option<String>,
     measured_mass: Option<f64>,
     estimated_mass: f64,
     replan: Option<(Trajectory, f64)>,
@@ -526,6 +546,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
     let seen = watch_flight(
         &instance,
         ctl.0.as_mut().context("controller gone")?,
+        worker.0.as_mut().context("planner worker gone")?,
         traj.duration(),
         !args.json,
         &rule,
@@ -625,6 +646,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
         held_commands: u(&controller, "held_commands"),
         measured_mass_kg: seen.measured_mass,
         estimated_mass_kg: seen.estimated_mass,
+        planner_worker_exit: seen.worker_exit,
         replans_flown: u(&controller, "replans_flown"),
         refused_replans: u(&controller, "refused_replans"),
         loop_allocations_per_tick: f(&controller, "loop_allocations_per_tick"),
