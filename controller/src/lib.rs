@@ -8,6 +8,7 @@
 //! - [`mission`]: take-off, hover, race, hover as one reference trajectory.
 //! - [`runner`]: the loop around the law (timing books, held commands) over a clock trait;
 //!   [`realtime`]: the Linux clock, SCHED_FIFO and mlockall for the `controller` binary.
+//! - [`vio`]: the visual-inertial position and velocity estimate for gate-based localisation.
 
 pub mod alloc_count;
 pub mod discretize;
@@ -18,6 +19,7 @@ pub mod qp;
 pub mod realtime;
 pub mod reference;
 pub mod runner;
+pub mod vio;
 
 /// Shared by the unit tests: the RPG vehicle of the shipped configs.
 #[cfg(test)]
