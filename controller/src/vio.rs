@@ -108,7 +108,7 @@ impl Vio {
     /// Propagate by `dt` with the accelerometer's specific force `accel` (body frame) at
     /// attitude `r_wb`: a = R (a_m − b) + g, constant over the step.
     pub fn predict(&mut self, accel: &Vector3<f64>, r_wb: &Matrix3<f64>, dt: f64) {
-        if !(dt > 0.0 && dt.is_finite()) || !accel.iter().all(|a| a.is_finite()) {
+        if !(dt > 0.0 && dt.is_finite() && accel.iter().all(|a| a.is_finite())) {
             return;
         }
         let a = r_wb * (accel - self.bias()) + self.gravity;
