@@ -71,6 +71,17 @@ pub struct FlyArgs {
     /// the replan.
     #[arg(long)]
     pub replan_at: Option<f64>,
+    /// Fly on a visual-inertial estimate of position and velocity (accelerometer and the
+    /// gate corners the `--camera` sees) instead of the simulator's measurement.
+    #[arg(long)]
+    pub vision: bool,
+    /// The camera of `--vision` and of `--perception`.
+    #[arg(long, default_value = "configs/cameras/rpg.toml")]
+    pub camera: PathBuf,
+    /// Plan with these perception objectives (stage 3; none, la, fov, pum, fov-pum,
+    /// la-fov, la-pum, la-fov-pum; default none).
+    #[arg(long)]
+    pub perception: Option<planner_worker::perception::Objectives>,
 }
 
 /// How a flight plan leaves the controller room (`fly`, `sim`).
@@ -124,6 +135,8 @@ pub struct FlyReport {
     /// The controller's online estimates at the end of the flight.
     pub estimated_mass_kg: f64,
     pub estimated_drag_scale: f64,
+    /// With `--vision`: how well the estimate the controller flew on held.
+    pub vision: Option<crate::fly_vision::VisionReport>,
 }
 
 /// The mismatch of the controller issue: mass +10%, drag ×1.5, 30 ms motor lag, noise.
@@ -161,7 +174,17 @@ pub fn run(args: &FlyArgs) -> Result<()> {
         gate_clearance: args.plan.gate_clearance,
         ..FlightPlanSettings::default()
     };
-    let plan = plan_for_flight(&v, &track, mode, &plan_settings, args.stage)?;
+    let camera = config::load_camera(&args.camera)?;
+    let objectives = args.perception.unwrap_or_default();
+    let plan = plan_for_flight(
+        &v,
+        &track,
+        mode,
+        &plan_settings,
+        args.stage,
+        objectives,
+        &camera,
+    )?;
     let traj = match args.replan_at {
         None => plan.trajectory,
         Some(at) => {
@@ -196,15 +219,19 @@ pub fn run(args: &FlyArgs) -> Result<()> {
             && (0.0..=1.0).contains(&weights.catch_up_s),
         "--q-lag and --q-contour must be positive and finite, --catch-up-s within [0, 1] s"
     );
-    let flight = fly_plan(
-        &v,
-        &track,
-        &traj,
-        settings.clone(),
+    let vision = args.vision.then(|| crate::fly_vision::VisionSetup {
+        camera: camera.clone(),
+        imu: Default::default(),
+        vio: Default::default(),
+    });
+    let options = FlyOptions {
+        sim: settings,
         baseline,
-        &weights,
-        args.plan.margin,
-    )?;
+        weights: &weights,
+        margin: args.plan.margin,
+        vision: vision.as_ref(),
+    };
+    let flight = fly_plan(&v, &track, &traj, &options)?;
     if let Some(path) = &args.log {
         let mut log = String::from("t,px,py,pz,rx,ry,rz\n");
         for (t, p, r) in &flight.path {
@@ -220,10 +247,11 @@ pub fn run(args: &FlyArgs) -> Result<()> {
             &v,
             &track,
             &traj,
-            settings,
-            !baseline,
-            &weights,
-            args.plan.margin,
+            &FlyOptions {
+                baseline: !baseline,
+                sim: options.sim.clone(),
+                ..options
+            },
         )?;
         let (mpctc, mpc) = if baseline {
             (&other, &flight)
@@ -238,16 +266,24 @@ pub fn run(args: &FlyArgs) -> Result<()> {
 
 /// The plan a flight tracks (`planner_worker::flight`): stage 2 with a thrust and rate
 /// `margin`, gates shrunk and frames cleared by `gate_clearance` beyond the radius; with
-/// `Full`, then stage 3, time-optimal on the same limits (stage 2's plan, with a warning on
-/// stderr, when stage 3 is not taken).
+/// `Full` or perception `objectives`, then stage 3 on the same limits, time-optimal or with
+/// the objectives for `camera` (stage 2's plan, with a warning on stderr, when stage 3 is
+/// not taken).
 pub fn plan_for_flight(
     v: &model::Vehicle,
     track: &model::Track,
     mode: Mode,
     settings: &FlightPlanSettings,
     stage: crate::plan::StageArg,
+    objectives: planner_worker::perception::Objectives,
+    camera: &model::Camera,
 ) -> Result<planner_worker::flight::FlightPlan> {
     let planning = || format!("planning {}", track.name);
+    let stage = if objectives.any() {
+        crate::plan::StageArg::Full
+    } else {
+        stage
+    };
     let plan = match stage {
         crate::plan::StageArg::Poly => {
             planner_worker::flight::plan_for_flight(v, track, mode, settings)
@@ -259,8 +295,8 @@ pub fn plan_for_flight(
                 track,
                 mode,
                 settings,
-                None,
-                planner_worker::perception::Objectives::default(),
+                Some(camera),
+                objectives,
                 &Default::default(),
             )
             .with_context(planning)?;
@@ -293,17 +329,29 @@ pub(crate) fn splice(first: &Trajectory, rest: &Trajectory, switch: f64) -> Traj
     Trajectory::from_samples(samples, first.dt)
 }
 
+/// How `fly_plan` flies: the simulated world, the law, and what the controller measures.
+pub struct FlyOptions<'a> {
+    pub sim: SimSettings,
+    /// The standard MPC instead of MPCTC.
+    pub baseline: bool,
+    pub weights: &'a TrackingWeights,
+    /// The margin the plan kept (reported).
+    pub margin: f64,
+    /// Fly on a visual-inertial estimate of position and velocity (`--vision`).
+    pub vision: Option<&'a crate::fly_vision::VisionSetup>,
+}
+
 /// Fly `traj` in the lockstep simulator with MPCTC (or the standard MPC), from its first
 /// state, for its duration.
 pub fn fly_plan(
     v: &model::Vehicle,
     track: &model::Track,
     traj: &Trajectory,
-    settings: SimSettings,
-    baseline: bool,
-    weights: &TrackingWeights,
-    margin: f64,
+    options: &FlyOptions<'_>,
 ) -> Result<Flight> {
+    let (baseline, margin) = (options.baseline, options.margin);
+    let settings = options.sim.clone();
+    let seed = settings.seed;
     let mut hal = LockstepHal::new(Sim::new(v, Some(track), settings), 0.01, v.thrust_max);
     let hover = v.hover_thrusts().context("the vehicle cannot hover")?;
     hal.handshake(&Command::RotorThrusts(hover))?;
@@ -317,7 +365,7 @@ pub fn fly_plan(
         v,
         MpctcSettings {
             baseline,
-            weights: weights.clone(),
+            weights: options.weights.clone(),
             motor_time_constant,
             ..MpctcSettings::default()
         },
@@ -328,20 +376,33 @@ pub fn fly_plan(
     let mut path = Vec::new();
     let ticks = (traj.duration() / 0.01).round() as usize;
     let mut path_search = controller::reference::ClosestPoint::new();
+    let mut vision = options.vision.map(|setup| {
+        crate::fly_vision::VisionLoop::new(setup, track, &traj.samples[0].state, v.gravity, seed)
+    });
     for tick in 0..ticks {
         let Some(s) = hal.state() else { break };
+        // Position and velocity: measured, or the visual-inertial estimate.
+        let (p, vel) = vision.as_ref().map_or((s.p, s.v), |l| l.estimate());
         // Rotor thrusts are not measured: the controller uses what it commanded.
         let x = model::State {
-            p: s.p,
+            p,
             q: s.q,
-            v: s.v,
+            v: vel,
             w: s.w,
             f,
         }
         .to_vector();
         let cmd = law.step(&x, traj, tick as f64 * 0.01);
         f = cmd.expected_thrusts;
+        let before = hal.sim.physics.state();
         hal.send(&Command::RotorThrusts(cmd.rotor_thrusts))?;
+        // A crash stops the vehicle within the tick: no reading to integrate.
+        if let Some(l) = vision.as_mut()
+            && hal.sim.physics.crash().is_none()
+        {
+            let after = hal.sim.physics.state();
+            l.after_tick(&before, &after, 0.01, tick, (tick + 1) as f64 * 0.01);
+        }
         let p = hal.sim.physics.state().p;
         let r = traj.samples[(tick + 1).min(traj.samples.len() - 1)].state.p;
         let e = (p - r).norm();
@@ -386,6 +447,7 @@ pub fn fly_plan(
         min_frame_clearance_m: clearance,
         estimated_mass_kg: mass,
         estimated_drag_scale: drag_scale,
+        vision: vision.map(|l| l.report()),
     };
     Ok(Flight { report, path })
 }

@@ -5,10 +5,12 @@
 
 mod bench;
 mod bench_perception;
+mod bench_vision;
 mod check;
 mod children;
 mod daemon;
 mod fly;
+mod fly_vision;
 mod mass_check;
 mod plan;
 mod plot;
@@ -81,6 +83,9 @@ enum BenchWhat {
     /// The seed's Table III: split_s planned time-only and with each perception
     /// combination, in TOWP and TOGT, with the perception figures.
     Perception(bench_perception::BenchPerceptionArgs),
+    /// Vision in the loop: each perception objective's plan flown on a visual-inertial
+    /// estimate over many seeds and accelerometer biases; success rates.
+    Vision(bench_vision::BenchVisionArgs),
 }
 
 #[derive(Subcommand)]
@@ -124,6 +129,15 @@ fn main() -> ExitCode {
         Command::Bench {
             what: BenchWhat::Perception(args),
         } => match bench_perception::run(&args) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::from(2)
+            }
+        },
+        Command::Bench {
+            what: BenchWhat::Vision(args),
+        } => match bench_vision::run(&args) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("error: {e:#}");

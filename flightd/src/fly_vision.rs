@@ -1,0 +1,149 @@
+//! Vision in the loop for `flightd fly --vision`: the controller flies on a visual-inertial
+//! estimate of position and velocity instead of the simulator's measurement. Every tick the
+//! accelerometer ([`sim::imu`]) propagates the filter ([`controller::vio`]); every third tick
+//! (33 Hz) the camera takes a fix from the gate corners in view
+//! ([`model::perception::localisation`]). The vehicle's attitude and body rates come from
+//! the simulator as before. This is the closed loop the paper's success rates are about: a
+//! trajectory that looks away from the gates flies blind on its accelerometer.
+
+use controller::vio::{FixOutcome, Vio, VioSettings};
+use model::camera::Camera;
+use model::math::rotation;
+use model::perception::localisation::visual_fix;
+use model::rng::Rng;
+use nalgebra::Vector3;
+use serde::Serialize;
+use sim::imu::{Imu, ImuSettings};
+
+/// Camera frames every this many control ticks (33 Hz at 100 Hz).
+const FRAME_EVERY_TICKS: usize = 3;
+
+/// What the vision loop is made of.
+#[derive(Clone, Debug)]
+pub struct VisionSetup {
+    pub camera: Camera,
+    pub imu: ImuSettings,
+    pub vio: VioSettings,
+}
+
+/// The vision figures of one flight (JSON field names are a contract).
+#[derive(Serialize, Debug, Clone)]
+pub struct VisionReport {
+    /// Distance between the estimate the controller flew on and the truth [m].
+    pub mean_estimate_err_m: f64,
+    pub max_estimate_err_m: f64,
+    pub camera_frames: u64,
+    pub fixes_taken: u64,
+    /// Fixes the filter's outlier gate refused.
+    pub fixes_rejected: u64,
+    /// The longest stretch without a fix taken [s].
+    pub longest_blind_s: f64,
+    /// The accelerometer's bias this flight [m/s²] (drawn from the seed).
+    pub imu_bias_m_s2: f64,
+}
+
+/// The sensor, the filter and the books of one flight.
+pub struct VisionLoop {
+    camera: Camera,
+    corners: Vec<Vector3<f64>>,
+    imu: Imu,
+    vio: Vio,
+    rng: Rng,
+    err_sum: f64,
+    err_max: f64,
+    ticks: u64,
+    frames: u64,
+    taken: u64,
+    rejected: u64,
+    last_fix_t: f64,
+    longest_blind: f64,
+}
+
+impl VisionLoop {
+    /// The filter starts at the vehicle's first state, `seed` draws the bias and the noise.
+    pub fn new(
+        setup: &VisionSetup,
+        track: &model::Track,
+        start: &model::State,
+        gravity: f64,
+        seed: u64,
+    ) -> VisionLoop {
+        let corners = track
+            .landmarks()
+            .into_iter()
+            .flat_map(|l| l.corners)
+            .collect();
+        VisionLoop {
+            camera: setup.camera.clone(),
+            corners,
+            imu: Imu::new(setup.imu, gravity, seed),
+            vio: Vio::new(setup.vio, start.p, start.v, gravity),
+            rng: Rng::new(seed ^ 0x00c4_3e7a),
+            err_sum: 0.0,
+            err_max: 0.0,
+            ticks: 0,
+            frames: 0,
+            taken: 0,
+            rejected: 0,
+            last_fix_t: 0.0,
+            longest_blind: 0.0,
+        }
+    }
+
+    /// Position and velocity to fly on.
+    pub fn estimate(&self) -> (Vector3<f64>, Vector3<f64>) {
+        (self.vio.position(), self.vio.velocity())
+    }
+
+    /// After tick `tick` (ending at time `t`), in which the truth went from `before` to
+    /// `after`: the accelerometer's reading propagates the estimate, and on camera ticks
+    /// the image of the gates corrects it.
+    pub fn after_tick(
+        &mut self,
+        before: &model::State,
+        after: &model::State,
+        dt: f64,
+        tick: usize,
+        t: f64,
+    ) {
+        let r_wb = rotation(&before.q);
+        let reading = self.imu.read(&r_wb, &before.v, &after.v, dt);
+        self.vio.predict(&reading, &r_wb, dt);
+        if tick % FRAME_EVERY_TICKS == FRAME_EVERY_TICKS - 1 {
+            self.frames += 1;
+            let fix = visual_fix(
+                &self.camera,
+                &self.corners,
+                &after.p,
+                &after.q,
+                &mut self.rng,
+            );
+            if let Some(fix) = fix {
+                match self.vio.correct(&fix.position, &fix.covariance) {
+                    FixOutcome::Taken => {
+                        self.taken += 1;
+                        self.last_fix_t = t;
+                    }
+                    FixOutcome::Rejected => self.rejected += 1,
+                }
+            }
+        }
+        self.longest_blind = self.longest_blind.max(t - self.last_fix_t);
+        let err = (self.vio.position() - after.p).norm();
+        self.err_sum += err;
+        self.err_max = self.err_max.max(err);
+        self.ticks += 1;
+    }
+
+    pub fn report(&self) -> VisionReport {
+        VisionReport {
+            mean_estimate_err_m: self.err_sum / self.ticks.max(1) as f64,
+            max_estimate_err_m: self.err_max,
+            camera_frames: self.frames,
+            fixes_taken: self.taken,
+            fixes_rejected: self.rejected,
+            longest_blind_s: self.longest_blind,
+            imu_bias_m_s2: self.imu.bias().norm(),
+        }
+    }
+}
