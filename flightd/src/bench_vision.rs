@@ -1,8 +1,11 @@
 //! `flightd bench vision`: the paper's closed-loop question in simulation. Each perception
 //! objective's plan of the track (stage 3, RPG vehicle and camera) is flown with vision in
 //! the loop (`flightd fly --vision`: the controller on a visual-inertial estimate) over
-//! `--runs` seeds at each accelerometer bias level; a run succeeds when it passes every gate
-//! without touching a frame. The time-only plan of the same run is the baseline.
+//! `--runs` seeds at each level of the accelerometer's scale-factor and misalignment error
+//! (what a filter cannot learn in the hover before the race: it grows and turns with the
+//! thrust); a run succeeds when it passes every gate without touching a frame. The
+//! time-only plan of the same run is the baseline, and each plan flown on the simulator's
+//! measurement (no vision) the control.
 
 use crate::bench::median;
 use crate::fly::{FlyOptions, fly_plan, plan_for_flight};
@@ -21,12 +24,16 @@ use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
 pub struct BenchVisionArgs {
-    /// Seeds per plan and bias level.
+    /// Seeds per plan and error level.
     #[arg(long, default_value_t = 10)]
     pub runs: u64,
-    /// Standard deviations of the accelerometer's bias [m/s²], comma-separated.
-    #[arg(long, value_delimiter = ',', default_values_t = [0.1, 0.2, 0.4])]
-    pub bias: Vec<f64>,
+    /// Standard deviations of the accelerometer's scale-factor and misalignment entries,
+    /// comma-separated (0.01 = 1%).
+    #[arg(long, value_delimiter = ',', default_values_t = [0.0, 0.005, 0.01, 0.02])]
+    pub scale: Vec<f64>,
+    /// Standard deviation of the accelerometer's bias [m/s²].
+    #[arg(long, default_value_t = 0.1)]
+    pub bias: f64,
     /// The plans to compare, comma-separated (the first is the baseline).
     #[arg(long, value_delimiter = ',', default_values_t = [Objectives::NONE, "pum".parse::<Objectives>().unwrap_or_default()])]
     pub perception: Vec<Objectives>,
@@ -36,13 +43,14 @@ pub struct BenchVisionArgs {
     pub json: bool,
 }
 
-/// One plan at one bias level, over the seeds (JSON field names are a contract).
+/// One plan at one error level, over the seeds (JSON field names are a contract).
 #[derive(Serialize, Debug)]
 struct Row {
     perception: String,
     /// False: the control, flown on the simulator's measurement.
     vision: bool,
-    bias_sigma_m_s2: Option<f64>,
+    scale_sigma: Option<f64>,
+    bias_sigma_m_s2: f64,
     runs: u64,
     successes: u64,
     /// Medians over the runs.
@@ -56,8 +64,11 @@ struct Row {
 pub fn run(args: &BenchVisionArgs) -> Result<()> {
     anyhow::ensure!(args.runs >= 1, "--runs must be at least 1");
     anyhow::ensure!(
-        args.bias.iter().all(|b| b.is_finite() && *b >= 0.0),
-        "--bias must be non-negative"
+        args.scale
+            .iter()
+            .chain([&args.bias])
+            .all(|b| b.is_finite() && *b >= 0.0),
+        "--scale and --bias must be non-negative"
     );
     let v = config::load_vehicle(&PathBuf::from("configs/vehicles/rpg.toml"))?;
     let camera = config::load_camera(&PathBuf::from("configs/cameras/rpg.toml"))?;
@@ -78,12 +89,14 @@ pub fn run(args: &BenchVisionArgs) -> Result<()> {
         .with_context(|| format!("planning {objectives}"))?;
         let traj = plan.trajectory;
         // The control first: the same seeds on the simulator's measurement (no vision).
-        let levels = std::iter::once(None).chain(args.bias.iter().map(|&b| Some(b)));
-        for bias in levels {
-            let setup = bias.map(|bias| VisionSetup {
+        let levels = std::iter::once(None).chain(args.scale.iter().map(|&s| Some(s)));
+        let bias = args.bias;
+        for scale in levels {
+            let setup = scale.map(|scale| VisionSetup {
                 camera: camera.clone(),
                 imu: ImuSettings {
                     bias_sigma: bias,
+                    scale_sigma: scale,
                     ..ImuSettings::default()
                 },
                 // The filter knows its accelerometer's class: its bias prior is the spread
@@ -110,7 +123,7 @@ pub fn run(args: &BenchVisionArgs) -> Result<()> {
                 let r = fly_plan(&v, &track, &traj, &options)?.report;
                 let ok = !r.crashed && r.gates_passed == r.gates_total;
                 eprintln!(
-                    "{objectives} bias {bias:?} seed {seed}: {}",
+                    "{objectives} scale {scale:?} seed {seed}: {}",
                     r.crash
                         .as_deref()
                         .unwrap_or(if ok { "passed" } else { "missed a gate" }),
@@ -126,7 +139,8 @@ pub fn run(args: &BenchVisionArgs) -> Result<()> {
             };
             rows.push(Row {
                 perception: objectives.to_string(),
-                vision: bias.is_some(),
+                vision: scale.is_some(),
+                scale_sigma: scale,
                 bias_sigma_m_s2: bias,
                 runs: args.runs,
                 successes: books.iter().filter(|b| b.0).count() as u64,
@@ -143,17 +157,17 @@ pub fn run(args: &BenchVisionArgs) -> Result<()> {
         return Ok(());
     }
     println!(
-        "{} (RPG, TOGT, nominal vehicle), vision in the loop: {} seeds per row; medians",
-        track.name, args.runs
+        "{} (RPG, TOGT, nominal vehicle), vision in the loop, accelerometer bias {} m/s²: {} seeds per row; medians",
+        track.name, args.bias, args.runs
     );
     println!(
         "{:<11} {:>9} {:>8} {:>9} {:>10} {:>10} {:>9} {:>6}",
-        "perception", "bias", "success", "plan [s]", "est. mean", "est. max", "blind", "fixes"
+        "perception", "scale", "success", "plan [s]", "est. mean", "est. max", "blind", "fixes"
     );
     for r in &rows {
-        let bias = r
-            .bias_sigma_m_s2
-            .map_or("no vision".into(), |b| format!("{b:.2}"));
+        let scale = r
+            .scale_sigma
+            .map_or("no vision".into(), |s| format!("{:.1}%", s * 100.0));
         let estimate = if r.vision {
             format!(
                 "{:>8.3} m {:>8.3} m {:>7.2} s {:>5.0}%",
@@ -167,7 +181,7 @@ pub fn run(args: &BenchVisionArgs) -> Result<()> {
         };
         println!(
             "{:<11} {:>9} {:>5}/{:<2} {:>9.3} {estimate}",
-            r.perception, bias, r.successes, r.runs, r.lap_time_s
+            r.perception, scale, r.successes, r.runs, r.lap_time_s
         );
     }
     Ok(())

@@ -377,7 +377,10 @@ pub fn fly_plan(
     let ticks = (traj.duration() / 0.01).round() as usize;
     let mut path_search = controller::reference::ClosestPoint::new();
     let mut vision = options.vision.map(|setup| {
-        crate::fly_vision::VisionLoop::new(setup, track, &traj.samples[0].state, v.gravity, seed)
+        let start = &traj.samples[0].state;
+        let mut l = crate::fly_vision::VisionLoop::new(setup, track, start, v.gravity, seed);
+        l.settle(start, crate::fly_vision::SETTLE_S, 0.01);
+        l
     });
     for tick in 0..ticks {
         let Some(s) = hal.state() else { break };

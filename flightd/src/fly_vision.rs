@@ -18,6 +18,10 @@ use sim::imu::{Imu, ImuSettings};
 /// Camera frames every this many control ticks (33 Hz at 100 Hz).
 const FRAME_EVERY_TICKS: usize = 3;
 
+/// The filter's time at the start before the race [s]: the mission's take-off and hover
+/// (3.5 s), spent here hovering at the first state.
+pub const SETTLE_S: f64 = 3.5;
+
 /// What the vision loop is made of.
 #[derive(Clone, Debug)]
 pub struct VisionSetup {
@@ -87,6 +91,29 @@ impl VisionLoop {
             rejected: 0,
             last_fix_t: 0.0,
             longest_blind: 0.0,
+        }
+    }
+
+    /// Run the filter for `seconds` of hover at the first state before the race, as the
+    /// mission's take-off and hover give it time to learn the accelerometer's bias from
+    /// the gates in view (`fly` starts at the race; the books start after this).
+    pub fn settle(&mut self, start: &model::State, seconds: f64, dt: f64) {
+        let ticks = (seconds / dt).round() as usize;
+        for tick in 0..ticks {
+            let r_wb = rotation(&start.q);
+            let reading = self.imu.read(&r_wb, &start.v, &start.v, dt);
+            self.vio.predict(&reading, &r_wb, dt);
+            if tick % FRAME_EVERY_TICKS == FRAME_EVERY_TICKS - 1
+                && let Some(fix) = visual_fix(
+                    &self.camera,
+                    &self.corners,
+                    &start.p,
+                    &start.q,
+                    &mut self.rng,
+                )
+            {
+                self.vio.correct(&fix.position, &fix.covariance);
+            }
         }
     }
 

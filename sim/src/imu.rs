@@ -1,6 +1,8 @@
 //! The accelerometer a visual-inertial estimator integrates: the specific force over one
-//! control tick, in the body frame at the tick's start, with a constant bias per flight and
-//! white noise per reading. Computed from the simulated truth's velocity change, so it is
+//! control tick, in the body frame at the tick's start, with a constant bias, scale-factor
+//! and misalignment error per flight and white noise per reading. The bias a filter learns
+//! in the hover before the race; the scale and misalignment error grows with the thrust
+//! and turns with it, so in a race it is a bias that keeps changing. Computed from the simulated truth's velocity change, so it is
 //! what a delta-velocity IMU with coning compensation reports over the tick.
 
 use model::rng::Rng;
@@ -13,6 +15,10 @@ pub struct ImuSettings {
     pub bias_sigma: f64,
     /// White noise per reading [m/s²] (default 0.2: frame vibration at 100 Hz).
     pub noise: f64,
+    /// Standard deviation of each entry of the scale-factor and misalignment matrix
+    /// (default 0.005: 0.5%, a well calibrated MEMS part; an uncalibrated one is off by
+    /// 1–3%).
+    pub scale_sigma: f64,
 }
 
 impl Default for ImuSettings {
@@ -20,6 +26,7 @@ impl Default for ImuSettings {
         ImuSettings {
             bias_sigma: 0.1,
             noise: 0.2,
+            scale_sigma: 0.005,
         }
     }
 }
@@ -28,6 +35,8 @@ impl Default for ImuSettings {
 #[derive(Clone, Debug)]
 pub struct Imu {
     bias: Vector3<f64>,
+    /// I + S: the scale-factor and misalignment error.
+    scale: Matrix3<f64>,
     noise: f64,
     gravity: Vector3<f64>,
     rng: Rng,
@@ -38,8 +47,11 @@ impl Imu {
         let mut rng = Rng::new(seed ^ 0x1_4d5);
         let bias =
             Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * settings.bias_sigma;
+        let scale =
+            Matrix3::identity() + Matrix3::from_fn(|_, _| rng.gaussian() * settings.scale_sigma);
         Imu {
             bias,
+            scale,
             noise: settings.noise,
             gravity: Vector3::new(0.0, 0.0, -gravity),
             rng,
@@ -65,7 +77,7 @@ impl Imu {
             self.rng.gaussian(),
             self.rng.gaussian(),
         ) * self.noise;
-        r_wb.transpose() * specific_force + self.bias + noise
+        self.scale * (r_wb.transpose() * specific_force) + self.bias + noise
     }
 }
 
@@ -77,6 +89,7 @@ mod tests {
     fn a_hovering_accelerometer_reads_gravity_up_plus_its_bias() {
         let settings = ImuSettings {
             noise: 0.0,
+            scale_sigma: 0.0,
             ..ImuSettings::default()
         };
         let mut imu = Imu::new(settings, 9.81, 3);
@@ -84,6 +97,26 @@ mod tests {
         let reading = imu.read(&Matrix3::identity(), &v, &v, 0.01);
         assert!((reading - Vector3::new(0.0, 0.0, 9.81) - imu.bias()).norm() < 1e-12);
         assert!(imu.bias().norm() > 0.0);
+    }
+
+    #[test]
+    fn the_scale_error_grows_with_the_thrust() {
+        let settings = ImuSettings {
+            noise: 0.0,
+            bias_sigma: 0.0,
+            scale_sigma: 0.02,
+        };
+        let mut imu = Imu::new(settings, 9.81, 3);
+        let mut error = |up: f64| {
+            let v1 = Vector3::new(0.0, 0.0, (up - 9.81) * 0.01);
+            let reading = imu.read(&Matrix3::identity(), &Vector3::zeros(), &v1, 0.01);
+            (reading - Vector3::new(0.0, 0.0, up)).norm()
+        };
+        let (hover, race) = (error(9.81), error(40.0));
+        assert!(
+            hover > 0.0 && (race / hover - 40.0 / 9.81).abs() < 1e-6,
+            "{hover} {race}"
+        );
     }
 
     #[test]
