@@ -24,10 +24,18 @@ pub struct IpcPlans {
     requests: Option<ipc::RequestSubscriber>,
     /// ... and its id until the worker answers it (with a plan or a failure).
     awaited: Option<u64>,
-    /// Lockstep only: the planner worker's heartbeats, when the last one came (or the watch
-    /// began) and the silence after which the worker counts as gone, so that a hold for a
-    /// replan ends when the worker has crashed.
-    beats: Option<(ipc::HeartbeatSubscriber, Instant, Duration)>,
+    /// Lockstep only: the planner worker's heartbeats, so that a hold for a replan ends
+    /// when the worker has crashed or stopped.
+    beats: Option<WorkerBeats>,
+}
+
+/// The planner worker's heartbeats as the lockstep controller watches them.
+struct WorkerBeats {
+    subscriber: ipc::HeartbeatSubscriber,
+    /// When the last beat was received (or the watch began).
+    last: Instant,
+    /// The silence after which the worker counts as gone.
+    timeout: Duration,
 }
 
 impl IpcPlans {
@@ -79,8 +87,11 @@ impl IpcPlans {
     /// supervisor's `heartbeat_timeout_s`).
     pub fn watch_requests(&mut self, instance: &str, worker_timeout: Duration) -> Result<()> {
         self.requests = Some(ipc::request_subscriber(&self._node, instance)?);
-        let beats = ipc::heartbeat_subscriber(&self._node, instance)?;
-        self.beats = Some((beats, Instant::now(), worker_timeout));
+        self.beats = Some(WorkerBeats {
+            subscriber: ipc::heartbeat_subscriber(&self._node, instance)?,
+            last: Instant::now(),
+            timeout: worker_timeout,
+        });
         Ok(())
     }
 
@@ -88,10 +99,12 @@ impl IpcPlans {
     /// timeout (since the watch began, if none came): how long. A crashed worker answers
     /// no replan. `None` while it beats, and when not watching.
     pub fn worker_gone(&mut self) -> Option<Duration> {
-        let (beats, last, timeout) = self.beats.as_mut()?;
+        let beats = self.beats.as_mut()?;
         loop {
-            match beats.receive() {
-                Ok(Some(b)) if b.process == ipc::PROCESS_PLANNER_WORKER => *last = Instant::now(),
+            match beats.subscriber.receive() {
+                Ok(Some(b)) if b.process == ipc::PROCESS_PLANNER_WORKER => {
+                    beats.last = Instant::now();
+                }
                 Ok(Some(_)) => {}
                 Ok(None) => break,
                 Err(e) => {
@@ -100,7 +113,7 @@ impl IpcPlans {
                 }
             }
         }
-        Some(last.elapsed()).filter(|silence| silence > timeout)
+        Some(beats.last.elapsed()).filter(|silence| *silence > beats.timeout)
     }
 
     /// A replan of the flown plan was asked for and has no answer yet.

@@ -8,8 +8,9 @@
 //! A trajectory that keeps gates in view (the paper's PUM, FOV and LA objectives) keeps the
 //! fixes coming and the bias observed; a time-optimal one looks away for seconds.
 //!
-//! The attitude is taken from the attitude estimate (gyroscopes and gravity), as is usual in
-//! loosely coupled visual-inertial filters. Fixed sizes, no allocation.
+//! The attitude is the caller's (an attitude estimate from gyroscopes and gravity, as is
+//! usual in loosely coupled visual-inertial filters; `flightd fly --vision` passes the
+//! simulator's measured attitude). Fixed sizes, no allocation.
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
@@ -19,7 +20,8 @@ type Vector9 = SVector<f64, 9>;
 /// Noise model and priors, with defaults for a racing quadrotor's MEMS IMU.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct VioSettings {
-    /// Accelerometer white noise per sample [m/s²] (default 0.2: vibration at 100 Hz).
+    /// Accelerometer white noise per reading [m/s²] (default 0.2: vibration at 100 Hz;
+    /// one reading per `predict`, whatever its dt).
     pub accel_noise: f64,
     /// Random walk of the accelerometer bias [m/s² per √s] (default 0.01).
     pub bias_walk: f64,
@@ -28,8 +30,9 @@ pub struct VioSettings {
     pub position_prior: f64,
     pub velocity_prior: f64,
     pub bias_prior: f64,
-    /// Fixes farther off than this many standard deviations (χ² with 3 degrees of freedom:
-    /// 16.3 is 99.9%) are rejected as outliers (default 16.3).
+    /// Fixes whose squared Mahalanobis distance from the estimate exceeds this are rejected
+    /// as outliers (default 16.3: the 99.9% point of χ² with 3 degrees of freedom, about
+    /// 4 standard deviations).
     pub outlier_chi2: f64,
 }
 
@@ -108,7 +111,7 @@ impl Vio {
     /// Propagate by `dt` with the accelerometer's specific force `accel` (body frame) at
     /// attitude `r_wb`: a = R (a_m − b) + g, constant over the step.
     pub fn predict(&mut self, accel: &Vector3<f64>, r_wb: &Matrix3<f64>, dt: f64) {
-        if !(dt > 0.0 && dt.is_finite() && accel.iter().all(|a| a.is_finite())) {
+        if !(dt > 0.0 && dt.is_finite() && accel.iter().chain(r_wb.iter()).all(|a| a.is_finite())) {
             return;
         }
         let a = r_wb * (accel - self.bias()) + self.gravity;

@@ -34,7 +34,7 @@ pub struct BenchVisionArgs {
     /// Standard deviation of the accelerometer's bias [m/s²].
     #[arg(long, default_value_t = 0.1)]
     pub bias: f64,
-    /// The plans to compare, comma-separated (the first is the baseline).
+    /// The plans to compare, comma-separated (`none` is the time-optimal baseline).
     #[arg(long, value_delimiter = ',', default_values_t = [Objectives::NONE, "pum".parse::<Objectives>().unwrap_or_default()])]
     pub perception: Vec<Objectives>,
     #[arg(long, default_value = "configs/tracks/split_s.toml")]
@@ -58,7 +58,9 @@ struct Row {
     max_estimate_err_m: f64,
     longest_blind_s: f64,
     fix_fraction: f64,
-    lap_time_s: f64,
+    fixes_rejected: f64,
+    /// The flown plan, start to rest [s].
+    plan_duration_s: f64,
 }
 
 pub fn run(args: &BenchVisionArgs) -> Result<()> {
@@ -84,7 +86,7 @@ pub fn run(args: &BenchVisionArgs) -> Result<()> {
             &settings,
             crate::plan::StageArg::Full,
             objectives,
-            &camera,
+            Some(&camera),
         )
         .with_context(|| format!("planning {objectives}"))?;
         let traj = plan.trajectory;
@@ -148,7 +150,8 @@ pub fn run(args: &BenchVisionArgs) -> Result<()> {
                 max_estimate_err_m: m(&|v| v.max_estimate_err_m),
                 longest_blind_s: m(&|v| v.longest_blind_s),
                 fix_fraction: m(&|v| v.fixes_taken as f64 / v.camera_frames.max(1) as f64),
-                lap_time_s: traj.duration(),
+                fixes_rejected: m(&|v| v.fixes_rejected as f64),
+                plan_duration_s: traj.duration(),
             });
         }
     }
@@ -181,7 +184,7 @@ pub fn run(args: &BenchVisionArgs) -> Result<()> {
         };
         println!(
             "{:<11} {:>9} {:>5}/{:<2} {:>9.3} {estimate}",
-            r.perception, scale, r.successes, r.runs, r.lap_time_s
+            r.perception, scale, r.successes, r.runs, r.plan_duration_s
         );
     }
     Ok(())

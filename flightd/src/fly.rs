@@ -174,8 +174,13 @@ pub fn run(args: &FlyArgs) -> Result<()> {
         gate_clearance: args.plan.gate_clearance,
         ..FlightPlanSettings::default()
     };
-    let camera = config::load_camera(&args.camera)?;
     let objectives = args.perception.unwrap_or_default();
+    // Only a flight that sees or plans to see needs the camera file.
+    let camera = if args.vision || objectives.any() {
+        Some(config::load_camera(&args.camera)?)
+    } else {
+        None
+    };
     let plan = plan_for_flight(
         &v,
         &track,
@@ -183,7 +188,7 @@ pub fn run(args: &FlyArgs) -> Result<()> {
         &plan_settings,
         args.stage,
         objectives,
-        &camera,
+        camera.as_ref(),
     )?;
     let traj = match args.replan_at {
         None => plan.trajectory,
@@ -219,11 +224,13 @@ pub fn run(args: &FlyArgs) -> Result<()> {
             && (0.0..=1.0).contains(&weights.catch_up_s),
         "--q-lag and --q-contour must be positive and finite, --catch-up-s within [0, 1] s"
     );
-    let vision = args.vision.then(|| crate::fly_vision::VisionSetup {
-        camera: camera.clone(),
-        imu: Default::default(),
-        vio: Default::default(),
-    });
+    let vision = camera
+        .filter(|_| args.vision)
+        .map(|camera| crate::fly_vision::VisionSetup {
+            camera,
+            imu: Default::default(),
+            vio: Default::default(),
+        });
     let options = FlyOptions {
         sim: settings,
         baseline,
@@ -268,7 +275,7 @@ pub fn run(args: &FlyArgs) -> Result<()> {
 /// `margin`, gates shrunk and frames cleared by `gate_clearance` beyond the radius; with
 /// `Full` or perception `objectives`, then stage 3 on the same limits, time-optimal or with
 /// the objectives for `camera` (stage 2's plan, with a warning on stderr, when stage 3 is
-/// not taken).
+/// not taken). Objectives need the camera, and plan with stage 3 whatever `stage` says.
 pub fn plan_for_flight(
     v: &model::Vehicle,
     track: &model::Track,
@@ -276,7 +283,7 @@ pub fn plan_for_flight(
     settings: &FlightPlanSettings,
     stage: crate::plan::StageArg,
     objectives: planner_worker::perception::Objectives,
-    camera: &model::Camera,
+    camera: Option<&model::Camera>,
 ) -> Result<planner_worker::flight::FlightPlan> {
     let planning = || format!("planning {}", track.name);
     let stage = if objectives.any() {
@@ -295,7 +302,7 @@ pub fn plan_for_flight(
                 track,
                 mode,
                 settings,
-                Some(camera),
+                camera,
                 objectives,
                 &Default::default(),
             )
@@ -404,7 +411,11 @@ pub fn fly_plan(
             && hal.sim.physics.crash().is_none()
         {
             let after = hal.sim.physics.state();
-            l.after_tick(&before, &after, 0.01, tick, (tick + 1) as f64 * 0.01);
+            let truth = crate::fly_vision::TickTruth {
+                before: &before,
+                after: &after,
+            };
+            l.after_tick(truth, &s.q, 0.01, tick, (tick + 1) as f64 * 0.01);
         }
         let p = hal.sim.physics.state().p;
         let r = traj.samples[(tick + 1).min(traj.samples.len() - 1)].state.p;

@@ -3,7 +3,8 @@
 //! accelerometer ([`sim::imu`]) propagates the filter ([`controller::vio`]); every third tick
 //! (33 Hz) the camera takes a fix from the gate corners in view
 //! ([`model::perception::localisation`]). The vehicle's attitude and body rates come from
-//! the simulator as before. This is the closed loop the paper's success rates are about: a
+//! the simulator's measurement as before, and the filter and the fix use that attitude:
+//! the accelerometer and the image are the truth's, what is made of them the measurement's. This is the closed loop the paper's success rates are about: a
 //! trajectory that looks away from the gates flies blind on its accelerometer.
 
 use controller::vio::{FixOutcome, Vio, VioSettings};
@@ -11,7 +12,7 @@ use model::camera::Camera;
 use model::math::rotation;
 use model::perception::localisation::visual_fix;
 use model::rng::Rng;
-use nalgebra::Vector3;
+use nalgebra::{Vector3, Vector4};
 use serde::Serialize;
 use sim::imu::{Imu, ImuSettings};
 
@@ -44,6 +45,13 @@ pub struct VisionReport {
     pub longest_blind_s: f64,
     /// The accelerometer's bias this flight [m/s²] (drawn from the seed).
     pub imu_bias_m_s2: f64,
+}
+
+/// The simulated truth over one control tick.
+#[derive(Clone, Copy)]
+pub struct TickTruth<'a> {
+    pub before: &'a model::State,
+    pub after: &'a model::State,
 }
 
 /// The sensor, the filter and the books of one flight.
@@ -99,9 +107,12 @@ impl VisionLoop {
     /// the gates in view (`fly` starts at the race; the books start after this).
     pub fn settle(&mut self, start: &model::State, seconds: f64, dt: f64) {
         let ticks = (seconds / dt).round() as usize;
+        let r_wb = rotation(&start.q);
+        let still = Vector3::zeros();
+        // Blind from the start of the hover, unless it took a fix.
+        self.last_fix_t = -seconds;
         for tick in 0..ticks {
-            let r_wb = rotation(&start.q);
-            let reading = self.imu.read(&r_wb, &start.v, &start.v, dt);
+            let reading = self.imu.read(&r_wb, &still, &still, dt);
             self.vio.predict(&reading, &r_wb, dt);
             if tick % FRAME_EVERY_TICKS == FRAME_EVERY_TICKS - 1
                 && let Some(fix) = visual_fix(
@@ -109,10 +120,12 @@ impl VisionLoop {
                     &self.corners,
                     &start.p,
                     &start.q,
+                    &start.q,
                     &mut self.rng,
                 )
+                && self.vio.correct(&fix.position, &fix.covariance) == FixOutcome::Taken
             {
-                self.vio.correct(&fix.position, &fix.covariance);
+                self.last_fix_t = 0.0;
             }
         }
     }
@@ -122,39 +135,43 @@ impl VisionLoop {
         (self.vio.position(), self.vio.velocity())
     }
 
-    /// After tick `tick` (ending at time `t`), in which the truth went from `before` to
-    /// `after`: the accelerometer's reading propagates the estimate, and on camera ticks
-    /// the image of the gates corrects it.
+    /// After tick `tick` (ending at time `t`, `dt` long) of the `truth`, with the attitude
+    /// the controller measured at its start. On camera ticks the image taken at the start
+    /// corrects the estimate (the controller flew that tick on the estimate before it: a
+    /// tick of camera latency); then the accelerometer's reading propagates it. The image
+    /// and the attitude belong to the same instant: an attitude 10 ms old turns the
+    /// bearings by up to 0.1 rad at these body rates.
     pub fn after_tick(
         &mut self,
-        before: &model::State,
-        after: &model::State,
+        truth: TickTruth<'_>,
+        measured_attitude: &Vector4<f64>,
         dt: f64,
         tick: usize,
         t: f64,
     ) {
-        let r_wb = rotation(&before.q);
-        let reading = self.imu.read(&r_wb, &before.v, &after.v, dt);
-        self.vio.predict(&reading, &r_wb, dt);
+        let (before, after) = (truth.before, truth.after);
         if tick % FRAME_EVERY_TICKS == FRAME_EVERY_TICKS - 1 {
             self.frames += 1;
             let fix = visual_fix(
                 &self.camera,
                 &self.corners,
-                &after.p,
-                &after.q,
+                &before.p,
+                &before.q,
+                measured_attitude,
                 &mut self.rng,
             );
             if let Some(fix) = fix {
                 match self.vio.correct(&fix.position, &fix.covariance) {
                     FixOutcome::Taken => {
                         self.taken += 1;
-                        self.last_fix_t = t;
+                        self.last_fix_t = t - dt;
                     }
                     FixOutcome::Rejected => self.rejected += 1,
                 }
             }
         }
+        let reading = self.imu.read(&rotation(&before.q), &before.v, &after.v, dt);
+        self.vio.predict(&reading, &rotation(measured_attitude), dt);
         self.longest_blind = self.longest_blind.max(t - self.last_fix_t);
         let err = (self.vio.position() - after.p).norm();
         self.err_sum += err;

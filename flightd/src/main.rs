@@ -84,7 +84,7 @@ enum BenchWhat {
     /// combination, in TOWP and TOGT, with the perception figures.
     Perception(bench_perception::BenchPerceptionArgs),
     /// Vision in the loop: each perception objective's plan flown on a visual-inertial
-    /// estimate over many seeds and accelerometer biases; success rates.
+    /// estimate over many seeds and accelerometer scale errors; success rates.
     Vision(bench_vision::BenchVisionArgs),
 }
 

@@ -244,13 +244,33 @@ impl Track {
         track
     }
 
-    /// Landmarks of one lap (the same physical gates are flown every lap).
+    /// Landmarks of one lap (the same physical gates are flown every lap), each physical
+    /// gate once: a track that writes its laps out gate by gate (CPC's 19 positions) lists
+    /// one gate two or three times, and the camera sees it once. A landmark carries the
+    /// index of the first gate standing there.
     pub fn landmarks(&self) -> Vec<Landmark> {
-        self.gates
+        let mut out: Vec<Landmark> = Vec::new();
+        for (i, g) in self.gates.iter().enumerate() {
+            if let Some(l) = g.landmark(i)
+                && !out.iter().any(|o| same_place(o, &l))
+            {
+                out.push(l);
+            }
+        }
+        out
+    }
+
+    /// The index of the first gate that stands where gate `i` stands (the one its landmark
+    /// is named after); `i` itself for a gate listed once or without a landmark.
+    pub fn landmark_gate(&self, i: usize) -> usize {
+        let Some(mine) = self.gates.get(i).and_then(|g| g.landmark(i)) else {
+            return i;
+        };
+        self.gates[..i]
             .iter()
             .enumerate()
-            .filter_map(|(i, g)| g.landmark(i))
-            .collect()
+            .position(|(j, g)| g.landmark(j).is_some_and(|l| same_place(&l, &mine)))
+            .unwrap_or(i)
     }
 
     /// Length of the polyline start → gate centres (laps unrolled) → end.
@@ -266,10 +286,54 @@ impl Track {
     }
 }
 
+/// Two landmarks of the same physical gate: the same corners, to a micrometre.
+fn same_place(a: &Landmark, b: &Landmark) -> bool {
+    a.corners.len() == b.corners.len()
+        && a.corners
+            .iter()
+            .zip(&b.corners)
+            .all(|(x, y)| (x - y).norm() < 1e-6)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::geometry::regular_polygon;
+
+    #[test]
+    fn a_gate_listed_once_per_lap_is_one_landmark() {
+        let square = |x: f64| Gate {
+            name: format!("g{x}"),
+            position: Vector3::new(x, 0.0, 2.0),
+            rotation: Matrix3::identity(),
+            shape: GateShape::Polygon {
+                vertices: regular_polygon(4, 1.0, std::f64::consts::FRAC_PI_4),
+                length: 0.0,
+                midpoints: 0,
+            },
+            frame_width: 0.2,
+            frame_depth: 0.05,
+        };
+        let track = Track {
+            name: "written out".into(),
+            start: TrackState::at_rest(Vector3::zeros()),
+            end: TrackState::at_rest(Vector3::zeros()),
+            gates: vec![
+                square(5.0),
+                square(10.0),
+                square(5.0),
+                square(10.0),
+                square(5.0),
+            ],
+            laps: 1,
+            waypoint_tolerance: 0.3,
+        };
+        let landmarks = track.landmarks();
+        assert_eq!(landmarks.len(), 2);
+        assert_eq!(landmarks.iter().map(|l| l.gate).collect::<Vec<_>>(), [0, 1]);
+        let named: Vec<usize> = (0..5).map(|i| track.landmark_gate(i)).collect();
+        assert_eq!(named, [0, 1, 0, 1, 0]);
+    }
 
     fn tunnel() -> Gate {
         Gate {

@@ -425,7 +425,8 @@ pub fn race_costs<'a>(
         // The landmark of the gate this segment flies to (the scene's: the gates as they
         // stand, also when `track` has its frames cleared for planning).
         let centre = sets.get(s).and_then(|set| {
-            let gate = set.sequence_index % gates;
+            // A gate written out once per lap is one landmark, named after its first entry.
+            let gate = track.landmark_gate(set.sequence_index % gates);
             scene
                 .landmarks
                 .iter()

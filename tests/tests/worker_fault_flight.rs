@@ -46,10 +46,10 @@ fn sim_with_worker_signal(
     let instance = format!("sim-{}", child.0.id());
     let node = ipc::node("test-worker-fault").unwrap();
     let (mut status, mut beats) = (None, None);
-    let mut worker = None;
+    let (mut worker, mut sent) = (None, false);
     let deadline = Instant::now() + Duration::from_secs(120);
     while Instant::now() < deadline {
-        // The services exist once flightd sim has made them.
+        // Opened (or made, if the test comes first) once the instance's name is known.
         if status.is_none() {
             status = ipc::status_subscriber(&node, &instance).ok();
         }
@@ -69,6 +69,7 @@ fn sim_with_worker_signal(
         if let (true, Some(pid)) = (flying, worker) {
             // SAFETY: a plain signal to the worker flightd started for this test.
             assert_eq!(unsafe { libc::kill(pid as i32, signal) }, 0);
+            sent = true;
             break;
         }
         if matches!(child.0.try_wait(), Ok(Some(_))) {
@@ -77,6 +78,7 @@ fn sim_with_worker_signal(
         std::thread::sleep(Duration::from_millis(2));
     }
     assert!(worker.is_some(), "no heartbeat from the planner worker");
+    assert!(sent, "flightd sim ended before the controller reported");
     let ok = child.0.wait().is_ok_and(|s| s.success());
     let (stdout, stderr) = (stdout.join().unwrap(), stderr.join().unwrap());
     assert!(ok, "{stderr}\n{stdout}");
@@ -113,16 +115,28 @@ fn a_hung_planner_worker_ends_the_lockstep_replan_hold_and_the_race_flies_on() {
     let _ = std::fs::remove_dir_all(&keep);
 }
 
-/// A worker killed in flight is named in the report, and the race is flown to the end.
+/// A worker killed in flight is named in the report, the mass replan the mismatch would ask
+/// for is not asked of it (the world is not held for it), and the race is flown to the end.
 #[test]
 fn a_planner_worker_killed_in_flight_is_reported_and_the_race_flies_on() {
     let keep = std::env::temp_dir().join(format!("flightd-worker-kill-{}", std::process::id()));
     let r = sim_with_worker_signal(
-        &["--lockstep", "--perception", "none", "--stage", "poly"],
+        &[
+            "--lockstep",
+            "--mismatch",
+            "--perception",
+            "none",
+            "--stage",
+            "poly",
+        ],
         &keep,
         libc::SIGKILL,
     );
     assert_clean_race(&r);
+    assert_eq!(r["replans_flown"], 0, "{r}");
+    assert_eq!(r["measured_mass_kg"], serde_json::Value::Null, "{r}");
+    let log = std::fs::read_to_string(keep.join("controller.log")).unwrap_or_default();
+    assert!(!log.contains("flying on without the replan"), "{log}");
     let exit = r["planner_worker_exit"].as_str().unwrap_or_default();
     assert!(exit.contains("SIGKILL") || exit.contains("9"), "{r}");
     let _ = std::fs::remove_dir_all(&keep);

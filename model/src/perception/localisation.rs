@@ -31,14 +31,16 @@ pub struct VisualFix {
     pub corners: usize,
 }
 
-/// The fix of the vehicle at `p` with attitude `q` (w, x, y, z) from the `corners` (world
-/// frame) in view; `None` with fewer than four in the image (one gate's opening) or a
+/// The fix of the vehicle at `p` with attitude `q` (w, x, y, z), whose estimator believes
+/// the attitude is `q_estimate`, from the `corners` (world frame) in view; `None` with
+/// fewer than four in the image (of one gate or of several; nothing occludes) or a
 /// degenerate geometry.
 pub fn visual_fix(
     camera: &Camera,
     corners: &[Vector3<f64>],
     p: &Vector3<f64>,
     q: &Vector4<f64>,
+    q_estimate: &Vector4<f64>,
     rng: &mut Rng,
 ) -> Option<VisualFix> {
     let pose = CameraPose::of_vehicle(camera, [p.x, p.y, p.z], [q[0], q[1], q[2], q[3]]);
@@ -46,7 +48,14 @@ pub fn visual_fix(
     if points.len() < 4 {
         return None;
     }
-    let r_wc = Matrix3::from_fn(|i, j| pose.rotation[i][j]);
+    // The image is the true pose's; the bearings are turned into the world with the
+    // attitude the estimator has.
+    let believed = CameraPose::of_vehicle(
+        camera,
+        [p.x, p.y, p.z],
+        [q_estimate[0], q_estimate[1], q_estimate[2], q_estimate[3]],
+    );
+    let r_wc = Matrix3::from_fn(|i, j| believed.rotation[i][j]);
     // World-frame bearings of the noisy pixels.
     let bearings: Vec<(Vector3<f64>, Vector3<f64>)> = points
         .iter()
@@ -79,7 +88,7 @@ pub fn visual_fix(
     let p_cam = x?;
     let covariance = information.try_inverse()?;
     // The camera sits at t_bc in the body: the vehicle is that far back from it.
-    let offset = rotation(q) * camera.position_body;
+    let offset = rotation(q_estimate) * camera.position_body;
     Some(VisualFix {
         position: p_cam - offset,
         covariance: 0.5 * (covariance + covariance.transpose()),
@@ -114,7 +123,7 @@ mod tests {
         let mut rng = Rng::new(3);
         let (mut sum_sq, mut sum_var, mut n) = (0.0, 0.0, 0);
         for _ in 0..400 {
-            let Some(fix) = visual_fix(&camera, &gate, &p, &level(), &mut rng) else {
+            let Some(fix) = visual_fix(&camera, &gate, &p, &level(), &level(), &mut rng) else {
                 continue;
             };
             assert_eq!(fix.corners, 4);
@@ -137,8 +146,8 @@ mod tests {
         let behind = square(Vector3::new(-5.0, 0.0, 1.0));
         let mut rng = Rng::new(1);
         let p = Vector3::zeros();
-        assert!(visual_fix(&camera, &behind, &p, &level(), &mut rng).is_none());
-        assert!(visual_fix(&camera, &[], &p, &level(), &mut rng).is_none());
+        assert!(visual_fix(&camera, &behind, &p, &level(), &level(), &mut rng).is_none());
+        assert!(visual_fix(&camera, &[], &p, &level(), &level(), &mut rng).is_none());
     }
 
     #[test]
@@ -148,7 +157,7 @@ mod tests {
         let p = Vector3::zeros();
         let spread = |d: f64, rng: &mut Rng| {
             let gate = square(Vector3::new(d, 0.0, 0.4 * d));
-            visual_fix(&camera, &gate, &p, &level(), rng)
+            visual_fix(&camera, &gate, &p, &level(), &level(), rng)
                 .expect("seen")
                 .covariance
                 .trace()
