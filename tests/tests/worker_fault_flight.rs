@@ -85,6 +85,17 @@ fn sim_with_worker_signal(
     serde_json::from_str(stdout.trim()).expect("one JSON object")
 }
 
+/// A lockstep flight of the stage-2 plan with the model mismatch, which has the controller
+/// measure the heavier vehicle and ask for a replan in the take-off.
+const MISMATCH_FLIGHT: &[&str] = &[
+    "--lockstep",
+    "--mismatch",
+    "--perception",
+    "none",
+    "--stage",
+    "poly",
+];
+
 /// The model mismatch has the controller ask for a replan for the measured mass in the
 /// take-off, and the lockstep world waits for it; the worker is stopped (hung) before it
 /// can answer, its heartbeats end, and the world flies on the stage-2 plan after the
@@ -92,18 +103,7 @@ fn sim_with_worker_signal(
 #[test]
 fn a_hung_planner_worker_ends_the_lockstep_replan_hold_and_the_race_flies_on() {
     let keep = std::env::temp_dir().join(format!("flightd-worker-hang-{}", std::process::id()));
-    let r = sim_with_worker_signal(
-        &[
-            "--lockstep",
-            "--mismatch",
-            "--perception",
-            "none",
-            "--stage",
-            "poly",
-        ],
-        &keep,
-        libc::SIGSTOP,
-    );
+    let r = sim_with_worker_signal(MISMATCH_FLIGHT, &keep, libc::SIGSTOP);
     assert_clean_race(&r);
     assert_eq!(r["replans_flown"], 0, "{r}");
     assert_eq!(r["measured_mass_kg"], serde_json::Value::Null, "{r}");
@@ -120,18 +120,7 @@ fn a_hung_planner_worker_ends_the_lockstep_replan_hold_and_the_race_flies_on() {
 #[test]
 fn a_planner_worker_killed_in_flight_is_reported_and_the_race_flies_on() {
     let keep = std::env::temp_dir().join(format!("flightd-worker-kill-{}", std::process::id()));
-    let r = sim_with_worker_signal(
-        &[
-            "--lockstep",
-            "--mismatch",
-            "--perception",
-            "none",
-            "--stage",
-            "poly",
-        ],
-        &keep,
-        libc::SIGKILL,
-    );
+    let r = sim_with_worker_signal(MISMATCH_FLIGHT, &keep, libc::SIGKILL);
     assert_clean_race(&r);
     assert_eq!(r["replans_flown"], 0, "{r}");
     assert_eq!(r["measured_mass_kg"], serde_json::Value::Null, "{r}");

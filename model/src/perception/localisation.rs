@@ -101,14 +101,7 @@ mod tests {
     use super::*;
     use crate::camera::fixtures::rpg;
 
-    /// A 1.45 m square gate at `c`, facing along x.
-    fn square(c: Vector3<f64>) -> Vec<Vector3<f64>> {
-        let h = 0.725;
-        [(h, h), (-h, h), (-h, -h), (h, -h)]
-            .iter()
-            .map(|(y, z)| c + Vector3::new(0.0, *y, *z))
-            .collect()
-    }
+    use crate::perception::fixtures::square_corners as square;
 
     /// Level, looking along x (the camera's 30° up-tilt keeps a gate ahead in view).
     fn level() -> Vector4<f64> {

@@ -148,13 +148,7 @@ mod tests {
     use super::*;
     use crate::camera::fixtures::rpg;
 
-    fn square(c: Vector3<f64>) -> Vec<Vector3<f64>> {
-        let h = 0.725;
-        [(h, h), (-h, h), (-h, -h), (h, -h)]
-            .iter()
-            .map(|(y, z)| c + Vector3::new(0.0, *y, *z))
-            .collect()
-    }
+    use crate::perception::fixtures::square_corners as square;
 
     fn along_x(p: Vector3<f64>) -> CameraPose<f64> {
         CameraPose::new(
