@@ -404,15 +404,16 @@ pub fn fly_plan(
         .to_vector();
         let cmd = law.step(&x, traj, tick as f64 * 0.01);
         f = cmd.expected_thrusts;
-        let before = hal.sim.physics.state();
+        // The vision loop's accelerometer reads the truth's change over the tick.
+        let before = vision.as_ref().map(|_| hal.sim.physics.state());
         hal.send(&Command::RotorThrusts(cmd.rotor_thrusts))?;
         // A crash stops the vehicle within the tick: no reading to integrate.
-        if let Some(l) = vision.as_mut()
+        if let (Some(l), Some(before)) = (vision.as_mut(), before.as_ref())
             && hal.sim.physics.crash().is_none()
         {
             let after = hal.sim.physics.state();
             let truth = crate::fly_vision::TickTruth {
-                before: &before,
+                before,
                 after: &after,
             };
             l.after_tick(truth, &s.q, 0.01, tick, (tick + 1) as f64 * 0.01);

@@ -115,19 +115,29 @@ impl VisionLoop {
             let reading = self.imu.read(&r_wb, &still, &still, dt);
             self.vio.predict(&reading, &r_wb, dt);
             if tick % FRAME_EVERY_TICKS == FRAME_EVERY_TICKS - 1
-                && let Some(fix) = visual_fix(
-                    &self.camera,
-                    &self.corners,
-                    &start.p,
-                    &start.q,
-                    &start.q,
-                    &mut self.rng,
-                )
-                && self.vio.correct(&fix.position, &fix.covariance) == FixOutcome::Taken
+                && self.camera_frame(start, &start.q) == Some(FixOutcome::Taken)
             {
                 self.last_fix_t = 0.0;
             }
         }
+    }
+
+    /// One image of the vehicle at `truth`, read with `attitude`: what the filter made of its
+    /// fix, or `None` when it gave none.
+    fn camera_frame(
+        &mut self,
+        truth: &model::State,
+        attitude: &Vector4<f64>,
+    ) -> Option<FixOutcome> {
+        let fix = visual_fix(
+            &self.camera,
+            &self.corners,
+            &truth.p,
+            &truth.q,
+            attitude,
+            &mut self.rng,
+        )?;
+        Some(self.vio.correct(&fix.position, &fix.covariance))
     }
 
     /// Position and velocity to fly on.
@@ -152,22 +162,13 @@ impl VisionLoop {
         let (before, after) = (truth.before, truth.after);
         if tick % FRAME_EVERY_TICKS == FRAME_EVERY_TICKS - 1 {
             self.frames += 1;
-            let fix = visual_fix(
-                &self.camera,
-                &self.corners,
-                &before.p,
-                &before.q,
-                measured_attitude,
-                &mut self.rng,
-            );
-            if let Some(fix) = fix {
-                match self.vio.correct(&fix.position, &fix.covariance) {
-                    FixOutcome::Taken => {
-                        self.taken += 1;
-                        self.last_fix_t = t - dt;
-                    }
-                    FixOutcome::Rejected => self.rejected += 1,
+            match self.camera_frame(before, measured_attitude) {
+                Some(FixOutcome::Taken) => {
+                    self.taken += 1;
+                    self.last_fix_t = t - dt;
                 }
+                Some(FixOutcome::Rejected) => self.rejected += 1,
+                None => {}
             }
         }
         let reading = self.imu.read(&rotation(&before.q), &before.v, &after.v, dt);

@@ -119,81 +119,38 @@ fn main() -> ExitCode {
         Command::Check { files } => check::run(&files),
         Command::Bench {
             what: BenchWhat::Controller(args),
-        } => match bench::controller(&args) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("error: {e:#}");
-                ExitCode::from(2)
-            }
-        },
+        } => exit_code(bench::controller(&args)),
         Command::Bench {
             what: BenchWhat::Perception(args),
-        } => match bench_perception::run(&args) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("error: {e:#}");
-                ExitCode::from(2)
-            }
-        },
+        } => exit_code(bench_perception::run(&args)),
         Command::Bench {
             what: BenchWhat::Vision(args),
-        } => match bench_vision::run(&args) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("error: {e:#}");
-                ExitCode::from(2)
-            }
-        },
+        } => exit_code(bench_vision::run(&args)),
         Command::Bench {
             what: BenchWhat::Plan(args),
-        } => match bench::run(&args) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("error: {e:#}");
-                ExitCode::from(2)
-            }
-        },
-        Command::Evaluate(args) => match vision::run_evaluate(&args) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("error: {e:#}");
-                ExitCode::from(2)
-            }
-        },
-        Command::Fly(args) => match fly::run(&args) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("error: {e:#}");
-                ExitCode::from(2)
-            }
-        },
-        Command::Run(args) => match daemon::run(&args) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("error: {e:#}");
-                ExitCode::from(2)
-            }
-        },
-        Command::Sim(args) => match sitl::run(&args) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("error: {e:#}");
-                ExitCode::from(2)
-            }
-        },
-        Command::Plan(args) => match plan::run(&args) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("error: {e:#}");
-                ExitCode::from(2)
-            }
-        },
+        } => exit_code(bench::run(&args)),
+        Command::Evaluate(args) => exit_code(vision::run_evaluate(&args)),
+        Command::Fly(args) => exit_code(fly::run(&args)),
+        Command::Run(args) => exit_code(daemon::run(&args)),
+        Command::Sim(args) => exit_code(sitl::run(&args)),
+        Command::Plan(args) => exit_code(plan::run(&args)),
         Command::Track {
             action: ImportAction::Import { file, name },
         } => import(&file, name, model::import::import_track),
         Command::Vehicle {
             action: ImportAction::Import { file, name },
         } => import(&file, name, model::import::import_vehicle),
+    }
+}
+
+/// A command's result as the process's exit: 0, or 2 with the error and its causes.
+fn exit_code(result: anyhow::Result<()>) -> ExitCode {
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
     }
 }
 

@@ -504,11 +504,5 @@ fn a_vehicle_heavier_than_its_model_is_replanned_for_in_flight_and_finishes_the_
     // The estimate in the take-off: 0.77 kg within 4%.
     assert!((5.0..=15.0).contains(&percent), "{replanning}");
     assert!(texts.iter().any(|t| t == "flying plan 2"), "{texts:?}");
-    assert!(
-        texts.iter().any(|t| t == "flight finished: landed"),
-        "{texts:?}"
-    );
-    let outcome = flight.outcome();
-    assert_eq!(outcome["crashed"], false, "{outcome}");
-    assert_eq!(outcome["gates_passed"], 14, "{outcome}");
+    flight.assert_finished(&texts);
 }

@@ -35,7 +35,7 @@ fn a_replan_requested_in_flight_takes_over_and_the_race_is_finished() {
         !texts.iter().any(|t| t.starts_with("replan refused")),
         "{texts:?}"
     );
-    assert_finished(&mut flight, &texts);
+    flight.assert_finished(&texts);
 }
 
 /// A replan that reaches the controller after its switch time (here: asked for 1 ms ahead,
@@ -62,7 +62,7 @@ fn a_replan_that_arrives_after_its_switch_time_is_refused_and_the_race_flown_on(
         .count();
     assert_eq!(refused, 2, "{texts:?}");
     assert!(!texts.iter().any(|t| t == "flying plan 2"), "{texts:?}");
-    assert_finished(&mut flight, &texts);
+    flight.assert_finished(&texts);
 }
 
 /// Send MAV_CMD_USER_1 at each of `at` (counts of 10 Hz contouring reports: 70 is about
@@ -115,17 +115,6 @@ fn replan_from_the_ground(flight: &common::DaemonFlight, at: &[usize]) -> Vec<St
         "replans not accepted: {texts:?}"
     );
     texts
-}
-
-/// The flight landed, and the simulator saw every gate passed and no crash.
-fn assert_finished(flight: &mut common::DaemonFlight, texts: &[String]) {
-    assert!(
-        texts.iter().any(|t| t == "flight finished: landed"),
-        "{texts:?}"
-    );
-    let outcome = flight.outcome();
-    assert_eq!(outcome["crashed"], false, "{outcome}");
-    assert_eq!(outcome["gates_passed"], 14, "{outcome}");
 }
 
 /// A controller that stops mid-flight, frozen (`signal` SIGSTOP) or killed (SIGKILL): the

@@ -181,6 +181,19 @@ impl DaemonFlight {
         let text = std::fs::read_to_string(self.dir.join("sim.json")).unwrap();
         serde_json::from_str(text.trim()).expect("the simulator stopped and reported")
     }
+
+    /// The flight landed (the ground station's `texts` say so), and the simulator saw every
+    /// gate passed and no crash.
+    #[allow(dead_code)]
+    pub fn assert_finished(&mut self, texts: &[String]) {
+        assert!(
+            texts.iter().any(|t| t == "flight finished: landed"),
+            "{texts:?}"
+        );
+        let outcome = self.outcome();
+        assert_eq!(outcome["crashed"], false, "{outcome}");
+        assert_eq!(outcome["gates_passed"], 14, "{outcome}");
+    }
 }
 
 impl Drop for DaemonFlight {
