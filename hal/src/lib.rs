@@ -57,12 +57,12 @@ pub enum FcMode {
 impl FcMode {
     pub fn from_px4(custom: u32) -> FcMode {
         use messages::px4::{
-            MAIN_AUTO, MAIN_MANUAL, MAIN_OFFBOARD, MAIN_POSCTL, SUB_AUTO_LAND, SUB_AUTO_LOITER,
-            decode,
+            MAIN_ALTCTL, MAIN_AUTO, MAIN_MANUAL, MAIN_OFFBOARD, MAIN_POSCTL, SUB_AUTO_LAND,
+            SUB_AUTO_LOITER, decode,
         };
         match decode(custom) {
             (MAIN_MANUAL, _) => FcMode::Manual,
-            (MAIN_POSCTL, _) => FcMode::Position,
+            (MAIN_POSCTL | MAIN_ALTCTL, _) => FcMode::Position,
             (MAIN_AUTO, SUB_AUTO_LOITER) => FcMode::Hold,
             (MAIN_AUTO, SUB_AUTO_LAND) => FcMode::Land,
             (MAIN_OFFBOARD, _) => FcMode::Offboard,
@@ -80,6 +80,10 @@ pub struct LinkStatus {
     pub mode: FcMode,
     /// Age of the newest state.
     pub state_age: Option<Duration>,
+    /// The flight controller left offboard mode after we had switched to it (a pilot's
+    /// take-over or a failsafe), and the mode it went to. From then on we send no setpoint
+    /// and no mode change.
+    pub taken_over: Option<FcMode>,
     pub rx: wire::RxStats,
     pub tx_frames: u64,
     pub tx_errors: u64,
@@ -98,6 +102,18 @@ pub enum HalError {
     Refused { what: String, result: String },
     #[error("command has non-finite values: {0:?}")]
     NonFinite(Command),
+    #[error(
+        "the flight controller left offboard mode for {0:?} (a pilot's take-over or a failsafe): no more setpoints or mode changes from us"
+    )]
+    TakenOver(FcMode),
+    #[error(
+        "the flight controller streams ODOMETRY at {measured_hz:.1} Hz; the controller needs at least {needed_hz:.0} Hz (asked for {asked_hz:.0} Hz with SET_MESSAGE_INTERVAL): raise the rate on the flight controller's companion link"
+    )]
+    StateRate {
+        measured_hz: f64,
+        needed_hz: f64,
+        asked_hz: f64,
+    },
     #[error("link error: {0}")]
     Io(#[from] std::io::Error),
 }

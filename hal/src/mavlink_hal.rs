@@ -1,5 +1,12 @@
-//! [`Hal`] over MAVLink 2: handshake (heartbeat, setpoint stream, offboard, arm), streaming
-//! setpoints, state reception and link-loss detection.
+//! [`Hal`] over MAVLink 2: handshake (heartbeat, state rate, setpoint stream, offboard, arm),
+//! streaming setpoints, state reception, link-loss and take-over detection.
+//!
+//! Safe against a real PX4 (its `mavlink_receiver.cpp` and the MAVLink command protocol are
+//! the reference): heartbeats, state and acks are taken only from the autopilot's own
+//! (system, component), so a camera, a gimbal or a VIO of the same system cannot change what
+//! we believe; acks are matched by command and by who answers; the state rate is asked for
+//! with SET_MESSAGE_INTERVAL and what arrives is measured; once the flight controller leaves
+//! the offboard mode we switched it to (the pilot took over, or a failsafe), we stop.
 
 use crate::messages::{self, ReportedState, px4};
 use crate::transport::{self, Transport};
@@ -21,6 +28,12 @@ pub struct HalSettings {
     pub timeout: Duration,
     /// Accept MAVLink 1 frames from the flight controller.
     pub accept_v1: bool,
+    /// ODOMETRY rate asked for in the handshake [Hz] (PX4 streams 30 Hz on an onboard link
+    /// unless asked; default 250).
+    pub state_rate_hz: f64,
+    /// The handshake refuses to go on when ODOMETRY arrives slower than this [Hz] (0: no
+    /// check, as in lockstep, where the state comes once per setpoint).
+    pub min_state_rate_hz: f64,
 }
 
 impl Default for HalSettings {
@@ -32,6 +45,8 @@ impl Default for HalSettings {
             target_component: 1,
             timeout: Duration::from_millis(500),
             accept_v1: false,
+            state_rate_hz: 250.0,
+            min_state_rate_hz: 0.0,
         }
     }
 }
@@ -52,6 +67,11 @@ pub struct MavlinkHal {
     last_heartbeat: Option<Instant>,
     armed: bool,
     mode: FcMode,
+    /// We switched the flight controller to offboard and it has not left since.
+    offboard_engaged: bool,
+    taken_over: Option<FcMode>,
+    /// ODOMETRY messages taken in (for the measured state rate).
+    states_received: u64,
     acks: Vec<COMMAND_ACK_DATA>,
     rx: RxStats,
     tx_frames: u64,
@@ -93,6 +113,9 @@ impl MavlinkHal {
             last_heartbeat: None,
             armed: false,
             mode: FcMode::Unknown,
+            offboard_engaged: false,
+            taken_over: None,
+            states_received: 0,
             acks: Vec::new(),
             rx: RxStats::default(),
             tx_frames: 0,
@@ -207,8 +230,12 @@ impl MavlinkHal {
     }
 
     fn handle(&mut self, f: &Frame) {
-        if f.header.system_id != u32::from(self.settings.target_system) {
-            self.rx.rejected += 1;
+        // Only the autopilot itself: other systems (a ground station the autopilot forwards)
+        // and other components of the vehicle (camera, gimbal, VIO) are not the vehicle.
+        if f.header.system_id != u32::from(self.settings.target_system)
+            || f.header.component_id != self.settings.target_component
+        {
+            self.rx.foreign += 1;
             return;
         }
         self.last_rx = Some(Instant::now());
@@ -219,12 +246,31 @@ impl MavlinkHal {
                     .base_mode
                     .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
                 self.mode = FcMode::from_px4(hb.custom_mode);
+                if self.offboard_engaged && self.mode != FcMode::Offboard {
+                    self.offboard_engaged = false;
+                    self.taken_over = Some(self.mode);
+                    tracing::warn!(
+                        mode = ?self.mode,
+                        "the flight controller left offboard mode (pilot take-over or failsafe): we stop commanding"
+                    );
+                }
             }
             MavMessage::ODOMETRY(o) => match messages::parse_odometry(o) {
-                Some(s) => self.latest = Some((s, Instant::now())),
+                Some(s) => {
+                    self.latest = Some((s, Instant::now()));
+                    self.states_received += 1;
+                }
                 None => self.rx.rejected += 1,
             },
-            MavMessage::COMMAND_ACK(a) => self.acks.push(a.clone()),
+            MavMessage::COMMAND_ACK(a) => {
+                let (ours, comp) = (self.settings.system_id, self.settings.component_id);
+                // An ack for somebody else (the autopilot answers every client on the link).
+                if (a.target_system == 0 || a.target_system == ours)
+                    && (a.target_component == 0 || a.target_component == comp)
+                {
+                    self.acks.push(a.clone());
+                }
+            }
             _ => {}
         }
     }
@@ -280,6 +326,9 @@ impl MavlinkHal {
                 if let Some(ack) = self.acks.iter().find(|a| a.command == command) {
                     let result = ack.result;
                     self.acks.retain(|a| a.command != command);
+                    if result == MavResult::MAV_RESULT_IN_PROGRESS {
+                        continue;
+                    }
                     return if result == MavResult::MAV_RESULT_ACCEPTED {
                         Ok(())
                     } else {
@@ -307,28 +356,64 @@ impl MavlinkHal {
         )
     }
 
+    /// DO_SET_MODE by PX4 main / sub mode. Never after a take-over: the pilot (or the
+    /// failsafe) has the vehicle, and we do not switch the mode over them.
     pub fn set_mode(&mut self, main: u8, sub: u8, what: &str) -> Result<(), HalError> {
+        if let Some(mode) = self.taken_over {
+            return Err(HalError::TakenOver(mode));
+        }
         let flag = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32;
+        // Our own switch away from offboard is not a take-over.
+        self.offboard_engaged = false;
         self.command(
             MavCmd::MAV_CMD_DO_SET_MODE,
             [flag, f32::from(main), f32::from(sub), 0.0, 0.0, 0.0, 0.0],
             what,
             Duration::from_secs(3),
-        )
+        )?;
+        self.offboard_engaged = main == px4::MAIN_OFFBOARD;
+        Ok(())
     }
 
-    /// Heartbeat, then stream `neutral` for half a second (PX4 refuses offboard without a
-    /// setpoint stream), switch to offboard and arm.
+    /// Ask for ODOMETRY at `state_rate_hz` (SET_MESSAGE_INTERVAL). A flight controller that
+    /// refuses is not fatal here: the measured rate decides.
+    fn request_state_rate(&mut self) {
+        const ODOMETRY_ID: f32 = 331.0;
+        let interval_us = (1e6 / self.settings.state_rate_hz) as f32;
+        if let Err(e) = self.command(
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            [ODOMETRY_ID, interval_us, 0.0, 0.0, 0.0, 0.0, 0.0],
+            "the ODOMETRY rate",
+            Duration::from_secs(2),
+        ) {
+            tracing::warn!("{e}");
+        }
+    }
+
+    /// Heartbeat, the state rate asked for, then `neutral` streamed for a second (PX4
+    /// refuses offboard without a setpoint stream; its docs ask for more than a second) while
+    /// the state rate is measured, the switch to offboard and arming.
     pub fn handshake(
         &mut self,
         neutral: &Command,
         heartbeat_timeout: Duration,
     ) -> Result<(), HalError> {
         self.wait_heartbeat(heartbeat_timeout)?;
+        self.request_state_rate();
+        let (states_before, started) = (self.states_received, Instant::now());
         // A fixed count (not a duration) keeps a lockstep simulator deterministic.
-        for _ in 0..25 {
+        for _ in 0..50 {
             self.send(neutral)?;
             self.poll(Duration::from_millis(20))?;
+        }
+        let measured_hz =
+            (self.states_received - states_before) as f64 / started.elapsed().as_secs_f64();
+        if measured_hz < self.settings.min_state_rate_hz {
+            return Err(HalError::StateRate {
+                measured_hz,
+                needed_hz: self.settings.min_state_rate_hz,
+                asked_hz: self.settings.state_rate_hz,
+            });
         }
         self.set_mode(px4::MAIN_OFFBOARD, 0, "the switch to offboard mode")?;
         self.arm(true)
@@ -365,6 +450,7 @@ fn add_stats(total: &mut RxStats, s: &RxStats) {
     total.bad_payload += s.bad_payload;
     total.v1_rejected += s.v1_rejected;
     total.rejected += s.rejected;
+    total.foreign += s.foreign;
 }
 
 impl Hal for MavlinkHal {
@@ -376,6 +462,9 @@ impl Hal for MavlinkHal {
     fn send(&mut self, command: &Command) -> Result<(), HalError> {
         if !command.is_finite() {
             return Err(HalError::NonFinite(*command));
+        }
+        if let Some(mode) = self.taken_over {
+            return Err(HalError::TakenOver(mode));
         }
         self.heartbeat_if_due();
         let target = (self.settings.target_system, self.settings.target_component);
@@ -392,6 +481,7 @@ impl Hal for MavlinkHal {
             armed: self.armed,
             mode: self.mode,
             state_age: self.latest.map(|(_, t)| t.elapsed()),
+            taken_over: self.taken_over,
             rx: self.rx,
             tx_frames: self.tx_frames,
             tx_errors: self.tx_errors,
@@ -400,118 +490,4 @@ impl Hal for MavlinkHal {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::messages::odometry;
-    use nalgebra::{Vector3, Vector4};
-    use proptest::prelude::*;
-    use std::collections::VecDeque;
-    use std::sync::{Arc, Mutex};
-
-    /// Datagrams handed in by the test; everything sent is recorded.
-    #[derive(Clone, Default)]
-    struct Memory {
-        inbox: Arc<Mutex<VecDeque<Vec<u8>>>>,
-        sent: Arc<Mutex<Vec<Vec<u8>>>>,
-    }
-
-    impl Transport for Memory {
-        fn send(&mut self, bytes: &[u8]) -> std::io::Result<()> {
-            self.sent.lock().unwrap().push(bytes.to_vec());
-            Ok(())
-        }
-        fn recv(&mut self, buf: &mut [u8], _timeout: Duration) -> std::io::Result<usize> {
-            match self.inbox.lock().unwrap().pop_front() {
-                Some(d) => {
-                    let n = d.len().min(buf.len());
-                    buf[..n].copy_from_slice(&d[..n]);
-                    Ok(n)
-                }
-                None => Ok(0),
-            }
-        }
-        fn is_stream(&self) -> bool {
-            false
-        }
-        fn describe(&self) -> String {
-            "memory".into()
-        }
-    }
-
-    fn vehicle() -> Vehicle {
-        model::config::load_vehicle(
-            &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/vehicles/rpg.toml"),
-        )
-        .unwrap()
-    }
-
-    fn datagram(sys: u8, msg: &MavMessage) -> Vec<u8> {
-        let mut out = Vec::new();
-        wire::encode(
-            MavHeader {
-                system_id: sys.into(),
-                component_id: 1,
-                sequence: 0,
-            },
-            msg,
-            &mut out,
-        );
-        out
-    }
-
-    fn state_msg(x: f64) -> MavMessage {
-        odometry(&ReportedState {
-            time: 1.0,
-            p: Vector3::new(x, 0.0, 1.0),
-            q: Vector4::new(1.0, 0.0, 0.0, 0.0),
-            v: Vector3::zeros(),
-            w: Vector3::zeros(),
-        })
-    }
-
-    #[test]
-    fn state_from_the_wrong_system_is_ignored() {
-        let mem = Memory::default();
-        let mut hal =
-            MavlinkHal::with_transport(Box::new(mem.clone()), HalSettings::default(), &vehicle());
-        mem.inbox
-            .lock()
-            .unwrap()
-            .push_back(datagram(9, &state_msg(5.0)));
-        assert!(hal.state().is_none());
-        assert_eq!(hal.link().rx.rejected, 1);
-        mem.inbox
-            .lock()
-            .unwrap()
-            .push_back(datagram(1, &state_msg(2.0)));
-        assert_eq!(hal.state().unwrap().p.x, 2.0);
-    }
-
-    #[test]
-    fn non_finite_commands_are_not_sent() {
-        let mem = Memory::default();
-        let mut hal =
-            MavlinkHal::with_transport(Box::new(mem.clone()), HalSettings::default(), &vehicle());
-        let bad = Command::RatesThrust {
-            rates: Vector3::new(0.0, f64::INFINITY, 0.0),
-            collective: 3.0,
-        };
-        assert!(matches!(hal.send(&bad), Err(HalError::NonFinite(_))));
-        assert!(mem.sent.lock().unwrap().is_empty());
-    }
-
-    proptest! {
-        #![proptest_config(ProptestConfig { cases: 500, .. ProptestConfig::default() })]
-        /// Arbitrary datagrams never panic the receive path and never replace a good state.
-        #[test]
-        fn receive_path_survives_arbitrary_datagrams(datagrams in proptest::collection::vec(proptest::collection::vec(any::<u8>(), 0..300), 0..8)) {
-            let mem = Memory::default();
-            let mut hal = MavlinkHal::with_transport(Box::new(mem.clone()), HalSettings::default(), &vehicle());
-            mem.inbox.lock().unwrap().push_back(datagram(1, &state_msg(3.0)));
-            prop_assert_eq!(hal.state().map(|s| s.p.x), Some(3.0));
-            mem.inbox.lock().unwrap().extend(datagrams);
-            let s = hal.state();
-            prop_assert_eq!(s.map(|s| s.p.x), Some(3.0));
-        }
-    }
-}
+mod tests;

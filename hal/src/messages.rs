@@ -1,8 +1,10 @@
 //! The messages the stack exchanges with a flight controller, built and read in one place so
 //! the HAL and the simulated flight controller cannot disagree on fields, units or frames.
 //!
-//! - State (FC → us): ODOMETRY in MAV_FRAME_LOCAL_NED with the quaternion FRD→NED, velocity in
-//!   NED and body rates in FRD; HIGHRES_IMU (specific force and gyro in FRD).
+//! - State (FC → us): ODOMETRY in MAV_FRAME_LOCAL_NED with the quaternion FRD→NED and body
+//!   rates in FRD; the velocity in the frame `child_frame_id` names: LOCAL_NED as PX4 ≥ 1.14
+//!   sends it, BODY_FRD as older PX4 and other estimators do. HIGHRES_IMU (specific force
+//!   and gyro in FRD).
 //! - Rate + thrust setpoint (us → FC): SET_ATTITUDE_TARGET with ATTITUDE_IGNORE, body rates
 //!   in FRD and the normalised collective thrust `f_T / (4 f_max)` in [0, 1].
 //! - Per-rotor setpoint (us → FC): HIL_ACTUATOR_CONTROLS (as PX4 sends to its simulators) or
@@ -16,9 +18,11 @@ use nalgebra::{Vector3, Vector4};
 /// PX4's custom mode encoding: main mode in bits 16–23, sub mode in bits 24–31.
 pub mod px4 {
     pub const MAIN_MANUAL: u8 = 1;
+    pub const MAIN_ALTCTL: u8 = 2;
     pub const MAIN_POSCTL: u8 = 3;
     pub const MAIN_AUTO: u8 = 4;
     pub const MAIN_OFFBOARD: u8 = 6;
+    pub const SUB_AUTO_TAKEOFF: u8 = 2;
     pub const SUB_AUTO_LOITER: u8 = 3;
     pub const SUB_AUTO_LAND: u8 = 6;
 
@@ -63,19 +67,27 @@ pub fn odometry(s: &ReportedState) -> MavMessage {
         yawspeed: w.z as f32,
         pose_covariance: cov,
         velocity_covariance: cov,
+        // PX4 ≥ 1.14 (`streams/ODOMETRY.hpp`): velocity in the local frame, the autopilot's
+        // own estimator.
         frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
-        child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+        child_frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
         reset_counter: 0,
-        estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_NAIVE,
+        estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_AUTOPILOT,
         quality: 100,
     })
 }
 
-/// Read an ODOMETRY; `None` for non-finite values, another frame, or a degenerate quaternion.
+/// Read an ODOMETRY; `None` for non-finite values, a pose frame other than LOCAL_NED, a
+/// velocity frame other than LOCAL_NED or BODY_FRD, or a degenerate quaternion.
 pub fn parse_odometry(o: &ODOMETRY_DATA) -> Option<ReportedState> {
     if o.frame_id != MavFrame::MAV_FRAME_LOCAL_NED {
         return None;
     }
+    let body_velocity = match o.child_frame_id {
+        MavFrame::MAV_FRAME_LOCAL_NED => false,
+        MavFrame::MAV_FRAME_BODY_FRD => true,
+        _ => return None,
+    };
     let q = Vector4::new(
         f64::from(o.q[0]),
         f64::from(o.q[1]),
@@ -92,10 +104,17 @@ pub fn parse_odometry(o: &ODOMETRY_DATA) -> Option<ReportedState> {
     if !finite || (q.norm() - 1.0).abs() > 1e-3 {
         return None;
     }
+    let q = q.normalize();
+    let v = if body_velocity {
+        // FRD body → NED: rotate by the attitude.
+        model::math::rotation(&q) * v
+    } else {
+        v
+    };
     Some(ReportedState {
         time: o.time_usec as f64 * 1e-6,
         p: flip(&p),
-        q: flip_quaternion(&q.normalize()),
+        q: flip_quaternion(&q),
         v: flip(&v),
         w: flip(&w),
     })
@@ -165,7 +184,30 @@ pub enum Setpoint {
     Rates { rates: Vector3<f64>, thrust: f64 },
     /// Rotor thrust fractions in [0, 1].
     Rotors([f64; 4]),
+    /// An attitude (body FLU → world z-up quaternion) and normalised collective thrust in
+    /// [0, 1]: SET_ATTITUDE_TARGET without ATTITUDE_IGNORE (MAVSDK's `set_attitude`).
+    Attitude { q: Vector4<f64>, thrust: f64 },
+    /// SET_POSITION_TARGET_LOCAL_NED: what its type mask does not ignore.
+    Local(LocalTarget),
 }
+
+/// A local position / velocity / acceleration / heading target (world z-up), each part
+/// present unless the type mask ignores it.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LocalTarget {
+    pub position: Option<Vector3<f64>>,
+    pub velocity: Option<Vector3<f64>>,
+    pub acceleration: Option<Vector3<f64>>,
+    /// Heading of body x from world x, counter-clockwise (z up) [rad].
+    pub yaw: Option<f64>,
+    pub yaw_rate: Option<f64>,
+}
+
+/// Largest position, speed and acceleration a local target may ask for: beyond these it is
+/// a corrupt or hostile message, not a flight.
+const LOCAL_POSITION_LIMIT_M: f64 = 10_000.0;
+const LOCAL_SPEED_LIMIT: f64 = 100.0;
+const LOCAL_ACCELERATION_LIMIT: f64 = 100.0;
 
 impl Setpoint {
     /// The setpoint a physical command becomes on the wire (thrusts normalised by `f_max`,
@@ -187,8 +229,88 @@ impl Setpoint {
         match self {
             Setpoint::Rotors(f) => rotor_setpoint(time, f),
             Setpoint::Rates { rates, thrust } => rates_setpoint(time, target, rates, *thrust),
+            Setpoint::Attitude { q, thrust } => attitude_setpoint(time, target, q, *thrust),
+            Setpoint::Local(l) => local_setpoint(time, target, l),
         }
     }
+}
+
+/// An attitude (FLU → z-up) and normalised thrust as SET_ATTITUDE_TARGET, body rates ignored.
+pub fn attitude_setpoint(
+    time: f64,
+    target: (u8, u8),
+    q: &Vector4<f64>,
+    thrust_norm: f64,
+) -> MavMessage {
+    use AttitudeTargetTypemask as M;
+    MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+        time_boot_ms: (time * 1e3) as u32,
+        q: to_f32(&flip_quaternion(q)),
+        thrust: thrust_norm as f32,
+        target_system: target.0,
+        target_component: target.1,
+        type_mask: M::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+            | M::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+            | M::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE,
+        ..Default::default()
+    })
+}
+
+/// A local target as SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED); absent parts are
+/// ignored by the type mask and sent as NaN, as MAVSDK does.
+pub fn local_setpoint(time: f64, target: (u8, u8), l: &LocalTarget) -> MavMessage {
+    use PositionTargetTypemask as M;
+    let mut mask = M::empty();
+    let mut part = |v: Option<Vector3<f64>>, ignore: M| match v {
+        Some(v) => to_f32(&flip(&v)),
+        None => {
+            mask |= ignore;
+            [f32::NAN; 3]
+        }
+    };
+    let p = part(
+        l.position,
+        M::POSITION_TARGET_TYPEMASK_X_IGNORE
+            | M::POSITION_TARGET_TYPEMASK_Y_IGNORE
+            | M::POSITION_TARGET_TYPEMASK_Z_IGNORE,
+    );
+    let v = part(
+        l.velocity,
+        M::POSITION_TARGET_TYPEMASK_VX_IGNORE
+            | M::POSITION_TARGET_TYPEMASK_VY_IGNORE
+            | M::POSITION_TARGET_TYPEMASK_VZ_IGNORE,
+    );
+    let a = part(
+        l.acceleration,
+        M::POSITION_TARGET_TYPEMASK_AX_IGNORE
+            | M::POSITION_TARGET_TYPEMASK_AY_IGNORE
+            | M::POSITION_TARGET_TYPEMASK_AZ_IGNORE,
+    );
+    if l.yaw.is_none() {
+        mask |= M::POSITION_TARGET_TYPEMASK_YAW_IGNORE;
+    }
+    if l.yaw_rate.is_none() {
+        mask |= M::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE;
+    }
+    MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+        time_boot_ms: (time * 1e3) as u32,
+        x: p[0],
+        y: p[1],
+        z: p[2],
+        vx: v[0],
+        vy: v[1],
+        vz: v[2],
+        afx: a[0],
+        afy: a[1],
+        afz: a[2],
+        // NED yaw is clockwise from north: the negative of ours.
+        yaw: l.yaw.map_or(f32::NAN, |y| -y as f32),
+        yaw_rate: l.yaw_rate.map_or(f32::NAN, |r| -r as f32),
+        type_mask: mask,
+        target_system: target.0,
+        target_component: target.1,
+        coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+    })
 }
 
 /// Why a setpoint message was refused.
@@ -205,13 +327,16 @@ pub fn parse_setpoint(msg: &MavMessage) -> Result<Option<Setpoint>, SetpointErro
     let in_unit = |x: f64| (0.0..=1.0).contains(&x);
     match msg {
         MavMessage::SET_ATTITUDE_TARGET(s) => {
+            if s.type_mask
+                .contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET)
+            {
+                return Err(SetpointError::Unsupported);
+            }
             if !s
                 .type_mask
                 .contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
-                || s.type_mask
-                    .contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET)
             {
-                return Err(SetpointError::Unsupported);
+                return attitude(s);
             }
             let rates = flip(&vec3([
                 s.body_roll_rate,
@@ -227,11 +352,88 @@ pub fn parse_setpoint(msg: &MavMessage) -> Result<Option<Setpoint>, SetpointErro
             }
             Ok(Some(Setpoint::Rates { rates, thrust }))
         }
+        MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) => local(s),
         MavMessage::HIL_ACTUATOR_CONTROLS(h) => rotors(&h.controls[..4]),
         MavMessage::SET_ACTUATOR_CONTROL_TARGET(a) if a.group_mlx == 0 => rotors(&a.controls[..4]),
         MavMessage::SET_ACTUATOR_CONTROL_TARGET(_) => Err(SetpointError::Unsupported),
         _ => Ok(None),
     }
+}
+
+/// SET_ATTITUDE_TARGET with an attitude: a unit quaternion and a thrust in [0, 1].
+fn attitude(s: &SET_ATTITUDE_TARGET_DATA) -> Result<Option<Setpoint>, SetpointError> {
+    let q = Vector4::from(s.q.map(f64::from));
+    let thrust = f64::from(s.thrust);
+    if !thrust.is_finite() || q.iter().any(|x| !x.is_finite()) {
+        return Err(SetpointError::NonFinite);
+    }
+    if !(0.0..=1.0).contains(&thrust) || (q.norm() - 1.0).abs() > 1e-2 {
+        return Err(SetpointError::OutOfRange);
+    }
+    Ok(Some(Setpoint::Attitude {
+        q: flip_quaternion(&q.normalize()),
+        thrust,
+    }))
+}
+
+/// SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED. NaN is read as "unset" only where
+/// the type mask ignores the field (there PX4 never looks); a used field must be finite.
+fn local(s: &SET_POSITION_TARGET_LOCAL_NED_DATA) -> Result<Option<Setpoint>, SetpointError> {
+    use PositionTargetTypemask as M;
+    if s.coordinate_frame != MavFrame::MAV_FRAME_LOCAL_NED {
+        return Err(SetpointError::Unsupported);
+    }
+    let part = |v: [f32; 3], ignore: M, limit: f64| -> Result<_, SetpointError> {
+        if s.type_mask.contains(ignore) {
+            return Ok(None);
+        }
+        let v = vec3(v);
+        if v.iter().any(|x| !x.is_finite()) {
+            return Err(SetpointError::NonFinite);
+        }
+        if v.amax() > limit {
+            return Err(SetpointError::OutOfRange);
+        }
+        Ok(Some(flip(&v)))
+    };
+    let angle = |v: f32, ignore: M| -> Result<_, SetpointError> {
+        if s.type_mask.contains(ignore) {
+            return Ok(None);
+        }
+        if !v.is_finite() {
+            return Err(SetpointError::NonFinite);
+        }
+        if v.abs() > 100.0 {
+            return Err(SetpointError::OutOfRange);
+        }
+        Ok(Some(-f64::from(v)))
+    };
+    let target = LocalTarget {
+        position: part(
+            [s.x, s.y, s.z],
+            M::POSITION_TARGET_TYPEMASK_X_IGNORE
+                | M::POSITION_TARGET_TYPEMASK_Y_IGNORE
+                | M::POSITION_TARGET_TYPEMASK_Z_IGNORE,
+            LOCAL_POSITION_LIMIT_M,
+        )?,
+        velocity: part(
+            [s.vx, s.vy, s.vz],
+            M::POSITION_TARGET_TYPEMASK_VX_IGNORE
+                | M::POSITION_TARGET_TYPEMASK_VY_IGNORE
+                | M::POSITION_TARGET_TYPEMASK_VZ_IGNORE,
+            LOCAL_SPEED_LIMIT,
+        )?,
+        acceleration: part(
+            [s.afx, s.afy, s.afz],
+            M::POSITION_TARGET_TYPEMASK_AX_IGNORE
+                | M::POSITION_TARGET_TYPEMASK_AY_IGNORE
+                | M::POSITION_TARGET_TYPEMASK_AZ_IGNORE,
+            LOCAL_ACCELERATION_LIMIT,
+        )?,
+        yaw: angle(s.yaw, M::POSITION_TARGET_TYPEMASK_YAW_IGNORE)?,
+        yaw_rate: angle(s.yaw_rate, M::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)?,
+    };
+    Ok(Some(Setpoint::Local(target)))
 }
 
 fn rotors(c: &[f32]) -> Result<Option<Setpoint>, SetpointError> {
@@ -269,9 +471,45 @@ mod tests {
                 && (back.v - s.v).norm() < 1e-5
         );
         assert!((back.time - s.time).abs() < 1e-6);
-        let mut bad = o;
+        let mut bad = o.clone();
         bad.x = f32::NAN;
         assert!(parse_odometry(&bad).is_none());
+        let mut other = o;
+        other.child_frame_id = MavFrame::MAV_FRAME_LOCAL_FLU;
+        assert!(
+            parse_odometry(&other).is_none(),
+            "a velocity frame we cannot read"
+        );
+    }
+
+    #[test]
+    fn body_frd_and_local_ned_odometry_give_the_same_velocity() {
+        let s = ReportedState {
+            time: 1.0,
+            p: Vector3::new(1.0, 2.0, 3.0),
+            q: Vector4::new(0.8, 0.3, -0.2, 0.4).normalize(),
+            v: Vector3::new(-4.0, 5.0, 0.5),
+            w: Vector3::new(0.1, -0.2, 0.3),
+        };
+        let MavMessage::ODOMETRY(ned) = odometry(&s) else {
+            panic!()
+        };
+        assert_eq!(ned.child_frame_id, MavFrame::MAV_FRAME_LOCAL_NED);
+        // The same velocity as an older PX4 sends it: in the FRD body.
+        let q_ned = flip_quaternion(&s.q);
+        let v_frd = model::math::rotation(&q_ned).transpose() * flip(&s.v);
+        let mut frd = ned.clone();
+        frd.child_frame_id = MavFrame::MAV_FRAME_BODY_FRD;
+        frd.vx = v_frd.x as f32;
+        frd.vy = v_frd.y as f32;
+        frd.vz = v_frd.z as f32;
+        let (a, b) = (parse_odometry(&ned).unwrap(), parse_odometry(&frd).unwrap());
+        assert!(
+            (a.v - s.v).norm() < 1e-5 && (b.v - s.v).norm() < 1e-5,
+            "{} {}",
+            a.v,
+            b.v
+        );
     }
 
     #[test]
@@ -308,6 +546,51 @@ mod tests {
             parse_setpoint(&MavMessage::HEARTBEAT(HEARTBEAT_DATA::default())),
             Ok(None)
         );
+    }
+
+    #[test]
+    fn attitude_and_local_targets_round_trip_with_ignored_parts_as_nan() {
+        let q = Vector4::new(0.9, 0.1, -0.2, 0.3).normalize();
+        let msg = attitude_setpoint(0.0, (1, 1), &q, 0.6);
+        let Ok(Some(Setpoint::Attitude { q: back, thrust })) = parse_setpoint(&msg) else {
+            panic!("{msg:?}")
+        };
+        assert!((back - q).norm() < 1e-6 && (thrust - 0.6).abs() < 1e-6);
+        let target = LocalTarget {
+            position: Some(Vector3::new(1.0, 2.0, 3.0)),
+            yaw: Some(0.5),
+            ..LocalTarget::default()
+        };
+        let msg = local_setpoint(0.0, (1, 1), &target);
+        let MavMessage::SET_POSITION_TARGET_LOCAL_NED(raw) = &msg else {
+            panic!()
+        };
+        assert!(
+            raw.vx.is_nan() && (raw.z + 3.0).abs() < 1e-6,
+            "NED, NaN where ignored"
+        );
+        let Ok(Some(Setpoint::Local(back))) = parse_setpoint(&msg) else {
+            panic!()
+        };
+        assert!((back.position.unwrap() - Vector3::new(1.0, 2.0, 3.0)).norm() < 1e-6);
+        assert!((back.yaw.unwrap() - 0.5).abs() < 1e-6 && back.velocity.is_none());
+        // A NaN in a field the mask uses is refused, as is a target 20 km away.
+        let mut used_nan = raw.clone();
+        used_nan.x = f32::NAN;
+        let mut far = raw.clone();
+        far.x = 2e4;
+        let mut body = raw.clone();
+        body.coordinate_frame = MavFrame::MAV_FRAME_BODY_FRD;
+        for (m, e) in [
+            (used_nan, SetpointError::NonFinite),
+            (far, SetpointError::OutOfRange),
+            (body, SetpointError::Unsupported),
+        ] {
+            assert_eq!(
+                parse_setpoint(&MavMessage::SET_POSITION_TARGET_LOCAL_NED(m)),
+                Err(e)
+            );
+        }
     }
 
     #[test]

@@ -2,6 +2,11 @@
 //! `udpin:HOST:PORT` (listen; reply to the last sender), `udpout:HOST:PORT` (send to a
 //! listener), `tcpout:HOST:PORT`, `tcpin:HOST:PORT` (accept one client) and
 //! `serial:DEVICE:BAUD`.
+//!
+//! One extension of ours: `udpin:HOST:PORT,REMOTE_HOST:REMOTE_PORT` listens on the first
+//! address and, until a peer has spoken, sends to the second. That is how PX4 SITL's links
+//! are set up (`mavlink start -u 14580 -o 14540`: bound to 14580, talking to 14540 where
+//! MAVSDK listens), so a client that only listens still hears the vehicle.
 
 use std::io::{self, Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream, ToSocketAddrs, UdpSocket};
@@ -14,6 +19,24 @@ pub trait Transport: Send {
     /// True for stream transports, whose reads may split frames.
     fn is_stream(&self) -> bool;
     fn describe(&self) -> String;
+    /// The file descriptor to wait on, for waiting on several links at once ([`wait_any`]).
+    fn poll_fd(&self) -> Option<std::os::fd::RawFd> {
+        None
+    }
+}
+
+/// Wait until one of `fds` is readable or `timeout` passes; true when one is. An empty list
+/// sleeps for the timeout.
+pub fn wait_any(fds: &[std::os::fd::RawFd], timeout: Duration) -> io::Result<bool> {
+    let mut polls: Vec<libc::pollfd> = fds
+        .iter()
+        .map(|&fd| libc::pollfd {
+            fd,
+            events: libc::POLLIN,
+            revents: 0,
+        })
+        .collect();
+    ppoll(&mut polls, timeout)
 }
 
 fn resolve(host_port: &str) -> io::Result<SocketAddr> {
@@ -30,17 +53,28 @@ fn resolve(host_port: &str) -> io::Result<SocketAddr> {
 /// tick (4 ms at HZ=250), which made every zero-timeout poll cost milliseconds.
 fn wait_readable(socket: &UdpSocket, timeout: Duration) -> io::Result<bool> {
     use std::os::fd::AsRawFd;
-    let mut fd = libc::pollfd {
+    let mut fd = [libc::pollfd {
         fd: socket.as_raw_fd(),
         events: libc::POLLIN,
         revents: 0,
-    };
+    }];
+    ppoll(&mut fd, timeout)
+}
+
+fn ppoll(fds: &mut [libc::pollfd], timeout: Duration) -> io::Result<bool> {
     let ts = libc::timespec {
         tv_sec: timeout.as_secs() as libc::time_t,
         tv_nsec: libc::c_long::from(timeout.subsec_nanos() as i32),
     };
-    // SAFETY: one valid pollfd, a valid timespec, no signal mask.
-    let r = unsafe { libc::ppoll(&mut fd, 1, &ts, std::ptr::null()) };
+    // SAFETY: a valid array of pollfds of the given length, a valid timespec, no signal mask.
+    let r = unsafe {
+        libc::ppoll(
+            fds.as_mut_ptr(),
+            fds.len() as libc::nfds_t,
+            &ts,
+            std::ptr::null(),
+        )
+    };
     if r < 0 {
         let e = io::Error::last_os_error();
         return if e.kind() == io::ErrorKind::Interrupted {
@@ -62,12 +96,14 @@ fn would_block(e: &io::Error) -> bool {
 pub struct UdpIn {
     socket: UdpSocket,
     peer: Option<SocketAddr>,
+    /// Where to send before any peer has spoken (PX4 SITL's `-o` port), if anywhere.
+    default_remote: Option<SocketAddr>,
     local: String,
 }
 
 impl Transport for UdpIn {
     fn send(&mut self, bytes: &[u8]) -> io::Result<()> {
-        match self.peer {
+        match self.peer.or(self.default_remote) {
             Some(peer) => self.socket.send_to(bytes, peer).map(|_| ()),
             None => Err(io::Error::new(
                 io::ErrorKind::NotConnected,
@@ -97,7 +133,15 @@ impl Transport for UdpIn {
     }
 
     fn describe(&self) -> String {
-        format!("udpin:{}", self.local)
+        match self.default_remote {
+            Some(r) => format!("udpin:{},{r}", self.local),
+            None => format!("udpin:{}", self.local),
+        }
+    }
+
+    fn poll_fd(&self) -> Option<std::os::fd::RawFd> {
+        use std::os::fd::AsRawFd;
+        Some(self.socket.as_raw_fd())
     }
 }
 
@@ -129,11 +173,17 @@ impl Transport for UdpOut {
     fn describe(&self) -> String {
         format!("udpout:{}", self.remote)
     }
+
+    fn poll_fd(&self) -> Option<std::os::fd::RawFd> {
+        use std::os::fd::AsRawFd;
+        Some(self.socket.as_raw_fd())
+    }
 }
 
 pub struct Stream<S: Read + Write + Send> {
     inner: S,
     name: String,
+    fd: Option<std::os::fd::RawFd>,
     set_timeout: fn(&mut S, Duration) -> io::Result<()>,
 }
 
@@ -162,10 +212,15 @@ impl<S: Read + Write + Send> Transport for Stream<S> {
     fn describe(&self) -> String {
         self.name.clone()
     }
+
+    fn poll_fd(&self) -> Option<std::os::fd::RawFd> {
+        self.fd
+    }
 }
 
 /// Open a transport from an address such as `udpin:0.0.0.0:14540`.
 pub fn open(address: &str) -> io::Result<Box<dyn Transport>> {
+    use std::os::fd::AsRawFd;
     let invalid = |m: String| io::Error::new(io::ErrorKind::InvalidInput, m);
     let (scheme, rest) = address.split_once(':').ok_or_else(|| {
         invalid(format!(
@@ -174,15 +229,20 @@ pub fn open(address: &str) -> io::Result<Box<dyn Transport>> {
     })?;
     match scheme {
         "udpin" => {
-            let socket = UdpSocket::bind(resolve(rest)?)?;
+            let (local, remote) = match rest.split_once(',') {
+                Some((local, remote)) => (local, Some(resolve(remote)?)),
+                None => (rest, None),
+            };
+            let socket = UdpSocket::bind(resolve(local)?)?;
             socket.set_nonblocking(true)?;
             Ok(Box::new(UdpIn {
                 local: socket
                     .local_addr()
                     .map(|a| a.to_string())
-                    .unwrap_or_else(|_| rest.into()),
+                    .unwrap_or_else(|_| local.into()),
                 socket,
                 peer: None,
+                default_remote: remote,
             }))
         }
         "udpout" => {
@@ -201,6 +261,7 @@ pub fn open(address: &str) -> io::Result<Box<dyn Transport>> {
             let stream = TcpStream::connect_timeout(&resolve(rest)?, Duration::from_secs(5))?;
             stream.set_nodelay(true)?;
             Ok(Box::new(Stream {
+                fd: Some(stream.as_raw_fd()),
                 inner: stream,
                 name: address.into(),
                 set_timeout: |s, t| s.set_read_timeout(Some(t)),
@@ -211,6 +272,7 @@ pub fn open(address: &str) -> io::Result<Box<dyn Transport>> {
             let (stream, _) = listener.accept()?;
             stream.set_nodelay(true)?;
             Ok(Box::new(Stream {
+                fd: Some(stream.as_raw_fd()),
                 inner: stream,
                 name: address.into(),
                 set_timeout: |s, t| s.set_read_timeout(Some(t)),
@@ -223,11 +285,13 @@ pub fn open(address: &str) -> io::Result<Box<dyn Transport>> {
             let baud: u32 = baud
                 .parse()
                 .map_err(|_| invalid(format!("`{baud}` is not a baud rate")))?;
+            use serialport::SerialPort;
             let port = serialport::new(device, baud)
                 .timeout(Duration::from_millis(10))
-                .open()
+                .open_native()
                 .map_err(io::Error::other)?;
             Ok(Box::new(Stream {
+                fd: Some(port.as_raw_fd()),
                 inner: port,
                 name: address.into(),
                 set_timeout: |p, t| p.set_timeout(t).map_err(io::Error::other),
@@ -236,5 +300,46 @@ pub fn open(address: &str) -> io::Result<Box<dyn Transport>> {
         other => Err(invalid(format!(
             "unsupported transport `{other}` (udpin, udpout, tcpin, tcpout, serial)"
         ))),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn listener() -> (UdpSocket, SocketAddr) {
+        let s = UdpSocket::bind("127.0.0.1:0").unwrap();
+        s.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+        let a = s.local_addr().unwrap();
+        (s, a)
+    }
+
+    #[test]
+    fn udpin_with_a_default_remote_sends_there_until_a_peer_speaks() {
+        let (px4_client, client_addr) = listener();
+        let mut link = open(&format!("udpin:127.0.0.1:0,{client_addr}")).unwrap();
+        link.send(b"hello").unwrap();
+        let mut buf = [0u8; 16];
+        let (n, from) = px4_client.recv_from(&mut buf).unwrap();
+        assert_eq!(&buf[..n], b"hello");
+        // A peer that speaks is answered from then on.
+        let (peer, _) = listener();
+        peer.send_to(b"x", from).unwrap();
+        assert!(wait_any(&[link.poll_fd().unwrap()], Duration::from_secs(2)).unwrap());
+        assert_eq!(link.recv(&mut buf, Duration::from_millis(100)).unwrap(), 1);
+        link.send(b"reply").unwrap();
+        let (n, _) = peer.recv_from(&mut buf).unwrap();
+        assert_eq!(&buf[..n], b"reply");
+        assert!(link.describe().ends_with(&client_addr.to_string()));
+    }
+
+    #[test]
+    fn plain_udpin_has_nobody_to_send_to_before_a_peer() {
+        let mut link = open("udpin:127.0.0.1:0").unwrap();
+        assert_eq!(
+            link.send(b"x").unwrap_err().kind(),
+            io::ErrorKind::NotConnected
+        );
+        assert!(!wait_any(&[link.poll_fd().unwrap()], Duration::from_millis(5)).unwrap());
     }
 }

@@ -30,6 +30,10 @@ pub struct RxStats {
     pub v1_rejected: u64,
     /// Well-formed messages refused by the receiver (wrong system id, out-of-range values).
     pub rejected: u64,
+    /// Well-formed frames from another system or component that the receiver does not
+    /// listen to (a camera's heartbeat, a ground station forwarded by the autopilot): not
+    /// an error, and never acted on.
+    pub foreign: u64,
 }
 
 impl RxStats {
@@ -56,10 +60,32 @@ pub struct Frame {
     pub span: (usize, usize),
 }
 
+/// A COMMAND_LONG or COMMAND_INT whose command id the dialect does not define: a receiver
+/// still owes it a COMMAND_ACK (MAV_RESULT_UNSUPPORTED), as PX4 sends.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct UnknownCommand {
+    pub header: MavHeader,
+    pub command: u16,
+    pub target_system: u8,
+    pub target_component: u8,
+}
+
 /// Split `bytes` into frames, appending the good ones to `out` and counting everything.
 /// Stream transports pass whatever arrived; a frame cut at the end is counted as truncated
 /// (datagram transports never split frames).
 pub fn decode(bytes: &[u8], accept_v1: bool, stats: &mut RxStats, out: &mut Vec<Frame>) {
+    decode_all(bytes, accept_v1, stats, out, &mut Vec::new());
+}
+
+/// [`decode`], and commands with an id the dialect lacks into `unknown` (counted as
+/// `bad_payload` as well: we cannot act on them, only refuse them).
+pub fn decode_all(
+    bytes: &[u8],
+    accept_v1: bool,
+    stats: &mut RxStats,
+    out: &mut Vec<Frame>,
+    unknown: &mut Vec<UnknownCommand>,
+) {
     let mut i = 0;
     while i < bytes.len() {
         let stx = bytes[i];
@@ -87,7 +113,10 @@ pub fn decode(bytes: &[u8], accept_v1: bool, stats: &mut RxStats, out: &mut Vec<
                 match e {
                     FrameError::Crc => stats.bad_crc += 1,
                     FrameError::UnknownId => stats.unknown_id += 1,
-                    FrameError::Payload => stats.bad_payload += 1,
+                    FrameError::Payload(command) => {
+                        stats.bad_payload += 1;
+                        unknown.extend(command);
+                    }
                     FrameError::Truncated => {}
                 }
                 // Resynchronise on the next start marker after this one.
@@ -101,7 +130,27 @@ enum FrameError {
     Truncated,
     Crc,
     UnknownId,
-    Payload,
+    /// The payload does not decode; for a command, what is known of it.
+    Payload(Option<UnknownCommand>),
+}
+
+const COMMAND_INT_ID: u32 = 75;
+const COMMAND_LONG_ID: u32 = 76;
+
+/// The command id and targets of a COMMAND_LONG / COMMAND_INT payload that the dialect could
+/// not decode (both keep `command: u16` at byte 28 and the targets at 30 and 31; MAVLink 2
+/// trims trailing zero bytes, so a short payload reads as zeros).
+fn unknown_command(id: u32, payload: &[u8], header: MavHeader) -> Option<UnknownCommand> {
+    if id != COMMAND_INT_ID && id != COMMAND_LONG_ID {
+        return None;
+    }
+    let byte = |i: usize| payload.get(i).copied().unwrap_or(0);
+    Some(UnknownCommand {
+        header,
+        command: u16::from(byte(28)) | u16::from(byte(29)) << 8,
+        target_system: byte(30),
+        target_component: byte(31),
+    })
 }
 
 fn decode_one(b: &[u8], _stats: &mut RxStats) -> Result<(Frame, usize), FrameError> {
@@ -141,12 +190,13 @@ fn decode_one(b: &[u8], _stats: &mut RxStats) -> Result<(Frame, usize), FrameErr
     } else {
         MavlinkVersion::V1
     };
-    let message = MavMessage::parse(version, id, payload).map_err(|_| FrameError::Payload)?;
     let header = MavHeader {
         system_id: sys.into(),
         component_id: comp,
         sequence: seq,
     };
+    let message = MavMessage::parse(version, id, payload)
+        .map_err(|_| FrameError::Payload(unknown_command(id, payload, header)))?;
     Ok((
         Frame {
             header,
@@ -157,6 +207,26 @@ fn decode_one(b: &[u8], _stats: &mut RxStats) -> Result<(Frame, usize), FrameErr
         },
         total,
     ))
+}
+
+/// Put `command` into an encoded, unsigned MAVLink 2 COMMAND_ACK frame and fix its CRC: the
+/// ack of a command id the dialect lacks (its `MavCmd` cannot hold the id).
+pub fn patch_ack_command(frame: &mut [u8], command: u16) {
+    const COMMAND_ACK_ID: u32 = 77;
+    let header_len = 10;
+    if frame.len() < header_len + 4 || frame[0] != STX_V2 || frame[2] & IFLAG_SIGNED != 0 {
+        return;
+    }
+    let len = usize::from(frame[1]);
+    if len < 2 || frame.len() < header_len + len + 2 {
+        return;
+    }
+    frame[header_len..header_len + 2].copy_from_slice(&command.to_le_bytes());
+    let crc = mavlink::calculate_crc(
+        &frame[1..header_len + len],
+        MavMessage::extra_crc(COMMAND_ACK_ID),
+    );
+    frame[header_len + len..header_len + len + 2].copy_from_slice(&crc.to_le_bytes());
 }
 
 /// Encode one message as a MAVLink 2 frame, appended to `out`.
@@ -233,6 +303,51 @@ mod tests {
             assert!(out.is_empty());
             assert!(check(&stats), "{stats:?}");
         }
+    }
+
+    #[test]
+    fn a_command_the_dialect_lacks_is_reported_for_its_ack() {
+        let mut bytes = Vec::new();
+        encode(
+            MavHeader {
+                system_id: 255,
+                component_id: 190,
+                sequence: 0,
+            },
+            &MavMessage::COMMAND_LONG(mavlink::dialects::common::COMMAND_LONG_DATA {
+                target_system: 1,
+                target_component: 1,
+                ..Default::default()
+            }),
+            &mut bytes,
+        );
+        // Patch the command id to 60000 (undefined) and fix the CRC.
+        let (header_len, len) = (10, usize::from(bytes[1]));
+        let mut payload = bytes[header_len..header_len + len].to_vec();
+        payload.resize(33, 0);
+        payload[28..30].copy_from_slice(&60000u16.to_le_bytes());
+        let mut frame = bytes[..header_len].to_vec();
+        frame[1] = payload.len() as u8;
+        frame.extend(&payload);
+        let crc = mavlink::calculate_crc(&frame[1..], MavMessage::extra_crc(76));
+        frame.extend(crc.to_le_bytes());
+        let (mut stats, mut out, mut unknown) = (RxStats::default(), Vec::new(), Vec::new());
+        decode_all(&frame, false, &mut stats, &mut out, &mut unknown);
+        assert!(out.is_empty());
+        assert_eq!(stats.bad_payload, 1);
+        assert_eq!(
+            unknown,
+            [UnknownCommand {
+                header: MavHeader {
+                    system_id: 255,
+                    component_id: 190,
+                    sequence: 0
+                },
+                command: 60000,
+                target_system: 1,
+                target_component: 1
+            }]
+        );
     }
 
     #[test]

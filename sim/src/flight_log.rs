@@ -76,7 +76,13 @@ mod tests {
         )
         .unwrap();
         let mut physics = Physics::new(&v, None, Vector3::zeros(), &SimSettings::default());
-        let fc = FlightController::new(&v, 0.02, 0.5, 1.0);
+        let fc = FlightController::new(
+            &v,
+            0.02,
+            crate::params::Params::px4_defaults(0.5, 10.0, 1),
+            1.0,
+            nalgebra::Vector3::zeros(),
+        );
         let mut log = FlightLog::new(0.01);
         let steps = (0.1 / physics.dt()).round() as usize;
         for _ in 0..steps {

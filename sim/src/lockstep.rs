@@ -90,6 +90,7 @@ impl Hal for LockstepHal {
             armed: self.sim.fc.armed(),
             mode: FcMode::from_px4(self.sim.fc.mode().px4_custom_mode()),
             state_age: Some(std::time::Duration::ZERO),
+            taken_over: None,
             rx: self.sim.rx,
             tx_frames: self.tx_frames,
             tx_errors: 0,

@@ -1,12 +1,22 @@
 //! `sim`: a simulated quadrotor that behaves like a PX4 flight controller on MAVLink.
 //!
-//! `sim --vehicle configs/vehicles/rpg.toml --track configs/tracks/split_s.toml --mavlink udpin:127.0.0.1:14540`
+//! `sim --vehicle configs/vehicles/rpg.toml --track configs/tracks/split_s.toml`
+//!
+//! With no link flags it serves PX4 SITL's two links: the offboard API on 14580 (talking to
+//! 14540, where MAVSDK and our controller listen) and the ground station on 18570 (talking to
+//! 14550, where QGroundControl listens).
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use hal::transport;
 use model::config;
+use sim::link::LinkMode;
 use sim::{Sim, SimSettings};
+
+/// PX4 SITL's offboard-API link (`mavlink start -u 14580 -o 14540 -m onboard`).
+const PX4_SITL_OFFBOARD: &str = "udpin:0.0.0.0:14580,127.0.0.1:14540";
+/// PX4 SITL's ground-station link (`mavlink start -u 18570 -o 14550`).
+const PX4_SITL_GCS: &str = "udpin:0.0.0.0:18570,127.0.0.1:14550";
 use std::path::PathBuf;
 
 #[derive(Parser)]
@@ -23,9 +33,15 @@ struct Cli {
     /// starts on the ground below the track's start.
     #[arg(long)]
     track: Option<PathBuf>,
-    /// MAVLink address to serve, e.g. udpin:127.0.0.1:14540.
-    #[arg(long, default_value = "udpin:127.0.0.1:14540")]
-    mavlink: String,
+    /// An offboard-API link (PX4's onboard mode), repeatable: e.g. udpin:127.0.0.1:14540, or
+    /// PX4 SITL's `udpin:0.0.0.0:14580,127.0.0.1:14540` (listen on 14580, talk to 14540
+    /// until a peer speaks). Default: PX4 SITL's, unless `--gcs` alone is given.
+    #[arg(long)]
+    mavlink: Vec<String>,
+    /// A ground-station link (PX4's normal mode with SITL's rates), repeatable. Default, when
+    /// no link flag is given: `udpin:0.0.0.0:18570,127.0.0.1:14550`.
+    #[arg(long)]
+    gcs: Vec<String>,
     /// Optional `[sim]` settings file; flags override it.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -131,23 +147,50 @@ fn main() -> Result<()> {
     {
         bail!("--duration must be a positive number of seconds");
     }
-    let mut link = transport::open(&cli.mavlink)
-        .with_context(|| format!("cannot serve MAVLink on {}", cli.mavlink))?;
+    let (onboard, gcs) = if cli.mavlink.is_empty() && cli.gcs.is_empty() {
+        (
+            vec![PX4_SITL_OFFBOARD.to_string()],
+            vec![PX4_SITL_GCS.to_string()],
+        )
+    } else {
+        (cli.mavlink.clone(), cli.gcs.clone())
+    };
     let mut sim = Sim::new(&vehicle, track.as_ref(), settings);
+    let mut transports = Vec::new();
+    for (i, (address, mode)) in onboard
+        .iter()
+        .map(|a| (a, LinkMode::Onboard))
+        .chain(gcs.iter().map(|a| (a, LinkMode::GroundStation)))
+        .enumerate()
+    {
+        transports.push(
+            transport::open(address)
+                .with_context(|| format!("cannot serve MAVLink on {address}"))?,
+        );
+        // Link 0 exists from the start (onboard); the rest are added in order.
+        if i == 0 && mode != LinkMode::Onboard {
+            bail!("the first link must be an offboard-API link (--mavlink)");
+        }
+        if i > 0 {
+            sim.add_link(mode);
+        }
+    }
     if cli.log.is_some() {
         sim.enable_log(0.01);
     }
     tracing::info!(
         vehicle = vehicle.name,
         track = track.as_ref().map(|t| t.name.as_str()).unwrap_or("none"),
-        mavlink = cli.mavlink,
+        links = ?onboard.iter().chain(&gcs).collect::<Vec<_>>(),
         lockstep = cli.lockstep,
         "sim ready"
     );
 
+    let mut links: Vec<&mut dyn transport::Transport> =
+        transports.iter_mut().map(|t| t.as_mut() as _).collect();
     let served = sim::serve::run(
         &mut sim,
-        link.as_mut(),
+        &mut links,
         &sim::serve::ServeOptions {
             lockstep: cli.lockstep,
             duration: cli.duration,

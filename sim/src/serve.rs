@@ -1,7 +1,7 @@
-//! The simulator's service loop over a transport, in real time or in lockstep.
+//! The simulator's service loop over its links, in real time or in lockstep.
 
-use crate::Sim;
-use hal::transport::Transport;
+use crate::{Outgoing, Sim};
+use hal::transport::{self, Transport};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -26,10 +26,60 @@ pub struct ServeReport {
     pub clock_slips: u64,
 }
 
-/// Serve until the duration is reached or `stop` is set.
-pub fn run(sim: &mut Sim, link: &mut dyn Transport, opts: &ServeOptions) -> ServeReport {
+/// Wait up to `timeout` for any link to have input, then take in everything that is there
+/// (each link's bytes tagged with its index). Links without a file descriptor (test links)
+/// are waited on through the first one's `recv`.
+fn receive_all(
+    sim: &mut Sim,
+    links: &mut [&mut dyn Transport],
+    buf: &mut [u8],
+    timeout: Duration,
+    out: &mut Vec<Outgoing>,
+) -> crate::sim::Received {
+    let fds: Option<Vec<_>> = links.iter().map(|l| l.poll_fd()).collect();
+    let mut first_timeout = Duration::ZERO;
+    match fds {
+        Some(fds) => {
+            if let Err(e) = transport::wait_any(&fds, timeout) {
+                tracing::warn!("waiting for the links: {e}");
+            }
+        }
+        None => first_timeout = timeout,
+    }
+    let mut got = crate::sim::Received::default();
+    for (i, link) in links.iter_mut().enumerate() {
+        let mut wait = if i == 0 {
+            first_timeout
+        } else {
+            Duration::ZERO
+        };
+        // A bounded drain: a flood on one link cannot starve the physics.
+        for _ in 0..64 {
+            let n = match link.recv(buf, wait) {
+                Ok(n) => n,
+                Err(e) => {
+                    tracing::warn!("receive error on {}: {e}", link.describe());
+                    std::thread::sleep(Duration::from_millis(10));
+                    0
+                }
+            };
+            wait = Duration::ZERO;
+            if n == 0 {
+                break;
+            }
+            let r = sim.receive_on(i, &buf[..n], out);
+            got.setpoints += r.setpoints;
+            got.commands += r.commands;
+        }
+    }
+    got
+}
+
+/// Serve until the duration is reached or `stop` is set. `links[i]` is the simulator's
+/// link `i` (see [`Sim::add_link`]).
+pub fn run(sim: &mut Sim, links: &mut [&mut dyn Transport], opts: &ServeOptions) -> ServeReport {
     let mut buf = vec![0u8; 4096];
-    let mut out: Vec<Vec<u8>> = Vec::new();
+    let mut out: Vec<Outgoing> = Vec::new();
     let mut report = ServeReport::default();
     // Simulated time = wall-clock time since `started` minus the total slip.
     let started = Instant::now();
@@ -57,19 +107,7 @@ pub fn run(sim: &mut Sim, link: &mut dyn Transport, opts: &ServeOptions) -> Serv
             let now = started.elapsed().as_secs_f64() - report.clock_slip_s;
             Duration::from_secs_f64((due - now).max(0.0))
         };
-        let n = match link.recv(&mut buf, timeout) {
-            Ok(n) => n,
-            Err(e) => {
-                tracing::warn!("receive error: {e}");
-                std::thread::sleep(Duration::from_millis(10));
-                0
-            }
-        };
-        let got = if n > 0 {
-            sim.receive(&buf[..n], &mut out)
-        } else {
-            Default::default()
-        };
+        let got = receive_all(sim, links, &mut buf, timeout, &mut out);
         if opts.lockstep {
             if got.setpoints > 0 {
                 sim.advance(step * got.setpoints as f64);
@@ -103,9 +141,11 @@ pub fn run(sim: &mut Sim, link: &mut dyn Transport, opts: &ServeOptions) -> Serv
             }
             sim.telemetry(&mut out, false);
         }
-        for datagram in out.drain(..) {
+        for o in out.drain(..) {
             // Before any client has spoken there is nobody to send to: not an error.
-            let _ = link.send(&datagram);
+            if let Some(link) = links.get_mut(o.link) {
+                let _ = link.send(&o.bytes);
+            }
         }
         if sim.time() - last_log >= 1.0 {
             last_log = sim.time();

@@ -10,8 +10,6 @@ pub struct SimSettings {
     pub seed: u64,
     /// Physics rate [Hz] (default 1000).
     pub physics_hz: f64,
-    /// State messages (ODOMETRY + HIGHRES_IMU) per second in real time (default 250).
-    pub state_hz: f64,
     /// True vehicle = configured vehicle with these scales (model mismatch; default 1).
     pub mass_scale: f64,
     pub inertia_scale: f64,
@@ -29,10 +27,18 @@ pub struct SimSettings {
     pub velocity_noise: f64,
     pub attitude_noise: f64,
     pub rate_noise: f64,
-    /// Offboard loss: no setpoint for this long [s] switches to position hold ...
+    /// Offboard loss: no setpoint for this long [s] starts the failsafe (PX4's COM_OF_LOSS_T,
+    /// default 1.0; a parameter the flight controller serves and a client may set) ...
     pub offboard_timeout: f64,
-    /// ... and after holding this long [s], to landing.
+    /// ... which holds position and, after holding this long [s], lands (our stand-in for
+    /// PX4's RC-loss failsafe that follows without RC; default 3).
     pub hold_before_land: f64,
+    /// PX4's COM_DISARM_PRFLT: an armed vehicle that has not taken off after this long [s]
+    /// disarms (default 10; 0 or less: never).
+    pub disarm_preflight: f64,
+    /// Geodetic position of the world's origin: latitude [deg], longitude [deg], altitude
+    /// above mean sea level [m] (default PX4 SITL's, 47.397742, 8.545594, 488).
+    pub origin: [f64; 3],
     /// Lockstep: simulated time per received setpoint [s] (default 0.01, a 100 Hz client).
     pub lockstep_step: f64,
     /// Real time: a wake-up later than this [s] behind the wall clock pauses the world for
@@ -55,7 +61,6 @@ impl Default for SimSettings {
         SimSettings {
             seed: 1,
             physics_hz: 1000.0,
-            state_hz: 250.0,
             mass_scale: 1.0,
             inertia_scale: 1.0,
             drag_scale: 1.0,
@@ -67,8 +72,10 @@ impl Default for SimSettings {
             velocity_noise: 0.0,
             attitude_noise: 0.0,
             rate_noise: 0.0,
-            offboard_timeout: 0.5,
+            offboard_timeout: 1.0,
             hold_before_land: 3.0,
+            disarm_preflight: 10.0,
+            origin: [47.397742, 8.545594, 488.0],
             lockstep_step: 0.01,
             max_catch_up: 0.02,
             crash_speed: 2.0,
@@ -97,7 +104,6 @@ impl SimSettings {
     pub fn validate(&self) -> Result<(), String> {
         let positive = [
             ("physics_hz", self.physics_hz),
-            ("state_hz", self.state_hz),
             ("mass_scale", self.mass_scale),
             ("inertia_scale", self.inertia_scale),
             ("gust_time_constant", self.gust_time_constant),
@@ -126,6 +132,19 @@ impl SimSettings {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("sim.{k} must be a non-negative number, got {v}"));
             }
+        }
+        if !self.disarm_preflight.is_finite() {
+            return Err("sim.disarm_preflight must be a number".into());
+        }
+        let [lat, lon, alt] = self.origin;
+        if !((-89.0..=89.0).contains(&lat)
+            && (-180.0..=180.0).contains(&lon)
+            && (-500.0..=9000.0).contains(&alt))
+        {
+            return Err(format!(
+                "sim.origin must be [latitude within ±89°, longitude within ±180°, altitude -500..9000 m], got {:?}",
+                self.origin
+            ));
         }
         if self.wind.iter().any(|w| !w.is_finite()) {
             return Err("sim.wind must hold finite numbers".into());

@@ -1,12 +1,17 @@
-//! The simulator as a flight controller on the wire: physics + autopilot + the MAVLink
-//! endpoint (commands, setpoints, TIMESYNC in; HEARTBEAT, ODOMETRY, HIGHRES_IMU, SYS_STATUS,
-//! STATUSTEXT, COMMAND_ACK out). Byte buffers in and out, no sockets: the binary owns those.
+//! The simulator as a flight controller on the wire: physics + autopilot + its MAVLink
+//! endpoint on one or more links, as PX4 SITL runs them (an offboard-API link and a
+//! ground-station link). Byte buffers in and out, tagged with their link; no sockets: the
+//! binary owns those. The command, parameter and mission protocols are in [`crate::protocol`],
+//! the telemetry in [`crate::telemetry`], the per-link stream rates in [`crate::link`].
 
-use crate::fc::{FlightController, Mode};
+use crate::fc::FlightController;
+use crate::link::{Link, LinkMode, id};
+use crate::params::Params;
 use crate::physics::Physics;
 use crate::settings::SimSettings;
+use crate::telemetry::{Geodetic, Snapshot};
 use hal::messages::{self, ReportedState, SetpointError};
-use hal::wire::{self, Frame, RxStats};
+use hal::wire::{self, Frame, RxStats, UnknownCommand};
 use mavlink::dialects::common::*;
 use mavlink::{MavHeader, Message};
 use model::Vehicle;
@@ -21,21 +26,33 @@ pub struct Received {
     pub commands: usize,
 }
 
+/// One datagram (or stream chunk) to send, and the link it goes out on.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Outgoing {
+    pub link: usize,
+    pub bytes: Vec<u8>,
+}
+
+/// Flight time a full battery lasts in the simulator [s] (BATTERY_STATUS, SYS_STATUS).
+const BATTERY_ENDURANCE_S: f64 = 900.0;
+
 pub struct Sim {
     pub physics: Physics,
     pub fc: FlightController,
     pub settings: SimSettings,
     noise: Rng,
-    sequence: u8,
     pub rx: RxStats,
     frames: Vec<Frame>,
-    next_heartbeat: f64,
-    next_state: f64,
-    next_status: f64,
+    unknown: Vec<UnknownCommand>,
+    links: Vec<Link>,
+    due: Vec<u32>,
     statustext: Vec<String>,
     crash_reported: bool,
     gates_reported: usize,
     reported: ReportedState,
+    origin: Geodetic,
+    /// Armed time so far [s], which drains the battery.
+    armed_time: f64,
     log: Option<crate::flight_log::FlightLog>,
 }
 
@@ -46,30 +63,41 @@ fn quaternion_noise(q: &Vector4<f64>, rot: &Vector3<f64>) -> Vector4<f64> {
 }
 
 impl Sim {
-    /// A simulator whose vehicle sits on the ground below the track's start (or the origin).
+    /// A simulator whose vehicle sits on the ground below the track's start (or the origin),
+    /// with one link in PX4's onboard mode (link 0; [`Sim::add_link`] adds more).
     pub fn new(vehicle: &Vehicle, track: Option<&Track>, settings: SimSettings) -> Sim {
         let spawn = track
             .map(|t| t.start.position)
             .unwrap_or_else(Vector3::zeros);
         let physics = Physics::new(vehicle, track, spawn, &settings);
+        let params = Params::px4_defaults(
+            settings.offboard_timeout,
+            settings.disarm_preflight,
+            settings.system_id,
+        );
         let fc = FlightController::new(
             vehicle,
             settings.motor_time_constant,
-            settings.offboard_timeout,
+            params,
             settings.hold_before_land,
+            physics.state().p,
         );
         let noise = Rng::new(settings.seed);
+        let origin = Geodetic {
+            lat_deg: settings.origin[0],
+            lon_deg: settings.origin[1],
+            alt_m: settings.origin[2],
+        };
         let mut sim = Sim {
             physics,
             fc,
             settings,
             noise,
-            sequence: 0,
             rx: RxStats::default(),
             frames: Vec::new(),
-            next_heartbeat: 0.0,
-            next_state: 0.0,
-            next_status: 0.0,
+            unknown: Vec::new(),
+            links: vec![Link::new(LinkMode::Onboard)],
+            due: Vec::new(),
             statustext: Vec::new(),
             crash_reported: false,
             gates_reported: 0,
@@ -80,10 +108,26 @@ impl Sim {
                 v: Vector3::zeros(),
                 w: Vector3::zeros(),
             },
+            origin,
+            armed_time: 0.0,
             log: None,
         };
         sim.sample_report();
         sim
+    }
+
+    /// Add a link in `mode`; its index tags what it receives and what goes out on it.
+    pub fn add_link(&mut self, mode: LinkMode) -> usize {
+        self.links.push(Link::new(mode));
+        self.links.len() - 1
+    }
+
+    pub fn link_count(&self) -> usize {
+        self.links.len()
+    }
+
+    pub(crate) fn link_mut(&mut self, link: usize) -> &mut Link {
+        &mut self.links[link]
     }
 
     pub fn time(&self) -> f64 {
@@ -108,6 +152,9 @@ impl Sim {
             .update(now, &self.physics.state(), self.physics.on_ground());
         self.physics.command_motors(&cmd);
         self.physics.step();
+        if self.fc.armed() {
+            self.armed_time += self.physics.dt();
+        }
         if let Some(log) = &mut self.log {
             log.record(&self.physics, &self.fc);
         }
@@ -162,20 +209,39 @@ impl Sim {
         self.reported
     }
 
-    fn header(&mut self) -> MavHeader {
-        self.sequence = self.sequence.wrapping_add(1);
-        MavHeader {
-            system_id: self.settings.system_id.into(),
-            component_id: 1,
-            sequence: self.sequence,
+    /// What the telemetry is built from now.
+    pub fn snapshot(&self) -> Snapshot {
+        Snapshot {
+            state: self.reported,
+            specific_force: self.physics.specific_force(),
+            armed: self.fc.armed(),
+            mode: self.fc.mode(),
+            failsafe: self.fc.in_failsafe(),
+            crashed: self.physics.crash().is_some(),
+            on_ground: self.physics.on_ground(),
+            home: self.fc.home(),
+            origin: self.origin,
+            rx_errors: self.rx.errors().min(u64::from(u16::MAX)) as u16,
+            battery: (1.0 - self.armed_time / BATTERY_ENDURANCE_S).max(0.0),
         }
     }
 
-    fn push(&mut self, msg: &MavMessage, out: &mut Vec<Vec<u8>>) {
-        let header = self.header();
+    /// Encode `msg` as ours (system id, component 1) for `link`.
+    pub(crate) fn push(&mut self, link: usize, msg: &MavMessage, out: &mut Vec<Outgoing>) {
+        let header = MavHeader {
+            system_id: self.settings.system_id.into(),
+            component_id: 1,
+            sequence: self.links[link].next_sequence(),
+        };
         let mut bytes = Vec::with_capacity(64);
         wire::encode(header, msg, &mut bytes);
-        out.push(bytes);
+        out.push(Outgoing { link, bytes });
+    }
+
+    fn push_all(&mut self, msg: &MavMessage, out: &mut Vec<Outgoing>) {
+        for link in 0..self.links.len() {
+            self.push(link, msg, out);
+        }
     }
 
     fn allowed(&self, sender: u32) -> bool {
@@ -187,17 +253,31 @@ impl Sim {
                 .any(|id| u32::from(*id) == sender)
     }
 
-    /// Take in one datagram (or stream chunk); replies are appended to `out`.
-    pub fn receive(&mut self, bytes: &[u8], out: &mut Vec<Vec<u8>>) -> Received {
+    /// Take in one datagram (or stream chunk) on link 0; replies are appended to `out`.
+    pub fn receive(&mut self, bytes: &[u8], out: &mut Vec<Outgoing>) -> Received {
+        self.receive_on(0, bytes, out)
+    }
+
+    /// Take in one datagram (or stream chunk) that arrived on `link`. Replies go out on the
+    /// same link; what is not for this flight controller alone is forwarded to the others
+    /// (PX4's `-f`), so a ground station sees a companion computer's component.
+    pub fn receive_on(&mut self, link: usize, bytes: &[u8], out: &mut Vec<Outgoing>) -> Received {
         let mut frames = std::mem::take(&mut self.frames);
+        let mut unknown = std::mem::take(&mut self.unknown);
         frames.clear();
+        unknown.clear();
         let before = self.rx;
-        wire::decode(bytes, false, &mut self.rx, &mut frames);
+        wire::decode_all(bytes, false, &mut self.rx, &mut frames, &mut unknown);
         let mut got = Received::default();
         for f in &frames {
-            self.handle(f, out, &mut got);
+            let raw = &bytes[f.span.0..f.span.0 + f.span.1];
+            self.handle(link, f, raw, out, &mut got);
+        }
+        for u in &unknown {
+            crate::protocol::unknown_command(self, link, u, out);
         }
         self.frames = frames;
+        self.unknown = unknown;
         let errors = self.rx.errors() - before.errors();
         if errors > 0 {
             tracing::debug!(
@@ -209,166 +289,110 @@ impl Sim {
         got
     }
 
-    fn handle(&mut self, f: &Frame, out: &mut Vec<Vec<u8>>, got: &mut Received) {
+    fn handle(
+        &mut self,
+        link: usize,
+        f: &Frame,
+        raw: &[u8],
+        out: &mut Vec<Outgoing>,
+        got: &mut Received,
+    ) {
         let ours = u32::from(self.settings.system_id);
+        if f.header.system_id == ours && f.header.component_id == 1 {
+            // Our own frame come back (a loop in the network): never act on it.
+            return;
+        }
         if !self.allowed(f.header.system_id) {
             self.rx.rejected += 1;
             return;
         }
-        let now = self.physics.time();
-        let state = self.physics.state();
-        match &f.message {
-            MavMessage::COMMAND_LONG(c) => {
-                if c.target_system != 0 && u32::from(c.target_system) != ours {
-                    self.rx.rejected += 1;
-                    return;
-                }
-                got.commands += 1;
-                let params = [
-                    c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
-                ];
-                let result = if params.iter().any(|p| !p.is_finite()) {
-                    self.rx.rejected += 1;
-                    MavResult::MAV_RESULT_DENIED
-                } else {
-                    self.fc.command(
-                        c.command,
-                        params,
-                        now,
-                        &state,
-                        self.physics.on_ground(),
-                        self.physics.crash().is_some(),
-                    )
-                };
-                let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
-                    command: c.command,
-                    result,
-                    progress: 0,
-                    result_param2: 0,
-                    target_system: f.header.system_id as u8,
-                    target_component: f.header.component_id,
+        let target_system = f.message.target_system_id().map(u32::from);
+        let target_component = f.message.target_component_id();
+        // PX4 forwards everything except what is addressed to itself alone.
+        let for_us_alone = target_system == Some(ours) && target_component == Some(1);
+        if !for_us_alone && self.links.len() > 1 {
+            for other in (0..self.links.len()).filter(|&l| l != link) {
+                out.push(Outgoing {
+                    link: other,
+                    bytes: raw.to_vec(),
                 });
-                self.push(&ack, out);
-                self.push_heartbeat(out);
             }
-            // Deprecated in common.xml but still what pymavlink's set_mode() sends.
-            #[allow(deprecated)]
-            MavMessage::SET_MODE(m) => {
-                if u32::from(m.target_system) != ours {
-                    self.rx.rejected += 1;
-                    return;
-                }
-                let (main, sub) = messages::px4::decode(m.custom_mode);
-                self.fc.set_mode(main, sub, now, &state);
+        }
+        let for_us = |t: Option<u32>| t.is_none_or(|t| t == 0 || t == ours);
+        if !for_us(target_system) || target_component.is_some_and(|c| c != 0 && c != 1) {
+            return;
+        }
+        if crate::protocol::handle(self, link, f, out, got) {
+            return;
+        }
+        match messages::parse_setpoint(&f.message) {
+            Ok(Some(sp)) => {
+                got.setpoints += 1;
+                let now = self.physics.time();
+                self.fc.on_setpoint(sp, now);
             }
-            MavMessage::TIMESYNC(t) => {
-                if t.tc1 == 0 {
-                    let reply = MavMessage::TIMESYNC(TIMESYNC_DATA {
-                        tc1: (now * 1e9) as i64,
-                        ts1: t.ts1,
-                        target_system: f.header.system_id as u8,
-                        target_component: f.header.component_id,
-                    });
-                    self.push(&reply, out);
-                }
+            Ok(None) => {}
+            Err(e) => {
+                self.rx.rejected += 1;
+                let why = match e {
+                    SetpointError::NonFinite => "non-finite",
+                    SetpointError::OutOfRange => "out of range",
+                    SetpointError::Unsupported => "unsupported",
+                };
+                tracing::debug!(
+                    "refused a {why} setpoint from system {}",
+                    f.header.system_id
+                );
             }
-            msg => match messages::parse_setpoint(msg) {
-                Ok(Some(sp)) => {
-                    if let Some(target) = msg.target_system_id()
-                        && target != 0
-                        && u32::from(target) != ours
-                    {
-                        self.rx.rejected += 1;
-                        return;
-                    }
-                    got.setpoints += 1;
-                    self.fc.on_setpoint(sp, now);
-                }
-                Ok(None) => {}
-                Err(e) => {
-                    self.rx.rejected += 1;
-                    let why = match e {
-                        SetpointError::NonFinite => "non-finite",
-                        SetpointError::OutOfRange => "out of range",
-                        SetpointError::Unsupported => "unsupported",
-                    };
-                    tracing::debug!(
-                        "refused a {why} setpoint from system {}",
-                        f.header.system_id
-                    );
-                }
-            },
         }
     }
 
-    fn push_heartbeat(&mut self, out: &mut Vec<Vec<u8>>) {
-        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-            | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED;
-        if self.fc.armed() {
-            base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+    /// Send `message` once on `link` (a request or a stream); false if we have no such
+    /// message.
+    pub(crate) fn send_message(
+        &mut self,
+        link: usize,
+        message: u32,
+        out: &mut Vec<Outgoing>,
+    ) -> bool {
+        match self.snapshot().message(message) {
+            Some(msg) => {
+                self.push(link, &msg, out);
+                true
+            }
+            None => false,
         }
-        if self.fc.mode() == Mode::Offboard {
-            base |= MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
-        }
-        let status = if self.physics.crash().is_some() {
-            MavState::MAV_STATE_CRITICAL
-        } else if self.fc.armed() {
-            MavState::MAV_STATE_ACTIVE
-        } else {
-            MavState::MAV_STATE_STANDBY
-        };
-        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: self.fc.mode().px4_custom_mode(),
-            mavtype: MavType::MAV_TYPE_QUADROTOR,
-            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
-            base_mode: base,
-            system_status: status,
-            mavlink_version: 3,
-        });
-        self.push(&hb, out);
     }
 
-    fn push_state(&mut self, out: &mut Vec<Vec<u8>>) {
-        let r = self.reported;
-        self.push(&messages::odometry(&r), out);
-        let imu = messages::highres_imu(r.time, &self.physics.specific_force(), &r.w);
-        self.push(&imu, out);
-    }
-
-    /// Messages due at the current simulated time; `force_state` sends the state now (lockstep).
-    pub fn telemetry(&mut self, out: &mut Vec<Vec<u8>>, force_state: bool) {
+    /// Messages due at the current simulated time on every link. `force_state` (lockstep:
+    /// a setpoint was just flown) sends ODOMETRY and HIGHRES_IMU now on the links that stream
+    /// them, and only then: one state per step.
+    pub fn telemetry(&mut self, out: &mut Vec<Outgoing>, force_state: bool) {
         let now = self.physics.time();
-        if now >= self.next_heartbeat {
-            self.next_heartbeat = now + 1.0;
-            self.push_heartbeat(out);
+        let snapshot = self.snapshot();
+        let mut due = std::mem::take(&mut self.due);
+        for link in 0..self.links.len() {
+            due.clear();
+            self.links[link].due(now, &mut due);
+            if force_state {
+                due.retain(|m| *m != id::ODOMETRY && *m != id::HIGHRES_IMU);
+                for m in [id::ODOMETRY, id::HIGHRES_IMU] {
+                    if self.links[link].streams(m) {
+                        due.push(m);
+                    }
+                }
+            }
+            for &m in &due {
+                if let Some(msg) = snapshot.message(m) {
+                    self.push(link, &msg, out);
+                }
+            }
         }
-        if force_state || now >= self.next_state {
-            self.next_state = now + 1.0 / self.settings.state_hz;
-            self.push_state(out);
-        }
-        if now >= self.next_status {
-            self.next_status = now + 0.5;
-            let sensors = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_GYRO
-                | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_ACCEL
-                | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-                | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION;
-            let status = MavMessage::SYS_STATUS(SYS_STATUS_DATA {
-                onboard_control_sensors_present: sensors,
-                onboard_control_sensors_enabled: sensors,
-                onboard_control_sensors_health: sensors,
-                load: 0,
-                voltage_battery: 16_800,
-                current_battery: -1,
-                drop_rate_comm: 0,
-                errors_comm: self.rx.errors().min(u64::from(u16::MAX)) as u16,
-                battery_remaining: -1,
-                ..Default::default()
-            });
-            self.push(&status, out);
-        }
+        self.due = due;
         if !self.statustext.is_empty() {
             // Mode and arming changes show at once, not at the next 1 Hz heartbeat.
-            self.push_heartbeat(out);
+            self.push_all(&snapshot.heartbeat(), out);
+            self.push_all(&snapshot.extended_sys_state(), out);
         }
         for text in std::mem::take(&mut self.statustext) {
             let severity = if text.starts_with("crash") {
@@ -382,13 +406,27 @@ impl Sim {
                 id: 0,
                 chunk_seq: 0,
             });
-            self.push(&msg, out);
+            self.push_all(&msg, out);
         }
     }
 
-    /// Heartbeat and state right now (lockstep clients connecting while time stands still).
-    pub fn announce(&mut self, out: &mut Vec<Vec<u8>>) {
-        self.push_heartbeat(out);
-        self.push_state(out);
+    /// Heartbeat and state right now on every link (lockstep clients connecting while time
+    /// stands still).
+    pub fn announce(&mut self, out: &mut Vec<Outgoing>) {
+        let snapshot = self.snapshot();
+        self.push_all(&snapshot.heartbeat(), out);
+        for link in 0..self.links.len() {
+            for m in [id::ODOMETRY, id::LOCAL_POSITION_NED] {
+                if self.links[link].streams(m) {
+                    self.send_message(link, m, out);
+                }
+            }
+        }
+    }
+
+    /// The heartbeat now on `link` (after a command changed the mode or arming).
+    pub(crate) fn push_heartbeat(&mut self, link: usize, out: &mut Vec<Outgoing>) {
+        let hb = self.snapshot().heartbeat();
+        self.push(link, &hb, out);
     }
 }

@@ -54,11 +54,14 @@ fn commands_from_unlisted_systems_or_for_other_targets_are_counted_and_ignored()
     sim.receive(&frame(42, &arm_msg(1)), &mut out);
     assert!(!sim.fc.armed() && out.is_empty());
     sim.receive(&frame(255, &arm_msg(9)), &mut out);
-    assert!(!sim.fc.armed());
-    assert_eq!(sim.rx.rejected, 2);
+    assert!(!sim.fc.armed(), "a command for system 9 is not ours");
+    assert!(out.is_empty(), "and gets no answer from us");
+    // Only the unlisted sender is refused; a command for another system is not bad input
+    // (PX4 forwards it to its other links).
+    assert_eq!(sim.rx.rejected, 1);
     sim.receive(&frame(255, &arm_msg(1)), &mut out);
     assert!(sim.fc.armed(), "an allowed system arms it");
-    assert!(out.iter().any(|d| d.len() > 10), "acknowledged");
+    assert!(out.iter().any(|d| d.bytes.len() > 10), "acknowledged");
 }
 
 #[test]
@@ -74,7 +77,7 @@ fn nan_and_out_of_range_setpoints_are_refused() {
     assert_eq!(
         sim.fc
             .set_mode(px4::MAIN_OFFBOARD, 0, 0.0, &sim.physics.state()),
-        MavResult::MAV_RESULT_DENIED
+        MavResult::MAV_RESULT_TEMPORARILY_REJECTED
     );
 }
 
@@ -208,7 +211,7 @@ fn a_late_wake_up_pauses_the_world_instead_of_flying_blind_through_it() {
     let started = std::time::Instant::now();
     let report = crate::serve::run(
         &mut sim,
-        &mut StallingLink { calls: 0 },
+        &mut [&mut StallingLink { calls: 0 }],
         &crate::serve::ServeOptions {
             lockstep: false,
             duration: Some(0.3),
