@@ -11,7 +11,7 @@ use controller::mpctc::{Mpctc, MpctcSettings};
 use controller::realtime::{MonotonicClock, enable};
 use controller::runner::{Clock, CommandKind, ControlLoop, LoopSettings, MockClock};
 use hal::messages::px4;
-use hal::{Command, Hal, HalSettings, MavlinkHal};
+use hal::{Command, Hal, HalError, HalSettings, MavlinkHal};
 use model::config;
 use model::trajectory::Trajectory;
 use nalgebra::{Vector3, Vector4};
@@ -107,6 +107,9 @@ struct FlightSummary {
     realtime: String,
     /// With `--wait-for-start`: disarmed on the ground instead of racing, and why.
     disarmed_before_start: Option<String>,
+    /// The flight controller left offboard mode in flight (a pilot's take-over or a
+    /// failsafe) and the mode it went to: the controller stopped commanding there.
+    taken_over: Option<String>,
 }
 
 fn main() {
@@ -191,6 +194,12 @@ fn run(cli: Cli) -> Result<()> {
             component_id: cfg.link.component_id,
             target_system: cfg.link.target_system_id,
             timeout: Duration::from_secs_f64(cfg.link.timeout_s),
+            // A state per tick at least; in lockstep the state comes once per setpoint.
+            min_state_rate_hz: if cli.lockstep {
+                0.0
+            } else {
+                cfg.controller.rate_hz
+            },
             ..HalSettings::default()
         },
         &vehicle,
@@ -510,8 +519,14 @@ fn fly<C: Clock>(
     let mut replan_allocations = 0u64;
     let mut ticks_in_flight = 0u64;
     let mut silent_since: Option<Instant> = None;
+    let mut taken_over = None;
     // The end moves with replans: fly until the current trajectory (with its hover) ends.
     while control.reference_time() < control.trajectory.duration() {
+        // The pilot (or a failsafe) has the vehicle: not one more setpoint or mode change.
+        if let Some(mode) = hal.link().taken_over {
+            taken_over = Some(mode);
+            break;
+        }
         let replan_alloc_before = thread_allocations();
         if let Some(p) = plans.as_deref_mut()
             && control.take_offer(hal, p)
@@ -540,7 +555,14 @@ fn fly<C: Clock>(
                 None => bail!("the simulator stopped answering at t = {last_time:.2} s"),
             }
         }
-        let tick = control.wait_and_tick(hal)?;
+        let tick = match control.wait_and_tick(hal) {
+            Ok(tick) => tick,
+            Err(HalError::TakenOver(mode)) => {
+                taken_over = Some(mode);
+                break;
+            }
+            Err(e) => return Err(e.into()),
+        };
         // Without a link the commands still go out every tick (held); after a few seconds of
         // silence there is nobody left to fly.
         if hal.link().connected {
@@ -591,53 +613,24 @@ fn fly<C: Clock>(
         }
     }
     let loop_allocations = thread_allocations() - alloc_before - replan_allocations;
-    if !landed_on_command {
-        tracing::info!("race finished; landing");
-    }
-    hal.set_mode(px4::MAIN_AUTO, px4::SUB_AUTO_LAND, "the switch to landing")?;
-    let hold = Command::RatesThrust {
-        rates: Vector3::zeros(),
-        collective: 0.0,
-    };
-    let land_deadline = Instant::now() + Duration::from_secs(if lockstep { 120 } else { 30 });
-    let mut landed = false;
-    let mut last_status = Instant::now();
-    let mut unanswered_since = Instant::now();
-    while Instant::now() < land_deadline {
-        // The daemon takes a silent controller for a hung one: keep reporting.
-        report_without_law(
-            status,
+    let landed = match taken_over {
+        Some(mode) => {
+            tracing::warn!(
+                t = control.reference_time(),
+                "the flight controller left offboard mode for {mode:?} (a pilot's take-over or a failsafe): the race ends here, and the controller sends no more setpoints and no mode change"
+            );
+            !hal.link().armed
+        }
+        None => land(
             hal,
             &mut control,
-            &mut last_status,
-            ipc::PHASE_LANDING,
+            lockstep,
+            status,
             flown,
-        );
-        if !hal.link().armed {
-            landed = true;
-            break;
-        }
-        if lockstep {
-            // The state our last setpoint produced, waited for in short slices: the
-            // simulator stops for good once the vehicle disarms (the heartbeat saying so
-            // may arrive after that last state), and the status above must keep going.
-            match hal.wait_state(last_time, Duration::from_millis(50)) {
-                Some(s) => {
-                    last_time = s.time;
-                    unanswered_since = Instant::now();
-                }
-                // Another setpoint now would step the simulator twice; after 2 s the last
-                // one is taken for lost and sent again.
-                None if unanswered_since.elapsed() < Duration::from_secs(2) => continue,
-                None => unanswered_since = Instant::now(),
-            }
-        } else {
-            hal.poll(Duration::from_millis(10))?;
-        }
-        // Ignored outside offboard mode; keeps a lockstep simulator's clock running.
-        hal.send(&hold)?;
-    }
-    landed |= !hal.link().armed;
+            landed_on_command,
+            &mut last_time,
+        )?,
+    };
     let s = &control.stats;
     Ok(FlightSummary {
         ticks: s.ticks,
@@ -666,5 +659,66 @@ fn fly<C: Clock>(
         replan_allocations,
         realtime: String::new(),
         disarmed_before_start: None,
+        taken_over: taken_over.map(|m| format!("{m:?}")),
     })
+}
+
+/// Switch the flight controller to landing and keep the setpoint stream (a lockstep
+/// simulator's clock) going until it disarms; true once it has.
+fn land<C: Clock>(
+    hal: &mut MavlinkHal,
+    control: &mut ControlLoop<C>,
+    lockstep: bool,
+    status: Option<&outbox::StatusOutbox>,
+    flown: (u64, f64),
+    landed_on_command: bool,
+    last_time: &mut f64,
+) -> Result<bool> {
+    if !landed_on_command {
+        tracing::info!("race finished; landing");
+    }
+    hal.set_mode(px4::MAIN_AUTO, px4::SUB_AUTO_LAND, "the switch to landing")?;
+    let hold = Command::RatesThrust {
+        rates: Vector3::zeros(),
+        collective: 0.0,
+    };
+    let land_deadline = Instant::now() + Duration::from_secs(if lockstep { 120 } else { 30 });
+    let mut landed = false;
+    let mut last_status = Instant::now();
+    let mut unanswered_since = Instant::now();
+    while Instant::now() < land_deadline {
+        // The daemon takes a silent controller for a hung one: keep reporting.
+        report_without_law(
+            status,
+            hal,
+            control,
+            &mut last_status,
+            ipc::PHASE_LANDING,
+            flown,
+        );
+        if !hal.link().armed {
+            landed = true;
+            break;
+        }
+        if lockstep {
+            // The state our last setpoint produced, waited for in short slices: the
+            // simulator stops for good once the vehicle disarms (the heartbeat saying so
+            // may arrive after that last state), and the status above must keep going.
+            match hal.wait_state(*last_time, Duration::from_millis(50)) {
+                Some(s) => {
+                    *last_time = s.time;
+                    unanswered_since = Instant::now();
+                }
+                // Another setpoint now would step the simulator twice; after 2 s the last
+                // one is taken for lost and sent again.
+                None if unanswered_since.elapsed() < Duration::from_secs(2) => continue,
+                None => unanswered_since = Instant::now(),
+            }
+        } else {
+            hal.poll(Duration::from_millis(10))?;
+        }
+        // Ignored outside offboard mode; keeps a lockstep simulator's clock running.
+        hal.send(&hold)?;
+    }
+    Ok(landed || !hal.link().armed)
 }

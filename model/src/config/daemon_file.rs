@@ -156,7 +156,8 @@ impl Default for ControllerSettings {
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LinkSettings {
-    /// Address in the mavlink crate's syntax (default `udpout:127.0.0.1:14540`).
+    /// Address in the mavlink crate's syntax (default `udpin:0.0.0.0:14540`, where PX4 SITL's
+    /// offboard-API link sends, as to MAVSDK).
     pub address: String,
     /// Our own MAVLink system id (default 1... the companion uses the vehicle's id) and component id.
     pub system_id: u8,
@@ -170,7 +171,7 @@ pub struct LinkSettings {
 impl Default for LinkSettings {
     fn default() -> Self {
         LinkSettings {
-            address: "udpout:127.0.0.1:14540".into(),
+            address: "udpin:0.0.0.0:14540".into(),
             system_id: 1,
             component_id: 191,
             target_system_id: 1,
@@ -262,8 +263,18 @@ pub struct DaemonConfig {
     pub supervisor: SupervisorSettings,
 }
 
-/// Check an address in the mavlink crate's connection syntax.
+/// Check an address in the mavlink crate's connection syntax (and ours for `udpin` with a
+/// default remote: `udpin:HOST:PORT,REMOTE_HOST:REMOTE_PORT`).
 pub fn check_mavlink_address(addr: &str) -> Result<(), String> {
+    if let Some((local, remote)) = addr.split_once(',') {
+        if !local.starts_with("udpin:") {
+            return Err(format!(
+                "`{addr}`: only udpin takes a default remote (udpin:HOST:PORT,HOST:PORT)"
+            ));
+        }
+        check_mavlink_address(local)?;
+        return check_mavlink_address(&format!("udpout:{remote}"));
+    }
     let Some((scheme, rest)) = addr.split_once(':') else {
         return Err(format!(
             "`{addr}` is not a MAVLink address like udpin:0.0.0.0:14550 or serial:/dev/ttyACM0:921600"
@@ -276,7 +287,7 @@ pub fn check_mavlink_address(addr: &str) -> Result<(), String> {
         return Err(format!("`{addr}` lacks a host (or device)"));
     }
     match scheme {
-        "udpin" | "udpout" | "udpbcast" | "tcpin" | "tcpout" => {
+        "udpin" | "udpout" | "tcpin" | "tcpout" => {
             port.parse::<u16>()
                 .map_err(|_| format!("`{port}` is not a UDP/TCP port"))?;
         }
@@ -286,7 +297,7 @@ pub fn check_mavlink_address(addr: &str) -> Result<(), String> {
         }
         other => {
             return Err(format!(
-                "unknown transport `{other}`; expected udpin, udpout, udpbcast, tcpin, tcpout or serial"
+                "unknown transport `{other}`; expected udpin, udpout, tcpin, tcpout or serial"
             ));
         }
     }

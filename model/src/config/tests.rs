@@ -231,7 +231,7 @@ fn zero_waypoint_tolerance_is_rejected() {
 
 #[test]
 fn bad_daemon_address_and_missing_reference_are_rejected() {
-    let text = shipped("flightd.toml").replace("udpout:127.0.0.1:14540", "udp:127.0.0.1");
+    let text = shipped("flightd.toml").replace("udpin:0.0.0.0:14540", "udp:127.0.0.1");
     expect_error(&text, "flightd.link.address", "udp:127.0.0.1");
     let text = shipped("flightd.toml").replace("vehicles/rpg.toml", "vehicles/nope.toml");
     let err = expect_error(&text, "flightd.vehicle", "nope");
