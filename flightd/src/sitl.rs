@@ -54,6 +54,11 @@ pub struct SimArgs {
     /// stage 3.
     #[arg(long, value_enum)]
     pub stage: Option<crate::plan::StageArg>,
+    /// Give the simulator a ground-station link too, as PX4 SITL has, e.g.
+    /// `udpin:0.0.0.0:18570,127.0.0.1:14550` to watch the flight in QGroundControl (which
+    /// listens on 14550). Default: none, so that several flights can run at once.
+    #[arg(long)]
+    pub gcs_link: Option<String>,
 }
 
 /// The figures `flightd sim` prints (JSON field names are a contract).
@@ -488,6 +493,9 @@ pub fn run(args: &SimArgs) -> Result<()> {
     }
     if args.lockstep {
         sim.arg("--lockstep");
+    }
+    if let Some(gcs) = &args.gcs_link {
+        sim.args(["--gcs", gcs]);
     }
     let sim = sim
         .stdout(Stdio::piped())

@@ -8,6 +8,7 @@
 pub mod frames;
 pub mod mavlink_hal;
 pub mod messages;
+pub mod router;
 pub mod signing;
 pub mod transport;
 pub mod wire;

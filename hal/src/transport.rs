@@ -23,6 +23,10 @@ pub trait Transport: Send {
     fn poll_fd(&self) -> Option<std::os::fd::RawFd> {
         None
     }
+    /// The local port of a UDP link that listens (`udpin:HOST:0` picks one).
+    fn local_port(&self) -> Option<u16> {
+        None
+    }
 }
 
 /// Wait until one of `fds` is readable or `timeout` passes; true when one is. An empty list
@@ -142,6 +146,10 @@ impl Transport for UdpIn {
     fn poll_fd(&self) -> Option<std::os::fd::RawFd> {
         use std::os::fd::AsRawFd;
         Some(self.socket.as_raw_fd())
+    }
+
+    fn local_port(&self) -> Option<u16> {
+        self.socket.local_addr().ok().map(|a| a.port())
     }
 }
 

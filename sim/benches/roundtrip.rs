@@ -89,7 +89,7 @@ fn with_sim(lockstep: bool, body: impl FnOnce(&mut MavlinkHal)) {
     let v2 = vehicle.clone();
     let server = std::thread::spawn(move || {
         let mut sim = Sim::new(&v2, None, SimSettings::default());
-        run(&mut sim, link.as_mut(), &opts);
+        run(&mut sim, &mut [link.as_mut()], &opts);
     });
     let mut hal = MavlinkHal::open(
         &format!("udpout:127.0.0.1:{port}"),

@@ -8,7 +8,7 @@
 
 use hal::frames::{flip, flip_quaternion};
 use hal::signing::{Signer, SigningKey, Verifier};
-use hal::transport::{self, Transport};
+use hal::transport::Transport;
 use hal::wire;
 use mavlink::MavHeader;
 use mavlink::dialects::common::*;
@@ -45,9 +45,10 @@ pub struct GroundStation {
 }
 
 impl GroundStation {
-    /// `signing_key_hex`: 64 hex characters, or empty for no signing.
-    pub fn open(
-        address: &str,
+    /// Over `link` (flightd's endpoint of its router); `signing_key_hex`: 64 hex characters,
+    /// or empty for no signing.
+    pub fn with_transport(
+        link: Box<dyn Transport>,
         system_id: u8,
         component_id: u8,
         signing_key_hex: &str,
@@ -61,7 +62,7 @@ impl GroundStation {
         Ok(GroundStation {
             signing,
             unsigned_refused: 0,
-            link: transport::open(address)?,
+            link,
             rx: wire::RxStats::default(),
             system_id,
             component_id,
@@ -189,7 +190,11 @@ impl GroundStation {
                     tracing::warn!(system_id = f.header.system_id, "command refused: {e}");
                     continue;
                 }
-                if c.target_system != 0 && c.target_system != self.system_id {
+                // Ours: our system (or all), our component (or all). A command for the
+                // flight controller (component 1) is the router's to deliver, not ours.
+                if (c.target_system != 0 && c.target_system != self.system_id)
+                    || (c.target_component != 0 && c.target_component != self.component_id)
+                {
                     continue;
                 }
                 let from = (f.header.system_id as u8, f.header.component_id);

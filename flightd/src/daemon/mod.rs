@@ -8,6 +8,7 @@ pub mod backoff;
 pub mod commands;
 pub mod ground;
 pub mod notify;
+pub mod router;
 
 use crate::children::{STOP_GRACE, request_stop, sibling};
 use crate::mass_check::{MassReplans, MassRule};
@@ -38,7 +39,8 @@ pub struct RunArgs {
     /// Once the worker is up, plan the configured track and start the controller to fly it.
     #[arg(long)]
     pub fly: bool,
-    /// MAVLink address for the controller (overrides `flightd.link.address`).
+    /// MAVLink address of the flight controller (overrides `flightd.link.address`); flightd
+    /// routes it to the controller and the ground station.
     #[arg(long)]
     pub mavlink: Option<String>,
     /// The controller paces by a lockstep simulator (SITL tests).
@@ -185,10 +187,15 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
     let mut events = listen(args.instance.clone())?;
     let gs = &cfg.ground_station;
     let gs_address = args.ground_station.clone().unwrap_or(gs.address.clone());
-    let mut ground = GroundStation::open(
-        &gs_address,
+    let fc_address = args.mavlink.clone().unwrap_or(cfg.link.address.clone());
+    // flightd routes: the flight controller's link, the controller behind it on the
+    // loopback, the ground station in front (docs/ARCHITECTURE.md, "One link").
+    let router = router::start(&fc_address, &gs_address, gs.telemetry_hz)?;
+    let controller_link = router.controller_address.clone();
+    let mut ground = GroundStation::with_transport(
+        router.local,
         cfg.link.system_id,
-        cfg.link.component_id,
+        gs.component_id,
         &gs.signing_key_hex,
     )
     .with_context(|| format!("ground station link `{gs_address}`"))?;
@@ -385,7 +392,7 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                             plan_id += 1;
                             ipc::send_request(&requests, plan_request(cfg, plan_id))?;
                             if args.fly {
-                                controller = Some(start_flight(args, false, &mut gates, &mut last_position, &mut mass_replans)?);
+                                controller = Some(start_flight(args, &controller_link, false, &mut gates, &mut last_position, &mut mass_replans)?);
                                 flight = Flight::started(false);
                             }
                         }
@@ -400,7 +407,7 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                     if let Some(action) = &decision.action {
                         match action {
                             Action::StartController { wait_for_start } => {
-                                controller = Some(start_flight(args, *wait_for_start, &mut gates, &mut last_position, &mut mass_replans)?);
+                                controller = Some(start_flight(args, &controller_link, *wait_for_start, &mut gates, &mut last_position, &mut mass_replans)?);
                             }
                             Action::Send(kind) => {
                                 command_id += 1;
@@ -540,6 +547,7 @@ fn replan_request(
 /// mass not yet measured.
 fn start_flight(
     args: &RunArgs,
+    link: &str,
     wait_for_start: bool,
     gates: &mut GateSequence,
     last_position: &mut Option<Vector3<f64>>,
@@ -548,12 +556,13 @@ fn start_flight(
     gates.reset();
     *last_position = None;
     *mass_replans = MassReplans::default();
-    spawn_controller(args, wait_for_start)
+    spawn_controller(args, link, wait_for_start)
 }
 
-/// The controller for this instance; `wait_for_start`: it arms and waits on the ground for
-/// the START command (the ground station's ARM), else it takes off as soon as it is armed.
-fn spawn_controller(args: &RunArgs, wait_for_start: bool) -> Result<Child> {
+/// The controller for this instance, on the router's loopback port `link`;
+/// `wait_for_start`: it arms and waits on the ground for the START command (the ground
+/// station's ARM), else it takes off as soon as it is armed.
+fn spawn_controller(args: &RunArgs, link: &str, wait_for_start: bool) -> Result<Child> {
     let mut c = Command::new(sibling("controller")?);
     c.arg("--config").arg(&args.config).args([
         "--ipc-instance",
@@ -563,9 +572,7 @@ fn spawn_controller(args: &RunArgs, wait_for_start: bool) -> Result<Child> {
     if wait_for_start {
         c.arg("--wait-for-start");
     }
-    if let Some(m) = &args.mavlink {
-        c.args(["--mavlink", m]);
-    }
+    c.args(["--mavlink", link]);
     if args.lockstep {
         c.arg("--lockstep");
     }

@@ -159,7 +159,8 @@ pub struct LinkSettings {
     /// Address in the mavlink crate's syntax (default `udpin:0.0.0.0:14540`, where PX4 SITL's
     /// offboard-API link sends, as to MAVSDK).
     pub address: String,
-    /// Our own MAVLink system id (default 1... the companion uses the vehicle's id) and component id.
+    /// The controller's MAVLink system id (default 1: a companion uses the vehicle's) and
+    /// component id (default 192, MAV_COMP_ID_ONBOARD_COMPUTER2; flightd itself is 191).
     pub system_id: u8,
     pub component_id: u8,
     /// The flight controller's system id (default 1).
@@ -173,7 +174,7 @@ impl Default for LinkSettings {
         LinkSettings {
             address: "udpin:0.0.0.0:14540".into(),
             system_id: 1,
-            component_id: 191,
+            component_id: 192,
             target_system_id: 1,
             timeout_s: 0.5,
         }
@@ -186,6 +187,9 @@ impl Default for LinkSettings {
 pub struct GroundStationSettings {
     /// Address (default `udpout:127.0.0.1:14550`, where a ground station listens).
     pub address: String,
+    /// flightd's own component id (default 191, MAV_COMP_ID_ONBOARD_COMPUTER): the one a
+    /// ground station sends ARM, MISSION_START, LAND and USER_1 to.
+    pub component_id: u8,
     /// System ids whose commands are accepted (default [255], QGroundControl's and MAVProxy's).
     pub allowed_system_ids: Vec<u8>,
     /// MAVLink 2 signing secret as 64 hex characters; empty disables signing (default).
@@ -198,6 +202,7 @@ impl Default for GroundStationSettings {
     fn default() -> Self {
         GroundStationSettings {
             address: "udpout:127.0.0.1:14550".into(),
+            component_id: 191,
             allowed_system_ids: vec![255],
             signing_key_hex: String::new(),
             telemetry_hz: 10.0,
@@ -381,6 +386,15 @@ pub(crate) fn parse(source: &Source) -> Result<DaemonConfig, ConfigError> {
         0.1,
         100.0,
     )?;
+    if s.ground_station.component_id == 0 || s.ground_station.component_id == s.link.component_id {
+        return Err(v.fail(
+            &g.key("component_id"),
+            format!(
+                "must be a component id of its own (not 0, not link.component_id {}): flightd routes acks by component",
+                s.link.component_id
+            ),
+        ));
+    }
     let key = &s.ground_station.signing_key_hex;
     if !key.is_empty() && (key.len() != 64 || !key.chars().all(|ch| ch.is_ascii_hexdigit())) {
         return Err(v.fail(

@@ -233,6 +233,18 @@ fn zero_waypoint_tolerance_is_rejected() {
 fn bad_daemon_address_and_missing_reference_are_rejected() {
     let text = shipped("flightd.toml").replace("udpin:0.0.0.0:14540", "udp:127.0.0.1");
     expect_error(&text, "flightd.link.address", "udp:127.0.0.1");
+    // PX4 SITL's form: listen here, talk there until a peer speaks.
+    let text = shipped("flightd.toml")
+        .replace("udpin:0.0.0.0:14540", "udpin:0.0.0.0:14580,127.0.0.1:14540");
+    assert!(parse_text(&text).is_ok());
+    let text = shipped("flightd.toml").replace("udpin:0.0.0.0:14540", "udpout:1.2.3.4:1,5.6.7.8:2");
+    expect_error(&text, "flightd.link.address", "5.6.7.8:2");
+    let text = shipped("flightd.toml").replace("component_id = 191", "component_id = 192");
+    expect_error(
+        &text,
+        "flightd.ground_station.component_id",
+        "component_id = 192",
+    );
     let text = shipped("flightd.toml").replace("vehicles/rpg.toml", "vehicles/nope.toml");
     let err = expect_error(&text, "flightd.vehicle", "nope");
     assert!(err.to_string().contains("cannot read"));
