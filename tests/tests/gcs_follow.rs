@@ -1,6 +1,6 @@
 //! A second client on the simulator's ground-station link follows a `flightd sim` flight
 //! (pymavlink, as QGroundControl or MAVProxy would), and the flight is the same flight as
-//! without it: lockstep flights are deterministic, so the gate times agree exactly.
+//! without it: lockstep flights are deterministic, so gate times and tracking agree exactly.
 
 use std::process::{Command, Stdio};
 use tests::{free_udp_port, workspace};
@@ -10,13 +10,18 @@ mod common;
 /// The two flights below share 2 cores with their planner workers: one at a time.
 static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
-fn gate_times(r: &serde_json::Value) -> Vec<f64> {
-    r["gates"]
-        .as_array()
-        .expect("gates")
-        .iter()
-        .map(|g| g["t"].as_f64().expect("gate time"))
-        .collect()
+/// What makes two flights the same flight: the simulator's gate times and the tracking.
+fn fingerprint(r: &serde_json::Value) -> Vec<String> {
+    [
+        "first_to_last_gate_s",
+        "flown_time_s",
+        "mean_contour_err_m",
+        "max_contour_err_m",
+        "flight_time_s",
+    ]
+    .iter()
+    .map(|k| format!("{k} = {}", r[k]))
+    .collect()
 }
 
 #[test]
@@ -59,9 +64,10 @@ fn a_ground_station_on_the_sims_link_follows_the_flight_and_changes_nothing() {
         seen["autopilot_heartbeats"].as_u64().unwrap() >= 5,
         "{seen}"
     );
-    // The controller's heartbeat, forwarded by the simulator from the offboard link.
+    // The controller's heartbeat (1 Hz of wall-clock time, and a lockstep flight is quick),
+    // forwarded by the simulator from the offboard link.
     assert!(
-        seen["companion_heartbeats"].as_u64().unwrap() >= 5,
+        seen["companion_heartbeats"].as_u64().unwrap() >= 1,
         "{seen}"
     );
     assert!(seen["positions"].as_u64().unwrap() > 500, "{seen}");
@@ -78,5 +84,9 @@ fn a_ground_station_on_the_sims_link_follows_the_flight_and_changes_nothing() {
         assert_eq!(r["gates_passed"], r["gates_total"], "{r}");
         assert_eq!(r["landed"], true, "{r}");
     }
-    assert_eq!(gate_times(&alone), gate_times(&followed), "the same flight");
+    assert_eq!(
+        fingerprint(&alone),
+        fingerprint(&followed),
+        "the same flight"
+    );
 }
