@@ -76,10 +76,15 @@ def command(conn, cmd, param1=0.0, source_system=255, timeout=15.0, retry_while_
 
 def check_flightd(port):
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
-    hb = wait(conn, "HEARTBEAT", timeout=30, cond=lambda m: m.get_srcSystem() == 1)
+    # flightd routes: the vehicle (component 1) and flightd (191) on this one link.
+    hb = wait(conn, "HEARTBEAT", timeout=30, cond=lambda m: m.get_srcSystem() == 1 and m.get_srcComponent() == 191)
     if hb.type != mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER:
         fail(f"flightd's heartbeat says type {hb.type}")
     print("ok heartbeat from flightd: onboard controller, mavlink", conn.WIRE_PROTOCOL_VERSION)
+    hb = wait(conn, "HEARTBEAT", timeout=30, cond=lambda m: m.get_srcSystem() == 1 and m.get_srcComponent() == 1)
+    if hb.autopilot != mavutil.mavlink.MAV_AUTOPILOT_PX4:
+        fail(f"the vehicle's heartbeat says autopilot {hb.autopilot}")
+    print("ok the vehicle's PX4 heartbeat on the same link")
     arm = mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM
     ack = command(conn, arm, 1.0, source_system=42, retry_while_rejected=False)
     if ack.result != mavutil.mavlink.MAV_RESULT_DENIED:

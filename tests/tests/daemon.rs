@@ -46,6 +46,11 @@ fn alive(pid: u32) -> bool {
     unsafe { libc::kill(pid as i32, 0) == 0 }
 }
 
+/// A flight-controller address where nobody answers (the daemon routes it from its start).
+fn no_flight_controller() -> String {
+    format!("udpout:127.0.0.1:{}", tests::free_udp_port())
+}
+
 #[test]
 fn daemon_notifies_systemd_restarts_a_killed_worker_and_stops_on_sigterm() {
     let _ = binary("planner-worker", "planner-worker");
@@ -61,6 +66,9 @@ fn daemon_notifies_systemd_restarts_a_killed_worker_and_stops_on_sigterm() {
     let mut daemon = ChildGuard(
         binary("flightd", "flightd")
             .args(["run", "--instance", &instance, "--perception", "none"])
+            // flightd owns the flight controller's link from its start: one of its own, so
+            // parallel tests do not contend for the shipped 14540.
+            .args(["--mavlink", &no_flight_controller()])
             .env("NOTIFY_SOCKET", &path)
             .env("WATCHDOG_USEC", "400000")
             .spawn()
@@ -139,6 +147,7 @@ fn ground_station_commands_are_acknowledged_and_unlisted_senders_refused() {
     let _daemon = ChildGuard(
         binary("flightd", "flightd")
             .args(["run", "--instance", &instance, "--perception", "none"])
+            .args(["--mavlink", &no_flight_controller()])
             .args(["--ground-station", &format!("udpout:127.0.0.1:{gs_port}")])
             .spawn()
             .unwrap(),
@@ -208,4 +217,52 @@ fn ground_station_commands_are_acknowledged_and_unlisted_senders_refused() {
         ack(MavCmd::MAV_CMD_DO_FLIGHTTERMINATION),
         (MavResult::MAV_RESULT_UNSUPPORTED, 255)
     );
+    // COMMAND_INT is answered as COMMAND_LONG is; a command for the flight controller
+    // (component 1) is routed to it, not taken by flightd: the next ack is the one for the
+    // command after it.
+    let send_raw = |msg: MavMessage| {
+        let mut out = Vec::new();
+        let header = mavlink::MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 0,
+        };
+        wire::encode(header, &msg, &mut out);
+        ground.send_to(&out, daemon_addr).unwrap();
+    };
+    send_raw(MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+        target_system: 1,
+        target_component: 191,
+        command: MavCmd::MAV_CMD_NAV_LAND,
+        ..Default::default()
+    }));
+    assert_eq!(
+        ack(MavCmd::MAV_CMD_NAV_LAND),
+        (MavResult::MAV_RESULT_TEMPORARILY_REJECTED, 255)
+    );
+    send_raw(MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        target_system: 1,
+        target_component: 1,
+        command: MavCmd::MAV_CMD_DO_FLIGHTTERMINATION,
+        ..Default::default()
+    }));
+    send(255, MavCmd::MAV_CMD_DO_FLIGHTTERMINATION);
+    assert_eq!(
+        ack(MavCmd::MAV_CMD_DO_FLIGHTTERMINATION),
+        (MavResult::MAV_RESULT_UNSUPPORTED, 255)
+    );
+    let deadline = Instant::now() + Duration::from_millis(600);
+    while Instant::now() < deadline {
+        let Ok(n) = ground.recv(&mut buf) else {
+            continue;
+        };
+        let mut frames = Vec::new();
+        wire::decode(&buf[..n], false, &mut stats, &mut frames);
+        assert!(
+            !frames
+                .iter()
+                .any(|f| matches!(f.message, MavMessage::COMMAND_ACK(_))),
+            "flightd answered a command for the flight controller"
+        );
+    }
 }

@@ -90,6 +90,10 @@ fn pymavlink_verifies_flightd_signatures_and_flightd_only_obeys_signed_commands(
                 &format!("test-signing-{}", std::process::id()),
             ])
             .args(["--ground-station", &format!("udpout:127.0.0.1:{port}")])
+            .args([
+                "--mavlink",
+                &format!("udpout:127.0.0.1:{}", free_udp_port()),
+            ])
             .spawn()
             .unwrap(),
     );

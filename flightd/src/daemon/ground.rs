@@ -167,7 +167,7 @@ impl GroundStation {
         }
     }
 
-    /// Commands that arrived (COMMAND_LONG for us), non-blocking. Commands from system ids
+    /// Commands that arrived (COMMAND_LONG or COMMAND_INT for our component), non-blocking. Commands from system ids
     /// not in `allowed` are answered MAV_RESULT_DENIED here and not returned; bad frames are
     /// counted by the decoder and dropped.
     pub fn poll_commands(&mut self, allowed: &[u8]) -> Vec<GroundCommand> {
@@ -180,9 +180,25 @@ impl GroundStation {
             let mut frames = Vec::new();
             wire::decode(&buf[..n], false, &mut self.rx, &mut frames);
             for f in frames {
-                let MavMessage::COMMAND_LONG(c) = &f.message else {
-                    continue;
+                // COMMAND_INT carries the same commands (its x, y, z are not used by ours).
+                let c = match &f.message {
+                    MavMessage::COMMAND_LONG(c) => (
+                        c.target_system,
+                        c.target_component,
+                        c.command,
+                        c.param1,
+                        c.param2,
+                    ),
+                    MavMessage::COMMAND_INT(c) => (
+                        c.target_system,
+                        c.target_component,
+                        c.command,
+                        c.param1,
+                        c.param2,
+                    ),
+                    _ => continue,
                 };
+                let (target_system, target_component, command, param1, param2) = c;
                 if let Some((_, verifier)) = &mut self.signing
                     && let Err(e) = verifier.verify(&f, &buf[..n])
                 {
@@ -192,22 +208,22 @@ impl GroundStation {
                 }
                 // Ours: our system (or all), our component (or all). A command for the
                 // flight controller (component 1) is the router's to deliver, not ours.
-                if (c.target_system != 0 && c.target_system != self.system_id)
-                    || (c.target_component != 0 && c.target_component != self.component_id)
+                if (target_system != 0 && target_system != self.system_id)
+                    || (target_component != 0 && target_component != self.component_id)
                 {
                     continue;
                 }
                 let from = (f.header.system_id as u8, f.header.component_id);
                 if !allowed.contains(&from.0) {
-                    tracing::warn!(system_id = from.0, command = ?c.command, "command from an unlisted system id refused");
-                    self.ack(from, c.command, MavResult::MAV_RESULT_DENIED);
+                    tracing::warn!(system_id = from.0, command = ?command, "command from an unlisted system id refused");
+                    self.ack(from, command, MavResult::MAV_RESULT_DENIED);
                     continue;
                 }
                 out.push(GroundCommand {
                     from,
-                    command: c.command,
-                    param1: c.param1,
-                    param2: c.param2,
+                    command,
+                    param1,
+                    param2,
                 });
             }
         }
