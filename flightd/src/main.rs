@@ -5,6 +5,7 @@
 
 mod bench;
 mod bench_perception;
+mod bench_router;
 mod bench_vision;
 mod check;
 mod children;
@@ -86,6 +87,8 @@ enum BenchWhat {
     /// Vision in the loop: each perception objective's plan flown on a visual-inertial
     /// estimate over many seeds and accelerometer scale errors; success rates.
     Vision(bench_vision::BenchVisionArgs),
+    /// What flightd's MAVLink router adds to the controller's setpoint → state round trip.
+    Router(bench_router::BenchRouterArgs),
 }
 
 #[derive(Subcommand)]
@@ -129,6 +132,9 @@ fn main() -> ExitCode {
         Command::Bench {
             what: BenchWhat::Plan(args),
         } => exit_code(bench::run(&args)),
+        Command::Bench {
+            what: BenchWhat::Router(args),
+        } => exit_code(bench_router::run(&args)),
         Command::Evaluate(args) => exit_code(vision::run_evaluate(&args)),
         Command::Fly(args) => exit_code(fly::run(&args)),
         Command::Run(args) => exit_code(daemon::run(&args)),

@@ -246,8 +246,8 @@ impl FlightController {
     ) -> MavResult {
         // param1 must round to 0 or 1 (PX4 lroundf's it; NaN is not "unset" here).
         let arm = match params[0].is_finite().then(|| params[0].round()) {
-            Some(v) if v == 1.0 => true,
-            Some(v) if v == 0.0 => false,
+            Some(1.0) => true,
+            Some(0.0) => false,
             _ => return MavResult::MAV_RESULT_DENIED,
         };
         let forced = (params[1] - FORCE_MAGIC).abs() < 0.5;

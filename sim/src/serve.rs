@@ -110,8 +110,12 @@ pub fn run(sim: &mut Sim, links: &mut [&mut dyn Transport], opts: &ServeOptions)
         let got = receive_all(sim, links, &mut buf, timeout, &mut out);
         if opts.lockstep {
             if got.setpoints > 0 {
-                sim.advance(step * got.setpoints as f64);
-                sim.telemetry(&mut out, true);
+                // One step and one measurement per setpoint, however many arrived together
+                // (the noise drawn per step keeps a run independent of the host's timing).
+                for _ in 0..got.setpoints {
+                    sim.advance(step);
+                    sim.telemetry(&mut out, true);
+                }
             } else if last_announce.elapsed() > Duration::from_millis(200) {
                 // Time stands still; keep telling clients we are here.
                 last_announce = Instant::now();

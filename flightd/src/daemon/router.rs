@@ -14,6 +14,7 @@ use anyhow::{Context, Result};
 use hal::router::{EndpointKind, Router};
 use hal::transport::{self, Transport};
 use hal::wire;
+use mavlink::Message;
 use std::io;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
@@ -247,7 +248,11 @@ fn forward(
         router.route(from, f, now, out);
         for &to in out.iter() {
             if to == LOCAL {
-                let _ = to_local.send(raw.to_vec());
+                // flightd takes only what is addressed to it (commands); the flight
+                // controller's broadcast streams would only fill its queue.
+                if f.message.target_system_id().is_some_and(|t| t != 0) {
+                    let _ = to_local.send(raw.to_vec());
+                }
             } else if let Err(e) = links[to].send(raw) {
                 // A peer that has not spoken yet (the controller between flights).
                 tracing::trace!("router: {}: {e}", links[to].describe());
