@@ -105,3 +105,29 @@ pub fn spawn_sim(port: u16, extra: &[&str]) -> ChildGuard {
     cmd.env("RUST_LOG", "warn").stdout(Stdio::null());
     ChildGuard(cmd.spawn().expect("sim starts"))
 }
+
+/// Whether a client an interop test talks to (pymavlink, MAVSDK, MAVProxy) is missing:
+/// `probe` fails without it. Then the test says so and checks nothing; CI installs them
+/// (`.ci/run`) and fails here without one.
+pub fn client_missing(what: &str, mut probe: Command, install: &str) -> bool {
+    let available = probe
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !available {
+        assert!(
+            std::env::var("CI").is_err(),
+            "{what} must be installed in CI ({install})"
+        );
+        eprintln!("skipped: {what} is not installed ({install})");
+    }
+    !available
+}
+
+/// A `python3 -c CODE` probe for [`client_missing`].
+pub fn python_probe(code: &str) -> Command {
+    let mut c = Command::new("python3");
+    c.args(["-c", code]);
+    c
+}

@@ -27,16 +27,11 @@ fn fingerprint(r: &serde_json::Value) -> Vec<String> {
 #[test]
 fn a_ground_station_on_the_sims_link_follows_the_flight_and_changes_nothing() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let pymavlink = Command::new("python3")
-        .args(["-c", "import pymavlink"])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !pymavlink {
-        assert!(
-            std::env::var("CI").is_err(),
-            "pymavlink must be installed in CI"
-        );
-        eprintln!("skipped: pymavlink is not installed");
+    if tests::client_missing(
+        "pymavlink",
+        tests::python_probe("import pymavlink"),
+        "pip install pymavlink",
+    ) {
         return;
     }
     let flight = ["--lockstep", "--perception", "none", "--stage", "poly"];

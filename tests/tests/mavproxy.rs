@@ -7,20 +7,9 @@ use std::process::{Command, Stdio};
 use tests::{ChildGuard, binary, config, free_udp_port, workspace};
 
 fn mavproxy_missing() -> bool {
-    let available = Command::new("mavproxy.py")
-        .arg("--version")
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success());
-    if !available {
-        assert!(
-            std::env::var("CI").is_err(),
-            "MAVProxy must be installed in CI (pip install MAVProxy)"
-        );
-        eprintln!("skipped: MAVProxy is not installed (pip install MAVProxy)");
-    }
-    !available
+    let mut probe = Command::new("mavproxy.py");
+    probe.arg("--version");
+    tests::client_missing("MAVProxy", probe, "pip install MAVProxy")
 }
 
 #[test]

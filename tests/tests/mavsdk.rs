@@ -6,24 +6,12 @@
 use std::process::{Command, Stdio};
 use tests::{ChildGuard, binary, config, workspace};
 
-/// Whether MAVSDK is missing (then the test says so and checks nothing); CI installs it and
-/// fails here without it.
 fn mavsdk_missing() -> bool {
-    let available = Command::new("python3")
-        .args([
-            "-c",
-            "import mavsdk; from mavsdk.plugins.offboard import Offboard",
-        ])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !available {
-        assert!(
-            std::env::var("CI").is_err(),
-            "MAVSDK must be installed in CI (pip install mavsdk)"
-        );
-        eprintln!("skipped: MAVSDK is not installed (pip install mavsdk)");
-    }
-    !available
+    tests::client_missing(
+        "MAVSDK",
+        tests::python_probe("import mavsdk; from mavsdk.plugins.offboard import Offboard"),
+        "pip install mavsdk",
+    )
 }
 
 /// The ground-truth row of the flight log nearest to `t` [s]: NED position and quaternion.

@@ -10,21 +10,12 @@ mod common;
 /// binary wait for it (a starved controller looks hung to its daemon).
 static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
-/// Whether pymavlink is missing (then the test says so and checks nothing); CI installs it
-/// and fails here without it.
 fn pymavlink_missing() -> bool {
-    let available = Command::new("python3")
-        .args(["-c", "import pymavlink"])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !available {
-        assert!(
-            std::env::var("CI").is_err(),
-            "pymavlink must be installed in CI (pip install pymavlink)"
-        );
-        eprintln!("skipped: pymavlink is not installed (pip install pymavlink)");
-    }
-    !available
+    tests::client_missing(
+        "pymavlink",
+        tests::python_probe("import pymavlink"),
+        "pip install pymavlink",
+    )
 }
 
 #[test]
