@@ -140,7 +140,9 @@ pub fn run(args: &BenchRouterArgs) -> Result<()> {
         let handle = router::start(
             &format!("udpout:127.0.0.1:{fc}"),
             &format!("udpout:127.0.0.1:{nobody}"),
+            1,
             10.0,
+            None,
         )?;
         let mut through = transport::open(&handle.controller_address)?;
         let (mut r, l) = round_trips(through.as_mut(), args.pings);

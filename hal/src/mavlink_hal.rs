@@ -67,7 +67,10 @@ pub struct MavlinkHal {
     last_heartbeat: Option<Instant>,
     armed: bool,
     mode: FcMode,
-    /// We switched the flight controller to offboard and it has not left since.
+    /// We asked for offboard and it was accepted; a heartbeat has not shown it yet (PX4 may
+    /// ack before its next heartbeat says so: that one is not a take-over).
+    offboard_requested: bool,
+    /// A heartbeat showed the offboard mode we switched to, and none has shown another since.
     offboard_engaged: bool,
     taken_over: Option<FcMode>,
     /// ODOMETRY messages taken in (for the measured state rate).
@@ -113,6 +116,7 @@ impl MavlinkHal {
             last_heartbeat: None,
             armed: false,
             mode: FcMode::Unknown,
+            offboard_requested: false,
             offboard_engaged: false,
             taken_over: None,
             states_received: 0,
@@ -195,22 +199,16 @@ impl MavlinkHal {
             // Keep a partial frame for the next read.
             self.pending.extend_from_slice(&self.buf[..n]);
             let mut stats = RxStats::default();
-            wire::decode(
+            let consumed = wire::decode(
                 &self.pending,
                 self.settings.accept_v1,
                 &mut stats,
                 &mut self.frames,
             );
-            let truncated = stats.truncated > 0;
+            // A frame cut by the end of the read is completed by the next one.
             stats.truncated = 0;
             add_stats(&mut self.rx, &stats);
-            if truncated {
-                if let Some(last) = self.pending.iter().rposition(|b| *b == 0xFD || *b == 0xFE) {
-                    self.pending.drain(..last);
-                }
-            } else {
-                self.pending.clear();
-            }
+            self.pending.drain(..consumed);
             if self.pending.len() > 4096 {
                 self.pending.clear();
             }
@@ -246,6 +244,10 @@ impl MavlinkHal {
                     .base_mode
                     .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
                 self.mode = FcMode::from_px4(hb.custom_mode);
+                if self.offboard_requested && self.mode == FcMode::Offboard {
+                    self.offboard_requested = false;
+                    self.offboard_engaged = true;
+                }
                 if self.offboard_engaged && self.mode != FcMode::Offboard {
                     self.offboard_engaged = false;
                     self.taken_over = Some(self.mode);
@@ -303,7 +305,8 @@ impl MavlinkHal {
         what: &str,
         timeout: Duration,
     ) -> Result<(), HalError> {
-        let deadline = Instant::now() + timeout;
+        let mut deadline = Instant::now() + timeout;
+        let mut in_progress = false;
         self.acks.retain(|a| a.command != command);
         let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
             param1: params[0],
@@ -319,16 +322,24 @@ impl MavlinkHal {
             confirmation: 0,
         });
         while Instant::now() < deadline {
-            self.transmit(&msg)?;
+            // Once the flight controller said IN_PROGRESS, the command is not sent again
+            // (the command protocol): we wait for its final answer.
+            if !in_progress {
+                self.transmit(&msg)?;
+            }
             let resend = Instant::now() + Duration::from_millis(250);
             while Instant::now() < resend.min(deadline) {
                 self.poll(Duration::from_millis(20))?;
-                if let Some(ack) = self.acks.iter().find(|a| a.command == command) {
-                    let result = ack.result;
-                    self.acks.retain(|a| a.command != command);
+                while let Some(i) = self.acks.iter().position(|a| a.command == command) {
+                    let result = self.acks.remove(i).result;
                     if result == MavResult::MAV_RESULT_IN_PROGRESS {
+                        if !in_progress {
+                            in_progress = true;
+                            deadline += timeout;
+                        }
                         continue;
                     }
+                    self.acks.retain(|a| a.command != command);
                     return if result == MavResult::MAV_RESULT_ACCEPTED {
                         Ok(())
                     } else {
@@ -365,21 +376,27 @@ impl MavlinkHal {
         let flag = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32;
         // Our own switch away from offboard is not a take-over.
         self.offboard_engaged = false;
+        self.offboard_requested = false;
         self.command(
             MavCmd::MAV_CMD_DO_SET_MODE,
             [flag, f32::from(main), f32::from(sub), 0.0, 0.0, 0.0, 0.0],
             what,
             Duration::from_secs(3),
         )?;
-        self.offboard_engaged = main == px4::MAIN_OFFBOARD;
+        self.offboard_requested = main == px4::MAIN_OFFBOARD;
         Ok(())
     }
 
     /// Ask for ODOMETRY at `state_rate_hz` (SET_MESSAGE_INTERVAL). A flight controller that
     /// refuses is not fatal here: the measured rate decides.
-    fn request_state_rate(&mut self) {
+    fn request_state_rate(&mut self) -> f64 {
         const ODOMETRY_ID: f32 = 331.0;
-        let interval_us = (1e6 / self.settings.state_rate_hz) as f32;
+        // At least a fifth above what the controller needs.
+        let asked_hz = self
+            .settings
+            .state_rate_hz
+            .max(1.2 * self.settings.min_state_rate_hz);
+        let interval_us = (1e6 / asked_hz) as f32;
         if let Err(e) = self.command(
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
             [ODOMETRY_ID, interval_us, 0.0, 0.0, 0.0, 0.0, 0.0],
@@ -388,6 +405,7 @@ impl MavlinkHal {
         ) {
             tracing::warn!("{e}");
         }
+        asked_hz
     }
 
     /// Heartbeat, the state rate asked for, then `neutral` streamed for a second (PX4
@@ -399,23 +417,45 @@ impl MavlinkHal {
         heartbeat_timeout: Duration,
     ) -> Result<(), HalError> {
         self.wait_heartbeat(heartbeat_timeout)?;
-        self.request_state_rate();
+        let asked_hz = self.request_state_rate();
         let (states_before, started) = (self.states_received, Instant::now());
-        // A fixed count (not a duration) keeps a lockstep simulator deterministic.
-        for _ in 0..50 {
+        let check_rate = self.settings.min_state_rate_hz > 0.0;
+        // 50 setpoints 20 ms apart. In lockstep a fixed count keeps the simulator
+        // deterministic; in real time also a whole second, since a poll returns at the first
+        // datagram of a busy link.
+        let mut sent = 0;
+        while sent < 50 || (check_rate && started.elapsed() < Duration::from_secs(1)) {
             self.send(neutral)?;
-            self.poll(Duration::from_millis(20))?;
+            sent += 1;
+            let next = Instant::now() + Duration::from_millis(20);
+            while Instant::now() < next {
+                self.poll(next.saturating_duration_since(Instant::now()))?;
+            }
         }
         let measured_hz =
             (self.states_received - states_before) as f64 / started.elapsed().as_secs_f64();
-        if measured_hz < self.settings.min_state_rate_hz {
+        // A tenth below what is needed passes: a rate is never met to the message.
+        if check_rate && measured_hz < 0.9 * self.settings.min_state_rate_hz {
             return Err(HalError::StateRate {
                 measured_hz,
                 needed_hz: self.settings.min_state_rate_hz,
-                asked_hz: self.settings.state_rate_hz,
+                asked_hz,
             });
         }
         self.set_mode(px4::MAIN_OFFBOARD, 0, "the switch to offboard mode")?;
+        // Arm only once a heartbeat shows offboard (PX4 may ack first); the setpoints go on.
+        let deadline = Instant::now() + Duration::from_secs(2);
+        self.poll(Duration::ZERO)?;
+        while self.mode != FcMode::Offboard {
+            if Instant::now() > deadline {
+                return Err(HalError::Timeout(format!(
+                    "the flight controller accepted offboard mode but its heartbeat still says {:?} after 2 s",
+                    self.mode
+                )));
+            }
+            self.send(neutral)?;
+            self.poll(Duration::from_millis(20))?;
+        }
         self.arm(true)
     }
 

@@ -387,6 +387,11 @@ fn local(s: &SET_POSITION_TARGET_LOCAL_NED_DATA) -> Result<Option<Setpoint>, Set
         if s.type_mask.contains(ignore) {
             return Ok(None);
         }
+        // PX4 reads each axis on its own; we take a vector whole or not at all, and refuse
+        // a mask that keeps some of its axes rather than fly the others to zero.
+        if s.type_mask.intersects(ignore) {
+            return Err(SetpointError::Unsupported);
+        }
         let v = vec3(v);
         if v.iter().any(|x| !x.is_finite()) {
             return Err(SetpointError::NonFinite);

@@ -2,7 +2,11 @@
 //! endpoints a frame that arrived on one endpoint goes out on. Pure: the caller owns the
 //! sockets (flightd's router thread).
 //!
-//! - Every sender's (system, component) is learnt on the endpoint it was heard on.
+//! - Every sender's (system, component) is learnt on the endpoint it was heard on, except
+//!   that a ground station cannot claim an id first heard on the flight controller's, the
+//!   controller's or flightd's endpoint, nor the vehicle's system id at all: such frames
+//!   are forged, dropped and counted (`spoofed`). Otherwise one frame with the header (1, 1)
+//!   from the ground link would pull the autopilot's route to it.
 //! - A frame with a target goes where that target was heard: (system, component), or any
 //!   component of the system for component 0. An unknown target reaches nobody but the
 //!   flight controller's endpoint (a component behind the autopilot we have not heard yet).
@@ -41,7 +45,8 @@ const THINNED: [u32; 7] = [
 ];
 
 /// At most this many (system, component) pairs are learnt (a flood of forged senders cannot
-/// grow the table without bound; the oldest is forgotten).
+/// grow the table without bound): the least recently heard ground-station entry is
+/// forgotten first, and an entry of the vehicle's own endpoints never.
 const MAX_ROUTES: usize = 64;
 
 #[derive(Clone, Debug)]
@@ -52,13 +57,19 @@ pub struct Router {
     /// Ground-station thinning: (endpoint, message id) → when it last went out [s].
     last_sent: Vec<((usize, u32), f64)>,
     ground_period: f64,
+    vehicle_system: u8,
+    /// Frames from a ground station under an id of the vehicle's: dropped.
+    pub spoofed: u64,
 }
 
 impl Router {
-    /// A router over endpoints of these kinds (indices are the caller's), thinning the
-    /// flight controller's fast streams to a ground station to `ground_rate_hz`.
-    pub fn new(kinds: &[EndpointKind], ground_rate_hz: f64) -> Router {
+    /// A router over endpoints of these kinds (indices are the caller's) for the vehicle
+    /// `vehicle_system`, thinning the flight controller's fast streams to a ground station to
+    /// `ground_rate_hz`.
+    pub fn new(kinds: &[EndpointKind], vehicle_system: u8, ground_rate_hz: f64) -> Router {
         Router {
+            vehicle_system,
+            spoofed: 0,
             kinds: kinds.to_vec(),
             routes: Vec::new(),
             last_sent: Vec::new(),
@@ -70,16 +81,34 @@ impl Router {
         }
     }
 
-    fn learn(&mut self, sender: (u8, u8), endpoint: usize) {
-        match self.routes.iter_mut().find(|(id, _)| *id == sender) {
-            Some(r) => r.1 = endpoint,
-            None => {
-                if self.routes.len() == MAX_ROUTES {
-                    self.routes.remove(0);
-                }
-                self.routes.push((sender, endpoint));
-            }
+    fn is_ground(&self, endpoint: usize) -> bool {
+        self.kinds.get(endpoint) == Some(&EndpointKind::GroundStation)
+    }
+
+    /// Learn where `sender` is; false when the frame is forged (a ground station under the
+    /// vehicle's system id, or under an id the vehicle's endpoints hold).
+    fn learn(&mut self, sender: (u8, u8), endpoint: usize) -> bool {
+        let ground = self.is_ground(endpoint);
+        if ground && sender.0 == self.vehicle_system {
+            return false;
         }
+        if let Some(i) = self.routes.iter().position(|(id, _)| *id == sender) {
+            let held = self.routes[i].1;
+            if ground && !self.is_ground(held) {
+                return false;
+            }
+            // Most recently heard last.
+            self.routes.remove(i);
+        } else if self.routes.len() == MAX_ROUTES {
+            let oldest = self
+                .routes
+                .iter()
+                .position(|(_, e)| self.is_ground(*e))
+                .unwrap_or(0);
+            self.routes.remove(oldest);
+        }
+        self.routes.push((sender, endpoint));
+        true
     }
 
     /// Where the endpoint hearing `(system, component)` is, if known.
@@ -94,7 +123,10 @@ impl Router {
     /// `out`, each at most once).
     pub fn route(&mut self, from: usize, frame: &Frame, now: f64, out: &mut Vec<usize>) {
         let sender = (frame.header.system_id as u8, frame.header.component_id);
-        self.learn(sender, from);
+        if !self.learn(sender, from) {
+            self.spoofed += 1;
+            return;
+        }
         let target_system = frame.message.target_system_id().unwrap_or(0);
         let target_component = frame.message.target_component_id().unwrap_or(0);
         let start = out.len();
@@ -171,6 +203,7 @@ mod tests {
                 EndpointKind::GroundStation,
                 EndpointKind::Local,
             ],
+            1,
             10.0,
         )
     }
@@ -301,16 +334,28 @@ mod tests {
     }
 
     #[test]
-    fn the_route_table_is_bounded() {
-        let mut r = router();
+    fn the_route_table_is_bounded_and_keeps_the_vehicle_s_entries() {
+        let mut r = introduced();
         for i in 0..200u32 {
-            routed(
-                &mut r,
-                GCS,
-                &frame((i % 250) as u8 + 2, 1, heartbeat()),
-                0.0,
-            );
+            let forged = frame((i % 250) as u8 + 2, 1, heartbeat());
+            routed(&mut r, GCS, &forged, 0.0);
         }
         assert!(r.routes.len() <= MAX_ROUTES);
+        assert_eq!(r.endpoint_of(1, 1), Some(FC));
+        assert_eq!(r.endpoint_of(1, 192), Some(CONTROLLER));
+        assert_eq!(r.endpoint_of(1, 191), Some(LOCAL));
+    }
+
+    #[test]
+    fn a_ground_station_cannot_take_the_autopilot_s_route() {
+        let mut r = introduced();
+        // A forged (1, 1) heartbeat and command from the ground link: dropped, and the
+        // controller's setpoints still reach the flight controller.
+        assert!(routed(&mut r, GCS, &frame(1, 1, heartbeat()), 0.0).is_empty());
+        assert!(routed(&mut r, GCS, &frame(1, 50, command((1, 1))), 0.0).is_empty());
+        assert_eq!(r.spoofed, 2);
+        assert_eq!(r.endpoint_of(1, 1), Some(FC));
+        let setpoint = frame(1, 192, command((1, 1)));
+        assert_eq!(routed(&mut r, CONTROLLER, &setpoint, 0.0), [FC]);
     }
 }

@@ -73,8 +73,10 @@ pub struct UnknownCommand {
 /// Split `bytes` into frames, appending the good ones to `out` and counting everything.
 /// Stream transports pass whatever arrived; a frame cut at the end is counted as truncated
 /// (datagram transports never split frames).
-pub fn decode(bytes: &[u8], accept_v1: bool, stats: &mut RxStats, out: &mut Vec<Frame>) {
-    decode_all(bytes, accept_v1, stats, out, &mut Vec::new());
+/// Returns where a frame cut by the end of `bytes` starts (`bytes.len()` when none is): what a
+/// stream reader keeps for its next read.
+pub fn decode(bytes: &[u8], accept_v1: bool, stats: &mut RxStats, out: &mut Vec<Frame>) -> usize {
+    decode_all(bytes, accept_v1, stats, out, &mut Vec::new())
 }
 
 /// [`decode`], and commands with an id the dialect lacks into `unknown` (counted as
@@ -85,7 +87,7 @@ pub fn decode_all(
     stats: &mut RxStats,
     out: &mut Vec<Frame>,
     unknown: &mut Vec<UnknownCommand>,
-) {
+) -> usize {
     let mut i = 0;
     while i < bytes.len() {
         let stx = bytes[i];
@@ -107,7 +109,7 @@ pub fn decode_all(
             }
             Err(FrameError::Truncated) => {
                 stats.truncated += 1;
-                return;
+                return i;
             }
             Err(e) => {
                 match e {
@@ -124,6 +126,7 @@ pub fn decode_all(
             }
         }
     }
+    bytes.len()
 }
 
 enum FrameError {

@@ -281,8 +281,9 @@ impl FlightController {
         }
     }
 
-    /// NAV_TAKEOFF: climb above home to param7 (AMSL, here the world's z) or, when NaN, to
-    /// MIS_TAKEOFF_ALT above where the vehicle is, then hold (AUTO_LOITER), as PX4 does.
+    /// NAV_TAKEOFF: climb to `altitude` (the world's z: the caller converts param7 from
+    /// AMSL) or, when NaN, to MIS_TAKEOFF_ALT above where the vehicle is, then hold
+    /// (AUTO_LOITER), as PX4 does.
     fn takeoff(&mut self, altitude: f32, now: f64, s: &State) -> MavResult {
         if !self.armed {
             return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
@@ -414,7 +415,9 @@ impl FlightController {
         {
             if self.mode == Mode::Land || self.flown {
                 let since = *self.landed_since.get_or_insert(now);
-                if now - since > self.param("COM_DISARM_LAND", 2.0) {
+                // A negative COM_DISARM_LAND disables the automatic disarm, as on PX4.
+                let delay = self.param("COM_DISARM_LAND", 2.0);
+                if delay >= 0.0 && now - since > delay {
                     self.armed = false;
                     self.failsafe = false;
                     self.events.push("landed: disarmed".into());
@@ -438,7 +441,7 @@ impl FlightController {
                         target,
                         max_horizontal: self.param("MPC_XY_VEL_MAX", 12.0),
                         max_up: self.param("MPC_Z_VEL_MAX_UP", 3.0),
-                        max_down: self.param("MPC_Z_VEL_MAX_UP", 3.0),
+                        max_down: self.param("MPC_Z_VEL_MAX_DN", 1.5),
                     },
                 ),
                 None => idle,

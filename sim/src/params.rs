@@ -69,6 +69,7 @@ impl Params {
             ("MPC_LAND_SPEED", Float(0.7)),
             ("MPC_XY_VEL_MAX", Float(12.0)),
             ("MPC_Z_VEL_MAX_UP", Float(3.0)),
+            ("MPC_Z_VEL_MAX_DN", Float(1.5)),
             ("MPC_THR_HOVER", Float(0.5)),
             ("THR_MDL_FAC", Float(0.0)),
             ("MAV_SYS_ID", Int(i32::from(system_id))),

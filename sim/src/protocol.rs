@@ -24,6 +24,8 @@ struct CommandIn {
     command: MavCmd,
     params: [f32; 7],
     target_system: u8,
+    /// COMMAND_INT's frame (COMMAND_LONG's positions are global, altitude AMSL).
+    frame: MavFrame,
 }
 
 /// COMMAND_INT's x, y as params 5 and 6 (degrees × 1e7, INT32_MAX for "unset").
@@ -55,6 +57,7 @@ pub fn handle(
                     c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
                 ],
                 target_system: c.target_system,
+                frame: MavFrame::MAV_FRAME_GLOBAL,
             };
             command(sim, link, &cmd, to(f), out);
         }
@@ -72,6 +75,7 @@ pub fn handle(
                     c.z,
                 ],
                 target_system: c.target_system,
+                frame: c.frame,
             };
             command(sim, link, &cmd, to(f), out);
         }
@@ -234,6 +238,21 @@ pub fn unknown_command(sim: &mut Sim, link: usize, u: &UnknownCommand, out: &mut
     }
 }
 
+/// NAV_TAKEOFF's altitude in the world's z: param7 is AMSL (COMMAND_LONG, a global frame)
+/// or above home (a relative-altitude frame of COMMAND_INT); NaN stays "unset".
+fn takeoff_altitude(sim: &Sim, altitude: f32, frame: MavFrame) -> f32 {
+    #[allow(deprecated)]
+    let relative = matches!(
+        frame,
+        MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    );
+    if relative {
+        (f64::from(altitude) + sim.fc.home().z) as f32
+    } else {
+        (f64::from(altitude) - sim.settings.origin[2]) as f32
+    }
+}
+
 /// One command addressed to us. The superseded request commands (capabilities, protocol
 /// version, home position, message interval) are deprecated in the dialect but still sent
 /// by clients and answered by PX4 1.14, so they are answered here too.
@@ -301,6 +320,10 @@ fn command(sim: &mut Sim, link: usize, c: &CommandIn, to: (u8, u8), out: &mut Ve
             None => MavResult::MAV_RESULT_DENIED,
         },
         other => {
+            let mut p = p;
+            if other == MavCmd::MAV_CMD_NAV_TAKEOFF {
+                p[6] = takeoff_altitude(sim, p[6], c.frame);
+            }
             let (now, state) = (sim.time(), sim.physics.state());
             let (on_ground, crashed) = (sim.physics.on_ground(), sim.physics.crash().is_some());
             let r = sim.fc.command(other, p, now, &state, on_ground, crashed);

@@ -405,3 +405,33 @@ fn what_is_not_for_the_autopilot_alone_is_forwarded_to_the_other_links() {
     s.receive_on(0, &from_client(&sp), &mut out);
     assert!(out.is_empty());
 }
+
+#[test]
+fn nav_takeoff_altitude_is_amsl_in_command_long_and_above_home_in_a_relative_frame() {
+    let mut amsl = [f32::NAN; 7];
+    // QGroundControl's: home AMSL (the origin's 488 m) plus 4 m.
+    amsl[6] = 492.0;
+    let relative = MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+        command: MavCmd::MAV_CMD_NAV_TAKEOFF,
+        target_system: 1,
+        target_component: 1,
+        frame: MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+        x: i32::MAX,
+        y: i32::MAX,
+        z: 3.0,
+        ..Default::default()
+    });
+    for (msg, want) in [
+        (long(MavCmd::MAV_CMD_NAV_TAKEOFF, &amsl), 4.0),
+        (relative, 3.0),
+    ] {
+        let mut s = sim();
+        let mut out = Vec::new();
+        let arm = long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, &[1.0]);
+        s.receive(&from_client(&arm), &mut out);
+        s.receive(&from_client(&msg), &mut out);
+        s.advance(10.0);
+        let z = s.physics.state().p.z;
+        assert!((z - want).abs() < 0.15, "took off to {z}, not {want}");
+    }
+}

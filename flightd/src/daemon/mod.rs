@@ -190,7 +190,18 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
     let fc_address = args.mavlink.clone().unwrap_or(cfg.link.address.clone());
     // flightd routes: the flight controller's link, the controller behind it on the
     // loopback, the ground station in front (docs/ARCHITECTURE.md, "One link").
-    let router = router::start(&fc_address, &gs_address, gs.telemetry_hz)?;
+    let signing = if gs.signing_key_hex.trim().is_empty() {
+        None
+    } else {
+        Some(hal::signing::SigningKey::from_hex(&gs.signing_key_hex)?)
+    };
+    let router = router::start(
+        &fc_address,
+        &gs_address,
+        cfg.link.target_system_id,
+        gs.telemetry_hz,
+        signing,
+    )?;
     let controller_link = router.controller_address.clone();
     let mut ground = GroundStation::with_transport(
         router.local,

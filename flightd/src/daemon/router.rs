@@ -12,6 +12,7 @@
 
 use anyhow::{Context, Result};
 use hal::router::{EndpointKind, Router};
+use hal::signing::{SigningKey, Verifier};
 use hal::transport::{self, Transport};
 use hal::wire;
 use mavlink::Message;
@@ -69,9 +70,21 @@ impl Transport for LocalEndpoint {
     }
 }
 
+/// How many frames for flightd may wait for it (a stalled daemon or a flood of commands
+/// cannot grow the queue without bound; what does not fit is dropped and counted).
+const LOCAL_QUEUE: usize = 256;
+
 /// Open the flight controller's and the ground station's links and a loopback port for the
-/// controller, and route between them on a thread of its own until the process ends.
-pub fn start(fc_address: &str, ground_address: &str, ground_rate_hz: f64) -> Result<RouterHandle> {
+/// controller, and route between them on a thread of its own until flightd's endpoint is
+/// dropped. `vehicle_system`: the flight controller's system id, which no ground station may
+/// claim. With `signing`, a ground station's frames go anywhere only signed with that key.
+pub fn start(
+    fc_address: &str,
+    ground_address: &str,
+    vehicle_system: u8,
+    ground_rate_hz: f64,
+    signing: Option<SigningKey>,
+) -> Result<RouterHandle> {
     let fc = transport::open(fc_address)
         .with_context(|| format!("cannot open the flight controller's link `{fc_address}`"))?;
     let ground = transport::open(ground_address)
@@ -81,17 +94,32 @@ pub fn start(fc_address: &str, ground_address: &str, ground_rate_hz: f64) -> Res
     let port = controller
         .local_port()
         .context("the controller's loopback port has no port number")?;
-    let (to_local, inbox) = mpsc::channel();
+    let (to_local, inbox) = mpsc::sync_channel(LOCAL_QUEUE);
     let (outbox, from_local) = mpsc::channel();
+    let router = Router::new(
+        &[
+            EndpointKind::FlightController,
+            EndpointKind::Companion,
+            EndpointKind::GroundStation,
+            EndpointKind::Local,
+        ],
+        vehicle_system,
+        ground_rate_hz,
+    );
+    let verifier = signing.map(Verifier::new);
     std::thread::Builder::new()
         .name("mavlink-router".into())
         .spawn(move || {
-            run(
-                [fc, controller, ground],
-                &to_local,
-                &from_local,
-                ground_rate_hz,
-            )
+            let mut state = Routing {
+                router,
+                links: [fc, controller, ground],
+                to_local,
+                verifier,
+                out: Vec::new(),
+                dropped_for_flightd: 0,
+                unsigned_from_ground: 0,
+            };
+            state.run(&from_local);
         })
         .context("cannot start the router thread")?;
     Ok(RouterHandle {
@@ -105,122 +133,165 @@ pub fn start(fc_address: &str, ground_address: &str, ground_rate_hz: f64) -> Res
 struct Inbound {
     pending: Vec<u8>,
     rx: wire::RxStats,
+    /// Receive errors (a closed TCP peer, an unplugged serial device), and when one was
+    /// last logged.
+    errors: u64,
+    logged: Option<Instant>,
 }
 
-fn run(
-    mut links: [Box<dyn Transport>; 3],
-    to_local: &mpsc::Sender<Vec<u8>>,
-    from_local: &mpsc::Receiver<Vec<u8>>,
-    ground_rate_hz: f64,
-) {
-    let mut router = Router::new(
-        &[
-            EndpointKind::FlightController,
-            EndpointKind::Companion,
-            EndpointKind::GroundStation,
-            EndpointKind::Local,
-        ],
-        ground_rate_hz,
-    );
-    let started = Instant::now();
-    let fds: Option<Vec<_>> = links.iter().map(|l| l.poll_fd()).collect();
-    let mut inbound: [Inbound; 4] = Default::default();
-    let (mut buf, mut frames, mut out) = (vec![0u8; 4096], Vec::new(), Vec::new());
-    let mut last_report = Instant::now();
-    loop {
-        // flightd's own frames are polled at least every 5 ms (it is not latency-bound);
-        // the flight controller's and the controller's wake this thread at once.
-        let wait = Duration::from_millis(5);
-        match &fds {
-            Some(fds) => {
-                let _ = transport::wait_any(fds, wait);
-            }
-            None => std::thread::sleep(Duration::from_millis(1)),
-        }
-        let now = started.elapsed().as_secs_f64();
-        for from in [FC, CONTROLLER, GROUND] {
-            // A bounded drain: a flood on one link cannot starve the others.
-            for _ in 0..64 {
-                let n = match links[from].recv(&mut buf, Duration::ZERO) {
-                    Ok(0) => break,
-                    Ok(n) => n,
-                    Err(e) => {
-                        tracing::debug!("router: {}: {e}", links[from].describe());
-                        break;
+/// The router thread's state.
+struct Routing {
+    router: Router,
+    links: [Box<dyn Transport>; 3],
+    to_local: mpsc::SyncSender<Vec<u8>>,
+    verifier: Option<Verifier>,
+    out: Vec<usize>,
+    dropped_for_flightd: u64,
+    unsigned_from_ground: u64,
+}
+
+impl Routing {
+    fn run(&mut self, from_local: &mpsc::Receiver<Vec<u8>>) {
+        let started = Instant::now();
+        let fds: Option<Vec<_>> = self.links.iter().map(|l| l.poll_fd()).collect();
+        let mut inbound: [Inbound; 4] = Default::default();
+        let (mut buf, mut frames) = (vec![0u8; 4096], Vec::new());
+        let mut last_report = Instant::now();
+        loop {
+            // flightd's own frames are polled at least every 5 ms (it is not latency-bound);
+            // the flight controller's and the controller's wake this thread at once.
+            let wait = Duration::from_millis(5);
+            match &fds {
+                Some(fds) => {
+                    if let Err(e) = transport::wait_any(fds, wait) {
+                        tracing::warn!("router: waiting for the links: {e}");
+                        std::thread::sleep(wait);
                     }
-                };
-                let stream = links[from].is_stream();
-                let state = &mut inbound[from];
-                decode(state, &buf[..n], stream, &mut frames);
-                let source: &[u8] = if stream { &state.pending } else { &buf[..n] };
-                forward(
-                    &mut router,
-                    from,
-                    source,
-                    &frames,
-                    now,
-                    &mut links,
-                    to_local,
-                    &mut out,
-                );
-                if stream {
-                    keep_partial(state, &frames);
+                }
+                None => std::thread::sleep(Duration::from_millis(1)),
+            }
+            let now = started.elapsed().as_secs_f64();
+            let mut failing = false;
+            for from in [FC, CONTROLLER, GROUND] {
+                // A bounded drain: a flood on one link cannot starve the others.
+                for _ in 0..64 {
+                    let n = match self.links[from].recv(&mut buf, Duration::ZERO) {
+                        Ok(0) => break,
+                        Ok(n) => n,
+                        Err(e) => {
+                            failing = true;
+                            let state = &mut inbound[from];
+                            state.errors += 1;
+                            if state
+                                .logged
+                                .is_none_or(|t| t.elapsed() > Duration::from_secs(1))
+                            {
+                                state.logged = Some(Instant::now());
+                                tracing::warn!(
+                                    errors = state.errors,
+                                    "router: {}: {e}",
+                                    self.links[from].describe()
+                                );
+                            }
+                            break;
+                        }
+                    };
+                    let stream = self.links[from].is_stream();
+                    let state = &mut inbound[from];
+                    let consumed = decode(state, &buf[..n], stream, &mut frames);
+                    let source: &[u8] = if stream { &state.pending } else { &buf[..n] };
+                    self.forward(from, source, &frames, now);
+                    if stream {
+                        keep_partial(&mut inbound[from], consumed);
+                    }
                 }
             }
-        }
-        loop {
-            match from_local.try_recv() {
-                Ok(datagram) => {
-                    decode(&mut inbound[LOCAL], &datagram, false, &mut frames);
-                    forward(
-                        &mut router,
-                        LOCAL,
-                        &datagram,
-                        &frames,
-                        now,
-                        &mut links,
-                        to_local,
-                        &mut out,
+            // A dead link (EOF, an unplugged device) reports at once on every wait: do not
+            // spin a core on it.
+            if failing {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            loop {
+                match from_local.try_recv() {
+                    Ok(datagram) => {
+                        decode(&mut inbound[LOCAL], &datagram, false, &mut frames);
+                        self.forward(LOCAL, &datagram, &frames, now);
+                    }
+                    Err(mpsc::TryRecvError::Empty) => break,
+                    // flightd's side is gone (the daemon is shutting down): stop routing.
+                    Err(mpsc::TryRecvError::Disconnected) => return,
+                }
+            }
+            if last_report.elapsed() > Duration::from_secs(10) {
+                last_report = Instant::now();
+                let bad: u64 = inbound.iter().map(|i| i.rx.errors()).sum();
+                if bad + self.router.spoofed + self.unsigned_from_ground + self.dropped_for_flightd
+                    > 0
+                {
+                    tracing::warn!(
+                        bad_frames = bad,
+                        spoofed = self.router.spoofed,
+                        unsigned_from_ground = self.unsigned_from_ground,
+                        dropped_for_flightd = self.dropped_for_flightd,
+                        "router: input refused or dropped"
                     );
                 }
-                Err(mpsc::TryRecvError::Empty) => break,
-                // flightd's side is gone (the daemon is shutting down): stop routing.
-                Err(mpsc::TryRecvError::Disconnected) => return,
             }
         }
-        if last_report.elapsed() > Duration::from_secs(10) {
-            last_report = Instant::now();
-            let bad: u64 = inbound.iter().map(|i| i.rx.errors()).sum();
-            if bad > 0 {
-                tracing::warn!(bad_frames = bad, "router: bad MAVLink input refused");
+    }
+
+    fn forward(&mut self, from: usize, source: &[u8], frames: &[wire::Frame], now: f64) {
+        for f in frames {
+            let raw = &source[f.span.0..f.span.0 + f.span.1];
+            // With signing on, only a signed ground station is routed anywhere (flightd
+            // checks again for its own commands).
+            if from == GROUND
+                && let Some(v) = &mut self.verifier
+                && v.verify(f, source).is_err()
+            {
+                self.unsigned_from_ground += 1;
+                continue;
+            }
+            self.out.clear();
+            self.router.route(from, f, now, &mut self.out);
+            for &to in &self.out {
+                if to == LOCAL {
+                    // flightd takes only what is addressed to it (commands); the flight
+                    // controller's broadcast streams would only fill its queue.
+                    if f.message.target_system_id().is_some_and(|t| t != 0)
+                        && self.to_local.try_send(raw.to_vec()).is_err()
+                    {
+                        self.dropped_for_flightd += 1;
+                    }
+                } else if let Err(e) = self.links[to].send(raw) {
+                    // A peer that has not spoken yet (the controller between flights).
+                    tracing::trace!("router: {}: {e}", self.links[to].describe());
+                }
             }
         }
     }
 }
 
-fn decode(state: &mut Inbound, bytes: &[u8], stream: bool, frames: &mut Vec<wire::Frame>) {
+/// Decode what arrived; for a stream, after what was kept from the last read. Returns where
+/// the unfinished frame starts in the stream's buffer.
+fn decode(state: &mut Inbound, bytes: &[u8], stream: bool, frames: &mut Vec<wire::Frame>) -> usize {
     frames.clear();
     if stream {
         state.pending.extend_from_slice(bytes);
         let mut stats = wire::RxStats::default();
-        wire::decode(&state.pending, false, &mut stats, frames);
+        let consumed = wire::decode(&state.pending, false, &mut stats, frames);
         // A frame cut at the end of a read is completed by the next one, not an error.
         stats.truncated = 0;
         add(&mut state.rx, &stats);
+        consumed
     } else {
-        wire::decode(bytes, false, &mut state.rx, frames);
+        wire::decode(bytes, false, &mut state.rx, frames)
     }
 }
 
-/// Keep only what follows a stream link's last whole frame (the start of the next one);
-/// more than a frame's worth of it is garbage.
-fn keep_partial(state: &mut Inbound, frames: &[wire::Frame]) {
-    const MAX_FRAME: usize = 280;
-    let consumed = frames.last().map_or(0, |f| f.span.0 + f.span.1);
-    state.pending.drain(..consumed);
-    if state.pending.len() > MAX_FRAME {
-        state.pending.clear();
-    }
+/// Keep only the stream's unfinished frame (from `consumed` on) for the next read.
+fn keep_partial(state: &mut Inbound, consumed: usize) {
+    state.pending.drain(..consumed.min(state.pending.len()));
 }
 
 fn add(total: &mut wire::RxStats, s: &wire::RxStats) {
@@ -229,34 +300,4 @@ fn add(total: &mut wire::RxStats, s: &wire::RxStats) {
     total.unknown_id += s.unknown_id;
     total.bad_payload += s.bad_payload;
     total.v1_rejected += s.v1_rejected;
-}
-
-#[allow(clippy::too_many_arguments)]
-fn forward(
-    router: &mut Router,
-    from: usize,
-    source: &[u8],
-    frames: &[wire::Frame],
-    now: f64,
-    links: &mut [Box<dyn Transport>; 3],
-    to_local: &mpsc::Sender<Vec<u8>>,
-    out: &mut Vec<usize>,
-) {
-    for f in frames {
-        let raw = &source[f.span.0..f.span.0 + f.span.1];
-        out.clear();
-        router.route(from, f, now, out);
-        for &to in out.iter() {
-            if to == LOCAL {
-                // flightd takes only what is addressed to it (commands); the flight
-                // controller's broadcast streams would only fill its queue.
-                if f.message.target_system_id().is_some_and(|t| t != 0) {
-                    let _ = to_local.send(raw.to_vec());
-                }
-            } else if let Err(e) = links[to].send(raw) {
-                // A peer that has not spoken yet (the controller between flights).
-                tracing::trace!("router: {}: {e}", links[to].describe());
-            }
-        }
-    }
 }

@@ -177,6 +177,9 @@ struct ScriptedPx4 {
     started: std::time::Instant,
     states_sent: Arc<Mutex<u64>>,
     mode: Arc<Mutex<u32>>,
+    /// Heartbeats that still show the old mode after an accepted mode change (PX4 acks
+    /// before its next heartbeat shows the new mode), and the mode to come.
+    mode_lag: Arc<Mutex<(u32, u32)>>,
 }
 
 impl ScriptedPx4 {
@@ -191,6 +194,7 @@ impl ScriptedPx4 {
                 px4::MAIN_AUTO,
                 px4::SUB_AUTO_LOITER,
             ))),
+            mode_lag: Default::default(),
         }
     }
 
@@ -214,7 +218,13 @@ impl Transport for ScriptedPx4 {
         for f in frames {
             if let MavMessage::COMMAND_LONG(c) = &f.message {
                 if c.command == MavCmd::MAV_CMD_DO_SET_MODE {
-                    *self.mode.lock().unwrap() = px4::custom_mode(c.param2 as u8, c.param3 as u8);
+                    let next = px4::custom_mode(c.param2 as u8, c.param3 as u8);
+                    let mut lag = self.mode_lag.lock().unwrap();
+                    if lag.0 > 0 {
+                        lag.1 = next;
+                    } else {
+                        *self.mode.lock().unwrap() = next;
+                    }
                 }
                 let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
                     command: c.command,
@@ -234,6 +244,16 @@ impl Transport for ScriptedPx4 {
         let mut sent = self.states_sent.lock().unwrap();
         if *sent < due {
             *sent = due;
+            let mut lag = self.mode_lag.lock().unwrap();
+            if lag.1 != 0 {
+                if lag.0 == 0 {
+                    *self.mode.lock().unwrap() = lag.1;
+                    lag.1 = 0;
+                } else {
+                    lag.0 -= 1;
+                }
+            }
+            drop(lag);
             let hb = heartbeat(*self.mode.lock().unwrap(), true);
             let mut q = self.inbox.lock().unwrap();
             q.push_back(frame_from(1, 1, &hb));
@@ -359,4 +379,21 @@ fn acks_are_matched_by_command_and_by_who_answers() {
         .unwrap()
         .push_back(frame_from(1, 1, &ack(191)));
     hal.arm(true).unwrap();
+}
+
+#[test]
+fn a_heartbeat_still_showing_the_old_mode_after_the_switch_is_not_a_take_over() {
+    let fc = ScriptedPx4::new(200.0);
+    *fc.mode_lag.lock().unwrap() = (3, 0);
+    let mut hal =
+        MavlinkHal::with_transport(Box::new(fc.clone()), HalSettings::default(), &vehicle());
+    hal.handshake(&neutral(), Duration::from_secs(2)).unwrap();
+    hal.poll(Duration::from_millis(30)).unwrap();
+    let link = hal.link();
+    assert_eq!(
+        (link.mode, link.taken_over),
+        (FcMode::Offboard, None),
+        "{link:?}"
+    );
+    assert!(hal.send(&neutral()).is_ok());
 }
