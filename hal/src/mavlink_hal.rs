@@ -445,7 +445,13 @@ impl MavlinkHal {
         self.set_mode(px4::MAIN_OFFBOARD, 0, "the switch to offboard mode")?;
         // Arm only once a heartbeat shows offboard (PX4 may ack first); the setpoints go on.
         let deadline = Instant::now() + Duration::from_secs(2);
-        self.poll(Duration::ZERO)?;
+        // First without a setpoint: the heartbeat usually follows the ack at once, and a
+        // lockstep simulator steps on every setpoint (its flight must not depend on when
+        // the heartbeat's datagram is read). Well within COM_OF_LOSS_T.
+        let quiet = Instant::now() + Duration::from_millis(200);
+        while self.mode != FcMode::Offboard && Instant::now() < quiet {
+            self.poll(Duration::from_millis(10))?;
+        }
         while self.mode != FcMode::Offboard {
             if Instant::now() > deadline {
                 return Err(HalError::Timeout(format!(
