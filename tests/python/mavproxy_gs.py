@@ -27,6 +27,8 @@ proc = subprocess.Popen(
         "--source-system=255",
         "--mav20",
         "--nowait",
+        # No telemetry log or state files in the working directory.
+        "--no-state",
     ],
     stdin=subprocess.PIPE,
     stdout=subprocess.PIPE,
