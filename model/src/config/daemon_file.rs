@@ -66,7 +66,7 @@ pub enum PlanStage {
     /// Stages 1–2, the polynomial planner: seconds, on the vehicle's limits less the margin
     /// at the sampled points. Its plans leave the controller more than the margin (they
     /// touch the limits at a few points only): the choice for a vehicle known less well
-    /// than its model (README, "Plan stage of a flight").
+    /// than its model (docs/results.md, "Plan stage of a flight").
     Poly,
     /// Stages 1–3, multiple shooting on the full model (the default): time-optimal on the
     /// limits less the margin, which is then all the controller has left; stage 2's plan,
