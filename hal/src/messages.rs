@@ -120,6 +120,32 @@ pub fn parse_odometry(o: &ODOMETRY_DATA) -> Option<ReportedState> {
     })
 }
 
+/// LOCAL_POSITION_NED of a world (z-up) position and velocity.
+pub fn local_position_ned(time_boot_ms: u32, p: &Vector3<f64>, v: &Vector3<f64>) -> MavMessage {
+    let (p, v) = (flip(p), flip(v));
+    MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+        time_boot_ms,
+        x: p.x as f32,
+        y: p.y as f32,
+        z: p.z as f32,
+        vx: v.x as f32,
+        vy: v.y as f32,
+        vz: v.z as f32,
+    })
+}
+
+/// COMMAND_ACK of `command` with `result` for the (system, component) `to` that asked.
+pub fn command_ack(command: MavCmd, result: MavResult, to: (u8, u8)) -> MavMessage {
+    MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+        command,
+        result,
+        progress: 0,
+        result_param2: 0,
+        target_system: to.0,
+        target_component: to.1,
+    })
+}
+
 pub fn highres_imu(
     time: f64,
     specific_force_body: &Vector3<f64>,

@@ -203,15 +203,7 @@ fn ack(
     to: (u8, u8),
     out: &mut Vec<Outgoing>,
 ) {
-    let msg = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
-        command,
-        result,
-        progress: 0,
-        result_param2: 0,
-        target_system: to.0,
-        target_component: to.1,
-    });
-    sim.push(link, &msg, out);
+    sim.push(link, &messages::command_ack(command, result, to), out);
 }
 
 /// A command the dialect does not define: UNSUPPORTED, if it was addressed to us. Its id

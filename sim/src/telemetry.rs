@@ -199,17 +199,7 @@ impl Snapshot {
     }
 
     pub fn local_position_ned(&self) -> MavMessage {
-        let p = flip(&self.state.p);
-        let v = flip(&self.state.v);
-        MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-            time_boot_ms: self.time_boot_ms(),
-            x: p.x as f32,
-            y: p.y as f32,
-            z: p.z as f32,
-            vx: v.x as f32,
-            vy: v.y as f32,
-            vz: v.z as f32,
-        })
+        messages::local_position_ned(self.time_boot_ms(), &self.state.p, &self.state.v)
     }
 
     fn heading_cdeg(&self) -> u16 {

@@ -6,7 +6,7 @@
 //! STATUSTEXT for events. Frames and quaternions leave our z-up world through
 //! `hal::frames`, the one place that knows NED.
 
-use hal::frames::{flip, flip_quaternion};
+use hal::frames::flip_quaternion;
 use hal::signing::{Signer, SigningKey, Verifier};
 use hal::transport::Transport;
 use hal::wire;
@@ -133,8 +133,6 @@ impl GroundStation {
 
     /// The controller's view of the vehicle.
     pub fn state(&mut self, s: &ipc::ControllerStatus, boot_ms: u32, position_uncertainty_m: f64) {
-        let p = flip(&Vector3::from(s.position));
-        let v = flip(&Vector3::from(s.velocity));
         let q = flip_quaternion(&Vector4::from(s.attitude));
         let rpy = rpy_from_rotation(&rotation(&q));
         let (roll, pitch, yaw) = (rpy.x, rpy.y, rpy.z);
@@ -145,15 +143,11 @@ impl GroundStation {
             yaw: yaw as f32,
             ..Default::default()
         }));
-        self.send(&MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-            time_boot_ms: boot_ms,
-            x: p.x as f32,
-            y: p.y as f32,
-            z: p.z as f32,
-            vx: v.x as f32,
-            vy: v.y as f32,
-            vz: v.z as f32,
-        }));
+        self.send(&hal::messages::local_position_ned(
+            boot_ms,
+            &Vector3::from(s.position),
+            &Vector3::from(s.velocity),
+        ));
         for (name, value) in [
             ("contour_m", s.contour_error_m),
             ("solve_ms", s.solve_ms),
@@ -231,14 +225,7 @@ impl GroundStation {
     }
 
     pub fn ack(&mut self, to: (u8, u8), command: MavCmd, result: MavResult) {
-        self.send(&MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
-            command,
-            result,
-            progress: 0,
-            result_param2: 0,
-            target_system: to.0,
-            target_component: to.1,
-        }));
+        self.send(&hal::messages::command_ack(command, result, to));
     }
 
     /// STATUSTEXT; a text longer than the field's 50 bytes goes out in MAVLink 2 chunks of
