@@ -5,20 +5,24 @@
 //! - [`reference`]: closest-point search, reference nodes and the contouring / progress split.
 //! - [`mpctc`]: the law (eq. 60) as a real-time iteration, with [`discretize`] for the
 //!   interval sensitivities and [`estimator`] for the online mass / drag estimate.
-//! - [`mission`]: take-off, hover, race, hover as one reference trajectory.
-//! - [`runner`]: the loop around the law (timing books, held commands) over a clock trait;
+//! - [`mission`]: take-off, hover, race, hover as one reference trajectory;
+//!   [`mission_runner`]: the flight around it (replans, lockstep hold, land commands, the
+//!   landing hand-over, take-over) that every flight flies, the `controller` binary's and
+//!   the lab tools'.
+//! - [`control_loop`]: the loop around the law (timing books, held commands) over a clock trait;
 //!   [`realtime`]: the Linux clock, SCHED_FIFO and mlockall for the `controller` binary.
 //! - [`vio`]: the visual-inertial position and velocity estimate for gate-based localisation.
 
 pub mod alloc_count;
+pub mod control_loop;
 pub mod discretize;
 pub mod estimator;
 pub mod mission;
+pub mod mission_runner;
 pub mod mpctc;
 pub mod qp;
 pub mod realtime;
 pub mod reference;
-pub mod runner;
 pub mod vio;
 
 /// Shared by the unit tests: the RPG vehicle of the shipped configs.

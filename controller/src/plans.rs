@@ -3,8 +3,8 @@
 //! replans, offered to the loop to take over at their switch time.
 
 use anyhow::{Context, Result, bail};
+use controller::control_loop::{TrajectorySource, TrajectorySwitch};
 use controller::mission;
-use controller::runner::{TrajectorySource, TrajectorySwitch};
 use model::trajectory::Trajectory;
 use std::time::{Duration, Instant};
 
@@ -94,43 +94,6 @@ impl IpcPlans {
         });
         Ok(())
     }
-
-    /// Lockstep: the planner worker has been without a heartbeat for longer than its
-    /// timeout (since the watch began, if none came): how long. A crashed worker answers
-    /// no replan. `None` while it beats, and when not watching.
-    pub fn worker_gone(&mut self) -> Option<Duration> {
-        let beats = self.beats.as_mut()?;
-        loop {
-            match beats.subscriber.receive() {
-                Ok(Some(b)) if b.process == ipc::PROCESS_PLANNER_WORKER => {
-                    beats.last = Instant::now();
-                }
-                Ok(Some(_)) => {}
-                Ok(None) => break,
-                Err(e) => {
-                    tracing::warn!("heartbeats: {e:?}");
-                    break;
-                }
-            }
-        }
-        Some(beats.last.elapsed()).filter(|silence| *silence > beats.timeout)
-    }
-
-    /// A replan of the flown plan was asked for and has no answer yet.
-    pub fn awaiting_replan(&self) -> bool {
-        self.awaited.is_some()
-    }
-
-    /// Stop waiting for the awaited replan (the loop waited long enough); a late answer is
-    /// then offered like any other, and refused if it is late.
-    pub fn stop_awaiting(&mut self) {
-        self.awaited = None;
-    }
-
-    /// Where the race sits in the mission: replans of the first plan are timed on its clock.
-    pub fn race_starts_at(&mut self, t: f64) {
-        self.offset = t;
-    }
 }
 
 impl TrajectorySource for IpcPlans {
@@ -189,5 +152,46 @@ impl TrajectorySource for IpcPlans {
     fn refused(&mut self) {
         (self.current, self.offset) = self.before_offer;
         self.replans = self.replans.saturating_sub(1);
+    }
+
+    /// Lockstep: the planner worker has been without a heartbeat for longer than its
+    /// timeout (since the watch began, if none came): how long. A crashed worker answers
+    /// no replan. `None` while it beats, and when not watching.
+    fn gone(&mut self) -> Option<Duration> {
+        let beats = self.beats.as_mut()?;
+        loop {
+            match beats.subscriber.receive() {
+                Ok(Some(b)) if b.process == ipc::PROCESS_PLANNER_WORKER => {
+                    beats.last = Instant::now();
+                }
+                Ok(Some(_)) => {}
+                Ok(None) => break,
+                Err(e) => {
+                    tracing::warn!("heartbeats: {e:?}");
+                    break;
+                }
+            }
+        }
+        Some(beats.last.elapsed()).filter(|silence| *silence > beats.timeout)
+    }
+
+    /// A replan of the flown plan was asked for and has no answer yet.
+    fn awaiting(&self) -> bool {
+        self.awaited.is_some()
+    }
+
+    /// Stop waiting for the awaited replan (the loop waited long enough); a late answer is
+    /// then offered like any other, and refused if it is late.
+    fn give_up(&mut self) {
+        self.awaited = None;
+    }
+
+    /// Where the race sits in the mission: replans of the first plan are timed on its clock.
+    fn starts_at(&mut self, t: f64) {
+        self.offset = t;
+    }
+
+    fn current_plan(&self) -> u64 {
+        self.current
     }
 }

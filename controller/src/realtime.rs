@@ -7,7 +7,7 @@
 //! SITL), so each refusal becomes a warning naming what was refused and how to allow it
 //! (the systemd unit sets the limits).
 
-use crate::runner::Clock;
+use crate::control_loop::Clock;
 
 /// The monotonic clock, paced by absolute deadlines.
 #[derive(Clone, Copy, Debug)]

@@ -243,21 +243,22 @@ fn watch_flight(
             newest = Some(*s);
         }
         if let Some(s) = newest {
-            let phase = match s.phase {
-                ipc::PHASE_TAKEOFF => "take-off",
-                ipc::PHASE_LANDING => "landing",
-                ipc::PHASE_ARMED => "armed",
-                _ => "race",
+            let phase = match s.phase() {
+                Some(ipc::Phase::Takeoff) => "take-off",
+                Some(ipc::Phase::Landing) => "landing",
+                Some(ipc::Phase::Armed) => "armed",
+                Some(ipc::Phase::Race) => "race",
+                None => "unknown phase",
             };
             bar.set_prefix(phase);
             bar.set_position((s.time_s.max(0.0) * 10.0) as u64);
-            if s.phase == ipc::PHASE_RACE {
+            if s.phase() == Some(ipc::Phase::Race) {
                 estimate = s.estimated_mass_kg;
             }
             // Decided on the newest status: in lockstep an older one may be a second behind.
             // From the take-off on: the first gate may come before a replan asked for in the
             // race could take over.
-            if matches!(s.phase, ipc::PHASE_TAKEOFF | ipc::PHASE_RACE)
+            if matches!(s.phase(), Some(ipc::Phase::Takeoff | ipc::Phase::Race))
                 && worker_exit.is_none()
                 && let Some(mass) =
                     mass_replans.on_race_status(&how.rule, s.estimated_mass_kg, s.time_s)

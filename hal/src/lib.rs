@@ -127,3 +127,21 @@ pub trait Hal {
     fn send(&mut self, command: &Command) -> Result<(), HalError>;
     fn link(&self) -> LinkStatus;
 }
+
+/// What a mission needs of the flight controller beyond the setpoint stream: getting into
+/// offboard flight, waiting for the vehicle (a lockstep simulator advances on setpoints),
+/// and handing it back for landing. [`MavlinkHal`] speaks it over MAVLink; the simulator's
+/// in-process `sim::lockstep::LockstepHal` serves it directly.
+pub trait FlightController: Hal {
+    /// Stream `neutral` until the flight controller takes offboard mode, switch, arm.
+    fn handshake(&mut self, neutral: &Command, timeout: Duration) -> Result<(), HalError>;
+    /// A state newer than `after` (the flight controller's clock), waiting up to `timeout`.
+    fn wait_state(&mut self, after: f64, timeout: Duration) -> Option<ReportedState>;
+    /// Take in what arrives for up to `timeout` without sending (the pause between held
+    /// setpoints while the flight controller lands).
+    fn idle(&mut self, timeout: Duration) -> Result<(), HalError>;
+    /// Switch the flight controller to its own landing (PX4: AUTO.LAND).
+    fn land(&mut self) -> Result<(), HalError>;
+    /// Disarm on the ground.
+    fn disarm(&mut self) -> Result<(), HalError>;
+}

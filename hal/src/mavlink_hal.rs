@@ -11,7 +11,7 @@
 use crate::messages::{self, ReportedState, px4};
 use crate::transport::{self, Transport};
 use crate::wire::{self, Frame, RxStats};
-use crate::{Command, FcMode, Hal, HalError, LinkStatus};
+use crate::{Command, FcMode, FlightController, Hal, HalError, LinkStatus};
 use mavlink::MavHeader;
 use mavlink::dialects::common::*;
 use model::Vehicle;
@@ -497,6 +497,24 @@ fn add_stats(total: &mut RxStats, s: &RxStats) {
     total.v1_rejected += s.v1_rejected;
     total.rejected += s.rejected;
     total.foreign += s.foreign;
+}
+
+impl FlightController for MavlinkHal {
+    fn handshake(&mut self, neutral: &Command, timeout: Duration) -> Result<(), HalError> {
+        MavlinkHal::handshake(self, neutral, timeout)
+    }
+    fn wait_state(&mut self, after: f64, timeout: Duration) -> Option<ReportedState> {
+        MavlinkHal::wait_state(self, after, timeout)
+    }
+    fn idle(&mut self, timeout: Duration) -> Result<(), HalError> {
+        self.poll(timeout).map(|_| ())
+    }
+    fn land(&mut self) -> Result<(), HalError> {
+        self.set_mode(px4::MAIN_AUTO, px4::SUB_AUTO_LAND, "the switch to landing")
+    }
+    fn disarm(&mut self) -> Result<(), HalError> {
+        self.arm(false)
+    }
 }
 
 impl Hal for MavlinkHal {

@@ -124,12 +124,34 @@ impl Heartbeat {
     }
 }
 
-/// Commands in [`ControllerCommand::command`].
-pub const COMMAND_LAND: u32 = 1;
-/// Take off and race (to a controller armed and waiting on the ground).
-pub const COMMAND_START: u32 = 2;
-/// Disarm (a controller armed and waiting on the ground; refused by flightd in flight).
-pub const COMMAND_DISARM: u32 = 3;
+/// What the daemon asks of the flight process, in [`ControllerCommand::command`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u32)]
+pub enum GroundCommand {
+    /// End the race where the vehicle is and hand over to the flight controller's landing.
+    Land = 1,
+    /// Take off and race (to a controller armed and waiting on the ground).
+    Start = 2,
+    /// Disarm (a controller armed and waiting on the ground; refused by flightd in flight).
+    Disarm = 3,
+}
+
+impl TryFrom<u32> for GroundCommand {
+    type Error = MessageError;
+    fn try_from(v: u32) -> Result<GroundCommand, MessageError> {
+        Ok(match v {
+            1 => GroundCommand::Land,
+            2 => GroundCommand::Start,
+            3 => GroundCommand::Disarm,
+            _ => {
+                return Err(MessageError::Unknown {
+                    field: "command",
+                    value: v,
+                });
+            }
+        })
+    }
+}
 
 /// A command from the daemon to the flight process, from the ground station: LAND (end the
 /// race where the vehicle is and hand over to the flight controller's landing), and for a
@@ -145,46 +167,84 @@ pub struct ControllerCommand {
 }
 
 impl ControllerCommand {
-    /// Command `command` (one of `COMMAND_*`) with this id.
-    pub fn new(id: u64, command: u32) -> ControllerCommand {
+    /// `command` with this id.
+    pub fn new(id: u64, command: GroundCommand) -> ControllerCommand {
         ControllerCommand {
             id,
             version: PROTOCOL_VERSION,
-            command,
+            command: command as u32,
         }
     }
 
     pub fn land(id: u64) -> ControllerCommand {
-        ControllerCommand::new(id, COMMAND_LAND)
+        ControllerCommand::new(id, GroundCommand::Land)
     }
 
     pub fn start(id: u64) -> ControllerCommand {
-        ControllerCommand::new(id, COMMAND_START)
+        ControllerCommand::new(id, GroundCommand::Start)
     }
 
     pub fn disarm(id: u64) -> ControllerCommand {
-        ControllerCommand::new(id, COMMAND_DISARM)
+        ControllerCommand::new(id, GroundCommand::Disarm)
     }
 
     /// The command of this protocol, or `None` for a foreign version or an unknown command.
-    pub fn kind(&self) -> Option<u32> {
-        (self.version == PROTOCOL_VERSION
-            && matches!(self.command, COMMAND_LAND | COMMAND_START | COMMAND_DISARM))
-        .then_some(self.command)
+    pub fn kind(&self) -> Option<GroundCommand> {
+        if self.version != PROTOCOL_VERSION {
+            return None;
+        }
+        GroundCommand::try_from(self.command).ok()
     }
 
     /// Whether this is a land command of this protocol.
     pub fn is_land(&self) -> bool {
-        self.kind() == Some(COMMAND_LAND)
+        self.kind() == Some(GroundCommand::Land)
     }
 }
 
-/// Flight phases in [`ControllerStatus::phase`].
-pub const PHASE_TAKEOFF: u32 = 0;
-pub const PHASE_RACE: u32 = 1;
-pub const PHASE_LANDING: u32 = 2;
-/// Armed on the ground, waiting for the ground station's race start (or disarm).
-pub const PHASE_ARMED: u32 = 3;
+/// What the flight process is doing, in [`ControllerStatus::phase`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u32)]
+pub enum Phase {
+    /// Climbing to the race's first state, and the hover before the start.
+    Takeoff = 0,
+    Race = 1,
+    /// Handed over to the flight controller's landing.
+    Landing = 2,
+    /// Armed on the ground, waiting for the ground station's race start (or disarm).
+    Armed = 3,
+}
+
+impl TryFrom<u32> for Phase {
+    type Error = MessageError;
+    fn try_from(v: u32) -> Result<Phase, MessageError> {
+        Ok(match v {
+            0 => Phase::Takeoff,
+            1 => Phase::Race,
+            2 => Phase::Landing,
+            3 => Phase::Armed,
+            _ => {
+                return Err(MessageError::Unknown {
+                    field: "phase",
+                    value: v,
+                });
+            }
+        })
+    }
+}
+
+impl From<Phase> for u32 {
+    fn from(p: Phase) -> u32 {
+        p as u32
+    }
+}
+
+impl ControllerStatus {
+    /// The phase, or `None` for a value this build does not know.
+    pub fn phase(&self) -> Option<Phase> {
+        Phase::try_from(self.phase).ok()
+    }
+}
 
 /// What the controller is doing, at 10 Hz, for the daemon and the ground station.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
@@ -214,7 +274,7 @@ pub struct ControllerStatus {
     pub phase: u32,
     pub pid: u32,
     /// Replans the control loop refused for arriving after their switch time (it flies on
-    /// with the plan it has; `controller::runner::LoopSettings::max_switch_delay`).
+    /// with the plan it has; `controller::control_loop::LoopSettings::max_switch_delay`).
     pub refused_replans: u32,
 }
 
@@ -230,6 +290,10 @@ pub enum MessageError {
     Malformed(&'static str),
     #[error("planning failed: {0}")]
     PlanFailed(String),
+    #[error(
+        "unknown {field} {value} (this build knows another set: rebuild all processes together)"
+    )]
+    Unknown { field: &'static str, value: u32 },
 }
 
 /// Copy text into a fixed field (cut at a character boundary).

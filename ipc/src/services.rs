@@ -4,7 +4,9 @@
 //! Names are `flightd/<instance>/<service>`: one instance per flight stack, so tests and a
 //! second stack on the same machine do not see each other.
 
-use crate::messages::{ControllerCommand, ControllerStatus, Heartbeat, PlanRequest, PlanResult};
+use crate::messages::{
+    ControllerCommand, ControllerStatus, GroundCommand, Heartbeat, PlanRequest, PlanResult,
+};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 pub use iceoryx2::port::update_connections::UpdateConnections;
@@ -157,7 +159,7 @@ pub fn send_command(
 
 /// The newest valid command waiting, if any (older ones are dropped: each supersedes the
 /// last).
-pub fn latest_command(subscriber: &CommandSubscriber) -> Option<u32> {
+pub fn latest_command(subscriber: &CommandSubscriber) -> Option<GroundCommand> {
     let mut latest = None;
     while let Ok(Some(sample)) = subscriber.receive() {
         latest = sample.kind().or(latest);
@@ -393,7 +395,7 @@ mod tests {
             },
         )
         .unwrap();
-        assert_eq!(latest_command(&subscriber), Some(COMMAND_DISARM));
+        assert_eq!(latest_command(&subscriber), Some(GroundCommand::Disarm));
         assert_eq!(latest_command(&subscriber), None, "taken");
         send_command(&publisher, ControllerCommand::land(5)).unwrap();
         assert!(land_requested(&subscriber));

@@ -5,14 +5,21 @@
 
 use crate::Sim;
 use hal::messages::{ReportedState, Setpoint, px4};
-use hal::{Command, FcMode, Hal, HalError, LinkStatus};
+use hal::{Command, FcMode, FlightController, Hal, HalError, LinkStatus};
 use mavlink::dialects::common::{MavCmd, MavResult};
+use std::cell::Cell;
+use std::time::Duration;
 
 pub struct LockstepHal {
     pub sim: Sim,
     period: f64,
     thrust_max: f64,
     tx_frames: u64,
+    /// In offboard flight by our handshake: leaving it other than by our own mode change
+    /// is a take-over (as `MavlinkHal` sees it in the heartbeat).
+    offboard_engaged: bool,
+    /// The mode the flight controller went to when it left offboard flight.
+    taken_over: Cell<Option<FcMode>>,
 }
 
 impl LockstepHal {
@@ -23,6 +30,8 @@ impl LockstepHal {
             period,
             thrust_max,
             tx_frames: 0,
+            offboard_engaged: false,
+            taken_over: Cell::new(None),
         }
     }
 
@@ -37,34 +46,66 @@ impl LockstepHal {
         }
     }
 
-    /// As `MavlinkHal::handshake`: stream `neutral` briefly, switch to offboard, arm.
-    pub fn handshake(&mut self, neutral: &Command) -> Result<(), HalError> {
-        for _ in 0..10 {
-            self.send(neutral)?;
-        }
+    /// Let simulated time pass without a command (the flight controller's failsafe runs).
+    pub fn advance_without_command(&mut self, seconds: f64) {
+        self.sim.advance(seconds);
+    }
+
+    fn command(&mut self, command: MavCmd, params: [f32; 7], what: &str) -> Result<(), HalError> {
         let (now, s, ground) = (
             self.sim.time(),
             self.sim.physics.state(),
             self.sim.physics.on_ground(),
         );
-        Self::result(
-            "the switch to offboard mode",
-            self.sim.fc.set_mode(px4::MAIN_OFFBOARD, 0, now, &s),
-        )?;
-        let r = self.sim.fc.command(
-            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-            now,
-            &s,
-            ground,
-            self.sim.physics.crash().is_some(),
-        );
-        Self::result("arming", r)
+        let crashed = self.sim.physics.crash().is_some();
+        let r = self
+            .sim
+            .fc
+            .command(command, params, now, &s, ground, crashed);
+        Self::result(what, r)
     }
 
-    /// Let simulated time pass without a command (the flight controller's failsafe runs).
-    pub fn idle(&mut self, seconds: f64) {
-        self.sim.advance(seconds);
+    fn set_mode(&mut self, main: u8, sub: u8, what: &str) -> Result<(), HalError> {
+        if let Some(mode) = self.taken_over.get() {
+            return Err(HalError::TakenOver(mode));
+        }
+        self.offboard_engaged = false;
+        let (now, s) = (self.sim.time(), self.sim.physics.state());
+        Self::result(what, self.sim.fc.set_mode(main, sub, now, &s))
+    }
+}
+
+/// The simulator's clock is the flight's: every state is new once a setpoint has stepped
+/// it, and nothing arrives without one.
+impl FlightController for LockstepHal {
+    /// As `MavlinkHal::handshake`: stream `neutral` briefly, switch to offboard, arm.
+    fn handshake(&mut self, neutral: &Command, _timeout: Duration) -> Result<(), HalError> {
+        for _ in 0..10 {
+            self.send(neutral)?;
+        }
+        self.set_mode(px4::MAIN_OFFBOARD, 0, "the switch to offboard mode")?;
+        self.offboard_engaged = true;
+        self.command(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            "arming",
+        )
+    }
+
+    fn wait_state(&mut self, after: f64, _timeout: Duration) -> Option<ReportedState> {
+        Some(self.sim.reported_state()).filter(|s| s.time > after)
+    }
+
+    fn idle(&mut self, _timeout: Duration) -> Result<(), HalError> {
+        Ok(())
+    }
+
+    fn land(&mut self) -> Result<(), HalError> {
+        self.set_mode(px4::MAIN_AUTO, px4::SUB_AUTO_LAND, "the switch to landing")
+    }
+
+    fn disarm(&mut self) -> Result<(), HalError> {
+        self.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [0.0; 7], "disarming")
     }
 }
 
@@ -77,6 +118,9 @@ impl Hal for LockstepHal {
         if !command.is_finite() {
             return Err(HalError::NonFinite(*command));
         }
+        if let Some(mode) = self.link().taken_over {
+            return Err(HalError::TakenOver(mode));
+        }
         let sp = Setpoint::from_command(command, self.thrust_max);
         self.sim.fc.on_setpoint(sp, self.sim.time());
         self.tx_frames += 1;
@@ -85,12 +129,16 @@ impl Hal for LockstepHal {
     }
 
     fn link(&self) -> LinkStatus {
+        let mode = FcMode::from_px4(self.sim.fc.mode().px4_custom_mode());
+        if self.offboard_engaged && mode != FcMode::Offboard && self.taken_over.get().is_none() {
+            self.taken_over.set(Some(mode));
+        }
         LinkStatus {
             connected: true,
             armed: self.sim.fc.armed(),
-            mode: FcMode::from_px4(self.sim.fc.mode().px4_custom_mode()),
+            mode,
             state_age: Some(std::time::Duration::ZERO),
-            taken_over: None,
+            taken_over: self.taken_over.get(),
             rx: self.sim.rx,
             tx_frames: self.tx_frames,
             tx_errors: 0,

@@ -4,7 +4,7 @@ use crate::lockstep::LockstepHal;
 use crate::{Sim, SimSettings};
 use hal::messages::{self, px4};
 use hal::wire;
-use hal::{Command, Hal};
+use hal::{Command, FlightController, Hal};
 use mavlink::MavHeader;
 use mavlink::dialects::common::*;
 use model::config;
@@ -130,11 +130,11 @@ fn lockstep_hover(seed: u64) -> Vec<Vector3<f64>> {
         ..Default::default()
     };
     let mut hal = LockstepHal::new(Sim::new(&v, None, settings), 0.01, v.thrust_max);
-    hal.handshake(&Command::RatesThrust {
+    let neutral = Command::RatesThrust {
         rates: Vector3::zeros(),
         collective: 0.0,
-    })
-    .unwrap();
+    };
+    hal.handshake(&neutral, std::time::Duration::ZERO).unwrap();
     let mut out = Vec::new();
     for _ in 0..500 {
         let s = hal.state().unwrap();

@@ -2,9 +2,9 @@
 //! clock from the same start give bit-identical commands (take-off and the first seconds of
 //! the split_s race, with model mismatch and measurement noise in the simulator).
 
+use controller::control_loop::{CommandKind, ControlLoop, LoopSettings, MockClock};
 use controller::mission::{MissionSettings, mission};
 use controller::mpctc::{Mpctc, MpctcSettings};
-use controller::runner::{CommandKind, ControlLoop, LoopSettings, MockClock};
 use hal::{Command, Hal};
 use model::config;
 use model::track::Mode;

@@ -51,8 +51,8 @@ impl Flight {
     }
 
     /// The running controller reported `phase`.
-    pub fn on_status(&mut self, phase: u32) {
-        if phase == ipc::PHASE_ARMED {
+    pub fn on_status(&mut self, phase: Option<ipc::Phase>) {
+        if phase == Some(ipc::Phase::Armed) {
             if self.state == FlightState::Arming {
                 self.state = FlightState::ArmedOnGround;
             }
@@ -84,8 +84,8 @@ pub struct Context {
 pub enum Action {
     /// Start the controller: armed and waiting on the ground, or taking off at once.
     StartController { wait_for_start: bool },
-    /// Send this command (`ipc::COMMAND_*`) to the running controller.
-    Send(u32),
+    /// Send this command to the running controller.
+    Send(ipc::GroundCommand),
     /// Plan: the rest of the flown plan from the state ahead (`in_air`), else a fresh plan.
     Plan {
         in_air: bool,
@@ -155,7 +155,7 @@ pub fn decide(cmd: MavCmd, param1: f32, param2: f32, f: &Flight, c: &Context) ->
         // DISARM (param1 = 0): on the ground only.
         MavCmd::MAV_CMD_COMPONENT_ARM_DISARM if param1 == 0.0 => match f.state {
             Idle | Disarming => answer(MAV_RESULT_ACCEPTED),
-            ArmedOnGround => act(Action::Send(ipc::COMMAND_DISARM), info, "disarming"),
+            ArmedOnGround => act(Action::Send(ipc::GroundCommand::Disarm), info, "disarming"),
             Arming => answer(MAV_RESULT_TEMPORARILY_REJECTED),
             Starting | Flying => refuse(
                 MAV_RESULT_DENIED,
@@ -169,7 +169,11 @@ pub fn decide(cmd: MavCmd, param1: f32, param2: f32, f: &Flight, c: &Context) ->
         // Start the race: the armed controller takes off; without one, a controller that
         // arms, takes off and races at once.
         MavCmd::MAV_CMD_MISSION_START => match f.state {
-            ArmedOnGround => act(Action::Send(ipc::COMMAND_START), info, "race started"),
+            ArmedOnGround => act(
+                Action::Send(ipc::GroundCommand::Start),
+                info,
+                "race started",
+            ),
             Idle if c.ready => match c.failed_plan {
                 Some(id) => no_plan(id),
                 None => act(
@@ -203,11 +207,11 @@ pub fn decide(cmd: MavCmd, param1: f32, param2: f32, f: &Flight, c: &Context) ->
         // to the flight controller's landing; armed on the ground it disarms.
         MavCmd::MAV_CMD_NAV_LAND => match f.state {
             Starting | Flying => act(
-                Action::Send(ipc::COMMAND_LAND),
+                Action::Send(ipc::GroundCommand::Land),
                 MavSeverity::MAV_SEVERITY_WARNING,
                 "landing on command",
             ),
-            ArmedOnGround => act(Action::Send(ipc::COMMAND_DISARM), info, "disarming"),
+            ArmedOnGround => act(Action::Send(ipc::GroundCommand::Disarm), info, "disarming"),
             Idle | Arming | Disarming => answer(MAV_RESULT_TEMPORARILY_REJECTED),
         },
         _ => answer(MAV_RESULT_UNSUPPORTED),
@@ -218,14 +222,18 @@ pub fn decide(cmd: MavCmd, param1: f32, param2: f32, f: &Flight, c: &Context) ->
 pub fn after(f: &Flight, action: &Action) -> Flight {
     match action {
         Action::StartController { wait_for_start } => Flight::started(*wait_for_start),
-        Action::Send(ipc::COMMAND_START) if f.state == FlightState::ArmedOnGround => Flight {
-            state: FlightState::Starting,
-            ..*f
-        },
-        Action::Send(ipc::COMMAND_DISARM) if f.state == FlightState::ArmedOnGround => Flight {
-            state: FlightState::Disarming,
-            ..*f
-        },
+        Action::Send(ipc::GroundCommand::Start) if f.state == FlightState::ArmedOnGround => {
+            Flight {
+                state: FlightState::Starting,
+                ..*f
+            }
+        }
+        Action::Send(ipc::GroundCommand::Disarm) if f.state == FlightState::ArmedOnGround => {
+            Flight {
+                state: FlightState::Disarming,
+                ..*f
+            }
+        }
         _ => *f,
     }
 }
@@ -305,14 +313,14 @@ mod tests {
             decide(start, 0.0, 0.0, &f, &READY).result,
             MAV_RESULT_TEMPORARILY_REJECTED
         );
-        f.on_status(ipc::PHASE_ARMED);
+        f.on_status(Some(ipc::Phase::Armed));
         assert_eq!(f.state, ArmedOnGround);
         let d = decide(start, 0.0, 0.0, &f, &READY);
-        assert_eq!(d.action, Some(Action::Send(ipc::COMMAND_START)));
+        assert_eq!(d.action, Some(Action::Send(ipc::GroundCommand::Start)));
         f = after(&f, &d.action.unwrap());
         assert_eq!(f.state, Starting);
         assert!(f.in_air() && !f.left_ground);
-        f.on_status(ipc::PHASE_TAKEOFF);
+        f.on_status(Some(ipc::Phase::Takeoff));
         assert_eq!((f.state, f.left_ground), (Flying, true));
     }
 
@@ -321,7 +329,7 @@ mod tests {
         assert_eq!(result(ARM, 0.0, Idle, &READY), MAV_RESULT_ACCEPTED);
         assert_eq!(
             decide(ARM, 0.0, 0.0, &flight(ArmedOnGround), &READY).action,
-            Some(Action::Send(ipc::COMMAND_DISARM))
+            Some(Action::Send(ipc::GroundCommand::Disarm))
         );
         assert_eq!(
             result(ARM, 0.0, Arming, &READY),
@@ -372,10 +380,13 @@ mod tests {
     fn land_ends_a_flight_and_disarms_a_vehicle_on_the_ground() {
         let land = MavCmd::MAV_CMD_NAV_LAND;
         let d = |s| decide(land, 0.0, 0.0, &flight(s), &READY);
-        assert_eq!(d(Flying).action, Some(Action::Send(ipc::COMMAND_LAND)));
+        assert_eq!(
+            d(Flying).action,
+            Some(Action::Send(ipc::GroundCommand::Land))
+        );
         assert_eq!(
             d(ArmedOnGround).action,
-            Some(Action::Send(ipc::COMMAND_DISARM))
+            Some(Action::Send(ipc::GroundCommand::Disarm))
         );
         assert_eq!(d(Idle).result, MAV_RESULT_TEMPORARILY_REJECTED);
         assert_eq!(d(Arming).result, MAV_RESULT_TEMPORARILY_REJECTED);

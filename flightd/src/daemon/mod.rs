@@ -319,11 +319,11 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                 Event::Status(s) => {
                     last_status_at = Some(Instant::now());
                     if controller.as_ref().and_then(Child::id) == Some(s.pid) {
-                        flight.on_status(s.phase);
+                        flight.on_status(s.phase());
                     }
                     let p = Vector3::from(s.position);
                     let total = gates.total();
-                    if s.phase != ipc::PHASE_ARMED
+                    if s.phase() != Some(ipc::Phase::Armed)
                         && let Some(from) = last_position
                         && let Some((name, n)) = gates.advance(&from, &p)
                     {
@@ -353,7 +353,7 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                         mass_replans.on_flying(s.plan_id);
                     }
                     // Automatic replan when the tracking error stays above the bound.
-                    let above = s.phase == ipc::PHASE_RACE
+                    let above = s.phase() == Some(ipc::Phase::Race)
                         && s.contour_error_m > sup.replan_error_bound_m;
                     if !above {
                         error_since = None;
@@ -374,7 +374,7 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
                         );
                     }
                     // A vehicle heavier than planned: the rest of the race for its mass.
-                    if matches!(s.phase, ipc::PHASE_TAKEOFF | ipc::PHASE_RACE)
+                    if matches!(s.phase(), Some(ipc::Phase::Takeoff | ipc::Phase::Race))
                         && s.plan_id > 0
                         && let Some(mass) =
                             mass_replans.on_race_status(&mass_rule, s.estimated_mass_kg, s.time_s)

@@ -1,0 +1,483 @@
+//! The mission runner: the flight around the law, as one state machine that every flight
+//! flies, the `controller` process and the lab tools alike (PX4's `mc_rate_control` is to
+//! `lib/rate_control` what the `controller` binary is to this: wiring).
+//!
+//! ```text
+//!  (armed, waiting: start.rs) ──START──▶ take-off ─▶ hover ─▶ race ─▶ hover ─▶ land ─▶ done
+//!                                          │  replan offered: switch at its time          ▲
+//!                                          │  lockstep and a replan asked: hold the world │
+//!                                          ├─ land command ───────────────────────────────┤
+//!                                          └─ flight controller left offboard: taken over, no more setpoints
+//! ```
+//!
+//! Take-off, the hovers and the race are one reference trajectory ([`crate::mission`]), so
+//! one law flies them; the runner decides what happens around it: replans, the lockstep hold,
+//! land commands, the hand-over to the flight controller's landing, a pilot's take-over, and
+//! the end. It talks to the vehicle through [`FlightController`], keeps time by a [`Clock`],
+//! flies on the state a [`StateSource`] gives, and reports to (and takes commands from) a
+//! [`Supervisor`]: the flight stack over iceoryx2 in the process, a recorder in the lab.
+
+mod land;
+mod start;
+mod summary;
+#[cfg(test)]
+mod tests;
+
+pub use start::{Start, wait_for_start};
+pub use summary::FlightSummary;
+
+use crate::alloc_count::thread_allocations;
+use crate::control_loop::{Clock, ControlLoop, StateSource, Tick, TrajectorySource};
+use crate::mission::Mission;
+use crate::mpctc::Command as LawCommand;
+use hal::messages::ReportedState;
+use hal::{FcMode, FlightController, HalError};
+use ipc::{GroundCommand, Phase};
+use model::trajectory::Trajectory;
+use std::time::{Duration, Instant};
+
+/// How the runner flies around the law, with defaults.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RunnerSettings {
+    /// The vehicle advances only on setpoints (a lockstep simulator): wait for the state
+    /// each setpoint produced before the next, and hold the world while a replan is asked
+    /// for and unanswered. Default false (real time).
+    pub lockstep: bool,
+    /// Longest a lockstep hold waits for a replan (default 30 s; a stage-2 replan takes
+    /// 0.1–1.5 s here).
+    pub replan_wait: Duration,
+    /// A link silent this long in flight ends the flight with an error (default 3 s; the
+    /// commands go on, held, until then).
+    pub link_loss: Duration,
+    /// Longest the flight controller's landing may take before the runner stops waiting
+    /// for the disarm (default 30 s; 120 s in lockstep, where a slow host stretches it).
+    pub land_timeout: Duration,
+    /// A status report every this many ticks (default 10: 10 Hz at 100 Hz).
+    pub status_every: u64,
+}
+
+impl Default for RunnerSettings {
+    fn default() -> Self {
+        RunnerSettings {
+            lockstep: false,
+            replan_wait: Duration::from_secs(30),
+            link_loss: Duration::from_secs(3),
+            land_timeout: Duration::from_secs(30),
+            status_every: 10,
+        }
+    }
+}
+
+impl RunnerSettings {
+    /// The defaults for a lockstep simulator.
+    pub fn lockstep() -> RunnerSettings {
+        RunnerSettings {
+            lockstep: true,
+            land_timeout: Duration::from_secs(120),
+            ..RunnerSettings::default()
+        }
+    }
+}
+
+/// The plan being flown and the loop time of its t = 0 (replans move both).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FlownPlan {
+    pub id: u64,
+    pub start: f64,
+}
+
+/// What a status report says, at 10 Hz.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StatusReport {
+    /// Loop (mission) time [s].
+    pub t: f64,
+    /// The law's latest command (None while no law ticks: landing, a lockstep hold).
+    pub law: Option<LawCommand>,
+    pub solve_ms: f64,
+    pub phase: Phase,
+    pub flown: FlownPlan,
+    /// The law's online mass estimate [kg] (NaN when no law flies yet).
+    pub estimated_mass_kg: f64,
+    pub ticks: u64,
+    pub deadline_misses: u64,
+    pub held_commands: u64,
+    pub refused_replans: u64,
+}
+
+impl StatusReport {
+    /// The report as the flight stack's message, with the vehicle's reported state.
+    pub fn to_message(&self, s: &ReportedState) -> ipc::ControllerStatus {
+        ipc::ControllerStatus {
+            time_s: self.t,
+            position: [s.p.x, s.p.y, s.p.z],
+            attitude: [s.q[0], s.q[1], s.q[2], s.q[3]],
+            velocity: [s.v.x, s.v.y, s.v.z],
+            contour_error_m: self.law.map_or(f64::NAN, |c| c.contour_error),
+            lag_error_m: self.law.map_or(f64::NAN, |c| c.lag_error),
+            solve_ms: self.solve_ms,
+            ticks: self.ticks,
+            deadline_misses: self.deadline_misses,
+            held_commands: self.held_commands,
+            plan_id: self.flown.id,
+            plan_time_s: self.t - self.flown.start,
+            estimated_mass_kg: self.estimated_mass_kg,
+            version: ipc::PROTOCOL_VERSION,
+            phase: self.phase.into(),
+            pid: std::process::id(),
+            refused_replans: u32::try_from(self.refused_replans).unwrap_or(u32::MAX),
+        }
+    }
+}
+
+/// Whether the flight goes on after a tick.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Flow {
+    Continue,
+    /// End the flight here, without landing (a lab tool saw the vehicle crash).
+    Stop,
+}
+
+/// The flight stack around the runner: commands from the ground station in, status out;
+/// in the lab, an observer of every tick. Every method has a do-nothing default.
+pub trait Supervisor<H> {
+    /// The newest command waiting, if any (polled at the status rate).
+    fn command(&mut self) -> Option<GroundCommand> {
+        None
+    }
+    /// A status report; nothing here may stop the flight.
+    fn status(&mut self, _hal: &mut H, _report: &StatusReport) {}
+    /// After every tick of the law, with the reference it flew.
+    fn after_tick(&mut self, _hal: &mut H, _tick: &Tick, _reference: &Trajectory) -> Flow {
+        Flow::Continue
+    }
+}
+
+/// No flight stack: nobody reports, nobody commands.
+pub struct Unsupervised;
+
+impl<H> Supervisor<H> for Unsupervised {}
+
+/// How the flight ended (every ending that is not an error).
+#[derive(Clone, Debug, PartialEq)]
+pub enum Ending {
+    /// The mission's trajectory ran out; the flight controller landed.
+    Finished,
+    /// A land command ended the race early; the flight controller landed.
+    LandCommand,
+    /// The flight controller left offboard mode in flight (a pilot's take-over or a
+    /// failsafe) for this mode: no more setpoints and no mode change from us.
+    TakenOver(FcMode),
+    /// The supervisor stopped the flight (a lab tool's crash).
+    Stopped,
+}
+
+/// The flight's outcome, beyond the loop's own books.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Outcome {
+    pub ending: Ending,
+    /// The flight controller disarmed (landed) by the end.
+    pub landed: bool,
+    /// Ticks of the law in flight (before the landing).
+    pub ticks_in_flight: u64,
+    /// Heap allocations on the loop's thread in those ticks, replans' apart (0 with the
+    /// counting allocator once running; always 0 without it).
+    pub loop_allocations: u64,
+    /// Allocations of taking over replans (their trajectories).
+    pub replan_allocations: u64,
+    /// The flight's duration [s]: by the vehicle's clock in lockstep, the wall's otherwise.
+    pub flight_time_s: f64,
+}
+
+/// What ends a flight as a fault (a refused or broken link is the HAL's).
+#[derive(Debug, thiserror::Error)]
+pub enum RunnerError {
+    #[error(transparent)]
+    Hal(#[from] HalError),
+    #[error("the simulator stopped answering at t = {t:.2} s")]
+    SimulatorSilent { t: f64 },
+    #[error("lost the flight controller for {silent:?} at t = {t:.2} s")]
+    LinkLost { silent: Duration, t: f64 },
+    #[error("the flight controller disarmed in flight (mode {mode:?}) at t = {t:.2} s")]
+    DisarmedInFlight { mode: FcMode, t: f64 },
+}
+
+/// One mission, flown: the control loop, the mission's timing and the runner's books.
+pub struct MissionRunner<C: Clock> {
+    pub control: ControlLoop<C>,
+    pub mission: Mission,
+    pub settings: RunnerSettings,
+    flown: FlownPlan,
+    /// The plan of the latest accepted offer; becomes `flown` when the loop switches.
+    offered: FlownPlan,
+    /// The vehicle's time of the latest state waited for (lockstep).
+    vehicle_time: f64,
+}
+
+impl<C: Clock> MissionRunner<C> {
+    /// Fly `mission` with `control`, which must fly `mission.trajectory`.
+    pub fn new(
+        control: ControlLoop<C>,
+        mission: Mission,
+        settings: RunnerSettings,
+    ) -> MissionRunner<C> {
+        let flown = FlownPlan {
+            id: 0,
+            start: mission.race_start,
+        };
+        MissionRunner {
+            control,
+            mission,
+            settings,
+            flown,
+            offered: flown,
+            vehicle_time: -1.0,
+        }
+    }
+
+    /// The plan flown now.
+    pub fn flown(&self) -> FlownPlan {
+        self.flown
+    }
+
+    /// The phase at loop time `t` while the law flies: the take-off (and hover) until the
+    /// race starts, unless a replan took over (its clock starts at zero), then the race.
+    pub fn phase_at(&self, t: f64) -> Phase {
+        if t < self.mission.race_start && self.flown.start > 0.0 {
+            Phase::Takeoff
+        } else {
+            Phase::Race
+        }
+    }
+
+    fn report(&mut self, phase: Phase, law: Option<LawCommand>, t: f64) -> StatusReport {
+        let s = &self.control.stats;
+        StatusReport {
+            t,
+            law,
+            solve_ms: if law.is_some() {
+                s.last_compute_s * 1e3
+            } else {
+                0.0
+            },
+            phase,
+            flown: self.flown,
+            estimated_mass_kg: self.control.law.estimated_parameters().0,
+            ticks: s.ticks,
+            deadline_misses: s.deadline_misses,
+            held_commands: s.held_commands,
+            refused_replans: self.control.late_switches,
+        }
+    }
+
+    /// Fly the mission from its first tick to the end, and land. `plans` offers replans,
+    /// `state` gives the state flown on, `supervisor` reports and commands.
+    pub fn fly<H, S, P, G>(
+        &mut self,
+        hal: &mut H,
+        state: &mut S,
+        plans: &mut P,
+        supervisor: &mut G,
+    ) -> Result<Outcome, RunnerError>
+    where
+        H: FlightController,
+        S: StateSource<H>,
+        P: TrajectorySource,
+        G: Supervisor<H>,
+    {
+        let started = Instant::now();
+        plans.starts_at(self.mission.race_start);
+        self.flown = FlownPlan {
+            id: plans.current_plan(),
+            start: self.mission.race_start,
+        };
+        self.offered = self.flown;
+        let mut switches = self.control.switches;
+        let mut race_reported = false;
+        let alloc_before = thread_allocations();
+        let mut replan_allocations = 0u64;
+        let mut ticks_in_flight = 0u64;
+        let mut silent_since: Option<Instant> = None;
+        let every = self.settings.status_every.max(1);
+        // The end moves with replans: fly until the current trajectory (with its hover) ends.
+        let mut ending = Ending::Finished;
+        while self.control.reference_time() < self.control.trajectory.duration() {
+            // The pilot (or a failsafe) has the vehicle: not one more setpoint or mode change.
+            if let Some(mode) = hal.link().taken_over {
+                ending = Ending::TakenOver(mode);
+                break;
+            }
+            // 1. Replans: take what is offered; in lockstep, hold the world for one asked.
+            let replan_alloc_before = thread_allocations();
+            if self.control.take_offer(hal, plans) {
+                self.offered = FlownPlan {
+                    id: plans.current_plan(),
+                    start: 0.0,
+                };
+            }
+            let land_in_hold =
+                self.settings.lockstep && self.hold_for_replan(hal, plans, supervisor);
+            replan_allocations += thread_allocations() - replan_alloc_before;
+            if land_in_hold {
+                tracing::warn!("land command while waiting for a replan: ending the race here");
+                ending = Ending::LandCommand;
+                break;
+            }
+            // 2. Lockstep: one setpoint advanced the world one period; wait for its state.
+            if self.settings.lockstep {
+                match hal.wait_state(self.vehicle_time, Duration::from_secs(2)) {
+                    Some(s) => self.vehicle_time = s.time,
+                    None => {
+                        return Err(RunnerError::SimulatorSilent {
+                            t: self.vehicle_time,
+                        });
+                    }
+                }
+            }
+            // 3. The law's tick (it always sends: held when the state is missing or bad).
+            let tick = match self.control.wait_and_tick_on(hal, state) {
+                Ok(tick) => tick,
+                Err(HalError::TakenOver(mode)) => {
+                    ending = Ending::TakenOver(mode);
+                    break;
+                }
+                Err(e) => return Err(e.into()),
+            };
+            ticks_in_flight += 1;
+            // 4. The link: held commands go out while it is silent, for a while.
+            if hal.link().connected {
+                silent_since = None;
+            } else {
+                let silent = silent_since.get_or_insert_with(Instant::now).elapsed();
+                if silent > self.settings.link_loss {
+                    return Err(RunnerError::LinkLost { silent, t: tick.t });
+                }
+            }
+            if self.control.switches != switches {
+                switches = self.control.switches;
+                self.flown = self.offered;
+                tracing::info!(plan = self.flown.id, "switched to the replanned trajectory");
+            }
+            if supervisor.after_tick(hal, &tick, &self.control.trajectory) == Flow::Stop {
+                ending = Ending::Stopped;
+                break;
+            }
+            // 5. At the status rate: the ground station's land command, then the report.
+            if ticks_in_flight.is_multiple_of(every) {
+                if supervisor.command() == Some(GroundCommand::Land) {
+                    tracing::warn!(t = tick.t, "land command: ending the race here");
+                    ending = Ending::LandCommand;
+                    break;
+                }
+                let report = self.report(self.phase_at(tick.t), tick.law, tick.t);
+                supervisor.status(hal, &report);
+            }
+            if !race_reported && tick.t >= self.mission.race_start {
+                race_reported = true;
+                tracing::info!("race started");
+            }
+            let link = hal.link();
+            if link.connected && !link.armed && tick.t > 1.0 {
+                return Err(RunnerError::DisarmedInFlight {
+                    mode: link.mode,
+                    t: tick.t,
+                });
+            }
+        }
+        let loop_allocations = thread_allocations() - alloc_before - replan_allocations;
+        let landed = match &ending {
+            Ending::TakenOver(mode) => {
+                tracing::warn!(
+                    t = self.control.reference_time(),
+                    "the flight controller left offboard mode for {mode:?} (a pilot's take-over or a failsafe): the race ends here, and the controller sends no more setpoints and no mode change"
+                );
+                !hal.link().armed
+            }
+            Ending::Stopped => !hal.link().armed,
+            Ending::Finished | Ending::LandCommand => {
+                if ending == Ending::Finished {
+                    tracing::info!("race finished; landing");
+                }
+                self.land(hal, supervisor)?
+            }
+        };
+        Ok(Outcome {
+            ending,
+            landed,
+            ticks_in_flight,
+            loop_allocations,
+            replan_allocations,
+            flight_time_s: if self.settings.lockstep {
+                self.vehicle_time
+            } else {
+                started.elapsed().as_secs_f64()
+            },
+        })
+    }
+
+    /// Lockstep: hold the simulated world while a replan of the flown plan is unanswered
+    /// (no setpoint, no step), so that the replan meets its switch time. The status goes on
+    /// at 10 Hz meanwhile (the daemon takes a silent controller for hung); a land command
+    /// ends the hold (true), as does a replanner gone silent (crashed: its answer will not
+    /// come) or `replan_wait`.
+    fn hold_for_replan<H, P, G>(&mut self, hal: &mut H, plans: &mut P, supervisor: &mut G) -> bool
+    where
+        H: FlightController,
+        P: TrajectorySource,
+        G: Supervisor<H>,
+    {
+        if !plans.awaiting() {
+            return false;
+        }
+        let since = Instant::now();
+        let mut last_status = since;
+        let now = self.control.reference_time();
+        let phase = self.phase_at(now);
+        while plans.awaiting() && since.elapsed() < self.settings.replan_wait {
+            if supervisor.command() == Some(GroundCommand::Land) {
+                plans.give_up();
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(2));
+            if self.control.take_offer(hal, plans) {
+                self.offered = FlownPlan {
+                    id: plans.current_plan(),
+                    start: 0.0,
+                };
+            }
+            self.report_without_law(hal, supervisor, &mut last_status, phase, false);
+            if let Some(silence) = plans.gone() {
+                tracing::warn!(
+                    "the planner worker has sent no heartbeat for {silence:.1?}: flying on without the replan"
+                );
+                plans.give_up();
+            }
+        }
+        if plans.awaiting() {
+            tracing::warn!(
+                "no answer to the replan within {:?}; flying on",
+                self.settings.replan_wait
+            );
+            plans.give_up();
+        }
+        false
+    }
+
+    /// The 10 Hz status while no law ticks (landing, a lockstep hold), by the wall clock
+    /// unless `due` already: `last` is when the last one went out.
+    fn report_without_law<H, G: Supervisor<H>>(
+        &mut self,
+        hal: &mut H,
+        supervisor: &mut G,
+        last: &mut Instant,
+        phase: Phase,
+        due: bool,
+    ) {
+        if !due && last.elapsed() < Duration::from_millis(100) {
+            return;
+        }
+        *last = Instant::now();
+        let t = self.control.reference_time();
+        let report = self.report(phase, None, t);
+        supervisor.status(hal, &report);
+    }
+}
