@@ -102,14 +102,8 @@ impl TrajectorySource for FixedTrajectory {
     }
 }
 
-/// What the flight controller is sent.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum CommandKind {
-    /// Body rates + collective thrust (PX4's rate setpoint).
-    Rates,
-    /// Four rotor thrusts.
-    RotorThrusts,
-}
+/// What the flight controller is sent (the configuration's `[flightd.controller] command`).
+pub use model::spec::CommandKind;
 
 /// Loop timing, with defaults.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -217,6 +211,8 @@ pub struct Tick {
     pub command: Command,
     pub law: Option<LawCommand>,
     pub held: bool,
+    /// The tick's computation on the wall clock (state to command, before the send) [s].
+    pub compute_s: f64,
 }
 
 pub struct ControlLoop<C: Clock> {
@@ -472,6 +468,7 @@ impl<C: Clock> ControlLoop<C> {
             command,
             law,
             held,
+            compute_s: compute,
         })
     }
 

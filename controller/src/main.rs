@@ -138,10 +138,7 @@ fn run(cli: Cli) -> Result<()> {
         (None, None) => bail!("give --trajectory FILE or --ipc-instance NAME"),
     };
     let vehicle = cfg.vehicle.clone();
-    let kind = match cfg.controller.command.as_str() {
-        "rotor_thrusts" => CommandKind::RotorThrusts,
-        _ => CommandKind::Rates,
-    };
+    let kind = cfg.controller.command;
     let neutral = match kind {
         CommandKind::Rates => Command::RatesThrust {
             rates: Vector3::zeros(),

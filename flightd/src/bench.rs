@@ -1,9 +1,10 @@
 //! `flightd bench plan`: the planner's figures on the reference tracks, medians over runs,
 //! against stage 1 alone measured in the same run.
 
-use crate::plan::{ModeArg, plan_and_report};
+use crate::plan::plan_and_report;
 use anyhow::Result;
 use model::config;
+use model::spec::Mode;
 use planner_worker::poly::planner::PolySettings;
 use serde::Serialize;
 use std::path::Path;
@@ -22,8 +23,8 @@ pub struct BenchPlanArgs {
     pub random: Option<usize>,
     /// `poly` (stages 1-2, baseline stage 1 alone) or `full` (stages 1-3, baseline stages
     /// 1-2 of the same run).
-    #[arg(long, value_enum, default_value = "poly")]
-    pub stage: crate::plan::StageArg,
+    #[arg(long, default_value = "poly")]
+    pub stage: model::spec::Stage,
     /// Stage 3's growth with the problem: split_s (RPG, TOGT) flown 1, 2, 4 and 8 laps;
     /// computation, nodes and iterations per lap count (medians of `--runs`).
     #[arg(long)]
@@ -81,7 +82,7 @@ fn scaling(runs: usize, json: bool) -> Result<()> {
             "ms_per_node_iteration": 1e3 * t / (full.nodes * full.iterations.max(1)) as f64,
             "total_time_s": full.total_time,
             "status": full.status.as_str(),
-            "fallback": full.fallback,
+            "fallback": full.fallback.as_ref().map(ToString::to_string),
         }));
     }
     if json {
@@ -213,7 +214,7 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
     anyhow::ensure!(args.runs >= 1, "--runs must be at least 1");
     if let Some(n) = args.random {
         anyhow::ensure!(n >= 1, "--random must be at least 1");
-        return random_tracks(n, args.json, args.stage == crate::plan::StageArg::Full);
+        return random_tracks(n, args.json, args.stage == model::spec::Stage::Full);
     }
     if args.scaling {
         return scaling(args.runs, args.json);
@@ -221,14 +222,14 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
     let root = Path::new("configs");
     use crate::plan::ProfileArg::{Fast, Quality};
     let cases = [
-        ("multishape_7g", "cpc", ModeArg::Togt, Quality),
-        ("cpc_19wp", "cpc", ModeArg::Towp, Quality),
-        ("uzh_19g", "cpc", ModeArg::Togt, Quality),
-        ("split_s", "rpg", ModeArg::Towp, Quality),
-        ("split_s", "rpg", ModeArg::Togt, Quality),
-        ("split_s_seed", "rpg", ModeArg::Towp, Quality),
-        ("split_s_seed", "rpg", ModeArg::Togt, Quality),
-        ("multishape_7g", "cpc", ModeArg::Togt, Fast),
+        ("multishape_7g", "cpc", Mode::Togt, Quality),
+        ("cpc_19wp", "cpc", Mode::Towp, Quality),
+        ("uzh_19g", "cpc", Mode::Togt, Quality),
+        ("split_s", "rpg", Mode::Towp, Quality),
+        ("split_s", "rpg", Mode::Togt, Quality),
+        ("split_s_seed", "rpg", Mode::Towp, Quality),
+        ("split_s_seed", "rpg", Mode::Togt, Quality),
+        ("multishape_7g", "cpc", Mode::Togt, Fast),
     ];
     let mut rows = Vec::new();
     for (track, vehicle, mode, profile) in cases {
@@ -243,7 +244,7 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
         };
         let (mut times, mut base) = (Vec::new(), Vec::new());
         let mut last = None;
-        let three = args.stage == crate::plan::StageArg::Full;
+        let three = args.stage == model::spec::Stage::Full;
         if three && profile == Fast {
             continue;
         }
@@ -296,7 +297,7 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
     if args.json {
         println!("{}", serde_json::to_string(&rows)?);
     } else {
-        let (what, baseline) = if args.stage == crate::plan::StageArg::Full {
+        let (what, baseline) = if args.stage == model::spec::Stage::Full {
             ("stages 1-3", "stages 1-2")
         } else {
             ("stages 1-2", "stage 1")
@@ -317,7 +318,7 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
             "ratio",
             "thrust",
             "rate",
-            if args.stage == crate::plan::StageArg::Full {
+            if args.stage == model::spec::Stage::Full {
                 "  stage 2 [s]  status       iter  nodes"
             } else {
                 ""
@@ -344,183 +345,6 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
                 100.0 * r.peak_rate_frac
             );
         }
-    }
-    Ok(())
-}
-
-#[derive(clap::Args, Debug)]
-pub struct BenchControllerArgs {
-    /// Ticks to time per run (default 10 000).
-    #[arg(long, default_value_t = 10_000)]
-    pub ticks: usize,
-    /// Runs (default 5): the figures are medians over the runs, each run timing `--ticks`
-    /// ticks and, right after, its own RK4 baseline.
-    #[arg(long, default_value_t = 5)]
-    pub runs: usize,
-    #[arg(long)]
-    pub json: bool,
-}
-
-#[derive(Serialize)]
-struct ControllerBench {
-    tick_median_ms: f64,
-    tick_p99_ms: f64,
-    tick_max_ms: f64,
-    allocations_after_init: u64,
-    qp_iterations_median: f64,
-    qp_iterations_p99: f64,
-    ticks: usize,
-    baseline_rk4_step_us: f64,
-    runs: usize,
-    /// Each run's tick median [ms], in run order.
-    tick_median_ms_per_run: Vec<f64>,
-    /// Median over the runs of tick median / RK4 step, both from the same run.
-    tick_per_rk4_step: f64,
-}
-
-/// One run's figures.
-struct ControllerRun {
-    median_ms: f64,
-    p99_ms: f64,
-    max_ms: f64,
-    allocations: u64,
-    iterations_median: f64,
-    iterations_p99: f64,
-    rk4_us: f64,
-}
-
-fn quantile(v: &mut [f64], p: f64) -> f64 {
-    v.sort_by(|a, b| a.total_cmp(b));
-    v[((v.len() - 1) as f64 * p).round() as usize]
-}
-
-/// `ticks` MPCTC ticks along `traj` (closed loop on the model, flown again from the start
-/// whenever it ends, after 100 untimed ticks), then 10 000 RK4 steps as the baseline.
-fn controller_run(
-    v: &model::Vehicle,
-    traj: &model::trajectory::Trajectory,
-    ticks: usize,
-) -> ControllerRun {
-    use controller::mpctc::{Mpctc, MpctcSettings};
-    use model::dynamics::{Dynamics, Input};
-    use model::state::idx;
-    let dyn_ = Dynamics::new(v.clone());
-    let mut law = Mpctc::new(v, MpctcSettings::default());
-    let mut x = traj.samples[0].state.to_vector();
-    let mut times = Vec::with_capacity(ticks);
-    let mut iterations = Vec::with_capacity(ticks);
-    let laps = traj.samples.len() - 1;
-    let mut counted = 0u64;
-    for tick in 0..ticks + 100 {
-        let local = tick % laps;
-        if local == 0 {
-            x = traj.samples[0].state.to_vector();
-            law.reset();
-        }
-        let before = controller::alloc_count::allocations();
-        let t = std::time::Instant::now();
-        let cmd = law.step(&x, traj, local as f64 * 0.01);
-        let elapsed = t.elapsed().as_secs_f64();
-        let after = controller::alloc_count::allocations();
-        if tick >= 100 {
-            times.push(elapsed);
-            iterations.push(cmd.iterations as f64);
-            counted += after - before;
-        }
-        let u = (cmd.expected_thrusts - x.fixed_rows::<4>(idx::F)) / 0.01;
-        for _ in 0..10 {
-            x = dyn_.rk4(&x, &u, 0.001);
-        }
-    }
-    let mut rk = Vec::with_capacity(10_000);
-    let mut y = x;
-    for _ in 0..10_000 {
-        let t = std::time::Instant::now();
-        y = dyn_.rk4(&y, &Input::zeros(), 1e-4);
-        rk.push(t.elapsed().as_secs_f64());
-    }
-    std::hint::black_box(y);
-    ControllerRun {
-        median_ms: quantile(&mut times, 0.5) * 1e3,
-        p99_ms: quantile(&mut times, 0.99) * 1e3,
-        max_ms: quantile(&mut times, 1.0) * 1e3,
-        allocations: counted,
-        iterations_median: quantile(&mut iterations, 0.5),
-        iterations_p99: quantile(&mut iterations, 0.99),
-        rk4_us: quantile(&mut rk, 0.5) * 1e6,
-    }
-}
-
-/// MPCTC ticks along a split_s TOGT trajectory (RPG), closed loop on the model; the process
-/// allocator counts allocations after start-up. Medians over `--runs` runs.
-pub fn controller(args: &BenchControllerArgs) -> Result<()> {
-    anyhow::ensure!(args.ticks >= 100, "--ticks must be at least 100");
-    anyhow::ensure!(args.runs >= 1, "--runs must be at least 1");
-    let v = config::load_vehicle(Path::new("configs/vehicles/rpg.toml"))?;
-    let track = config::load_track(Path::new("configs/tracks/split_s.toml"))?;
-    let planning = model::Vehicle {
-        collision_radius: v.collision_radius + 0.1,
-        ..v.clone()
-    };
-    let planned = planner_worker::poly::planner::plan(
-        &planning,
-        &track,
-        model::track::Mode::Togt,
-        &PolySettings {
-            margin: 0.15,
-            ..PolySettings::default()
-        },
-    )?;
-    let traj = planned.stage2.sample(&v, planned.yaw, 0.01);
-    let runs: Vec<ControllerRun> = (0..args.runs)
-        .map(|_| controller_run(&v, &traj, args.ticks))
-        .collect();
-    // The middle run, or the mean of the two middle ones for an even count.
-    let median_of = |f: &dyn Fn(&ControllerRun) -> f64| {
-        let mut v: Vec<f64> = runs.iter().map(f).collect();
-        v.sort_by(|a, b| a.total_cmp(b));
-        let n = v.len();
-        if n % 2 == 1 {
-            v[n / 2]
-        } else {
-            0.5 * (v[n / 2 - 1] + v[n / 2])
-        }
-    };
-    let r = ControllerBench {
-        tick_median_ms: median_of(&|r| r.median_ms),
-        tick_p99_ms: median_of(&|r| r.p99_ms),
-        tick_max_ms: runs.iter().map(|r| r.max_ms).fold(0.0, f64::max),
-        allocations_after_init: runs.iter().map(|r| r.allocations).sum(),
-        qp_iterations_median: median_of(&|r| r.iterations_median),
-        qp_iterations_p99: median_of(&|r| r.iterations_p99),
-        ticks: args.ticks,
-        baseline_rk4_step_us: median_of(&|r| r.rk4_us),
-        runs: args.runs,
-        tick_median_ms_per_run: runs.iter().map(|r| r.median_ms).collect(),
-        tick_per_rk4_step: median_of(&|r| r.median_ms * 1e3 / r.rk4_us),
-    };
-    if args.json {
-        println!("{}", serde_json::to_string(&r)?);
-    } else {
-        println!(
-            "MPCTC tick (N = 20) along split_s, {} ticks, median of {} runs: median {:.3} ms, p99 {:.3} ms, max {:.3} ms (all runs); {} allocations after start-up",
-            r.ticks,
-            r.runs,
-            r.tick_median_ms,
-            r.tick_p99_ms,
-            r.tick_max_ms,
-            r.allocations_after_init
-        );
-        let per_run: Vec<String> = r
-            .tick_median_ms_per_run
-            .iter()
-            .map(|m| format!("{m:.3}"))
-            .collect();
-        println!("each run's median [ms]: {}", per_run.join(", "));
-        println!(
-            "baseline: one RK4 step of the model {:.2} µs (tick / step = {:.0}, median of the runs' own ratios)",
-            r.baseline_rk4_step_us, r.tick_per_rk4_step
-        );
     }
     Ok(())
 }

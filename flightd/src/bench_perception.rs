@@ -6,9 +6,10 @@
 //! last run.
 
 use crate::bench::median;
-use crate::plan::{ModeArg, PerceptionRequest, full_and_report, plan_and_report};
+use crate::plan::{PerceptionRequest, full_and_report, plan_and_report};
 use anyhow::Result;
 use model::config;
+use model::spec::Mode;
 use planner_worker::full::FullSettings;
 use planner_worker::perception::{Objectives, PerceptionWeights, stage3_settings};
 use serde::Serialize;
@@ -23,8 +24,8 @@ pub struct BenchPerceptionArgs {
     #[arg(long)]
     pub json: bool,
     /// Only these modes (default both).
-    #[arg(long, value_enum)]
-    pub mode: Option<ModeArg>,
+    #[arg(long)]
+    pub mode: Option<Mode>,
     /// The track (RPG vehicle and camera): the flights' split_s, or the seed's own
     /// `configs/tracks/split_s_seed.toml`, whose figures compare with the seed's directly.
     #[arg(long, default_value = "configs/tracks/split_s.toml")]
@@ -56,7 +57,7 @@ pub fn run(args: &BenchPerceptionArgs) -> Result<()> {
     let camera = config::load_camera(Path::new("configs/cameras/rpg.toml"))?;
     let modes = match args.mode {
         Some(m) => vec![m],
-        None => vec![ModeArg::Towp, ModeArg::Togt],
+        None => vec![Mode::Towp, Mode::Togt],
     };
     let mut rows = Vec::new();
     for m in modes {

@@ -8,14 +8,14 @@
 //! measurement (no vision) the control.
 
 use crate::bench::median;
-use crate::fly::{FlyOptions, fly_plan, plan_for_flight};
+use crate::fly::plan_race;
 use crate::fly_vision::VisionSetup;
+use crate::lab_flight::{FlyOptions, fly_plan};
 use anyhow::{Context, Result};
-use controller::mpctc::TrackingWeights;
 use controller::vio::VioSettings;
 use model::config;
-use model::track::Mode;
-use planner_worker::flight::FlightPlanSettings;
+use model::spec::{Mode, Stage};
+use planner_worker::flight::{FlightPlanSettings, PlanSpec};
 use planner_worker::perception::Objectives;
 use serde::Serialize;
 use sim::SimSettings;
@@ -76,19 +76,18 @@ pub fn run(args: &BenchVisionArgs) -> Result<()> {
     let camera = config::load_camera(&PathBuf::from("configs/cameras/rpg.toml"))?;
     let track = config::load_track(&args.track)?;
     let settings = FlightPlanSettings::default();
-    let weights = TrackingWeights::default();
+    // Flown as the shipped controller flies: the configuration's command, weights and rate.
+    let controller = config::load_daemon(&PathBuf::from("configs/flightd.toml"))?.controller;
     let mut rows = Vec::new();
     for &objectives in &args.perception {
-        let plan = plan_for_flight(
-            &v,
-            &track,
-            Mode::Togt,
-            &settings,
-            crate::plan::StageArg::Full,
+        let spec = PlanSpec {
+            mode: Mode::Togt,
+            stage: Stage::Full,
             objectives,
-            Some(&camera),
-        )
-        .with_context(|| format!("planning {objectives}"))?;
+            settings: settings.clone(),
+        };
+        let plan = plan_race(&v, &track, &spec, Some(&camera))
+            .with_context(|| format!("planning {objectives}"))?;
         let traj = plan.trajectory;
         // The control first: the same seeds on the simulator's measurement (no vision).
         let levels = std::iter::once(None).chain(args.scale.iter().map(|&s| Some(s)));
@@ -118,7 +117,9 @@ pub fn run(args: &BenchVisionArgs) -> Result<()> {
                         ..SimSettings::default()
                     },
                     baseline: false,
-                    weights: &weights,
+                    weights: &controller.weights,
+                    command: controller.command,
+                    period: 1.0 / controller.rate_hz,
                     margin: settings.margin,
                     vision: setup.as_ref(),
                 };

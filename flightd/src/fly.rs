@@ -1,17 +1,16 @@
-//! `flightd fly --lockstep`: plan a track, then fly it with the MPCTC (or the standard MPC
-//! baseline) in the in-process lockstep simulator with model mismatch, and report.
+//! `flightd fly --lockstep`: plan a track, then fly it as the shipped controller does (the
+//! mission runner, the configuration's command mode and weights) with MPCTC or the standard
+//! MPC baseline, in the in-process lockstep simulator with model mismatch, and report.
 
+use crate::lab_flight::{FlyOptions, FlyReport, fly_plan};
 use anyhow::{Context, Result};
-use controller::mpctc::{Mpctc, MpctcSettings, TrackingWeights};
-use hal::{Command, Hal};
+use controller::mpctc::TrackingWeights;
 use model::config;
-use model::track::Mode;
+use model::spec::{CommandKind, Stage};
 use model::trajectory::Trajectory;
-use nalgebra::Vector3;
-use planner_worker::flight::FlightPlanSettings;
-use serde::Serialize;
-use sim::lockstep::LockstepHal;
-use sim::{Sim, SimSettings};
+use planner_worker::flight::{FlightPlanSettings, PlanSpec, plan_flight};
+use planner_worker::perception::PerceptionWeights;
+use sim::SimSettings;
 use std::path::PathBuf;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -29,8 +28,15 @@ pub struct FlyArgs {
     pub track: PathBuf,
     #[arg(long, default_value = "configs/vehicles/rpg.toml")]
     pub vehicle: PathBuf,
-    #[arg(long, value_enum, default_value = "togt")]
-    pub mode: crate::plan::ModeArg,
+    /// The daemon configuration whose `[flightd.controller]` the flight uses: its command
+    /// mode, weights and rate, as the shipped controller flies.
+    #[arg(long, default_value = "configs/flightd.toml")]
+    pub config: PathBuf,
+    /// Override the configuration's command: `rates` or `rotor_thrusts`.
+    #[arg(long)]
+    pub command: Option<CommandKind>,
+    #[arg(long, default_value = "togt")]
+    pub mode: model::spec::Mode,
     /// Fly the standard MPC instead of MPCTC.
     #[arg(long, value_enum)]
     pub baseline: Option<Baseline>,
@@ -52,8 +58,8 @@ pub struct FlyArgs {
     #[arg(long)]
     pub json: bool,
     /// Override the MPCTC weights Q_l and Q_c (the standard MPC's isotropic position weight
-    /// is Q_c) and the clock pull. Defaults: `TrackingWeights::default()`, which the shipped
-    /// `[flightd.controller.weights]` spells out; `fly` does not read flightd.toml.
+    /// is Q_c) and the clock pull. Defaults: the configuration's
+    /// `[flightd.controller.weights]`.
     #[arg(long)]
     pub q_lag: Option<f64>,
     #[arg(long)]
@@ -64,8 +70,8 @@ pub struct FlyArgs {
     /// same limits less the margin (stage 2, with a warning, when stage 3 is not taken).
     /// Not `full` by default as in `flightd sim`: `fly` flies a 10% heavier vehicle unless
     /// `--ideal`, and a stage-3 plan leaves it only the margin (8% is too little there).
-    #[arg(long, value_enum, default_value = "poly")]
-    pub stage: crate::plan::StageArg,
+    #[arg(long, default_value = "poly")]
+    pub stage: Stage,
     /// Replan the rest of the track from this time of the plan [s], as the daemon does in
     /// flight (`planner_worker::flight::replan`), and fly the plan up to the switch, then
     /// the replan.
@@ -81,7 +87,7 @@ pub struct FlyArgs {
     /// Plan with these perception objectives (stage 3; none, la, fov, pum, fov-pum,
     /// la-fov, la-pum, la-fov-pum; default none).
     #[arg(long)]
-    pub perception: Option<planner_worker::perception::Objectives>,
+    pub perception: Option<model::spec::Objectives>,
 }
 
 /// How a flight plan leaves the controller room (`fly`, `sim`).
@@ -111,34 +117,6 @@ impl FlightPlanArgs {
     }
 }
 
-/// The figures `flightd fly` reports (JSON field names are a contract).
-#[derive(Serialize, Debug)]
-pub struct FlyReport {
-    pub gates_passed: usize,
-    pub gates_total: usize,
-    pub crashed: bool,
-    /// Distance to the time-indexed reference.
-    pub mean_err_m: f64,
-    pub max_err_m: f64,
-    /// Distance to the closest reference point (what MPCTC minimises across the path).
-    pub mean_contour_err_m: f64,
-    pub max_contour_err_m: f64,
-    pub flown_time_s: f64,
-    pub planned_time_s: f64,
-    pub controller: String,
-    pub crash: Option<String>,
-    /// Thrust and rate margin the plan kept (fraction of the limits).
-    pub margin: f64,
-    /// Smallest distance between the vehicle's collision ball and any gate frame [m]
-    /// (negative: it touched).
-    pub min_frame_clearance_m: f64,
-    /// The controller's online estimates at the end of the flight.
-    pub estimated_mass_kg: f64,
-    pub estimated_drag_scale: f64,
-    /// With `--vision`: how well the estimate the controller flew on held.
-    pub vision: Option<crate::fly_vision::VisionReport>,
-}
-
 /// The mismatch of the controller issue: mass +10%, drag ×1.5, 30 ms motor lag, noise.
 pub fn mismatch(seed: u64) -> SimSettings {
     SimSettings {
@@ -154,42 +132,30 @@ pub fn mismatch(seed: u64) -> SimSettings {
     }
 }
 
-/// One flight: the flown positions next to the reference's at the same tick.
-pub struct Flight {
-    pub report: FlyReport,
-    /// (t, flown position, time-indexed reference position).
-    pub path: Vec<(f64, Vector3<f64>, Vector3<f64>)>,
-}
-
 pub fn run(args: &FlyArgs) -> Result<()> {
     let v = config::load_vehicle(&args.vehicle)?;
     let track = config::load_track(&args.track)?;
     args.plan.check()?;
-    let mode = match args.mode {
-        crate::plan::ModeArg::Towp => Mode::Towp,
-        crate::plan::ModeArg::Togt => Mode::Togt,
-    };
+    let controller = config::load_daemon(&args.config)?.controller;
     let plan_settings = FlightPlanSettings {
         margin: args.plan.margin,
         gate_clearance: args.plan.gate_clearance,
         ..FlightPlanSettings::default()
     };
-    let objectives = args.perception.unwrap_or_default();
+    let spec = PlanSpec {
+        mode: args.mode,
+        stage: args.stage,
+        objectives: args.perception.unwrap_or_default(),
+        settings: plan_settings.clone(),
+    };
     // Only a flight that sees or plans to see needs the camera file.
-    let camera = if args.vision || objectives.any() {
+    let camera = if args.vision || spec.objectives.any() {
         Some(config::load_camera(&args.camera)?)
     } else {
         None
     };
-    let plan = plan_for_flight(
-        &v,
-        &track,
-        mode,
-        &plan_settings,
-        args.stage,
-        objectives,
-        camera.as_ref(),
-    )?;
+    let plan = plan_race(&v, &track, &spec, camera.as_ref())?;
+    let mode = args.mode;
     let traj = match args.replan_at {
         None => plan.trajectory,
         Some(at) => {
@@ -209,7 +175,7 @@ pub fn run(args: &FlyArgs) -> Result<()> {
         mismatch(args.seed)
     };
     let baseline = args.baseline.is_some();
-    let defaults = TrackingWeights::default();
+    let defaults = controller.weights.clone();
     let weights = TrackingWeights {
         q_lag: args.q_lag.unwrap_or(defaults.q_lag),
         q_contour: args.q_contour.unwrap_or(defaults.q_contour),
@@ -235,6 +201,8 @@ pub fn run(args: &FlyArgs) -> Result<()> {
         sim: settings,
         baseline,
         weights: &weights,
+        command: args.command.unwrap_or(controller.command),
+        period: 1.0 / controller.rate_hz,
         margin: args.plan.margin,
         vision: vision.as_ref(),
     };
@@ -271,48 +239,21 @@ pub fn run(args: &FlyArgs) -> Result<()> {
     print_report(&flight.report, &track.name, args.json)
 }
 
-/// The plan a flight tracks (`planner_worker::flight`): stage 2 with a thrust and rate
-/// `margin`, gates shrunk and frames cleared by `gate_clearance` beyond the radius; with
-/// `Full` or perception `objectives`, then stage 3 on the same limits, time-optimal or with
-/// the objectives for `camera` (stage 2's plan, with a warning on stderr, when stage 3 is
-/// not taken). Objectives need the camera, and plan with stage 3 whatever `stage` says.
-pub fn plan_for_flight(
+/// The plan a flight tracks (`planner_worker::flight::plan_flight`): stage 2 with a thrust
+/// and rate margin, gates shrunk and frames cleared beyond the radius; stage 3 on the same
+/// limits when the spec asks (stage 2's plan, with a warning on stderr, when stage 3 is not
+/// taken). Objectives need the camera.
+pub fn plan_race(
     v: &model::Vehicle,
     track: &model::Track,
-    mode: Mode,
-    settings: &FlightPlanSettings,
-    stage: crate::plan::StageArg,
-    objectives: planner_worker::perception::Objectives,
+    spec: &PlanSpec,
     camera: Option<&model::Camera>,
 ) -> Result<planner_worker::flight::FlightPlan> {
-    let planning = || format!("planning {}", track.name);
-    let stage = if objectives.any() {
-        crate::plan::StageArg::Full
-    } else {
-        stage
-    };
-    let plan = match stage {
-        crate::plan::StageArg::Poly => {
-            planner_worker::flight::plan_for_flight(v, track, mode, settings)
-                .with_context(planning)?
-        }
-        crate::plan::StageArg::Full => {
-            let (plan, fallback) = planner_worker::flight::plan_perception_for_flight(
-                v,
-                track,
-                mode,
-                settings,
-                camera,
-                objectives,
-                &Default::default(),
-            )
-            .with_context(planning)?;
-            if let Some(why) = fallback {
-                eprintln!("flightd fly: stage 3 not taken, flying stage 2: {why}");
-            }
-            plan
-        }
-    };
+    let (plan, fallback) = plan_flight(v, track, camera, spec, &PerceptionWeights::default())
+        .with_context(|| format!("planning {}", track.name))?;
+    if let Some(why) = fallback {
+        eprintln!("flightd: stage 3 not taken, flying stage 2: {why}");
+    }
     Ok(plan)
 }
 
@@ -334,137 +275,6 @@ pub(crate) fn splice(first: &Trajectory, rest: &Trajectory, switch: f64) -> Traj
         })
         .collect();
     Trajectory::from_samples(samples, first.dt)
-}
-
-/// How `fly_plan` flies: the simulated world, the law, and what the controller measures.
-pub struct FlyOptions<'a> {
-    pub sim: SimSettings,
-    /// The standard MPC instead of MPCTC.
-    pub baseline: bool,
-    pub weights: &'a TrackingWeights,
-    /// The margin the plan kept (reported).
-    pub margin: f64,
-    /// Fly on a visual-inertial estimate of position and velocity (`--vision`).
-    pub vision: Option<&'a crate::fly_vision::VisionSetup>,
-}
-
-/// Fly `traj` in the lockstep simulator with MPCTC (or the standard MPC), from its first
-/// state, for its duration.
-pub fn fly_plan(
-    v: &model::Vehicle,
-    track: &model::Track,
-    traj: &Trajectory,
-    options: &FlyOptions<'_>,
-) -> Result<Flight> {
-    let (baseline, margin) = (options.baseline, options.margin);
-    let settings = options.sim.clone();
-    let seed = settings.seed;
-    let mut hal = LockstepHal::new(Sim::new(v, Some(track), settings), 0.01, v.thrust_max);
-    let hover = v.hover_thrusts().context("the vehicle cannot hover")?;
-    hal.handshake(&Command::RotorThrusts(hover))?;
-    // Start in the air at the trajectory's first state (take-off belongs to the daemon).
-    hal.sim.physics.set_state(&traj.samples[0].state, false);
-    // The report sampled before the move would otherwise be the first measurement.
-    hal.sim.sample_report();
-    // The motors' time constant is a property of the vehicle the controller is told about.
-    let motor_time_constant = hal.sim.settings.motor_time_constant;
-    let mut law = Mpctc::new(
-        v,
-        MpctcSettings {
-            baseline,
-            weights: options.weights.clone(),
-            motor_time_constant,
-            ..MpctcSettings::default()
-        },
-    );
-    let mut f = traj.samples[0].state.f;
-    let (mut sum, mut max, mut csum, mut cmax, mut n) = (0.0, 0.0f64, 0.0, 0.0f64, 0usize);
-    let mut clearance = f64::INFINITY;
-    let mut path = Vec::new();
-    let ticks = (traj.duration() / 0.01).round() as usize;
-    let mut path_search = controller::reference::ClosestPoint::new();
-    let mut vision = options.vision.map(|setup| {
-        let start = &traj.samples[0].state;
-        let mut l = crate::fly_vision::VisionLoop::new(setup, track, start, v.gravity, seed);
-        l.settle(start, crate::fly_vision::SETTLE_S, 0.01);
-        l
-    });
-    for tick in 0..ticks {
-        let Some(s) = hal.state() else { break };
-        // Position and velocity: measured, or the visual-inertial estimate.
-        let (p, vel) = vision.as_ref().map_or((s.p, s.v), |l| l.estimate());
-        // Rotor thrusts are not measured: the controller uses what it commanded.
-        let x = model::State {
-            p,
-            q: s.q,
-            v: vel,
-            w: s.w,
-            f,
-        }
-        .to_vector();
-        let cmd = law.step(&x, traj, tick as f64 * 0.01);
-        f = cmd.expected_thrusts;
-        // The vision loop's accelerometer reads the truth's change over the tick.
-        let before = vision.as_ref().map(|_| hal.sim.physics.state());
-        hal.send(&Command::RotorThrusts(cmd.rotor_thrusts))?;
-        // A crash stops the vehicle within the tick: no reading to integrate.
-        if let (Some(l), Some(before)) = (vision.as_mut(), before.as_ref())
-            && hal.sim.physics.crash().is_none()
-        {
-            let after = hal.sim.physics.state();
-            let truth = crate::fly_vision::TickTruth {
-                before,
-                after: &after,
-            };
-            l.after_tick(truth, &s.q, 0.01, tick, (tick + 1) as f64 * 0.01);
-        }
-        let p = hal.sim.physics.state().p;
-        let r = traj.samples[(tick + 1).min(traj.samples.len() - 1)].state.p;
-        let e = (p - r).norm();
-        sum += e;
-        max = max.max(e);
-        // Distance to the planned path, measured here the same way for both controllers (the
-        // law's own contour error is relative to its reference, the clock point for the MPC).
-        let i = path_search.update(&traj.samples, &p, 100);
-        let on_path = traj
-            .interpolate(controller::reference::closest_time(&traj.samples, i, &p))
-            .map_or(r, |s| s.state.p);
-        let c = (p - on_path).norm();
-        csum += c;
-        cmax = cmax.max(c);
-        n += 1;
-        if let Some((_, d)) = hal.sim.physics.nearest_frame(&p) {
-            clearance = clearance.min(d - v.collision_radius);
-        }
-        path.push(((tick + 1) as f64 * 0.01, p, r));
-        if hal.sim.physics.crash().is_some() {
-            break;
-        }
-    }
-    let (mass, drag_scale) = law.estimated_parameters();
-    let report = FlyReport {
-        gates_passed: hal.sim.physics.gates_passed().len(),
-        gates_total: hal.sim.physics.gates_total(),
-        crashed: hal.sim.physics.crash().is_some(),
-        mean_err_m: sum / n.max(1) as f64,
-        max_err_m: max,
-        mean_contour_err_m: csum / n.max(1) as f64,
-        max_contour_err_m: cmax,
-        flown_time_s: hal.sim.time(),
-        planned_time_s: traj.duration(),
-        controller: if baseline {
-            "mpc".into()
-        } else {
-            "mpctc".into()
-        },
-        crash: hal.sim.physics.crash().map(|c| c.to_string()),
-        margin,
-        min_frame_clearance_m: clearance,
-        estimated_mass_kg: mass,
-        estimated_drag_scale: drag_scale,
-        vision: vision.map(|l| l.report()),
-    };
-    Ok(Flight { report, path })
 }
 
 fn print_report(report: &FlyReport, track: &str, json: bool) -> Result<()> {

@@ -1,5 +1,7 @@
 //! Vision in the loop for `flightd fly --vision`: the controller flies on a visual-inertial
-//! estimate of position and velocity instead of the simulator's measurement. Every tick the
+//! estimate of position and velocity instead of the simulator's measurement, from the
+//! ground on (the filter starts there, at rest, and learns the accelerometer's bias from the
+//! gates in view during the mission's take-off and hover). Every tick the
 //! accelerometer ([`sim::imu`]) propagates the filter ([`controller::vio`]); every third tick
 //! (33 Hz) the camera takes a fix from the gate corners in view
 //! ([`model::perception::localisation`]). The vehicle's attitude and body rates come from
@@ -7,7 +9,10 @@
 //! the accelerometer and the image are the truth's, what is made of them the measurement's. This is the closed loop the paper's success rates are about: a
 //! trajectory that looks away from the gates flies blind on its accelerometer.
 
+use controller::control_loop::StateSource;
 use controller::vio::{FixOutcome, Vio, VioSettings};
+use hal::Hal;
+use hal::messages::ReportedState;
 use model::camera::Camera;
 use model::math::rotation;
 use model::perception::localisation::visual_fix;
@@ -15,13 +20,10 @@ use model::rng::Rng;
 use nalgebra::{Vector3, Vector4};
 use serde::Serialize;
 use sim::imu::{Imu, ImuSettings};
+use sim::lockstep::LockstepHal;
 
 /// Camera frames every this many control ticks (33 Hz at 100 Hz).
 const FRAME_EVERY_TICKS: usize = 3;
-
-/// The filter's time at the start before the race [s]: the mission's take-off and hover
-/// (3.5 s), spent here hovering at the first state.
-pub const SETTLE_S: f64 = 3.5;
 
 /// What the vision loop is made of.
 #[derive(Clone, Debug)]
@@ -102,26 +104,6 @@ impl VisionLoop {
         }
     }
 
-    /// Run the filter for `seconds` of hover at the first state before the race, as the
-    /// mission's take-off and hover give it time to learn the accelerometer's bias from
-    /// the gates in view (`fly` starts at the race; the books start after this).
-    pub fn settle(&mut self, start: &model::State, seconds: f64, dt: f64) {
-        let ticks = (seconds / dt).round() as usize;
-        let r_wb = rotation(&start.q);
-        let still = Vector3::zeros();
-        // Blind from the start of the hover, unless it took a fix.
-        self.last_fix_t = -seconds;
-        for tick in 0..ticks {
-            let reading = self.imu.read(&r_wb, &still, &still, dt);
-            self.vio.predict(&reading, &r_wb, dt);
-            if tick % FRAME_EVERY_TICKS == FRAME_EVERY_TICKS - 1
-                && self.camera_frame(start, &start.q) == Some(FixOutcome::Taken)
-            {
-                self.last_fix_t = 0.0;
-            }
-        }
-    }
-
     /// One image of the vehicle at `truth`, read with `attitude`: what the filter made of its
     /// fix, or `None` when it gave none.
     fn camera_frame(
@@ -151,6 +133,7 @@ impl VisionLoop {
     /// tick of camera latency); then the accelerometer's reading propagates it. The image
     /// and the attitude belong to the same instant: an attitude 10 ms old turns the
     /// bearings by up to 0.1 rad at these body rates.
+    /// Only ticks with `count` enter the books (the race's).
     pub fn after_tick(
         &mut self,
         truth: TickTruth<'_>,
@@ -158,21 +141,28 @@ impl VisionLoop {
         dt: f64,
         tick: usize,
         t: f64,
+        count: bool,
     ) {
         let (before, after) = (truth.before, truth.after);
         if tick % FRAME_EVERY_TICKS == FRAME_EVERY_TICKS - 1 {
-            self.frames += 1;
-            match self.camera_frame(before, measured_attitude) {
-                Some(FixOutcome::Taken) => {
-                    self.taken += 1;
-                    self.last_fix_t = t - dt;
+            let outcome = self.camera_frame(before, measured_attitude);
+            if outcome == Some(FixOutcome::Taken) {
+                self.last_fix_t = t - dt;
+            }
+            if count {
+                self.frames += 1;
+                match outcome {
+                    Some(FixOutcome::Taken) => self.taken += 1,
+                    Some(FixOutcome::Rejected) => self.rejected += 1,
+                    None => {}
                 }
-                Some(FixOutcome::Rejected) => self.rejected += 1,
-                None => {}
             }
         }
         let reading = self.imu.read(&rotation(&before.q), &before.v, &after.v, dt);
         self.vio.predict(&reading, &rotation(measured_attitude), dt);
+        if !count {
+            return;
+        }
         self.longest_blind = self.longest_blind.max(t - self.last_fix_t);
         let err = (self.vio.position() - after.p).norm();
         self.err_sum += err;
@@ -190,5 +180,63 @@ impl VisionLoop {
             longest_blind_s: self.longest_blind,
             imu_bias_m_s2: self.imu.bias().norm(),
         }
+    }
+}
+
+/// The vision loop as the mission runner's state source: position and velocity from the
+/// filter, attitude and body rates as measured; the filter runs on after every command with
+/// the truth of the tick that followed.
+pub struct VisionState {
+    filter: VisionLoop,
+    period: f64,
+    /// Mission times of the race's start and end: the books cover the race.
+    race: (f64, f64),
+    tick: usize,
+    /// The truth and the measured attitude at the latest read (the tick's start).
+    before: Option<(model::State, Vector4<f64>)>,
+}
+
+impl VisionState {
+    pub fn new(filter: VisionLoop, period: f64, race: (f64, f64)) -> VisionState {
+        VisionState {
+            filter,
+            period,
+            race,
+            tick: 0,
+            before: None,
+        }
+    }
+
+    pub fn report(&self) -> VisionReport {
+        self.filter.report()
+    }
+}
+
+impl StateSource<LockstepHal> for VisionState {
+    fn read(&mut self, hal: &mut LockstepHal) -> Option<ReportedState> {
+        let measured = hal.state()?;
+        self.before = Some((hal.sim.physics.state(), measured.q));
+        let (p, v) = self.filter.estimate();
+        Some(ReportedState { p, v, ..measured })
+    }
+
+    fn sent(&mut self, hal: &mut LockstepHal, _command: &hal::Command) {
+        let Some((before, attitude)) = self.before.take() else {
+            return;
+        };
+        // A crash stops the vehicle within the tick: no reading to integrate.
+        if hal.sim.physics.crash().is_some() {
+            return;
+        }
+        let after = hal.sim.physics.state();
+        let t = (self.tick + 1) as f64 * self.period;
+        let count = (self.race.0..=self.race.1).contains(&t);
+        let truth = TickTruth {
+            before: &before,
+            after: &after,
+        };
+        self.filter
+            .after_tick(truth, &attitude, self.period, self.tick, t, count);
+        self.tick += 1;
     }
 }

@@ -4,6 +4,7 @@
 //! libraries (`model`, and later the planner, controller and simulator).
 
 mod bench;
+mod bench_controller;
 mod bench_perception;
 mod bench_router;
 mod bench_vision;
@@ -12,6 +13,7 @@ mod children;
 mod daemon;
 mod fly;
 mod fly_vision;
+mod lab_flight;
 mod mass_check;
 mod plan;
 mod plot;
@@ -80,7 +82,7 @@ enum BenchWhat {
     /// The polynomial planner (stages 1–2) on the reference tracks.
     Plan(bench::BenchPlanArgs),
     /// The controller tick along a split_s trajectory, and allocations in the loop.
-    Controller(bench::BenchControllerArgs),
+    Controller(bench_controller::BenchControllerArgs),
     /// The seed's Table III: split_s planned time-only and with each perception
     /// combination, in TOWP and TOGT, with the perception figures.
     Perception(bench_perception::BenchPerceptionArgs),
@@ -122,7 +124,7 @@ fn main() -> ExitCode {
         Command::Check { files } => check::run(&files),
         Command::Bench {
             what: BenchWhat::Controller(args),
-        } => exit_code(bench::controller(&args)),
+        } => exit_code(bench_controller::run(&args)),
         Command::Bench {
             what: BenchWhat::Perception(args),
         } => exit_code(bench_perception::run(&args)),

@@ -115,14 +115,8 @@ pub fn replan_request(
     let margin = measured_kg.map_or(base.margin, |kg| replan_margin(base.margin, planned_kg, kg));
     ipc::PlanRequest {
         mass_kg: measured_kg.unwrap_or(0.0),
-        ..ipc::PlanRequest::replan(
-            id,
-            s.plan_id,
-            switch_time(s.plan_time_s, lead),
-            base.mode,
-            margin,
-            base.gate_clearance,
-        )
+        margin,
+        ..base.replan_from(id, s.plan_id, switch_time(s.plan_time_s, lead))
     }
 }
 

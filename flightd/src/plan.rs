@@ -4,7 +4,7 @@ use crate::vision::{VisionReport, evaluate_trajectory};
 use anyhow::{Context, Result};
 use model::config;
 use model::perception::{Scene, UncertaintySettings};
-use model::track::Mode;
+use model::spec::{Mode, Stage};
 use planner_worker::full::race::StageCost;
 use planner_worker::full::{FullPlan, FullSettings, plan_full};
 use planner_worker::perception::{Objectives, PerceptionWeights, race_costs, stage3_settings};
@@ -12,40 +12,20 @@ use planner_worker::poly::planner::{PolyPlan, PolySettings, plan};
 use serde::Serialize;
 use std::path::PathBuf;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum ModeArg {
-    Towp,
-    Togt,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum StageArg {
-    /// Stages 1–2: the polynomial planner.
-    Poly,
-    /// Stages 1–3: then multiple shooting on the full model (falls back to stage 2, and
-    /// says why in `fallback`, when it does not converge to a verified, faster solution).
-    Full,
-}
-
-impl From<StageArg> for model::config::PlanStage {
-    fn from(stage: StageArg) -> Self {
-        match stage {
-            StageArg::Poly => model::config::PlanStage::Poly,
-            StageArg::Full => model::config::PlanStage::Full,
-        }
-    }
-}
-
 #[derive(clap::Args, Debug)]
 pub struct PlanArgs {
     #[arg(long)]
     pub track: PathBuf,
     #[arg(long)]
     pub vehicle: PathBuf,
-    #[arg(long, value_enum, default_value = "togt")]
-    pub mode: ModeArg,
-    #[arg(long, value_enum, default_value = "full")]
-    pub stage: StageArg,
+    /// `towp` (waypoint passing) or `togt` (gate traversing).
+    #[arg(long, default_value = "togt")]
+    pub mode: Mode,
+    /// `poly` (stages 1–2, the polynomial planner) or `full` (then stage 3, multiple
+    /// shooting on the full model; falls back to stage 2, and says why in `fallback`, when
+    /// it does not converge to a verified, faster solution).
+    #[arg(long, default_value = "full")]
+    pub stage: Stage,
     /// Write the trajectory, sampled every `--dt` seconds, as CSV.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -159,22 +139,15 @@ pub struct PlanReport {
     pub vision: Option<VisionReport>,
 }
 
-pub fn mode(m: ModeArg) -> Mode {
-    match m {
-        ModeArg::Towp => Mode::Towp,
-        ModeArg::Togt => Mode::Togt,
-    }
-}
-
 /// Plan with the given settings and summarise.
 pub fn plan_and_report(
     vehicle: &model::Vehicle,
     track: &model::Track,
-    m: ModeArg,
+    m: Mode,
     settings: &PolySettings,
 ) -> Result<(PlanReport, PolyPlan)> {
-    let result = plan(vehicle, track, mode(m), settings)
-        .with_context(|| format!("planning {}", track.name))?;
+    let result =
+        plan(vehicle, track, m, settings).with_context(|| format!("planning {}", track.name))?;
     let traj = result.stage2.sample(vehicle, result.yaw, 0.01);
     let report = PlanReport {
         total_time_s: result.stage2.duration(),
@@ -216,7 +189,7 @@ pub struct PerceptionRequest<'a> {
 pub fn full_and_report(
     vehicle: &model::Vehicle,
     track: &model::Track,
-    m: ModeArg,
+    m: Mode,
     poly: &PolyPlan,
     mut report: PlanReport,
     settings: &FullSettings,
@@ -235,7 +208,7 @@ pub fn full_and_report(
                 p.weights.clone(),
                 vehicle,
                 track,
-                mode(m),
+                m,
                 poly,
                 settings.race.dt,
             )
@@ -248,7 +221,7 @@ pub fn full_and_report(
         None => Vec::new(),
     };
     report.perception = perception.map_or("none".into(), |p| p.objectives.to_string());
-    let full = plan_full(vehicle, track, mode(m), poly, settings, cost_list)
+    let full = plan_full(vehicle, track, m, poly, settings, cost_list)
         .map_err(|e| anyhow::anyhow!("stage 3 of {}: {e}", track.name))?;
     let fine = &full.verification;
     report.stage = "full".into();
@@ -266,7 +239,7 @@ pub fn full_and_report(
         report.peak_rate_frac = fine.peak_rate_frac;
         report.segment_durations_s = full.trajectory.segment_durations.clone();
     }
-    report.fallback = full.fallback.clone();
+    report.fallback = full.fallback.as_ref().map(ToString::to_string);
     report.rate_margin = Some(full.rate_margin);
     Ok((report, full))
 }
@@ -289,7 +262,7 @@ pub fn run(args: &PlanArgs) -> Result<()> {
         args.perception
     );
     anyhow::ensure!(
-        !args.perception.any() || args.stage == StageArg::Full,
+        !args.perception.any() || args.stage == Stage::Full,
         "--perception {} is planned by stage 3: use --stage full",
         args.perception
     );
@@ -299,14 +272,14 @@ pub fn run(args: &PlanArgs) -> Result<()> {
     );
     let (report, result) = plan_and_report(&vehicle, &track, args.mode, &args.profile.settings())?;
     let (report, traj) = match args.stage {
-        StageArg::Poly => {
+        Stage::Poly => {
             let traj = args
                 .out
                 .is_some()
                 .then(|| result.stage2.sample(&vehicle, result.yaw, args.dt));
             (report, traj)
         }
-        StageArg::Full => {
+        Stage::Full => {
             let mut settings = stage3_settings(
                 args.perception,
                 &args.weights(),

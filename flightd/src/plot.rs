@@ -2,7 +2,7 @@
 //! Liberation) Sans is loaded once and rendered in pure Rust (ab_glyph), so no C font
 //! libraries are linked.
 
-use crate::fly::Flight;
+use crate::lab_flight::Flight;
 use anyhow::{Context, Result, bail};
 use model::track::{GateShape, Track};
 use model::trajectory::Trajectory;

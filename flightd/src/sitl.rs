@@ -6,9 +6,9 @@
 use crate::children::{STOP_GRACE, request_stop, sibling};
 use crate::mass_check::{MassReplans, MassRule};
 use anyhow::{Context, Result, bail};
-use ipc::{MODE_TOGT, MODE_TOWP, PROFILE_QUALITY, PlanRequest, UpdateConnections};
+use ipc::{PlanRequest, Profile, UpdateConnections};
 use model::config;
-use model::track::Mode;
+use model::spec::{Mode, Stage};
 use model::trajectory::Trajectory;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -52,8 +52,8 @@ pub struct SimArgs {
     /// time to a verified plan faster than stage 2's) or `poly` (stage 2). Default: the
     /// configuration's `stage` (shipped: `full`). Perception objectives always plan with
     /// stage 3.
-    #[arg(long, value_enum)]
-    pub stage: Option<crate::plan::StageArg>,
+    #[arg(long)]
+    pub stage: Option<model::spec::Stage>,
     /// Give the simulator a ground-station link too, as PX4 SITL has, e.g.
     /// `udpin:0.0.0.0:18570,127.0.0.1:14550` to watch the flight in QGroundControl (which
     /// listens on 14550). Default: none, so that several flights can run at once.
@@ -125,12 +125,8 @@ pub struct SitlReport {
 }
 
 /// The objectives to plan for: the command line's, else the configuration's.
-fn perception_of(
-    args: &SimArgs,
-    cfg: &model::config::DaemonConfig,
-) -> planner_worker::perception::Objectives {
-    args.perception
-        .unwrap_or_else(|| cfg.perception.parse().unwrap_or_default())
+fn perception_of(args: &SimArgs, cfg: &model::config::DaemonConfig) -> model::spec::Objectives {
+    args.perception.unwrap_or(cfg.perception)
 }
 
 fn free_udp_port() -> Result<u16> {
@@ -372,14 +368,6 @@ fn write_flight_record(
     Ok(png)
 }
 
-/// The plan request's byte for the mode.
-fn mode_byte(mode: Mode) -> u8 {
-    match mode {
-        Mode::Towp => MODE_TOWP,
-        Mode::Togt => MODE_TOGT,
-    }
-}
-
 /// Ask the instance's planner worker for the flight plan and wait for its answer.
 fn plan_with_worker(
     instance: &str,
@@ -393,17 +381,16 @@ fn plan_with_worker(
     let node = ipc::node("flightd")?;
     let requests = ipc::request_publisher(&node, instance)?;
     let results = ipc::result_subscriber(&node, instance)?;
-    let mode = mode_byte(mode);
     let id = 1;
-    let mut request = PlanRequest::new(
+    let stage = if full_model { Stage::Full } else { Stage::Poly };
+    let request = PlanRequest::new(
         id,
         mode,
-        PROFILE_QUALITY,
+        Profile::Quality,
         args.plan.margin,
         args.plan.gate_clearance,
-    );
-    request.perception = objectives.bits() as u8;
-    request.full_model = u8::from(full_model);
+    )
+    .planning(stage, objectives);
     ipc::send_request(&requests, request)?;
     // A perception plan (stage 3) may take the worker its whole budget of two minutes.
     let deadline = Instant::now() + Duration::from_secs(240);
@@ -457,8 +444,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
         .context("cannot start planner-worker")?;
     let mut worker = Guard(Some(worker));
     let objectives = perception_of(args, &cfg);
-    let full_model =
-        args.stage.map_or(cfg.stage, config::PlanStage::from) == config::PlanStage::Full;
+    let full_model = args.stage.unwrap_or(cfg.stage) == Stage::Full;
     let (traj, planned_stage) = plan_with_worker(
         &instance,
         cfg.mode,
@@ -540,8 +526,8 @@ pub fn run(args: &SimArgs) -> Result<()> {
     let rule = MassReplan {
         base: PlanRequest::new(
             1,
-            mode_byte(cfg.mode),
-            PROFILE_QUALITY,
+            cfg.mode,
+            Profile::Quality,
             args.plan.margin,
             args.plan.gate_clearance,
         ),

@@ -2,6 +2,7 @@
 //! that would differ between compilers.
 
 use iceoryx2::prelude::ZeroCopySend;
+use model::spec::{Mode, Objectives, Stage};
 use model::state::{NU, NX};
 use model::trajectory::{Trajectory, TrajectorySample};
 
@@ -22,13 +23,29 @@ pub const SAMPLE_WIDTH: usize = 1 + NX + NU;
 /// Bytes of a text field (error messages, track names), NUL-padded UTF-8.
 pub const TEXT: usize = 256;
 
-/// Planning modes on the wire.
-pub const MODE_TOWP: u8 = 0;
-pub const MODE_TOGT: u8 = 1;
+/// Planner effort on the wire, in [`PlanRequest::profile`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+pub enum Profile {
+    /// The planner's default settings (a plan from the track's start).
+    Quality = 0,
+    /// Fewer iterations (replans in flight).
+    Fast = 1,
+}
 
-/// Planner effort on the wire.
-pub const PROFILE_QUALITY: u8 = 0;
-pub const PROFILE_FAST: u8 = 1;
+impl TryFrom<u8> for Profile {
+    type Error = MessageError;
+    fn try_from(v: u8) -> Result<Profile, MessageError> {
+        match v {
+            0 => Ok(Profile::Quality),
+            1 => Ok(Profile::Fast),
+            _ => Err(MessageError::Unknown {
+                field: "profile",
+                value: u32::from(v),
+            }),
+        }
+    }
+}
 
 /// Ask the planner worker for a trajectory through the configured track.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
@@ -51,7 +68,9 @@ pub struct PlanRequest {
     /// mass the controller measured in flight (within half to twice the configured one).
     pub mass_kg: f64,
     pub version: u32,
+    /// `model::spec::Mode` (towp 0, togt 1): read with [`PlanRequest::mode`].
     pub mode: u8,
+    /// [`Profile`]: read with [`PlanRequest::profile`].
     pub profile: u8,
     /// Perception objectives (bits: LA 1, FOV 2, PUM 4). Zero: the time-optimal stage-2
     /// plan; otherwise stage 3 with those costs (falling back to stage 2, and saying so).
@@ -294,6 +313,8 @@ pub enum MessageError {
         "unknown {field} {value} (this build knows another set: rebuild all processes together)"
     )]
     Unknown { field: &'static str, value: u32 },
+    #[error(transparent)]
+    Spec(#[from] model::spec::SpecError),
 }
 
 /// Copy text into a fixed field (cut at a character boundary).
@@ -312,7 +333,14 @@ pub fn read_text(field: &[u8; TEXT]) -> String {
 }
 
 impl PlanRequest {
-    pub fn new(id: u64, mode: u8, profile: u8, margin: f64, gate_clearance: f64) -> PlanRequest {
+    /// A time-only stage-2 plan from the track's start.
+    pub fn new(
+        id: u64,
+        mode: Mode,
+        profile: Profile,
+        margin: f64,
+        gate_clearance: f64,
+    ) -> PlanRequest {
         PlanRequest {
             id,
             margin,
@@ -322,19 +350,55 @@ impl PlanRequest {
             from_time_s: 0.0,
             mass_kg: 0.0,
             version: PROTOCOL_VERSION,
-            mode,
-            profile,
+            mode: mode.to_u8(),
+            profile: profile as u8,
             perception: 0,
             full_model: 0,
         }
     }
 
-    /// A replan of plan `of` from its time `from` (the switch time).
-    pub fn replan(id: u64, of: u64, from: f64, mode: u8, margin: f64, gate_clearance: f64) -> Self {
+    /// The same request planned with `stage` and `objectives` (objectives need stage 3).
+    pub fn planning(self, stage: Stage, objectives: Objectives) -> PlanRequest {
         PlanRequest {
+            perception: objectives.bits() as u8,
+            full_model: u8::from(stage == Stage::Full),
+            ..self
+        }
+    }
+
+    /// A replan of plan `of` from its time `from`, as this request otherwise (replans
+    /// plan with the fast profile, and with stage 2 whatever this one asked).
+    pub fn replan_from(&self, id: u64, of: u64, from: f64) -> PlanRequest {
+        PlanRequest {
+            id,
             replan_of: of,
             from_time_s: from,
-            ..PlanRequest::new(id, mode, PROFILE_FAST, margin, gate_clearance)
+            profile: Profile::Fast as u8,
+            ..*self
+        }
+    }
+
+    pub fn mode(&self) -> Result<Mode, MessageError> {
+        Ok(Mode::try_from(self.mode)?)
+    }
+
+    pub fn profile(&self) -> Result<Profile, MessageError> {
+        Profile::try_from(self.profile)
+    }
+
+    pub fn objectives(&self) -> Result<Objectives, MessageError> {
+        Ok(Objectives::try_from_bits(u32::from(self.perception))?)
+    }
+
+    /// The stage asked for (objectives plan with stage 3 whatever this says).
+    pub fn stage(&self) -> Result<Stage, MessageError> {
+        match self.full_model {
+            0 => Ok(Stage::Poly),
+            1 => Ok(Stage::Full),
+            v => Err(MessageError::Unknown {
+                field: "full_model",
+                value: u32::from(v),
+            }),
         }
     }
 
@@ -342,15 +406,10 @@ impl PlanRequest {
         if self.version != PROTOCOL_VERSION {
             return Err(MessageError::Version { got: self.version });
         }
-        if self.mode > MODE_TOGT
-            || self.profile > PROFILE_FAST
-            || self.perception > 7
-            || self.full_model > 1
-        {
-            return Err(MessageError::Malformed(
-                "unknown mode, profile or perception objectives",
-            ));
-        }
+        self.mode()?;
+        self.profile()?;
+        self.objectives()?;
+        self.stage()?;
         let in_range = (0.0..0.9).contains(&self.margin)
             && (0.0..f64::INFINITY).contains(&self.gate_clearance)
             && self.dt > 0.0
@@ -515,13 +574,17 @@ mod tests {
     #[test]
     fn requests_out_of_range_are_rejected() {
         assert!(
-            PlanRequest::new(1, MODE_TOGT, PROFILE_QUALITY, 0.08, 0.1)
+            PlanRequest::new(1, Mode::Togt, Profile::Quality, 0.08, 0.1)
                 .check()
                 .is_ok()
         );
-        let mut r = PlanRequest::new(1, 5, PROFILE_QUALITY, 0.08, 0.1);
+        let mut r = PlanRequest::new(1, Mode::Togt, Profile::Quality, 0.08, 0.1);
+        r.mode = 5;
+        assert!(r.check().unwrap_err().to_string().contains("mode 5"));
+        r.mode = Mode::Towp.to_u8();
+        r.perception = 9;
         assert!(r.check().is_err());
-        r.mode = MODE_TOWP;
+        r.perception = 0;
         r.margin = f64::NAN;
         assert!(r.check().is_err());
         r.margin = 0.1;

@@ -337,7 +337,7 @@ mod tests {
         let req_sub = request_subscriber(&b, &instance).unwrap();
         send_request(
             &req_pub,
-            PlanRequest::new(3, MODE_TOGT, PROFILE_FAST, 0.08, 0.1),
+            PlanRequest::new(3, model::spec::Mode::Togt, crate::Profile::Fast, 0.08, 0.1),
         )
         .unwrap();
         let got = req_sub.receive().unwrap().expect("a request");

@@ -22,6 +22,7 @@ pub mod math;
 pub mod perception;
 pub mod rng;
 pub mod solid_gate;
+pub mod spec;
 pub mod state;
 pub mod track;
 pub mod track_gen;

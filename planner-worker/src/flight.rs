@@ -9,6 +9,7 @@
 use crate::poly::planner::{PlanError, PolySettings, PolyTrajectory, PolyWarmStart, plan};
 use model::Vehicle;
 use model::solid_gate::{frame_contact, path_fault};
+use model::spec::{Objectives, Stage};
 use model::track::TrackState;
 use model::track::{Mode, Track};
 use model::trajectory::Trajectory;
@@ -83,7 +84,46 @@ pub struct FlightPlan {
     pub stage3: bool,
 }
 
-pub fn plan_for_flight(
+/// What a flight's plan is asked for: mode, stage, perception objectives and how much
+/// room it leaves the controller. The one specification every process plans with.
+#[derive(Clone, Debug)]
+pub struct PlanSpec {
+    pub mode: Mode,
+    /// How far the planner goes (objectives plan with stage 3 whatever this says).
+    pub stage: Stage,
+    pub objectives: Objectives,
+    pub settings: FlightPlanSettings,
+}
+
+/// The planner's one entry point for a flight from the track's start: stage 2, or stage 3
+/// on the same limits when `spec.stage` is `Full` or objectives ask for it (they need the
+/// camera). Returns the plan and, when stage 3 was asked for and its plan is not flown,
+/// why (the plan is then stage 2's).
+pub fn plan_flight(
+    vehicle: &Vehicle,
+    track: &Track,
+    camera: Option<&model::Camera>,
+    spec: &PlanSpec,
+    weights: &crate::perception::PerceptionWeights,
+) -> Result<(FlightPlan, Option<crate::full::Stage3Fallback>), PlanError> {
+    match spec.stage.for_objectives(spec.objectives) {
+        Stage::Poly => {
+            plan_for_flight(vehicle, track, spec.mode, &spec.settings).map(|p| (p, None))
+        }
+        Stage::Full => plan_perception_for_flight(
+            vehicle,
+            track,
+            spec.mode,
+            &spec.settings,
+            camera,
+            spec.objectives,
+            weights,
+        ),
+    }
+}
+
+/// Stage 2 for flight (the replans' planner).
+pub(crate) fn plan_for_flight(
     vehicle: &Vehicle,
     track: &Track,
     mode: Mode,
@@ -96,15 +136,15 @@ pub fn plan_for_flight(
 /// camera is then not needed): stage 3 on the planning vehicle of [`plan_for_flight`] with
 /// its limits reduced by the margin (stage 3 flies at them), from that plan's stage 2.
 /// Returns the plan and, if it is stage 2's after all, why.
-pub fn plan_perception_for_flight(
+fn plan_perception_for_flight(
     vehicle: &Vehicle,
     track: &Track,
     mode: Mode,
     settings: &FlightPlanSettings,
     camera: Option<&model::Camera>,
-    objectives: crate::perception::Objectives,
+    objectives: Objectives,
     weights: &crate::perception::PerceptionWeights,
-) -> Result<(FlightPlan, Option<String>), PlanError> {
+) -> Result<(FlightPlan, Option<crate::full::Stage3Fallback>), PlanError> {
     if objectives.any() && camera.is_none() {
         return Err(PlanError::NoCamera(objectives.to_string()));
     }
@@ -172,7 +212,7 @@ pub fn plan_perception_for_flight(
     let fallback = match outcome {
         Ok(full) if full.fallback.is_none() => {
             match path_fault(track, &full.trajectory, vehicle.collision_radius) {
-                Some(fault) => Some(format!("stage 3's plan is not flown: {fault}")),
+                Some(fault) => Some(crate::full::Stage3Fallback::PathFault(fault.to_string())),
                 None => {
                     flight.trajectory = full.trajectory;
                     flight.total_time = full.total_time;
@@ -182,7 +222,7 @@ pub fn plan_perception_for_flight(
             }
         }
         Ok(full) => full.fallback,
-        Err(e) => Some(e),
+        Err(e) => Some(crate::full::Stage3Fallback::Setup(e)),
     };
     flight.compute_time = started.elapsed().as_secs_f64();
     Ok((flight, fallback))

@@ -5,14 +5,12 @@
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use ipc::{MODE_TOWP, PROFILE_FAST, UpdateConnections};
+use ipc::{Profile, UpdateConnections};
 use model::config;
-use model::track::Mode;
 use planner_worker::flight::{
-    FlightPlan, FlightPlanSettings, plan_for_flight, plan_perception_for_flight, replan,
-    vehicle_of_mass,
+    FlightPlan, FlightPlanSettings, PlanSpec, plan_flight, replan, vehicle_of_mass,
 };
-use planner_worker::perception::{Objectives, PerceptionWeights};
+use planner_worker::perception::PerceptionWeights;
 
 /// Plans kept for replanning.
 const KEPT_PLANS: usize = 4;
@@ -107,13 +105,12 @@ fn start(
     request: ipc::PlanRequest,
     plans: &[(u64, FlightPlan)],
 ) -> Result<Running> {
-    let mode = if request.mode == MODE_TOWP {
-        Mode::Towp
-    } else {
-        Mode::Togt
-    };
+    // Checked on receipt (`PlanRequest::check`): these are the request's, typed.
+    let mode = request.mode()?;
+    let objectives = request.objectives()?;
+    let stage = request.stage()?;
     let cancel = Arc::new(AtomicBool::new(false));
-    let mut poly = if request.profile == PROFILE_FAST {
+    let mut poly = if request.profile()? == Profile::Fast {
         PolySettings::fast()
     } else {
         PolySettings::default()
@@ -138,8 +135,6 @@ fn start(
     // A mass out of range is this request's failure (answered), not the worker's.
     let vehicle = vehicle_of_mass(&cfg.vehicle, request.mass_kg);
     let (track, camera) = (cfg.track.clone(), cfg.camera.clone());
-    let objectives = Objectives::from_bits(u32::from(request.perception));
-    let full_model = request.full_model == 1;
     tracing::info!(
         id = request.id,
         ?mode,
@@ -152,30 +147,31 @@ fn start(
         .spawn(move || -> Outcome {
             let vehicle = vehicle?;
             match previous {
-                None if objectives.any() || full_model => plan_perception_for_flight(
-                    &vehicle,
-                    &track,
-                    mode,
-                    &settings,
-                    Some(&camera),
-                    objectives,
-                    &PerceptionWeights::default(),
-                )
-                .map(|(p, fallback)| {
-                    match fallback {
-                        Some(why) => tracing::warn!(
-                            id = request.id,
-                            %objectives,
-                            "stage 3 fell back to stage 2: {why}"
-                        ),
-                        None => tracing::info!(id = request.id, %objectives, "stage-3 plan"),
-                    }
-                    (p, None)
-                })
-                .map_err(|e| e.to_string()),
-                None => plan_for_flight(&vehicle, &track, mode, &settings)
-                    .map(|p| (p, None))
-                    .map_err(|e| e.to_string()),
+                None => {
+                    let spec = PlanSpec {
+                        mode,
+                        stage,
+                        objectives,
+                        settings: settings.clone(),
+                    };
+                    let weights = PerceptionWeights::default();
+                    plan_flight(&vehicle, &track, Some(&camera), &spec, &weights)
+                        .map(|(p, fallback)| {
+                            match fallback {
+                                Some(why) => tracing::warn!(
+                                    id = request.id,
+                                    %objectives,
+                                    "stage 3 fell back to stage 2: {why}"
+                                ),
+                                None if p.stage3 => {
+                                    tracing::info!(id = request.id, %objectives, "stage-3 plan")
+                                }
+                                None => {}
+                            }
+                            (p, None)
+                        })
+                        .map_err(|e| e.to_string())
+                }
                 Some(Ok(previous)) => replan(
                     &vehicle,
                     &track,

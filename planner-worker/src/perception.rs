@@ -26,99 +26,8 @@ use model::perception::uncertainty::{Scene, pum_metric};
 use model::perception::visibility::{CameraPose, view_angles};
 use model::state::idx;
 use nalgebra::Vector3;
-use std::fmt;
-use std::str::FromStr;
 
-/// Which perception objectives a plan carries (any combination; none is time-only).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct Objectives {
-    pub la: bool,
-    pub fov: bool,
-    pub pum: bool,
-}
-
-impl Objectives {
-    pub const NONE: Objectives = Objectives {
-        la: false,
-        fov: false,
-        pum: false,
-    };
-
-    pub fn any(&self) -> bool {
-        self.la || self.fov || self.pum
-    }
-
-    /// All eight combinations, time-only first, in the paper's order.
-    pub fn all() -> [Objectives; 8] {
-        let o = |la, fov, pum| Objectives { la, fov, pum };
-        [
-            o(false, false, false),
-            o(true, false, false),
-            o(false, true, false),
-            o(false, false, true),
-            o(false, true, true),
-            o(true, true, false),
-            o(true, false, true),
-            o(true, true, true),
-        ]
-    }
-
-    /// Bit field for the IPC messages (LA 1, FOV 2, PUM 4).
-    pub fn bits(&self) -> u32 {
-        u32::from(self.la) | u32::from(self.fov) << 1 | u32::from(self.pum) << 2
-    }
-
-    pub fn from_bits(bits: u32) -> Objectives {
-        Objectives {
-            la: bits & 1 != 0,
-            fov: bits & 2 != 0,
-            pum: bits & 4 != 0,
-        }
-    }
-}
-
-impl fmt::Display for Objectives {
-    /// `none`, `la`, `fov`, `pum`, `fov-pum`, `la-fov`, `la-pum`, `la-fov-pum`.
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let names: Vec<&str> = [(self.la, "la"), (self.fov, "fov"), (self.pum, "pum")]
-            .iter()
-            .filter(|(on, _)| *on)
-            .map(|(_, n)| *n)
-            .collect();
-        if names.is_empty() {
-            write!(f, "none")
-        } else {
-            write!(f, "{}", names.join("-"))
-        }
-    }
-}
-
-impl FromStr for Objectives {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        let mut o = Objectives::NONE;
-        if s == "none" {
-            return Ok(o);
-        }
-        for part in s.split('-') {
-            let flag = match part {
-                "la" => &mut o.la,
-                "fov" => &mut o.fov,
-                "pum" => &mut o.pum,
-                _ => {
-                    return Err(format!(
-                        "unknown perception objective `{part}` in `{s}` (none, or la, fov, pum joined by '-')"
-                    ));
-                }
-            };
-            if *flag {
-                return Err(format!("`{part}` appears twice in `{s}`"));
-            }
-            *flag = true;
-        }
-        Ok(o)
-    }
-}
+pub use model::spec::Objectives;
 
 /// Weights and horizons (paper Table V where it reads clearly; see `docs/PERCEPTION.md`).
 #[derive(Clone, Debug, PartialEq)]
@@ -459,21 +368,6 @@ mod tests {
     use super::*;
     use model::perception::UncertaintySettings;
     use model::track::Landmark;
-
-    #[test]
-    fn objectives_parse_every_combination_and_name_it_back() {
-        for o in Objectives::all() {
-            assert_eq!(o.to_string().parse::<Objectives>().unwrap(), o);
-            assert_eq!(Objectives::from_bits(o.bits()), o);
-        }
-        assert_eq!(
-            "pum-la".parse::<Objectives>().unwrap().to_string(),
-            "la-pum"
-        );
-        assert!("la-la".parse::<Objectives>().is_err());
-        let e = "fov-sum".parse::<Objectives>().unwrap_err();
-        assert!(e.contains("`sum`"), "{e}");
-    }
 
     /// The shipped RPG camera, mounted 5 cm ahead of and 2 cm above the centre of mass so
     /// that the lever arm enters the gradients too.

@@ -1,13 +1,18 @@
-//! The controller loop is a pure function of its inputs: two lockstep runs with the mock
-//! clock from the same start give bit-identical commands (take-off and the first seconds of
-//! the split_s race, with model mismatch and measurement noise in the simulator).
+//! The shipped flight loop is a pure function of its inputs: two lockstep flights of the
+//! mission runner with the mock clock from the same start give bit-identical commands
+//! (take-off and the first seconds of the split_s race, with model mismatch and measurement
+//! noise in the simulator).
 
-use controller::control_loop::{CommandKind, ControlLoop, LoopSettings, MockClock};
+use controller::control_loop::{
+    CommandKind, ControlLoop, FixedTrajectory, LoopSettings, Measured, MockClock, Tick,
+};
 use controller::mission::{MissionSettings, mission};
+use controller::mission_runner::{Flow, MissionRunner, RunnerSettings, Supervisor};
 use controller::mpctc::{Mpctc, MpctcSettings};
-use hal::{Command, Hal};
+use hal::{Command, FlightController, Hal};
 use model::config;
 use model::track::Mode;
+use model::trajectory::Trajectory;
 use planner_worker::poly::planner::{PolySettings, plan};
 use sim::lockstep::LockstepHal;
 use sim::{Sim, SimSettings};
@@ -27,7 +32,7 @@ fn run(race: &model::trajectory::Trajectory, ticks: usize) -> Vec<Command> {
     };
     let mut hal = LockstepHal::new(Sim::new(&v, Some(&track), settings), 0.01, v.thrust_max);
     let neutral = Command::RotorThrusts(nalgebra::Vector4::zeros());
-    hal.handshake(&neutral).unwrap();
+    hal.handshake(&neutral, std::time::Duration::ZERO).unwrap();
     let ground = hal.state().unwrap().p;
     let m = mission(&v, ground, 0.0, race, &MissionSettings::default()).unwrap();
     let law = Mpctc::new(
@@ -37,19 +42,36 @@ fn run(race: &model::trajectory::Trajectory, ticks: usize) -> Vec<Command> {
             ..MpctcSettings::default()
         },
     );
-    let mut control = ControlLoop::new(
+    let control = ControlLoop::new(
         LoopSettings {
             command: CommandKind::RotorThrusts,
             ..LoopSettings::default()
         },
         MockClock::default(),
         law,
-        m.trajectory,
+        m.trajectory.clone(),
         neutral,
     );
-    (0..ticks)
-        .map(|_| control.wait_and_tick(&mut hal).unwrap().command)
-        .collect()
+    let mut runner = MissionRunner::new(control, m, RunnerSettings::lockstep());
+    let mut commands = Commands(Vec::new(), ticks);
+    runner
+        .fly(&mut hal, &mut Measured, &mut FixedTrajectory, &mut commands)
+        .unwrap();
+    commands.0
+}
+
+/// Records the first `.1` commands, then stops the flight.
+struct Commands(Vec<Command>, usize);
+
+impl<H> Supervisor<H> for Commands {
+    fn after_tick(&mut self, _: &mut H, tick: &Tick, _: &Trajectory) -> Flow {
+        self.0.push(tick.command);
+        if self.0.len() < self.1 {
+            Flow::Continue
+        } else {
+            Flow::Stop
+        }
+    }
 }
 
 #[test]

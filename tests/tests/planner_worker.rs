@@ -3,9 +3,10 @@
 //! mid-life replaced by a new one that cleans up after it and answers.
 
 use ipc::{
-    MODE_TOGT, PROFILE_FAST, PlanRequest, ResultSubscriber, UpdateConnections, node,
-    request_publisher, result_subscriber, send_request,
+    PlanRequest, Profile, ResultSubscriber, UpdateConnections, node, request_publisher,
+    result_subscriber, send_request,
 };
+use model::spec::{Mode, Objectives, Stage};
 use std::time::{Duration, Instant};
 use tests::{ChildGuard, binary};
 
@@ -55,7 +56,7 @@ fn worker_plans_refuses_bad_requests_and_survives_a_crashed_predecessor() {
     let mut worker = spawn_worker(&instance);
     send_request(
         &requests,
-        PlanRequest::new(1, MODE_TOGT, PROFILE_FAST, 0.08, 0.1),
+        PlanRequest::new(1, Mode::Togt, Profile::Fast, 0.08, 0.1),
     )
     .unwrap();
     let (traj, stage) = answer_with_stage(&requests, &results, 1).expect("a trajectory");
@@ -66,8 +67,8 @@ fn worker_plans_refuses_bad_requests_and_survives_a_crashed_predecessor() {
         "a time-only request without full_model is stage 2's"
     );
     // The same with full_model: stage 3, faster than stage 2 on the same limits.
-    let mut full = PlanRequest::new(5, MODE_TOGT, PROFILE_FAST, 0.08, 0.1);
-    full.full_model = 1;
+    let full = PlanRequest::new(5, Mode::Togt, Profile::Fast, 0.08, 0.1)
+        .planning(Stage::Full, Objectives::NONE);
     send_request(&requests, full).unwrap();
     let (full_traj, stage) = answer_with_stage(&requests, &results, 5).expect("a trajectory");
     assert_eq!(stage, 3);
@@ -78,7 +79,7 @@ fn worker_plans_refuses_bad_requests_and_survives_a_crashed_predecessor() {
         traj.duration()
     );
 
-    let mut bad = PlanRequest::new(2, MODE_TOGT, PROFILE_FAST, 0.08, 0.1);
+    let mut bad = PlanRequest::new(2, Mode::Togt, Profile::Fast, 0.08, 0.1);
     bad.margin = f64::NAN;
     send_request(&requests, bad).unwrap();
     let err = answer(&requests, &results, 2).unwrap_err();
@@ -87,7 +88,7 @@ fn worker_plans_refuses_bad_requests_and_survives_a_crashed_predecessor() {
     // A clearance no gate can keep: the planner's error names the gate.
     send_request(
         &requests,
-        PlanRequest::new(3, MODE_TOGT, PROFILE_FAST, 0.08, 0.6),
+        PlanRequest::new(3, Mode::Togt, Profile::Fast, 0.08, 0.6),
     )
     .unwrap();
     let err = answer(&requests, &results, 3).unwrap_err();
@@ -97,13 +98,13 @@ fn worker_plans_refuses_bad_requests_and_survives_a_crashed_predecessor() {
     // one answered.
     send_request(
         &requests,
-        PlanRequest::new(10, MODE_TOGT, ipc::PROFILE_QUALITY, 0.08, 0.1),
+        PlanRequest::new(10, Mode::Togt, Profile::Quality, 0.08, 0.1),
     )
     .unwrap();
     std::thread::sleep(Duration::from_millis(100));
     send_request(
         &requests,
-        PlanRequest::new(11, MODE_TOGT, PROFILE_FAST, 0.08, 0.1),
+        PlanRequest::new(11, Mode::Togt, Profile::Fast, 0.08, 0.1),
     )
     .unwrap();
     let superseded = answer(&requests, &results, 10).unwrap_err();
@@ -119,7 +120,7 @@ fn worker_plans_refuses_bad_requests_and_survives_a_crashed_predecessor() {
     let _worker = spawn_worker(&instance);
     send_request(
         &requests,
-        PlanRequest::new(4, MODE_TOGT, PROFILE_FAST, 0.08, 0.1),
+        PlanRequest::new(4, Mode::Togt, Profile::Fast, 0.08, 0.1),
     )
     .unwrap();
     assert!(answer(&requests, &results, 4).is_ok());

@@ -33,7 +33,11 @@ fn race() -> Trajectory {
 /// The simulator armed in offboard mode, and a runner for the mission from where it stands.
 fn setup(command: CommandKind) -> (LockstepHal, MissionRunner<MockClock>) {
     let v = rpg();
-    let mut hal = LockstepHal::new(Sim::new(&v, None, SimSettings::default()), 0.01, v.thrust_max);
+    let mut hal = LockstepHal::new(
+        Sim::new(&v, None, SimSettings::default()),
+        0.01,
+        v.thrust_max,
+    );
     hal.handshake(&NEUTRAL, Duration::ZERO).expect("arms");
     let ground = hal.state().expect("a state").p;
     let settings = MissionSettings {
@@ -51,7 +55,10 @@ fn setup(command: CommandKind) -> (LockstepHal, MissionRunner<MockClock>) {
         m.trajectory.clone(),
         NEUTRAL,
     );
-    (hal, MissionRunner::new(control, m, RunnerSettings::lockstep()))
+    (
+        hal,
+        MissionRunner::new(control, m, RunnerSettings::lockstep()),
+    )
 }
 
 /// Records the reports; answers with `command` from tick `command_at` on; stops at `stop_at`.
@@ -250,7 +257,11 @@ fn a_lockstep_hold_waits_for_the_replan_and_switches_at_its_time() {
     assert_eq!(runner.flown(), FlownPlan { id: 2, start: 0.0 });
     // The hold polled while the world stood still: fewer ticks than polls.
     assert!(plans.polls > outcome.ticks_in_flight);
-    assert!(rec.max_error < 0.3, "no jump at the switch: {} m", rec.max_error);
+    assert!(
+        rec.max_error < 0.3,
+        "no jump at the switch: {} m",
+        rec.max_error
+    );
 }
 
 #[test]
@@ -267,7 +278,12 @@ fn a_silent_replanner_ends_the_hold_and_the_plan_flies_on() {
         gone_after: Some(365),
     };
     let outcome = runner
-        .fly(&mut hal, &mut Measured, &mut plans, &mut Recorder::default())
+        .fly(
+            &mut hal,
+            &mut Measured,
+            &mut plans,
+            &mut Recorder::default(),
+        )
         .expect("flies");
     assert_eq!(outcome.ending, Ending::Finished);
     assert_eq!(runner.control.switches, 0);
@@ -279,7 +295,12 @@ fn two_flights_from_the_same_start_are_identical() {
     let fly = || {
         let (mut hal, mut runner) = setup(CommandKind::Rates);
         let outcome = runner
-            .fly(&mut hal, &mut Measured, &mut FixedTrajectory, &mut Unsupervised)
+            .fly(
+                &mut hal,
+                &mut Measured,
+                &mut FixedTrajectory,
+                &mut Unsupervised,
+            )
             .expect("flies");
         (outcome.flight_time_s, hal.sim.physics.state().to_vector())
     };
@@ -293,7 +314,14 @@ fn the_race_start_waits_for_the_ground_station() {
         command_at: Some((0, GroundCommand::Start)),
         ..Recorder::default()
     };
-    let r = wait_for_start(&mut hal, &NEUTRAL, &mut start, true, 1, Duration::from_secs(5));
+    let r = wait_for_start(
+        &mut hal,
+        &NEUTRAL,
+        &mut start,
+        true,
+        1,
+        Duration::from_secs(5),
+    );
     assert_eq!(r.expect("waits"), Start::Race);
     assert_eq!(start.phases, [Phase::Armed]);
     assert!(hal.link().armed);
@@ -302,7 +330,14 @@ fn the_race_start_waits_for_the_ground_station() {
         command_at: Some((0, GroundCommand::Disarm)),
         ..Recorder::default()
     };
-    let r = wait_for_start(&mut hal, &NEUTRAL, &mut disarm, true, 1, Duration::from_secs(5));
+    let r = wait_for_start(
+        &mut hal,
+        &NEUTRAL,
+        &mut disarm,
+        true,
+        1,
+        Duration::from_secs(5),
+    );
     assert_eq!(r.expect("waits"), Start::Disarmed("disarm command".into()));
     assert!(!hal.link().armed, "disarmed on the ground");
 }

@@ -430,7 +430,8 @@ mod tests {
             (o.margin, o.gate_clearance),
             (Some(f64::from(0.2f32)), None)
         );
-        let mut r = ipc::PlanRequest::new(1, ipc::MODE_TOGT, ipc::PROFILE_FAST, 0.08, 0.1);
+        let mut r =
+            ipc::PlanRequest::new(1, model::spec::Mode::Togt, ipc::Profile::Fast, 0.08, 0.1);
         ReplanOverrides::from_params(0.0, 0.5)
             .unwrap()
             .apply(&mut r);

@@ -16,12 +16,11 @@ use anyhow::{Context, Result};
 use backoff::Backoff;
 use commands::{Action, Context as CommandContext, Flight, decide};
 use ground::GroundStation;
-use ipc::{MODE_TOGT, MODE_TOWP, PROFILE_QUALITY, PlanRequest, UpdateConnections};
+use ipc::{PlanRequest, Profile, UpdateConnections};
 use mavlink::dialects::common::MavSeverity;
 use model::config::{self, DaemonConfig};
 use model::perception::uncertainty::{Scene, UncertaintySettings, pum_of_vehicle, uncertainty_m};
 use model::solid_gate::GateSequence;
-use model::track::Mode;
 use nalgebra::{Vector3, Vector4};
 use notify::Notifier;
 use std::path::PathBuf;
@@ -55,8 +54,8 @@ pub struct RunArgs {
     pub perception: Option<planner_worker::perception::Objectives>,
     /// `full` or `poly` (overrides `flightd.stage`): how far the planner goes for a race
     /// from the track's start (replans in flight are always stage 2).
-    #[arg(long, value_enum)]
-    pub stage: Option<crate::plan::StageArg>,
+    #[arg(long)]
+    pub stage: Option<model::spec::Stage>,
 }
 
 /// What the shared-memory listener thread forwards.
@@ -162,7 +161,7 @@ fn listen(instance: String) -> Result<tokio::sync::mpsc::Receiver<Event>> {
 pub fn run(args: &RunArgs) -> Result<()> {
     let mut cfg = config::load_daemon(&args.config)?;
     if let Some(objectives) = args.perception {
-        cfg.perception = objectives.to_string();
+        cfg.perception = objectives;
     }
     if let Some(stage) = args.stage {
         cfg.stage = stage.into();
@@ -514,25 +513,14 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
 }
 
 fn plan_request(cfg: &DaemonConfig, id: u64) -> PlanRequest {
-    let mode = if cfg.mode == Mode::Towp {
-        MODE_TOWP
-    } else {
-        MODE_TOGT
-    };
-    let mut request = PlanRequest::new(
+    PlanRequest::new(
         id,
-        mode,
-        PROFILE_QUALITY,
+        cfg.mode,
+        Profile::Quality,
         planner_worker::flight::DEFAULT_MARGIN,
         planner_worker::flight::DEFAULT_GATE_CLEARANCE,
-    );
-    // The configuration was validated against the same names.
-    request.perception = cfg
-        .perception
-        .parse::<planner_worker::perception::Objectives>()
-        .map_or(0, |o| o.bits() as u8);
-    request.full_model = u8::from(cfg.stage == config::PlanStage::Full);
-    request
+    )
+    .planning(cfg.stage, cfg.perception)
 }
 
 /// Replan the rest of the flown plan from its state `replan_switch_ahead_s` from now.

@@ -2,22 +2,10 @@
 
 use super::span::KeyPath;
 use super::{ConfigError, Source, Validator, load_camera, load_track, load_vehicle, resolve};
-use crate::track::Mode;
+use crate::spec::{CommandKind, Mode, Objectives, SpecError, Stage};
 use crate::{Camera, Track, Vehicle};
 use serde::Deserialize;
 use std::path::PathBuf;
-
-/// Perception objective names accepted in configs and on the command line.
-pub const PERCEPTION_NAMES: [&str; 8] = [
-    "none",
-    "la",
-    "fov",
-    "pum",
-    "fov-pum",
-    "la-fov",
-    "la-pum",
-    "la-fov-pum",
-];
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -59,32 +47,6 @@ fn default_stage() -> String {
     "full".into()
 }
 
-/// How far the planner goes for a time-only race flown from the track's start (perception
-/// objectives always plan with stage 3; replans in flight always with stage 2).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum PlanStage {
-    /// Stages 1–2, the polynomial planner: seconds, on the vehicle's limits less the margin
-    /// at the sampled points. Its plans leave the controller more than the margin (they
-    /// touch the limits at a few points only): the choice for a vehicle known less well
-    /// than its model (docs/results.md, "Plan stage of a flight").
-    Poly,
-    /// Stages 1–3, multiple shooting on the full model (the default): time-optimal on the
-    /// limits less the margin, which is then all the controller has left; stage 2's plan,
-    /// with a warning, when stage 3 does not converge in time to a verified plan faster
-    /// than stage 2's.
-    Full,
-}
-
-impl PlanStage {
-    pub fn parse(s: &str) -> Option<PlanStage> {
-        match s {
-            "poly" => Some(PlanStage::Poly),
-            "full" => Some(PlanStage::Full),
-            _ => None,
-        }
-    }
-}
-
 /// Controller loop settings.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -95,9 +57,10 @@ pub struct ControllerSettings {
     pub realtime: bool,
     /// SCHED_FIFO priority 1–99 (default 80).
     pub priority: u8,
-    /// Command sent to the flight controller: "rates" (body rates + collective thrust, for a
-    /// current PX4) or "rotor_thrusts" (per-motor, for flight controllers that accept it).
-    pub command: String,
+    /// Command sent to the flight controller: `rates` (body rates + collective thrust, for a
+    /// current PX4; the default) or `rotor_thrusts` (per-motor, for flight controllers that
+    /// accept it).
+    pub command: CommandKind,
     /// The MPCTC weights, `[flightd.controller.weights]`.
     pub weights: TrackingWeights,
 }
@@ -146,7 +109,7 @@ impl Default for ControllerSettings {
             rate_hz: 100.0,
             realtime: true,
             priority: 80,
-            command: "rates".into(),
+            command: CommandKind::Rates,
             weights: TrackingWeights::default(),
         }
     }
@@ -258,10 +221,12 @@ pub struct DaemonConfig {
     pub vehicle: Vehicle,
     pub camera: Camera,
     pub track: Track,
+    /// `[flightd] mode` (default `togt`).
     pub mode: Mode,
-    pub perception: String,
+    /// `[flightd] perception` (default `none`).
+    pub perception: Objectives,
     /// `[flightd] stage` (default `full`).
-    pub stage: PlanStage,
+    pub stage: Stage,
     pub controller: ControllerSettings,
     pub link: LinkSettings,
     pub ground_station: GroundStationSettings,
@@ -309,56 +274,29 @@ pub fn check_mavlink_address(addr: &str) -> Result<(), String> {
     Ok(())
 }
 
-pub fn parse_mode(s: &str) -> Option<Mode> {
-    match s {
-        "towp" => Some(Mode::Towp),
-        "togt" => Some(Mode::Togt),
-        _ => None,
-    }
-}
-
 pub(crate) fn parse(source: &Source) -> Result<DaemonConfig, ConfigError> {
     let file: File = source.deserialize()?;
     let s = file.flightd;
     let v = Validator { source };
     let root = KeyPath::default().key("flightd");
-    let mode = parse_mode(&s.mode).ok_or_else(|| {
-        v.fail(
-            &root.key("mode"),
-            format!("must be `towp` or `togt`, got `{}`", s.mode),
-        )
-    })?;
-    if !PERCEPTION_NAMES.contains(&s.perception.as_str()) {
-        return Err(v.fail(
-            &root.key("perception"),
-            format!(
-                "unknown objective `{}`; expected one of {}",
-                s.perception,
-                PERCEPTION_NAMES.join(", ")
-            ),
-        ));
-    }
-    let stage = PlanStage::parse(&s.stage).ok_or_else(|| {
-        v.fail(
-            &root.key("stage"),
-            format!("must be `poly` or `full`, got `{}`", s.stage),
-        )
-    })?;
+    let mode: Mode = s
+        .mode
+        .parse()
+        .map_err(|e: SpecError| v.fail(&root.key("mode"), e.to_string()))?;
+    let perception: Objectives = s
+        .perception
+        .parse()
+        .map_err(|e: SpecError| v.fail(&root.key("perception"), e.to_string()))?;
+    let stage: Stage = s
+        .stage
+        .parse()
+        .map_err(|e: SpecError| v.fail(&root.key("stage"), e.to_string()))?;
     let c = root.key("controller");
     v.in_range(&c.key("rate_hz"), s.controller.rate_hz, 10.0, 1000.0)?;
     if !(1..=99).contains(&s.controller.priority) {
         return Err(v.fail(
             &c.key("priority"),
             format!("must be between 1 and 99, got {}", s.controller.priority),
-        ));
-    }
-    if !matches!(s.controller.command.as_str(), "rates" | "rotor_thrusts") {
-        return Err(v.fail(
-            &c.key("command"),
-            format!(
-                "must be `rates` or `rotor_thrusts`, got `{}`",
-                s.controller.command
-            ),
         ));
     }
     let w = c.key("weights");
@@ -451,7 +389,7 @@ pub(crate) fn parse(source: &Source) -> Result<DaemonConfig, ConfigError> {
         camera,
         track,
         mode,
-        perception: s.perception,
+        perception,
         stage,
         controller: s.controller,
         link: s.link,

@@ -13,8 +13,8 @@ mod validate;
 mod vehicle_file;
 
 pub use daemon_file::{
-    ControllerSettings, DaemonConfig, GroundStationSettings, LinkSettings, PlanStage,
-    SupervisorSettings, TrackingWeights,
+    ControllerSettings, DaemonConfig, GroundStationSettings, LinkSettings, SupervisorSettings,
+    TrackingWeights,
 };
 use span::{KeyPath, line_col, locate, path_at};
 pub use track_file::shape_vertices;

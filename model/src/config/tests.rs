@@ -255,17 +255,17 @@ fn daemon_plan_stage_is_read_defaults_to_stage_three_and_nonsense_is_named() {
     let ConfigFile::Daemon(cfg) = parse_text(&shipped("flightd.toml")).unwrap() else {
         panic!("flightd.toml is a daemon config");
     };
-    assert_eq!(cfg.stage, PlanStage::Full);
+    assert_eq!(cfg.stage, crate::spec::Stage::Full);
     let without = shipped("flightd.toml").replace("stage = \"full\"", "");
     let ConfigFile::Daemon(cfg) = parse_text(&without).unwrap() else {
         panic!("still a daemon config");
     };
-    assert_eq!(cfg.stage, PlanStage::Full);
+    assert_eq!(cfg.stage, crate::spec::Stage::Full);
     let poly = shipped("flightd.toml").replace("stage = \"full\"", "stage = \"poly\"");
     let ConfigFile::Daemon(cfg) = parse_text(&poly).unwrap() else {
         panic!("still a daemon config");
     };
-    assert_eq!(cfg.stage, PlanStage::Poly);
+    assert_eq!(cfg.stage, crate::spec::Stage::Poly);
     let text = shipped("flightd.toml").replace("stage = \"full\"", "stage = \"three\"");
     let err = expect_error(&text, "flightd.stage", "three");
     assert!(err.to_string().contains("`poly` or `full`"), "{err}");

@@ -17,6 +17,7 @@
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod bfgs;
+pub mod fallback;
 pub mod ipm;
 pub mod kkt;
 pub mod ldl;
@@ -27,6 +28,7 @@ pub mod step;
 pub mod verify;
 
 use crate::poly::planner::PolyPlan;
+pub use fallback::Stage3Fallback;
 use model::Vehicle;
 use model::dynamics::Dynamics;
 use model::flatness::flat_to_state;
@@ -99,7 +101,7 @@ pub struct FullPlan {
     pub compute_time: f64,
     pub verification: Verification,
     /// Why the trajectory is stage 2's, if it is.
-    pub fallback: Option<String>,
+    pub fallback: Option<Stage3Fallback>,
     /// The body-rate margin of the solve that was checked: `RaceSettings::rate_margin`, or
     /// wider after a retry.
     pub rate_margin: f64,
@@ -217,7 +219,8 @@ pub fn plan_full(
         .time_limit
         .map(|t| t - started.elapsed().as_secs_f64());
     // What the first solve's check found, when the retry's answer is what gets checked.
-    let mut retried: Option<String> = None;
+    // The first solve's overshoot (peak rate fraction, its margin, the retry's margin).
+    let mut retried: Option<(f64, f64, f64)> = None;
     if race.rate_retry
         && solved(&result)
         && overshoot > 1e-4
@@ -226,12 +229,7 @@ pub fn plan_full(
     {
         let first_margin = race.rate_margin;
         race.rate_margin += overshoot + 0.01;
-        retried = Some(format!(
-            "body rates reached {:.4} of their limit with a {:.1}% margin, and the retry with {:.1}% ",
-            verification.peak_rate_frac,
-            100.0 * first_margin,
-            100.0 * race.rate_margin
-        ));
+        retried = Some((verification.peak_rate_frac, first_margin, race.rate_margin));
         let solver = IpmSettings {
             time_limit: remaining,
             ..settings.solver.clone()
@@ -242,19 +240,27 @@ pub fn plan_full(
     }
     let total = trajectory.segment_durations.iter().sum::<f64>();
     let fallback = if !solved(&result) {
-        Some(format!("the solver stopped: {}", result.status.as_str()))
+        Some(Stage3Fallback::SolverStopped(result.status))
     } else if let Err(e) = verification.holds(vehicle.thrust_min, vehicle.thrust_max) {
-        Some(format!("the solution fails its check: {e}"))
+        Some(Stage3Fallback::CheckFailed(e))
     } else if costs_empty && total > t2 {
-        Some(format!(
-            "stage 3 ({total:.3} s) is slower than stage 2 ({t2:.3} s)"
-        ))
+        Some(Stage3Fallback::SlowerThanStage2 {
+            stage3_s: total,
+            stage2_s: t2,
+        })
     } else {
         None
     };
     // A failed retry names the first failure too (the retry's alone would hide it).
     let fallback = match (fallback, retried) {
-        (Some(why), Some(first)) => Some(format!("{first}failed: {why}")),
+        (Some(why), Some((peak_rate_frac, first_margin, retry_margin))) => {
+            Some(Stage3Fallback::RetryFailed {
+                peak_rate_frac,
+                first_margin,
+                retry_margin,
+                then: Box::new(why),
+            })
+        }
         (fallback, _) => fallback,
     };
     let compute_time = started.elapsed().as_secs_f64();

@@ -184,8 +184,8 @@ fn a_rate_overshoot_between_the_nodes_is_solved_again_with_a_wider_margin() {
     assert!(
         first
             .fallback
-            .as_deref()
-            .is_some_and(|f| f.contains("body rates")),
+            .as_ref()
+            .is_some_and(|f| f.to_string().contains("body rates")),
         "{:?}",
         first.fallback
     );
