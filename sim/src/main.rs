@@ -212,7 +212,7 @@ fn main() -> Result<()> {
             "sim_time_s": sim.time(),
             "clock_slip_s": served.clock_slip_s,
             "clock_slips": served.clock_slips,
-            "gates": sim.physics.gates_passed().iter()
+            "gates": sim.physics.gates_passed()
                 .map(|(name, t)| serde_json::json!({"gate": name, "t": t}))
                 .collect::<Vec<_>>(),
         });

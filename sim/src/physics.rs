@@ -52,7 +52,9 @@ pub struct Physics {
     gates: Vec<SolidGate>,
     /// Gate indices of the flown sequence (laps unrolled) and how many have been passed.
     sequence: Vec<usize>,
-    passed: Vec<(String, f64)>,
+    /// Gates passed: index into `gates` and time (reserved for the whole sequence: the
+    /// world does not allocate as the vehicle flies).
+    passed: Vec<(usize, f64)>,
     crash_speed: f64,
     crash_tilt: f64,
     specific_force: Vector3<f64>,
@@ -76,7 +78,7 @@ impl Physics {
         let gates: Vec<SolidGate> = track
             .map(|t| t.gates.iter().map(SolidGate::new).collect())
             .unwrap_or_default();
-        let sequence = track
+        let sequence: Vec<usize> = track
             .map(|t| (0..t.laps).flat_map(|_| 0..t.gates.len()).collect())
             .unwrap_or_default();
         Physics {
@@ -94,8 +96,8 @@ impl Physics {
             on_ground: true,
             crash: None,
             gates,
+            passed: Vec::with_capacity(sequence.len()),
             sequence,
-            passed: Vec::new(),
             crash_speed: s.crash_speed,
             crash_tilt: s.crash_tilt_deg.to_radians(),
             specific_force: Vector3::new(0.0, 0.0, nominal.gravity),
@@ -148,8 +150,8 @@ impl Physics {
     }
 
     /// Gates passed so far (name, time), in flight order.
-    pub fn gates_passed(&self) -> &[(String, f64)] {
-        &self.passed
+    pub fn gates_passed(&self) -> impl ExactSizeIterator<Item = (&str, f64)> + '_ {
+        self.passed.iter().map(|&(i, t)| (self.gates[i].name(), t))
     }
 
     pub fn gates_total(&self) -> usize {
@@ -254,8 +256,7 @@ impl Physics {
         if let Some(&next) = self.sequence.get(self.passed.len())
             && self.gates[next].passed(&before, &p)
         {
-            self.passed
-                .push((self.gates[next].name().to_string(), self.time));
+            self.passed.push((next, self.time));
         }
     }
 

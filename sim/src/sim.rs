@@ -170,7 +170,9 @@ impl Sim {
             self.statustext.push(format!("crash: {c}"));
         }
         while self.gates_reported < self.physics.gates_passed().len() {
-            let (name, t) = &self.physics.gates_passed()[self.gates_reported];
+            let Some((name, t)) = self.physics.gates_passed().nth(self.gates_reported) else {
+                break;
+            };
             tracing::info!(
                 time = t,
                 "gate {} passed ({}/{})",

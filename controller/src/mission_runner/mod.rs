@@ -179,8 +179,8 @@ pub struct Outcome {
     pub landed: bool,
     /// Ticks of the law in flight (before the landing).
     pub ticks_in_flight: u64,
-    /// Heap allocations on the loop's thread in those ticks, replans' apart (0 with the
-    /// counting allocator once running; always 0 without it).
+    /// Heap allocations on the loop's thread in those ticks after the first, replans' apart
+    /// (0 with the counting allocator once running; always 0 without it).
     pub loop_allocations: u64,
     /// Allocations of taking over replans (their trajectories).
     pub replan_allocations: u64,
@@ -293,7 +293,9 @@ impl<C: Clock> MissionRunner<C> {
         self.offered = self.flown;
         let mut switches = self.control.switches;
         let mut race_reported = false;
-        let alloc_before = thread_allocations();
+        // Counted from the end of the first tick (the law's first step sets up what it
+        // keeps): "once running".
+        let mut alloc_before = thread_allocations();
         let mut replan_allocations = 0u64;
         let mut ticks_in_flight = 0u64;
         let mut silent_since: Option<Instant> = None;
@@ -343,6 +345,10 @@ impl<C: Clock> MissionRunner<C> {
                 Err(e) => return Err(e.into()),
             };
             ticks_in_flight += 1;
+            if ticks_in_flight == 1 {
+                alloc_before = thread_allocations();
+                replan_allocations = 0;
+            }
             // 4. The link: held commands go out while it is silent, for a while.
             if hal.link().connected {
                 silent_since = None;
