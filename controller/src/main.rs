@@ -237,6 +237,12 @@ fn run(cli: Cli) -> Result<()> {
             period: 1.0 / cfg.controller.rate_hz,
             weights: cfg.controller.weights.clone(),
             motor_time_constant: cli.motor_time_constant,
+            // Known motors set the body-rate lead; unknown ones (0) keep the default.
+            rate_lead: if cli.motor_time_constant > 0.0 {
+                MpctcSettings::rate_lead_for(cli.motor_time_constant)
+            } else {
+                MpctcSettings::default().rate_lead
+            },
             ..MpctcSettings::default()
         },
     );

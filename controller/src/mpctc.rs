@@ -44,14 +44,26 @@ pub struct MpctcSettings {
     /// First-order motor time constant [s] the commands compensate (default 0: none).
     pub motor_time_constant: f64,
     /// How far ahead along the prediction the body-rate command is taken [s] (default 0.05:
-    /// a PX4-like P rate loop at 60 1/s behind 20–30 ms motors; with 0.01 the rate-mode
-    /// flight of split_s crashed, with 0.03 it contoured 0.06 m, with 0.05 0.013 m).
+    /// a PX4-like P rate loop at 60 1/s behind 20 ms motors; [`MpctcSettings::rate_lead_for`]
+    /// gives it for known motors).
     pub rate_lead: f64,
     /// Estimate the thrust-to-mass ratio and the drag scale online and predict with them
     /// (default on; see [`crate::estimator`]).
     pub adapt: bool,
     pub estimator: EstimatorSettings,
     pub qp: QpSettings,
+}
+
+impl MpctcSettings {
+    /// The body-rate lead for motors of time constant `tau` [s] behind the flight
+    /// controller's rate loop: 20 ms for the loop plus 1.5 τ. Calibrated on split_s in the
+    /// lockstep simulator (its rate loop is PX4's P loop at 60 1/s): the best leads over
+    /// 5 ms steps were 20, 30, 50, 70 and ≥ 80 ms for τ = 0, 10, 20, 30 and 40 ms, and a
+    /// lead 20 ms off the best doubles the contouring error or crashes (τ = 0 at 50 ms:
+    /// 0.049 m mean, 0.43 m max against 0.007 / 0.033 m at 20 ms).
+    pub fn rate_lead_for(tau: f64) -> f64 {
+        0.02 + 1.5 * tau.max(0.0)
+    }
 }
 
 impl Default for MpctcSettings {

@@ -173,13 +173,15 @@ pub fn fly_plan(
         &MissionSettings::default(),
     )?;
     // The motors' time constant is a property of the vehicle the controller is told about.
+    let tau = hal.sim.settings.motor_time_constant;
     let law = Mpctc::new(
         v,
         MpctcSettings {
             period: options.period,
             baseline: options.baseline,
             weights: options.weights.clone(),
-            motor_time_constant: hal.sim.settings.motor_time_constant,
+            motor_time_constant: tau,
+            rate_lead: MpctcSettings::rate_lead_for(tau),
             ..MpctcSettings::default()
         },
     );

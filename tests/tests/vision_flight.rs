@@ -10,12 +10,20 @@ fn fly_vision(extra: &[&str]) -> serde_json::Value {
     flightd_json(&args)
 }
 
+/// The flight's figures without the wall clock's (the loop's computation times).
+fn without_timing(mut r: serde_json::Value) -> serde_json::Value {
+    if let Some(flight) = r["flight"].as_object_mut() {
+        flight.retain(|key, _| !key.starts_with("tick_compute") && key != "compute_overruns");
+    }
+    r
+}
+
 /// The same seed draws the same bias and the same noise: the flight repeats exactly.
 #[test]
 fn a_vision_flight_repeats_exactly_for_its_seed() {
     let args = ["--stage", "poly", "--seed", "4"];
     let (first, second) = (fly_vision(&args), fly_vision(&args));
-    assert_eq!(first, second);
+    assert_eq!(without_timing(first.clone()), without_timing(second));
     let other = fly_vision(&["--stage", "poly", "--seed", "5"]);
     assert_ne!(first["vision"], other["vision"]);
 }
