@@ -1,38 +1,33 @@
-//! `flightd`: the flight daemon and the command-line front end of the stack.
-//!
-//! Subcommands only parse arguments, read files and print; the work is done by the
-//! libraries (`model`, and later the planner, controller and simulator).
-
-mod bench;
-mod bench_controller;
-mod bench_perception;
-mod bench_router;
-mod bench_vision;
-mod check;
-mod children;
-mod daemon;
-mod fly;
-mod fly_vision;
-mod lab_flight;
-mod mass_check;
-mod plan;
-mod plot;
-mod sitl;
-mod vision;
-mod vision_plot;
+//! `flightd`: the flight daemon (`flightd run`, the systemd service) and configuration checks
+//! (`flightd check`). The lab's commands (plan, fly, sim, evaluate, bench, track, vehicle)
+//! live in `flightd-lab`, beside this binary; `flightd <lab command>` runs it, so that users
+//! and scripts keep one name while the daemon links neither plotting nor the lab's counting
+//! allocator.
 
 use clap::{Parser, Subcommand};
+use flightd::{check, daemon};
+use std::ffi::OsString;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-#[global_allocator]
-static ALLOCATOR: controller::alloc_count::Counting = controller::alloc_count::Counting;
+/// The lab's commands, run by `flightd-lab` (shown in `flightd --help`).
+const LAB_COMMANDS: &str =
+    "Lab commands (run by flightd-lab beside this binary; `flightd <command> --help`):
+  plan      Plan a time-optimal trajectory through a track and print its figures
+  fly       Fly a planned track with the shipped flight loop in the in-process lockstep simulator
+  sim       The full software-in-the-loop flight: plan, start sim and controller, race, land
+  evaluate  The perception figures of a trajectory CSV
+  bench     Benchmarks (plan, controller, perception, vision, router): medians against a baseline
+  track     Track files: import from peer formats
+  vehicle   Vehicle files: import from peer formats";
 
 #[derive(Parser)]
 #[command(
     name = "flightd",
     version,
-    about = "Perception-aware time-optimal flight stack for racing quadrotors"
+    about = "Perception-aware time-optimal flight stack for racing quadrotors",
+    after_help = LAB_COMMANDS,
+    allow_external_subcommands = true
 )]
 struct Cli {
     #[command(subcommand)]
@@ -47,67 +42,19 @@ enum Command {
         #[arg(required = true)]
         files: Vec<PathBuf>,
     },
-    /// Track files: import from peer formats.
-    Track {
-        #[command(subcommand)]
-        action: ImportAction,
-    },
-    /// Fly a planned track with the controller in the in-process lockstep simulator.
-    Fly(fly::FlyArgs),
-    /// Plan a time-optimal trajectory through a track and print its figures.
-    Plan(plan::PlanArgs),
-    /// The perception figures of a trajectory CSV: analytical and Monte-Carlo PnP position
-    /// uncertainty every 0.05 s and the visible gates (and their pictures with --plot).
-    Evaluate(vision::EvaluateArgs),
     /// The daemon: supervise the planner worker (and with --fly the controller), notify
     /// systemd, stop cleanly on SIGTERM.
     Run(daemon::RunArgs),
-    /// The full software-in-the-loop flight: plan, start `sim` and `controller`, take off,
-    /// race, land, report.
-    Sim(sitl::SimArgs),
-    /// Benchmarks that print medians over several runs against a baseline from the same run.
-    Bench {
-        #[command(subcommand)]
-        what: BenchWhat,
-    },
-    /// Vehicle files: import from peer formats.
-    Vehicle {
-        #[command(subcommand)]
-        action: ImportAction,
-    },
-}
-
-#[derive(Subcommand)]
-enum BenchWhat {
-    /// The polynomial planner (stages 1–2) on the reference tracks.
-    Plan(bench::BenchPlanArgs),
-    /// The controller tick along a split_s trajectory, and allocations in the loop.
-    Controller(bench_controller::BenchControllerArgs),
-    /// The seed's Table III: split_s planned time-only and with each perception
-    /// combination, in TOWP and TOGT, with the perception figures.
-    Perception(bench_perception::BenchPerceptionArgs),
-    /// Vision in the loop: each perception objective's plan flown on a visual-inertial
-    /// estimate over many seeds and accelerometer scale errors; success rates.
-    Vision(bench_vision::BenchVisionArgs),
-    /// What flightd's MAVLink router adds to the controller's setpoint → state round trip.
-    Router(bench_router::BenchRouterArgs),
-}
-
-#[derive(Subcommand)]
-enum ImportAction {
-    /// Convert a TOGT-Planner or CPC YAML file to our TOML, written to stdout.
-    Import {
-        file: PathBuf,
-        /// Name of the imported track or vehicle (default: the file stem).
-        #[arg(long)]
-        name: Option<String>,
-    },
+    #[command(external_subcommand)]
+    Lab(Vec<OsString>),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    // The daemon logs what it does; the one-shot commands print their results and only log
-    // warnings (the in-process simulator of `fly` would otherwise narrate every gate).
+    if let Command::Lab(args) = &cli.command {
+        return lab(args);
+    }
+    // The daemon logs what it does; a check prints its results and only logs warnings.
     let default = if matches!(cli.command, Command::Run(_)) {
         "info"
     } else {
@@ -122,74 +69,31 @@ fn main() -> ExitCode {
         .init();
     match cli.command {
         Command::Check { files } => check::run(&files),
-        Command::Bench {
-            what: BenchWhat::Controller(args),
-        } => exit_code(bench_controller::run(&args)),
-        Command::Bench {
-            what: BenchWhat::Perception(args),
-        } => exit_code(bench_perception::run(&args)),
-        Command::Bench {
-            what: BenchWhat::Vision(args),
-        } => exit_code(bench_vision::run(&args)),
-        Command::Bench {
-            what: BenchWhat::Plan(args),
-        } => exit_code(bench::run(&args)),
-        Command::Bench {
-            what: BenchWhat::Router(args),
-        } => exit_code(bench_router::run(&args)),
-        Command::Evaluate(args) => exit_code(vision::run_evaluate(&args)),
-        Command::Fly(args) => exit_code(fly::run(&args)),
-        Command::Run(args) => exit_code(daemon::run(&args)),
-        Command::Sim(args) => exit_code(sitl::run(&args)),
-        Command::Plan(args) => exit_code(plan::run(&args)),
-        Command::Track {
-            action: ImportAction::Import { file, name },
-        } => import(&file, name, model::import::import_track),
-        Command::Vehicle {
-            action: ImportAction::Import { file, name },
-        } => import(&file, name, model::import::import_vehicle),
+        Command::Run(args) => match daemon::run(&args) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::from(2)
+            }
+        },
+        Command::Lab(_) => unreachable!("handled above"),
     }
 }
 
-/// A command's result as the process's exit: 0, or 2 with the error and its causes.
-fn exit_code(result: anyhow::Result<()>) -> ExitCode {
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
+/// Replace this process with `flightd-lab` and the same arguments (its exit is ours).
+fn lab(args: &[OsString]) -> ExitCode {
+    use std::os::unix::process::CommandExt;
+    let path = match flightd::children::sibling("flightd-lab") {
+        Ok(path) => path,
         Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::from(2)
-        }
-    }
-}
-
-type Importer = fn(&str, &str, &str) -> Result<String, model::import::ImportError>;
-
-fn import(file: &std::path::Path, name: Option<String>, importer: Importer) -> ExitCode {
-    let shown = file.display().to_string();
-    let text = match std::fs::read_to_string(file) {
-        Ok(t) => t,
-        Err(e) => {
-            eprintln!("error: {shown}: cannot read: {e}");
+            eprintln!(
+                "error: `{}` is a lab command: {e:#}",
+                args[0].to_string_lossy()
+            );
             return ExitCode::from(2);
         }
     };
-    let name = name.unwrap_or_else(|| {
-        file.file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_else(|| "imported".into())
-    });
-    let source = file
-        .file_name()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or(shown.clone());
-    match importer(&text, &name, &source) {
-        Ok(toml) => {
-            print!("{toml}");
-            ExitCode::SUCCESS
-        }
-        Err(e) => {
-            eprintln!("error: {shown}: {e}");
-            ExitCode::from(2)
-        }
-    }
+    let e = std::process::Command::new(&path).args(args).exec();
+    eprintln!("error: cannot run {}: {e}", path.display());
+    ExitCode::from(2)
 }

@@ -85,6 +85,12 @@ impl TryFrom<u8> for Mode {
     }
 }
 
+/// Default thrust and rate reserve of a flight plan (fraction of the limits): the standard
+/// MPC still gets round split_s with it, MPCTC has room to correct.
+pub const DEFAULT_MARGIN: f64 = 0.08;
+/// Default clearance from gate frames beyond the collision radius [m].
+pub const DEFAULT_GATE_CLEARANCE: f64 = 0.1;
+
 /// How far the planner goes for a time-only race flown from the track's start (perception
 /// objectives always plan with stage 3; replans in flight always with stage 2).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

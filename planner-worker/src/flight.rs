@@ -14,13 +14,9 @@ use model::track::TrackState;
 use model::track::{Mode, Track};
 use model::trajectory::Trajectory;
 
-/// Default thrust and rate reserve of a flight plan (fraction of the limits): the standard
-/// MPC still gets round split_s with it, MPCTC has room to correct.
-pub const DEFAULT_MARGIN: f64 = 0.08;
+pub use model::spec::{DEFAULT_GATE_CLEARANCE, DEFAULT_MARGIN};
 /// Wall-clock budget of a perception plan's stage 3 in the worker [s].
 pub const STAGE3_TIME_LIMIT_S: f64 = 120.0;
-/// Default clearance from gate frames beyond the collision radius [m].
-pub const DEFAULT_GATE_CLEARANCE: f64 = 0.1;
 
 /// The configured vehicle with the mass a plan request asks for (0: its own): a replan for
 /// the mass the controller measured in flight. Only the mass changes (the rotors, their

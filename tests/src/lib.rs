@@ -29,6 +29,10 @@ pub fn reference(rel: &str) -> Option<PathBuf> {
 
 /// A command for a workspace binary, built on first use (same profile as the tests).
 pub fn binary(package: &str, bin: &str) -> Command {
+    // `flightd <lab command>` runs `flightd-lab` beside it.
+    if bin == "flightd" {
+        binary_path("flightd-lab", "flightd-lab");
+    }
     let mut cmd = Command::new(binary_path(package, bin));
     cmd.current_dir(workspace());
     cmd

@@ -51,7 +51,7 @@ pub struct RunArgs {
     /// Perception objectives to plan for (overrides `flightd.perception`): none, la, fov,
     /// pum, fov-pum, la-fov, la-pum, la-fov-pum.
     #[arg(long)]
-    pub perception: Option<planner_worker::perception::Objectives>,
+    pub perception: Option<model::spec::Objectives>,
     /// `full` or `poly` (overrides `flightd.stage`): how far the planner goes for a race
     /// from the track's start (replans in flight are always stage 2).
     #[arg(long)]
@@ -517,8 +517,8 @@ fn plan_request(cfg: &DaemonConfig, id: u64) -> PlanRequest {
         id,
         cfg.mode,
         Profile::Quality,
-        planner_worker::flight::DEFAULT_MARGIN,
-        planner_worker::flight::DEFAULT_GATE_CLEARANCE,
+        model::spec::DEFAULT_MARGIN,
+        model::spec::DEFAULT_GATE_CLEARANCE,
     )
     .planning(cfg.stage, cfg.perception)
 }

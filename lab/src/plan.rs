@@ -1,6 +1,6 @@
 //! `flightd plan`: plan a track and print the figures (or one JSON object).
 
-use crate::vision::{VisionReport, evaluate_trajectory};
+use crate::evaluate::{PerceptionReport, evaluate_trajectory};
 use anyhow::{Context, Result};
 use model::config;
 use model::perception::{Scene, UncertaintySettings};
@@ -136,7 +136,7 @@ pub struct PlanReport {
     pub perception: String,
     /// With --camera: the perception figures of the planned trajectory.
     #[serde(flatten, skip_serializing_if = "Option::is_none")]
-    pub vision: Option<VisionReport>,
+    pub vision: Option<PerceptionReport>,
 }
 
 /// Plan with the given settings and summarise.
@@ -315,9 +315,9 @@ pub fn run(args: &PlanArgs) -> Result<()> {
             None => result.stage2.sample(&vehicle, result.yaw, 0.01),
         };
         let e = evaluate_trajectory(&evaluated, &track, camera);
-        report.vision = Some(VisionReport::of(&e));
+        report.vision = Some(PerceptionReport::of(&e));
         if let Some(dir) = &args.plot {
-            crate::vision::write_plots(dir, &track, camera, &evaluated, &e)?;
+            crate::evaluate::write_plots(dir, &track, camera, &evaluated, &e)?;
         }
     }
     if let (Some(out), Some(traj)) = (&args.out, traj) {
@@ -354,7 +354,7 @@ pub fn run(args: &PlanArgs) -> Result<()> {
         }
         if let Some(v) = &report.vision {
             println!("perception        {}", report.perception);
-            crate::vision::print_text(v);
+            crate::evaluate::print_text(v);
         }
         if let Some(f) = &report.fallback {
             println!(

@@ -133,7 +133,7 @@ pub fn run(args: &BenchVisionArgs) -> Result<()> {
                 );
                 books.push((ok, r.vision));
             }
-            let m = |f: &dyn Fn(&crate::fly_vision::VisionReport) -> f64| {
+            let m = |f: &dyn Fn(&crate::fly_vision::EstimateReport) -> f64| {
                 let v: Vec<f64> = books
                     .iter()
                     .filter_map(|(_, v)| v.as_ref().map(f))

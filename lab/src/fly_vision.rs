@@ -35,7 +35,7 @@ pub struct VisionSetup {
 
 /// The vision figures of one flight (JSON field names are a contract).
 #[derive(Serialize, Debug, Clone)]
-pub struct VisionReport {
+pub struct EstimateReport {
     /// Distance between the estimate the controller flew on and the truth [m].
     pub mean_estimate_err_m: f64,
     pub max_estimate_err_m: f64,
@@ -170,8 +170,8 @@ impl VisionLoop {
         self.ticks += 1;
     }
 
-    pub fn report(&self) -> VisionReport {
-        VisionReport {
+    pub fn report(&self) -> EstimateReport {
+        EstimateReport {
             mean_estimate_err_m: self.err_sum / self.ticks.max(1) as f64,
             max_estimate_err_m: self.err_max,
             camera_frames: self.frames,
@@ -207,7 +207,7 @@ impl VisionState {
         }
     }
 
-    pub fn report(&self) -> VisionReport {
+    pub fn report(&self) -> EstimateReport {
         self.filter.report()
     }
 }

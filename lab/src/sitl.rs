@@ -3,9 +3,9 @@
 //! and the `controller` process (MPCTC at 100 Hz over the same MAVLink a real flight
 //! controller speaks), let it take off, race, hover and land, and report both sides.
 
-use crate::children::{STOP_GRACE, request_stop, sibling};
-use crate::mass_check::{MassReplans, MassRule};
 use anyhow::{Context, Result, bail};
+use flightd::children::{STOP_GRACE, request_stop, sibling};
+use flightd::mass_check::{MassReplans, MassRule};
 use ipc::{PlanRequest, Profile, UpdateConnections};
 use model::config;
 use model::spec::{Mode, Stage};
@@ -165,7 +165,7 @@ fn json_of(stdout: &[u8], who: &str, log: &Path) -> Result<serde_json::Value> {
 }
 
 /// How `flightd sim` replans in flight for a vehicle heavier than planned, as the daemon
-/// does (`crate::mass_check`): the race's plan request (its mode, margin and clearance),
+/// does (`flightd::mass_check`): the race's plan request (its mode, margin and clearance),
 /// the switch lead, and the rule.
 struct MassReplan {
     /// Mode, margin and clearance of the race's plan request.
@@ -259,7 +259,7 @@ fn watch_flight(
                 && let Some(mass) =
                     mass_replans.on_race_status(&how.rule, s.estimated_mass_kg, s.time_s)
             {
-                let request = crate::mass_check::replan_request(
+                let request = flightd::mass_check::replan_request(
                     next_id,
                     &s,
                     &how.base,
@@ -270,7 +270,7 @@ fn watch_flight(
                 ipc::send_request(&requests, request)?;
                 mass_replans.requested(next_id, mass);
                 next_id += 1;
-                let text = crate::mass_check::replan_text(how.rule.planned_kg, mass);
+                let text = flightd::mass_check::replan_text(how.rule.planned_kg, mass);
                 tracing::warn!("{text}");
                 if show {
                     bar.println(text);
@@ -653,7 +653,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
         perception: objectives.to_string(),
         planned_stage: if planned_stage == 3 { "full" } else { "poly" }.into(),
         stage3_fallback: (full_model || objectives.any()) && planned_stage != 3,
-        planned_mean_uncertainty_m: crate::vision::evaluate_analytical(
+        planned_mean_uncertainty_m: crate::evaluate::evaluate_analytical(
             &traj,
             &cfg.track,
             &cfg.camera,

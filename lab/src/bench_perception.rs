@@ -81,8 +81,8 @@ pub fn run(args: &BenchPerceptionArgs) -> Result<()> {
                     &stage3_settings(objectives, &request.weights, FullSettings::default()),
                     Some(&request),
                 )?;
-                let e = crate::vision::evaluate_trajectory(&full.trajectory, &track, &camera);
-                report.vision = Some(crate::vision::VisionReport::of(&e));
+                let e = crate::evaluate::evaluate_trajectory(&full.trajectory, &track, &camera);
+                report.vision = Some(crate::evaluate::PerceptionReport::of(&e));
                 if i == 0 {
                     baseline = (report.total_time_s, report.compute_time_s);
                 }

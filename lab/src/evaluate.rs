@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 /// Perception figures of one trajectory (paper Sec. VI-B).
 #[derive(Serialize, Debug, Clone)]
-pub struct VisionReport {
+pub struct PerceptionReport {
     pub mean_uncertainty_m: f64,
     pub median_uncertainty_m: f64,
     pub std_uncertainty_m: f64,
@@ -23,9 +23,9 @@ pub struct VisionReport {
     pub samples: usize,
 }
 
-impl VisionReport {
-    pub fn of(e: &Evaluation) -> VisionReport {
-        VisionReport {
+impl PerceptionReport {
+    pub fn of(e: &Evaluation) -> PerceptionReport {
+        PerceptionReport {
             mean_uncertainty_m: e.uncertainty.mean,
             median_uncertainty_m: e.uncertainty.median,
             std_uncertainty_m: e.uncertainty.std,
@@ -97,7 +97,7 @@ pub fn run_evaluate(args: &EvaluateArgs) -> Result<()> {
         args.trajectory.display()
     );
     let e = evaluate_trajectory(&trajectory, &track, &camera);
-    let report = VisionReport::of(&e);
+    let report = PerceptionReport::of(&e);
     if let Some(dir) = &args.plot {
         write_plots(dir, &track, &camera, &trajectory, &e)?;
     }
@@ -109,7 +109,7 @@ pub fn run_evaluate(args: &EvaluateArgs) -> Result<()> {
     Ok(())
 }
 
-pub fn print_text(r: &VisionReport) {
+pub fn print_text(r: &PerceptionReport) {
     println!(
         "uncertainty       mean {:.3} m, median {:.3} m, std {:.3} m (eq. 48, {} samples)",
         r.mean_uncertainty_m, r.median_uncertainty_m, r.std_uncertainty_m, r.samples

@@ -67,13 +67,13 @@ pub struct FlyReport {
     pub estimated_mass_kg: f64,
     pub estimated_drag_scale: f64,
     /// With `--vision`: how well the estimate the controller flew on held over the race.
-    pub vision: Option<crate::fly_vision::VisionReport>,
+    pub vision: Option<crate::fly_vision::EstimateReport>,
     /// The whole flight as the mission runner saw it (take-off to landing).
     pub flight: FlightSummary,
 }
 
 /// One flight: the report, and the flown positions of the race next to the reference's.
-pub struct Flight {
+pub struct LabFlight {
     pub report: FlyReport,
     /// (race time, flown position, time-indexed reference position).
     pub path: Vec<(f64, Vector3<f64>, Vector3<f64>)>,
@@ -154,7 +154,7 @@ pub fn fly_plan(
     track: &model::Track,
     race: &Trajectory,
     options: &FlyOptions<'_>,
-) -> Result<Flight> {
+) -> Result<LabFlight> {
     let settings = options.sim.clone();
     let seed = settings.seed;
     let mut hal = LockstepHal::new(
@@ -250,7 +250,7 @@ pub fn fly_plan(
         vision,
         flight: FlightSummary::of(&runner, &outcome),
     };
-    Ok(Flight {
+    Ok(LabFlight {
         report,
         path: recorder.path,
         ticks: recorder.ticks,

@@ -2,7 +2,6 @@
 //! Liberation) Sans is loaded once and rendered in pure Rust (ab_glyph), so no C font
 //! libraries are linked.
 
-use crate::lab_flight::Flight;
 use anyhow::{Context, Result, bail};
 use model::track::{GateShape, Track};
 use model::trajectory::Trajectory;
@@ -65,6 +64,12 @@ pub(crate) fn gate_segments(track: &Track) -> Vec<((f64, f64), (f64, f64))> {
         .collect()
 }
 
+/// One flown path to draw: its legend and its (time, flown position, reference) samples.
+pub struct FlownPath<'a> {
+    pub legend: String,
+    pub path: &'a [(f64, Vector3<f64>, Vector3<f64>)],
+}
+
 /// The plan and both controllers' flights, top view: the whole track on the left, and on the
 /// right a 4 m window around the point where the standard MPC strays furthest from the path
 /// (where it cuts the corner).
@@ -72,8 +77,8 @@ pub fn corner_cutting(
     out: &Path,
     track: &Track,
     traj: &Trajectory,
-    mpctc: &Flight,
-    mpc: &Flight,
+    mpctc: &FlownPath<'_>,
+    mpc: &FlownPath<'_>,
 ) -> Result<()> {
     ensure_font()?;
     if traj.samples.is_empty() {
@@ -143,18 +148,8 @@ pub fn corner_cutting(
             ))?
             .label("plan")
             .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLACK));
-        for (flight, colour, name) in [(mpctc, BLUE, "MPCTC"), (mpc, RED, "standard MPC")] {
-            let label = format!(
-                "{name}: contouring mean {:.3} m, {}/{} gates{}",
-                flight.report.mean_contour_err_m,
-                flight.report.gates_passed,
-                flight.report.gates_total,
-                if flight.report.crashed {
-                    ", crashed"
-                } else {
-                    ""
-                }
-            );
+        for (flight, colour) in [(mpctc, BLUE), (mpc, RED)] {
+            let label = flight.legend.clone();
             chart
                 .draw_series(LineSeries::new(
                     flight

@@ -2,7 +2,8 @@
 //! mission runner, the configuration's command mode and weights) with MPCTC or the standard
 //! MPC baseline, in the in-process lockstep simulator with model mismatch, and report.
 
-use crate::lab_flight::{FlyOptions, FlyReport, fly_plan};
+use crate::lab_flight::{FlyOptions, FlyReport, LabFlight, fly_plan};
+use crate::plot::FlownPath;
 use anyhow::{Context, Result};
 use controller::mpctc::TrackingWeights;
 use model::config;
@@ -233,7 +234,20 @@ pub fn run(args: &FlyArgs) -> Result<()> {
         } else {
             (&flight, &other)
         };
-        crate::plot::corner_cutting(path, &track, &traj, mpctc, mpc)
+        fn drawn<'a>(f: &'a LabFlight, name: &str) -> FlownPath<'a> {
+            FlownPath {
+                legend: format!(
+                    "{name}: contouring mean {:.3} m, {}/{} gates{}",
+                    f.report.mean_contour_err_m,
+                    f.report.gates_passed,
+                    f.report.gates_total,
+                    if f.report.crashed { ", crashed" } else { "" }
+                ),
+                path: &f.path,
+            }
+        }
+        let (mpctc, mpc) = (drawn(mpctc, "MPCTC"), drawn(mpc, "standard MPC"));
+        crate::plot::corner_cutting(path, &track, &traj, &mpctc, &mpc)
             .with_context(|| format!("cannot draw {}", path.display()))?;
     }
     print_report(&flight.report, &track.name, args.json)

@@ -3,8 +3,8 @@
 //! once straight to a stand-in flight controller on the loopback (the baseline) and once
 //! through the router (`daemon::router`), as the shipped daemon runs it. Medians over runs.
 
-use crate::daemon::router;
 use anyhow::{Context, Result};
+use flightd::daemon::router;
 use hal::transport::{self, Transport};
 use hal::{messages, wire};
 use mavlink::MavHeader;
