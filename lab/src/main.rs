@@ -44,7 +44,8 @@ enum Command {
         #[command(subcommand)]
         action: ImportAction,
     },
-    /// Fly a planned track with the controller in the in-process lockstep simulator.
+    /// Fly a planned track with the shipped flight loop (the mission runner, the
+    /// configuration's command mode) in the in-process lockstep simulator.
     Fly(fly::FlyArgs),
     /// Plan a time-optimal trajectory through a track and print its figures.
     Plan(plan::PlanArgs),
@@ -70,7 +71,7 @@ enum Command {
 enum BenchWhat {
     /// The polynomial planner (stages 1–2) on the reference tracks.
     Plan(bench::BenchPlanArgs),
-    /// The controller tick along a split_s trajectory, and allocations in the loop.
+    /// The shipped flight loop's tick over split_s missions, and allocations in flight.
     Controller(bench_controller::BenchControllerArgs),
     /// The seed's Table III: split_s planned time-only and with each perception
     /// combination, in TOWP and TOGT, with the perception figures.
