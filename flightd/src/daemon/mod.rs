@@ -157,7 +157,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         cfg.perception = objectives;
     }
     if let Some(stage) = args.stage {
-        cfg.stage = stage.into();
+        cfg.stage = stage;
     }
     tokio::runtime::Builder::new_current_thread()
         .enable_all()
