@@ -4,7 +4,7 @@ use super::span::KeyPath;
 use super::{ConfigError, Source, Validator, load_camera, load_track, load_vehicle, resolve};
 use crate::spec::{CommandKind, Mode, Objectives, SpecError, Stage};
 use crate::{Camera, Track, Vehicle};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
 #[derive(Deserialize)]
@@ -15,14 +15,26 @@ struct File {
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
-struct Section {
+pub(super) struct Section {
+    /// The vehicle file, relative to this file; loaded and checked too (required).
     vehicle: String,
+    /// The camera file, relative to this file (required).
     camera: String,
+    /// The track file, relative to this file (required).
     track: String,
+    /// `towp` (waypoint passing) or `togt` (gate traversing) (default `togt`).
     #[serde(default = "default_mode")]
     mode: String,
+    /// The objectives the planner worker plans a flight for, always with stage 3: `none`,
+    /// `la`, `fov`, `pum`, `fov-pum`, `la-fov`, `la-pum`, `la-fov-pum`; the shipped file
+    /// plans `pum` (default `none`).
     #[serde(default = "default_perception")]
     perception: String,
+    /// A time-only flight plan's planner: `full` (stage 3 on the full model; stage 2, with a
+    /// warning in the worker's log, when it does not converge to a verified, faster plan in
+    /// time) or `poly` (stages 1–2); replans in flight are always stage 2, and a stage-3
+    /// plan leaves the controller only the margin (results.md, *Plan stage of a flight*)
+    /// (default `full`).
     #[serde(default = "default_stage")]
     stage: String,
     #[serde(default)]
@@ -35,56 +47,61 @@ struct Section {
     supervisor: SupervisorSettings,
 }
 
-fn default_mode() -> String {
+pub(super) fn default_mode() -> String {
     "togt".into()
 }
 
-fn default_perception() -> String {
+pub(super) fn default_perception() -> String {
     "none".into()
 }
 
-fn default_stage() -> String {
+pub(super) fn default_stage() -> String {
     "full".into()
 }
 
-/// Controller loop settings.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
+/// Controller loop settings, `[flightd.controller]`.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ControllerSettings {
-    /// Control rate [Hz] (default 100).
+    /// Control rate, 10–1000 Hz (default 100).
     pub rate_hz: f64,
-    /// Request SCHED_FIFO and mlockall; a warning, not an error, when not permitted (default true).
+    /// Request SCHED_FIFO and mlockall; a warning, not an error, when not permitted
+    /// (default true).
     pub realtime: bool,
     /// SCHED_FIFO priority 1–99 (default 80).
     pub priority: u8,
     /// Command sent to the flight controller: `rates` (body rates + collective thrust, for a
-    /// current PX4; the default) or `rotor_thrusts` (per-motor, for flight controllers that
-    /// accept it).
+    /// current PX4) or `rotor_thrusts` (per motor, for flight controllers that accept it)
+    /// (default `rates`).
     pub command: CommandKind,
     /// The MPCTC weights, `[flightd.controller.weights]`.
     pub weights: TrackingWeights,
 }
 
-/// The MPCTC's cost weights (paper eq. 60) and its clock pull; the controller's defaults are
-/// these (`controller::mpctc::MpctcSettings`).
-#[derive(Clone, Debug, PartialEq, Deserialize)]
+/// The MPCTC's cost weights (paper eq. 60) and its clock pull,
+/// `[flightd.controller.weights]`; the controller's defaults are these
+/// (`controller::mpctc::MpctcSettings`).
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrackingWeights {
     /// Q_l, progress along the reference tangent (default 300).
     pub q_lag: f64,
-    /// Q_c, contouring across it (default 800; the standard MPC weighs its whole position
-    /// error with this).
+    /// Q_c, contouring across it; the standard MPC weighs its whole position error with
+    /// this (default 800).
     pub q_contour: f64,
-    /// Q_q, Q_v, Q_ω, Q_f on quaternion, velocity, body rates, rotor thrusts (defaults 200,
-    /// 1, 1, 1).
+    /// Q_q on the quaternion (default 200).
     pub q_attitude: f64,
+    /// Q_v on the velocity (default 1).
     pub q_velocity: f64,
+    /// Q_ω on the body rates (default 1).
     pub q_rate: f64,
+    /// Q_f on the rotor thrusts (default 1).
     pub q_thrust: f64,
     /// Q_u on the rotor thrust rates (default 0.01).
     pub q_input: f64,
-    /// Lag behind (or lead on) the clock [s] up to which the progress target moves along the
-    /// path to win it back (default 0.1; 0 is the paper's pure MPCTC, which keeps a delay).
+    /// Lag behind (or lead on) the clock, 0–1 s, up to which the progress target moves
+    /// along the path to win it back; 0 is the paper's pure MPCTC, which keeps a delay
+    /// (default 0.1).
     pub catch_up_s: f64,
 }
 
@@ -115,16 +132,18 @@ impl Default for ControllerSettings {
     }
 }
 
-/// The MAVLink link to the flight controller (or to `sim`).
-#[derive(Clone, Debug, PartialEq, Deserialize)]
+/// The MAVLink link to the flight controller (or to `sim`), `[flightd.link]`.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LinkSettings {
-    /// Address in the mavlink crate's syntax (default `udpin:0.0.0.0:14540`, where PX4 SITL's
-    /// offboard-API link sends, as to MAVSDK).
+    /// Address in the mavlink crate's syntax: `udpin`, `udpout`, `tcpin`, `tcpout`,
+    /// `serial:DEVICE:BAUD` (docs/px4.md); the default is where PX4 SITL's offboard-API link
+    /// sends, as to MAVSDK (default `udpin:0.0.0.0:14540`).
     pub address: String,
-    /// The controller's MAVLink system id (default 1: a companion uses the vehicle's) and
-    /// component id (default 192, MAV_COMP_ID_ONBOARD_COMPUTER2; flightd itself is 191).
+    /// The controller's MAVLink system id: a companion uses the vehicle's (default 1).
     pub system_id: u8,
+    /// The controller's component id, MAV_COMP_ID_ONBOARD_COMPUTER2; flightd itself is 191
+    /// (default 192).
     pub component_id: u8,
     /// The flight controller's system id (default 1).
     pub target_system_id: u8,
@@ -144,20 +163,23 @@ impl Default for LinkSettings {
     }
 }
 
-/// The ground-station link (QGroundControl, MAVProxy).
-#[derive(Clone, Debug, PartialEq, Deserialize)]
+/// The ground-station link (QGroundControl, MAVProxy), `[flightd.ground_station]`.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GroundStationSettings {
-    /// Address (default `udpout:127.0.0.1:14550`, where a ground station listens).
+    /// Where a ground station listens: the one link it needs, flightd routes the vehicle's
+    /// (default `udpout:127.0.0.1:14550`).
     pub address: String,
-    /// flightd's own component id (default 191, MAV_COMP_ID_ONBOARD_COMPUTER): the one a
-    /// ground station sends ARM, MISSION_START, LAND and USER_1 to.
+    /// flightd's own component id, MAV_COMP_ID_ONBOARD_COMPUTER: the one a ground station
+    /// sends ARM, MISSION_START, LAND and USER_1 to (default 191).
     pub component_id: u8,
-    /// System ids whose commands are accepted (default [255], QGroundControl's and MAVProxy's).
+    /// System ids whose commands are accepted, QGroundControl's and MAVProxy's (default
+    /// [255]).
     pub allowed_system_ids: Vec<u8>,
-    /// MAVLink 2 signing secret as 64 hex characters; empty disables signing (default).
+    /// MAVLink 2 signing secret as 64 hex characters; empty disables signing (default "").
     pub signing_key_hex: String,
-    /// Telemetry rate [Hz] (default 10).
+    /// Telemetry rate, 0.1–100 Hz: flightd's, and the flight controller's fast streams
+    /// routed to the ground station (default 10).
     pub telemetry_hz: f64,
 }
 
@@ -173,25 +195,30 @@ impl Default for GroundStationSettings {
     }
 }
 
-/// Child-process supervision.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
+/// Child-process supervision and replanning in flight, `[flightd.supervisor]`.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SupervisorSettings {
-    /// A child is restarted when its heartbeat is older than this [s] (default 1.0).
+    /// A child is restarted when its heartbeat is older than this [s] (default 1).
     pub heartbeat_timeout_s: f64,
-    /// First restart delay, doubled on each consecutive failure up to the maximum [s].
+    /// First restart delay, doubled on each consecutive failure [s] (default 0.2).
     pub restart_backoff_initial_s: f64,
+    /// Longest restart delay [s] (default 5).
     pub restart_backoff_max_s: f64,
     /// Replan automatically when the tracking error stays above this bound [m] ...
+    /// (default 0.5).
     pub replan_error_bound_m: f64,
-    /// ... for this long [s].
+    /// ... for this long [s] (default 0.3).
     pub replan_error_duration_s: f64,
-    /// A replanned trajectory takes over this far in the future [s].
+    /// A replanned trajectory takes over this far ahead [s]; a replan that reaches the
+    /// controller more than 50 ms past it is refused, a stage-2 replan of a stage-3 plan
+    /// took up to 0.85 s here, and with 0.5 s the real-time replan test failed (default 1.2).
     pub replan_switch_ahead_s: f64,
     /// Replan the rest of the race for the measured mass once the controller's estimate
-    /// exceeds the configured mass by more than this fraction (default 0.06, three quarters
-    /// of the default plan margin; under load the estimate of a well-modelled vehicle has
-    /// been seen 4% high at the race's start) ...
+    /// exceeds the configured mass by more than this fraction: three quarters of the
+    /// default plan margin; under load the estimate of a well-modelled vehicle has been seen
+    /// 4% high at the race's start (results.md, *Replanning for the measured mass*) ...
+    /// (default 0.06).
     pub replan_mass_error: f64,
     /// ... for this long of the race [s] (default 0.5).
     pub replan_mass_duration_s: f64,

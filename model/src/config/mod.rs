@@ -7,6 +7,8 @@
 
 mod camera_file;
 mod daemon_file;
+#[cfg(test)]
+mod reference;
 pub mod span;
 mod track_file;
 mod validate;
