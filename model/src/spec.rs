@@ -9,18 +9,32 @@ use std::str::FromStr;
 
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum SpecError {
-    #[error("unknown {what} `{value}`; expected {expected}")]
+    #[error("unknown {what} `{value}`; expected {}", one_of(expected))]
     Unknown {
         what: &'static str,
         value: String,
-        expected: &'static str,
+        expected: &'static [&'static str],
     },
+    #[error(
+        "unknown perception objective `{0}`; expected none, or la, fov, pum joined by '-' (la-fov-pum)"
+    )]
+    UnknownObjective(String),
     #[error("`{part}` appears twice in `{value}`")]
     Twice { part: String, value: String },
     #[error(
         "unknown {what} {value} (this build knows another set: rebuild all processes together)"
     )]
     UnknownValue { what: &'static str, value: u32 },
+}
+
+/// "`a`, `b` or `c`".
+fn one_of(names: &[&str]) -> String {
+    let quoted: Vec<String> = names.iter().map(|n| format!("`{n}`")).collect();
+    match quoted.split_last() {
+        Some((last, [])) => last.clone(),
+        Some((last, rest)) => format!("{} or {last}", rest.join(", ")),
+        None => String::new(),
+    }
 }
 
 /// Names for the command line and configuration files, one table per enum.
@@ -56,7 +70,7 @@ macro_rules! named {
                     _ => Err(SpecError::Unknown {
                         what: $what,
                         value: s.into(),
-                        expected: concat!($("`", $name, "` "),+),
+                        expected: &[$($name),+],
                     }),
                 }
             }
@@ -224,11 +238,7 @@ impl FromStr for Objectives {
                 "fov" => &mut o.fov,
                 "pum" => &mut o.pum,
                 _ => {
-                    return Err(SpecError::Unknown {
-                        what: "perception objective",
-                        value: part.into(),
-                        expected: "none, or la, fov, pum joined by '-' (la-fov-pum)",
-                    });
+                    return Err(SpecError::UnknownObjective(part.into()));
                 }
             };
             if *flag {
