@@ -9,3 +9,14 @@ pub mod check;
 pub mod children;
 pub mod daemon;
 pub mod mass_check;
+
+/// Log to stderr at `default` level unless `RUST_LOG` says otherwise (both binaries).
+pub fn init_logging(default: &str) {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| default.into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+}

@@ -60,13 +60,7 @@ fn main() -> ExitCode {
     } else {
         "warn"
     };
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| default.into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    flightd::init_logging(default);
     match cli.command {
         Command::Check { files } => check::run(&files),
         Command::Run(args) => match daemon::run(&args) {

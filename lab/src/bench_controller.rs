@@ -137,18 +137,11 @@ pub fn run(args: &BenchControllerArgs) -> Result<()> {
     };
     let race = plan_race(&v, &track, &spec, None)?.trajectory;
     // The nominal vehicle: the loop is timed, not its robustness.
-    let options = FlyOptions {
-        sim: SimSettings {
-            motor_time_constant: 0.0,
-            ..SimSettings::default()
-        },
-        baseline: false,
-        weights: &controller.weights,
-        command: controller.command,
-        period: 1.0 / controller.rate_hz,
-        margin: spec.settings.margin,
-        vision: None,
+    let sim = SimSettings {
+        motor_time_constant: 0.0,
+        ..SimSettings::default()
     };
+    let options = FlyOptions::configured(&controller, sim, spec.settings.margin);
     let runs = (0..args.runs)
         .map(|r| controller_run(&v, &track, &race, &options, args.ticks, 1 + 100 * r as u64))
         .collect::<Result<Vec<_>>>()?;

@@ -109,19 +109,15 @@ pub fn run(args: &BenchVisionArgs) -> Result<()> {
             });
             let mut books = Vec::new();
             for seed in 1..=args.runs {
+                // The nominal vehicle: only the localisation differs between the plans.
+                let sim = SimSettings {
+                    seed,
+                    motor_time_constant: 0.0,
+                    ..SimSettings::default()
+                };
                 let options = FlyOptions {
-                    // The nominal vehicle: only the localisation differs between the plans.
-                    sim: SimSettings {
-                        seed,
-                        motor_time_constant: 0.0,
-                        ..SimSettings::default()
-                    },
-                    baseline: false,
-                    weights: &controller.weights,
-                    command: controller.command,
-                    period: 1.0 / controller.rate_hz,
-                    margin: settings.margin,
                     vision: setup.as_ref(),
+                    ..FlyOptions::configured(&controller, sim, settings.margin)
                 };
                 let r = fly_plan(&v, &track, &traj, &options)?.report;
                 let ok = !r.crashed && r.gates_passed == r.gates_total;

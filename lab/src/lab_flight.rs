@@ -14,6 +14,7 @@ use controller::mission_runner::{FlightSummary, Flow, MissionRunner, RunnerSetti
 use controller::mpctc::{Mpctc, MpctcSettings, TrackingWeights};
 use controller::reference::{ClosestPoint, closest_time};
 use hal::{Command, FlightController, Hal};
+use model::config::ControllerSettings;
 use model::spec::CommandKind;
 use model::trajectory::Trajectory;
 use nalgebra::{Vector3, Vector4};
@@ -37,6 +38,26 @@ pub struct FlyOptions<'a> {
     pub margin: f64,
     /// Fly on a visual-inertial estimate of position and velocity (`--vision`).
     pub vision: Option<&'a VisionSetup>,
+}
+
+impl<'a> FlyOptions<'a> {
+    /// As the configuration's controller flies: MPCTC with its weights, command and rate,
+    /// on the measured state.
+    pub fn configured(
+        controller: &'a ControllerSettings,
+        sim: SimSettings,
+        margin: f64,
+    ) -> FlyOptions<'a> {
+        FlyOptions {
+            sim,
+            baseline: false,
+            weights: &controller.weights,
+            command: controller.command,
+            period: 1.0 / controller.rate_hz,
+            margin,
+            vision: None,
+        }
+    }
 }
 
 /// The figures of a lab flight's race (JSON field names are a contract).

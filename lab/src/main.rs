@@ -98,14 +98,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     // The one-shot commands print their results and only log warnings (the in-process
     // simulator of `fly` would otherwise narrate every gate).
-    let default = "warn";
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| default.into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    flightd::init_logging("warn");
     match cli.command {
         Command::Bench {
             what: BenchWhat::Controller(args),
