@@ -6,7 +6,7 @@ pub mod hover;
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::{Mutex, OnceLock};
+use std::sync::OnceLock;
 
 /// The workspace root.
 pub fn workspace() -> PathBuf {
@@ -29,37 +29,55 @@ pub fn reference(rel: &str) -> Option<PathBuf> {
 
 /// A command for a workspace binary, built on first use (same profile as the tests).
 pub fn binary(package: &str, bin: &str) -> Command {
-    // `flightd <lab command>` runs `flightd-lab` beside it.
-    if bin == "flightd" {
-        binary_path("flightd-lab", "flightd-lab");
-    }
     let mut cmd = Command::new(binary_path(package, bin));
     cmd.current_dir(workspace());
     cmd
 }
 
-/// The path of a workspace binary, built on first use.
+/// The path of a workspace binary. On first use in a test process every workspace binary is
+/// built in one `cargo build --workspace --bins`: one feature resolution for all of them,
+/// the workspace's (a build per package resolves each package's own features, and rebuilt
+/// the shared crates once per package after every change); `flightd` needs `flightd-lab`
+/// beside it anyway.
 pub fn binary_path(package: &str, bin: &str) -> PathBuf {
-    static BUILT: OnceLock<Mutex<std::collections::HashMap<String, PathBuf>>> = OnceLock::new();
-    let map = BUILT.get_or_init(Default::default);
-    let mut guard = map.lock().unwrap_or_else(|e| e.into_inner());
-    guard
-        .entry(format!("{package}/{bin}"))
-        .or_insert_with(|| {
-            let mut build = escargot::CargoBuild::new()
-                .manifest_path(workspace().join("Cargo.toml"))
-                .package(package)
-                .bin(bin);
-            if !cfg!(debug_assertions) {
-                build = build.release();
-            }
-            build
-                .run()
-                .unwrap_or_else(|e| panic!("building {package}/{bin}: {e}"))
-                .path()
-                .to_path_buf()
-        })
-        .clone()
+    static BUILT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    let dir = BUILT.get_or_init(|| {
+        let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+        let mut build = Command::new(cargo);
+        build
+            .arg("build")
+            .arg("--workspace")
+            .arg("--bins")
+            .arg("--manifest-path")
+            .arg(workspace().join("Cargo.toml"));
+        if !cfg!(debug_assertions) {
+            build.arg("--release");
+        }
+        let status = build
+            .status()
+            .map_err(|e| format!("cannot run cargo: {e}"))?;
+        if !status.success() {
+            return Err(format!("cargo build --workspace --bins: {status}"));
+        }
+        let target = std::env::var_os("CARGO_TARGET_DIR")
+            .map(PathBuf::from)
+            .unwrap_or_else(|| workspace().join("target"));
+        Ok(target.join(if cfg!(debug_assertions) {
+            "debug"
+        } else {
+            "release"
+        }))
+    });
+    let path = match dir {
+        Ok(dir) => dir.join(bin),
+        Err(e) => panic!("building the workspace binaries for {package}/{bin}: {e}"),
+    };
+    assert!(
+        path.exists(),
+        "{package}/{bin} was not built at {}",
+        path.display()
+    );
+    path
 }
 
 /// Run `flightd` with `args` in the workspace, require success and exactly one line on
