@@ -157,23 +157,17 @@ pub fn send_command(
     Ok(())
 }
 
-/// The newest valid command waiting, if any (older ones are dropped: each supersedes the
-/// last).
+/// The command to act on among those waiting, if any: a LAND among them, else the newest
+/// valid one (the others are dropped: each supersedes the last, but a land is never lost to a
+/// command that came after it).
 pub fn latest_command(subscriber: &CommandSubscriber) -> Option<GroundCommand> {
     let mut latest = None;
     while let Ok(Some(sample)) = subscriber.receive() {
-        latest = sample.kind().or(latest);
+        if latest != Some(GroundCommand::Land) {
+            latest = sample.kind().or(latest);
+        }
     }
     latest
-}
-
-/// Whether a land command is waiting (the others are dropped).
-pub fn land_requested(subscriber: &CommandSubscriber) -> bool {
-    let mut land = false;
-    while let Ok(Some(sample)) = subscriber.receive() {
-        land |= sample.is_land();
-    }
-    land
 }
 
 pub fn send_heartbeat(publisher: &HeartbeatPublisher, beat: Heartbeat) -> Result<(), IpcError> {
@@ -373,7 +367,7 @@ mod tests {
     }
 
     #[test]
-    fn the_newest_valid_command_wins_and_foreign_versions_are_ignored() {
+    fn the_newest_valid_command_wins_a_land_is_never_lost_and_foreign_versions_are_ignored() {
         let instance = format!("test-commands-{}", std::process::id());
         let a = node("test-command-publisher").unwrap();
         let b = node("test-command-subscriber").unwrap();
@@ -397,7 +391,9 @@ mod tests {
         .unwrap();
         assert_eq!(latest_command(&subscriber), Some(GroundCommand::Disarm));
         assert_eq!(latest_command(&subscriber), None, "taken");
+        // A land wins over what came after it.
         send_command(&publisher, ControllerCommand::land(5)).unwrap();
-        assert!(land_requested(&subscriber));
+        send_command(&publisher, ControllerCommand::start(6)).unwrap();
+        assert_eq!(latest_command(&subscriber), Some(GroundCommand::Land));
     }
 }

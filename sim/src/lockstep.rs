@@ -96,7 +96,10 @@ impl FlightController for LockstepHal {
         Some(self.sim.reported_state()).filter(|s| s.time > after)
     }
 
-    fn idle(&mut self, _timeout: Duration) -> Result<(), HalError> {
+    /// Nothing arrives without a setpoint: the wait is the wall clock's (a wait on the
+    /// ground paces itself by it).
+    fn idle(&mut self, timeout: Duration) -> Result<(), HalError> {
+        std::thread::sleep(timeout);
         Ok(())
     }
 

@@ -29,10 +29,15 @@ impl<C: Clock> MissionRunner<C> {
         let mut last_status = Instant::now();
         let mut unanswered_since = Instant::now();
         let mut sent = 0u64;
+        let mut reported_at = None;
         while Instant::now() < deadline {
             // The daemon takes a silent controller for a hung one: keep reporting, at the
             // status rate of the setpoints (a lockstep world's time) or the wall clock's.
-            let due = sent.is_multiple_of(self.settings.status_every.max(1));
+            let due =
+                sent.is_multiple_of(self.settings.status_every.max(1)) && reported_at != Some(sent);
+            if due {
+                reported_at = Some(sent);
+            }
             self.report_without_law(hal, supervisor, &mut last_status, Phase::Landing, due);
             if !hal.link().armed {
                 return Ok(true);

@@ -249,16 +249,20 @@ impl<C: Clock> MissionRunner<C> {
         }
     }
 
-    fn report(&mut self, phase: Phase, law: Option<LawCommand>, t: f64) -> StatusReport {
+    /// The status now; `ticking`: the law ticks (its latest computation is the tick's,
+    /// held or not), else 0 ms.
+    fn report(
+        &mut self,
+        phase: Phase,
+        law: Option<LawCommand>,
+        t: f64,
+        ticking: bool,
+    ) -> StatusReport {
         let s = &self.control.stats;
         StatusReport {
             t,
             law,
-            solve_ms: if law.is_some() {
-                s.last_compute_s * 1e3
-            } else {
-                0.0
-            },
+            solve_ms: if ticking { s.last_compute_s * 1e3 } else { 0.0 },
             phase,
             flown: self.flown,
             estimated_mass_kg: self.control.law.estimated_parameters().0,
@@ -297,6 +301,8 @@ impl<C: Clock> MissionRunner<C> {
         // keeps): "once running".
         let mut alloc_before = thread_allocations();
         let mut replan_allocations = 0u64;
+        // Replans' allocations before that point are not the loop's either.
+        let mut replan_before_first = 0u64;
         let mut ticks_in_flight = 0u64;
         let mut silent_since: Option<Instant> = None;
         let every = self.settings.status_every.max(1);
@@ -347,7 +353,7 @@ impl<C: Clock> MissionRunner<C> {
             ticks_in_flight += 1;
             if ticks_in_flight == 1 {
                 alloc_before = thread_allocations();
-                replan_allocations = 0;
+                replan_before_first = replan_allocations;
             }
             // 4. The link: held commands go out while it is silent, for a while.
             if hal.link().connected {
@@ -374,7 +380,7 @@ impl<C: Clock> MissionRunner<C> {
                     ending = Ending::LandCommand;
                     break;
                 }
-                let report = self.report(self.phase_at(tick.t), tick.law, tick.t);
+                let report = self.report(self.phase_at(tick.t), tick.law, tick.t, true);
                 supervisor.status(hal, &report);
             }
             if !race_reported && tick.t >= self.mission.race_start {
@@ -389,24 +395,40 @@ impl<C: Clock> MissionRunner<C> {
                 });
             }
         }
-        let loop_allocations = thread_allocations() - alloc_before - replan_allocations;
-        let landed = match &ending {
-            Ending::TakenOver(mode) => {
-                tracing::warn!(
-                    t = self.control.reference_time(),
-                    "the flight controller left offboard mode for {mode:?} (a pilot's take-over or a failsafe): the race ends here, and the controller sends no more setpoints and no mode change"
-                );
-                !hal.link().armed
+        let loop_allocations =
+            thread_allocations() - alloc_before - (replan_allocations - replan_before_first);
+        let books = (ticks_in_flight, loop_allocations, replan_allocations);
+        if matches!(ending, Ending::Finished | Ending::LandCommand) {
+            if ending == Ending::Finished {
+                tracing::info!("race finished; landing");
             }
-            Ending::Stopped => !hal.link().armed,
-            Ending::Finished | Ending::LandCommand => {
-                if ending == Ending::Finished {
-                    tracing::info!("race finished; landing");
+            match self.land(hal, supervisor) {
+                Ok(landed) => return Ok(self.outcome(ending, landed, books, started)),
+                // The pilot took over as the race ended: theirs, as at any other moment.
+                Err(RunnerError::Hal(HalError::TakenOver(mode))) => {
+                    ending = Ending::TakenOver(mode)
                 }
-                self.land(hal, supervisor)?
+                Err(e) => return Err(e),
             }
-        };
-        Ok(Outcome {
+        }
+        if let Ending::TakenOver(mode) = &ending {
+            tracing::warn!(
+                t = self.control.reference_time(),
+                "the flight controller left offboard mode for {mode:?} (a pilot's take-over or a failsafe): the race ends here, and the controller sends no more setpoints and no mode change"
+            );
+        }
+        let landed = !hal.link().armed;
+        Ok(self.outcome(ending, landed, books, started))
+    }
+
+    fn outcome(
+        &self,
+        ending: Ending,
+        landed: bool,
+        (ticks_in_flight, loop_allocations, replan_allocations): (u64, u64, u64),
+        started: Instant,
+    ) -> Outcome {
+        Outcome {
             ending,
             landed,
             ticks_in_flight,
@@ -417,7 +439,7 @@ impl<C: Clock> MissionRunner<C> {
             } else {
                 started.elapsed().as_secs_f64()
             },
-        })
+        }
     }
 
     /// Lockstep: hold the simulated world while a replan of the flown plan is unanswered
@@ -483,7 +505,7 @@ impl<C: Clock> MissionRunner<C> {
         }
         *last = Instant::now();
         let t = self.control.reference_time();
-        let report = self.report(phase, None, t);
+        let report = self.report(phase, None, t, false);
         supervisor.status(hal, &report);
     }
 }

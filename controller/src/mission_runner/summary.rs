@@ -68,8 +68,9 @@ impl FlightSummary {
             flight_time_s: outcome.flight_time_s,
             landed: outcome.landed,
             landed_on_command: outcome.ending == Ending::LandCommand,
+            // Counted after the first tick.
             loop_allocations_per_tick: outcome.loop_allocations as f64
-                / outcome.ticks_in_flight.max(1) as f64,
+                / outcome.ticks_in_flight.saturating_sub(1).max(1) as f64,
             replan_allocations: outcome.replan_allocations,
             realtime: String::new(),
             disarmed_before_start: None,
