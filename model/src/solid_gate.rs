@@ -247,6 +247,72 @@ pub fn path_fault(track: &Track, path: &Trajectory, radius: f64) -> Option<PathF
     frame_contact(&track.gates, path, radius).or_else(|| missed_gate(track, path))
 }
 
+/// The part `[lo, hi]` of the segment parameter s ∈ [0, 1] where every `α + β s ≤ 0` holds
+/// (empty: `lo > hi`).
+fn clip(rows: impl Iterator<Item = (f64, f64)>) -> (f64, f64) {
+    let (mut lo, mut hi) = (0.0f64, 1.0f64);
+    for (alpha, beta) in rows {
+        if beta.abs() < 1e-12 {
+            if alpha > 0.0 {
+                return (1.0, 0.0);
+            }
+        } else if beta > 0.0 {
+            hi = hi.min(-alpha / beta);
+        } else {
+            lo = lo.max(-alpha / beta);
+        }
+    }
+    (lo, hi)
+}
+
+impl SolidGate {
+    /// Does the frame hide what lies at `to` from an eye at `from`: does the segment between
+    /// them pass through the frame's solid (the ring between the opening and its outer
+    /// border, `frame_width` wide, over the frame's depth and a tunnel's length)? Balls and
+    /// waypoints hide nothing. A point on the frame itself (a corner of this gate's opening)
+    /// is not hidden by its own gate here: call this for the other gates.
+    pub fn hides(&self, from: &Vector3<f64>, to: &Vector3<f64>) -> bool {
+        if self.radius.is_some() {
+            return false;
+        }
+        let (a, b) = (self.local(from), self.local(to));
+        let d = b - a;
+        let half = 0.5 * (self.length + self.frame_depth);
+        // The slab of the frame's depth along the passage: |x| ≤ half.
+        let slab = [(a.x - half, d.x), (-a.x - half, -d.x)];
+        // In the plane: n·q − b ≤ offset for every edge (offset 0: the opening; w: the border).
+        let ring = |offset: f64| {
+            self.edges.iter().map(move |(n, e)| {
+                let n3 = Vector3::new(0.0, n.x, n.y);
+                (n3.dot(&a) - e - offset, n3.dot(&d))
+            })
+        };
+        let outer = clip(slab.into_iter().chain(ring(self.frame_width)));
+        if outer.0 > outer.1 {
+            return false;
+        }
+        let opening = clip(slab.into_iter().chain(ring(0.0)));
+        // The opening lies inside the border: hidden unless the segment's part within the
+        // border is all within the opening.
+        let inside = (opening.1 - opening.0).max(0.0);
+        (outer.1 - outer.0) > inside + 1e-9
+    }
+}
+
+/// Whether the point `to` (a corner of gate `own`, or none) is hidden from `from` by the frame
+/// of another gate.
+pub fn hidden(
+    gates: &[SolidGate],
+    own: Option<usize>,
+    from: &Vector3<f64>,
+    to: &Vector3<f64>,
+) -> bool {
+    gates
+        .iter()
+        .enumerate()
+        .any(|(i, g)| Some(i) != own && g.hides(from, to))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -391,5 +457,63 @@ frame_width = 0.3
         assert_eq!(seq.advance(&a, &b), None, "the track is done");
         seq.reset();
         assert_eq!(seq.passed(), 0);
+    }
+
+    /// A 1 m square opening with a 0.2 m frame, 5 cm deep, facing +x at `x` on the x axis.
+    fn square_at(x: f64) -> SolidGate {
+        let half = 0.5;
+        SolidGate {
+            name: "g".into(),
+            origin: Vector3::new(x, 0.0, 1.0),
+            rotation: Matrix3::identity(),
+            edges: edges(&[
+                Vector2::new(-half, -half),
+                Vector2::new(half, -half),
+                Vector2::new(half, half),
+                Vector2::new(-half, half),
+            ]),
+            frame_width: 0.2,
+            frame_depth: 0.05,
+            length: 0.0,
+            radius: None,
+        }
+    }
+
+    #[test]
+    fn a_nearer_frame_hides_what_lies_behind_it_but_not_what_its_opening_shows() {
+        let near = square_at(3.0);
+        let eye = Vector3::new(0.0, 0.0, 1.0);
+        // Straight through the opening to a point behind: seen.
+        assert!(!near.hides(&eye, &Vector3::new(6.0, 0.2, 1.1)));
+        // Through the frame's ring (0.6 m off the axis at the gate, inside the 0.7 m border).
+        assert!(near.hides(&eye, &Vector3::new(6.0, 1.2, 1.0)));
+        // Past the outer border: seen.
+        assert!(!near.hides(&eye, &Vector3::new(6.0, 2.0, 1.0)));
+        // In front of the gate: nothing between.
+        assert!(!near.hides(&eye, &Vector3::new(2.0, 0.6, 1.0)));
+        // The other gates only: a corner of the nearer gate itself is not hidden by it.
+        let far = square_at(6.0);
+        let corner = Vector3::new(6.0, 0.5, 1.5);
+        let gates = [near, far];
+        assert!(
+            !hidden(&gates, Some(1), &eye, &corner),
+            "seen through the near opening"
+        );
+        let hidden_corner = Vector3::new(6.0, 1.2, 1.0);
+        assert!(hidden(&gates, Some(1), &eye, &hidden_corner));
+    }
+
+    #[test]
+    fn a_grazing_line_along_the_frame_plane_and_balls_hide_nothing_they_should_not() {
+        let g = square_at(3.0);
+        // Along the gate's plane, through its ring: hidden (the frame is in the way).
+        assert!(g.hides(&Vector3::new(3.0, -2.0, 1.0), &Vector3::new(3.0, 2.0, 1.0)));
+        // Along the plane but through the opening only (from inside to inside): seen.
+        assert!(!g.hides(&Vector3::new(3.0, -0.3, 1.0), &Vector3::new(3.0, 0.3, 1.0)));
+        let ball = SolidGate {
+            radius: Some(0.5),
+            ..square_at(3.0)
+        };
+        assert!(!ball.hides(&Vector3::new(0.0, 0.0, 1.0), &Vector3::new(6.0, 1.2, 1.0)));
     }
 }
