@@ -8,8 +8,10 @@
 //! written in place in the loaned shared memory (see [`PlanResult::write_into`]); receiving
 //! is zero-copy.
 
+pub mod detections;
 pub mod messages;
 pub mod services;
 
+pub use detections::*;
 pub use messages::*;
 pub use services::*;

@@ -20,7 +20,7 @@ pub enum IpcError {
     Instance(String),
 }
 
-fn err<E: core::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> IpcError {
+pub(crate) fn err<E: core::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> IpcError {
     move |e| IpcError::Iceoryx {
         what,
         detail: format!("{e:?}"),
@@ -190,7 +190,7 @@ pub fn node(process: &str) -> Result<Node, IpcError> {
     Ok(node)
 }
 
-fn service_name(instance: &str, service: &str) -> Result<ServiceName, IpcError> {
+pub(crate) fn service_name(instance: &str, service: &str) -> Result<ServiceName, IpcError> {
     if instance.is_empty()
         || !instance
             .chars()
