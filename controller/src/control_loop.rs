@@ -105,6 +105,18 @@ impl TrajectorySource for FixedTrajectory {
 /// What the flight controller is sent (the configuration's `[flightd.controller] command`).
 pub use model::spec::CommandKind;
 
+/// The setpoint that holds the vehicle without thrust, in `kind`'s form: what goes out
+/// before the first good command, on the ground, and while the flight controller lands.
+pub fn neutral_command(kind: CommandKind) -> Command {
+    match kind {
+        CommandKind::Rates => Command::RatesThrust {
+            rates: nalgebra::Vector3::zeros(),
+            collective: 0.0,
+        },
+        CommandKind::RotorThrusts => Command::RotorThrusts(Vector4::zeros()),
+    }
+}
+
 /// Loop timing, with defaults.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LoopSettings {

@@ -7,7 +7,7 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use controller::alloc_count::Counting;
 use controller::control_loop::{
-    Clock, CommandKind, ControlLoop, LoopSettings, Measured, MockClock,
+    Clock, ControlLoop, LoopSettings, Measured, MockClock, neutral_command,
 };
 use controller::mission::{MissionSettings, mission};
 use controller::mission_runner::{
@@ -15,10 +15,9 @@ use controller::mission_runner::{
 };
 use controller::mpctc::{Mpctc, MpctcSettings};
 use controller::realtime::{MonotonicClock, enable};
-use hal::{Command, Hal, HalSettings, MavlinkHal};
+use hal::{Hal, HalSettings, MavlinkHal};
 use model::config;
 use model::trajectory::Trajectory;
-use nalgebra::{Vector3, Vector4};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -139,13 +138,7 @@ fn run(cli: Cli) -> Result<()> {
     };
     let vehicle = cfg.vehicle.clone();
     let kind = cfg.controller.command;
-    let neutral = match kind {
-        CommandKind::Rates => Command::RatesThrust {
-            rates: Vector3::zeros(),
-            collective: 0.0,
-        },
-        CommandKind::RotorThrusts => Command::RotorThrusts(Vector4::zeros()),
-    };
+    let neutral = neutral_command(kind);
     let address = cli.mavlink.clone().unwrap_or(cfg.link.address.clone());
     let mut hal = MavlinkHal::open(
         &address,

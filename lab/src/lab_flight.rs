@@ -7,17 +7,17 @@
 use crate::fly_vision::{VisionLoop, VisionSetup, VisionState};
 use anyhow::{Context, Result};
 use controller::control_loop::{
-    ControlLoop, FixedTrajectory, LoopSettings, Measured, MockClock, Tick,
+    ControlLoop, FixedTrajectory, LoopSettings, Measured, MockClock, Tick, neutral_command,
 };
 use controller::mission::{MissionSettings, mission, yaw_of};
 use controller::mission_runner::{FlightSummary, Flow, MissionRunner, RunnerSettings, Supervisor};
 use controller::mpctc::{Mpctc, MpctcSettings, TrackingWeights};
 use controller::reference::{ClosestPoint, closest_time};
-use hal::{Command, FlightController, Hal};
+use hal::{FlightController, Hal};
 use model::config::ControllerSettings;
 use model::spec::CommandKind;
 use model::trajectory::Trajectory;
-use nalgebra::{Vector3, Vector4};
+use nalgebra::Vector3;
 use serde::Serialize;
 use sim::lockstep::LockstepHal;
 use sim::{Sim, SimSettings};
@@ -157,17 +157,6 @@ impl Supervisor<LockstepHal> for Recorder<'_> {
     }
 }
 
-/// The setpoint that holds the vehicle on the ground in `command`'s kind.
-pub fn neutral(command: CommandKind) -> Command {
-    match command {
-        CommandKind::Rates => Command::RatesThrust {
-            rates: Vector3::zeros(),
-            collective: 0.0,
-        },
-        CommandKind::RotorThrusts => Command::RotorThrusts(Vector4::zeros()),
-    }
-}
-
 /// Fly the race `race` (from rest to rest) through `track` as the shipped controller
 /// does: the mission runner, from the ground, in the lockstep simulator.
 pub fn fly_plan(
@@ -183,7 +172,7 @@ pub fn fly_plan(
         options.period,
         v.thrust_max,
     );
-    let neutral = neutral(options.command);
+    let neutral = neutral_command(options.command);
     hal.handshake(&neutral, Duration::ZERO)?;
     let ground = hal.state().context("the simulator reports no state")?;
     let m = mission(

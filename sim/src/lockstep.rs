@@ -46,11 +46,6 @@ impl LockstepHal {
         }
     }
 
-    /// Let simulated time pass without a command (the flight controller's failsafe runs).
-    pub fn advance_without_command(&mut self, seconds: f64) {
-        self.sim.advance(seconds);
-    }
-
     fn command(&mut self, command: MavCmd, params: [f32; 7], what: &str) -> Result<(), HalError> {
         let (now, s, ground) = (
             self.sim.time(),

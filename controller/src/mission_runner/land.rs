@@ -2,10 +2,10 @@
 //! setpoint stream (a lockstep simulator's clock) and the status going until it disarms.
 
 use super::{MissionRunner, RunnerError, Supervisor};
-use crate::control_loop::Clock;
-use hal::{Command, FlightController};
+use crate::control_loop::{Clock, CommandKind, neutral_command};
+use hal::FlightController;
 use ipc::Phase;
-use nalgebra::Vector3;
+
 use std::time::{Duration, Instant};
 
 impl<C: Clock> MissionRunner<C> {
@@ -21,10 +21,7 @@ impl<C: Clock> MissionRunner<C> {
     {
         hal.land()?;
         // Ignored outside offboard mode (the flight controller flies its own landing).
-        let hold = Command::RatesThrust {
-            rates: Vector3::zeros(),
-            collective: 0.0,
-        };
+        let hold = neutral_command(CommandKind::Rates);
         let deadline = Instant::now() + self.settings.land_timeout;
         let mut last_status = Instant::now();
         let mut unanswered_since = Instant::now();
