@@ -8,6 +8,7 @@ use crate::messages::{MessageError, PROTOCOL_VERSION};
 use crate::services::{IpcError, Node, err, service_name};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 
 /// Corners one frame can carry (sixteen four-cornered gates in view).
@@ -129,6 +130,34 @@ pub fn detection_subscriber(node: &Node, instance: &str) -> Result<DetectionSubs
         .subscriber_builder()
         .create()
         .map_err(err("gate detection subscriber"))
+}
+
+/// Publish one frame, zero-copy into the loaned sample (subscribers that connected since the
+/// last frame are taken in first: a frame is for those listening when it is taken).
+pub fn publish(publisher: &DetectionPublisher, frame: &GateDetections) -> Result<(), IpcError> {
+    publisher
+        .update_connections()
+        .map_err(err("detection connections"))?;
+    let sample = publisher.loan_uninit().map_err(err("loan"))?;
+    sample.write_payload(*frame).send().map_err(err("send"))?;
+    Ok(())
+}
+
+/// Every frame waiting, oldest first, to `take` (a frame that fails its checks is counted
+/// and skipped); how many were skipped.
+pub fn receive_all(
+    subscriber: &DetectionSubscriber,
+    take: &mut dyn FnMut(&GateDetections),
+) -> Result<u64, IpcError> {
+    let mut malformed = 0;
+    while let Some(sample) = subscriber.receive().map_err(err("receive detections"))? {
+        if sample.detections().is_ok() {
+            take(&sample);
+        } else {
+            malformed += 1;
+        }
+    }
+    Ok(malformed)
 }
 
 #[cfg(test)]

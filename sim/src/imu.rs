@@ -72,12 +72,22 @@ impl Imu {
         dt: f64,
     ) -> Vector3<f64> {
         let specific_force = (v1 - v0) / dt - self.gravity;
+        self.corrupt(&(r_wb.transpose() * specific_force))
+    }
+
+    /// I + S, this flight's scale-factor and misalignment error.
+    pub fn scale(&self) -> Matrix3<f64> {
+        self.scale
+    }
+
+    /// What the accelerometer reports for the true specific force `f_body` (body frame).
+    pub fn corrupt(&mut self, f_body: &Vector3<f64>) -> Vector3<f64> {
         let noise = Vector3::new(
             self.rng.gaussian(),
             self.rng.gaussian(),
             self.rng.gaussian(),
         ) * self.noise;
-        self.scale * (r_wb.transpose() * specific_force) + self.bias + noise
+        self.scale * f_body + self.bias + noise
     }
 }
 

@@ -4,6 +4,7 @@
 //! drives it in-process for deterministic tests. [`imu`] is the accelerometer a
 //! visual-inertial estimate integrates.
 
+pub mod camera;
 pub mod fc;
 pub mod flight_log;
 pub mod imu;

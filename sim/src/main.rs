@@ -10,6 +10,8 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use hal::transport;
 use model::config;
+use sim::camera::{CameraSettings, CameraSim};
+use sim::imu::{Imu, ImuSettings};
 use sim::link::LinkMode;
 use sim::{Sim, SimSettings};
 
@@ -85,6 +87,41 @@ struct Cli {
     /// At exit, print one JSON object with the flight's outcome (gates, crash, time).
     #[arg(long)]
     json: bool,
+    /// Mount this camera (a camera file) with a gate detector behind it, publishing each
+    /// frame's gate corners (`GateDetections`) over iceoryx2 for the flight stack's
+    /// instance `--ipc-instance`, as a detector node on the companion computer would.
+    #[arg(long)]
+    camera: Option<PathBuf>,
+    /// The flight-stack instance whose detection service the camera publishes on.
+    #[arg(long, default_value = "flightd")]
+    ipc_instance: String,
+    /// Camera frames per second.
+    #[arg(long, default_value_t = CameraSettings::default().rate_hz)]
+    camera_rate: f64,
+    /// From exposure to the detections' release [s].
+    #[arg(long, default_value_t = CameraSettings::default().latency_s)]
+    camera_latency: f64,
+    /// Probability that a corner in view is not detected.
+    #[arg(long, default_value_t = CameraSettings::default().miss_probability)]
+    miss_probability: f64,
+    /// False detections per true one.
+    #[arg(long, default_value_t = CameraSettings::default().false_rate)]
+    false_rate: f64,
+    /// Let corners behind nearer gates' frames be seen (no occlusion).
+    #[arg(long)]
+    no_occlusion: bool,
+    /// Simulate the accelerometer's errors on HIGHRES_IMU: a constant bias, a scale-factor
+    /// and misalignment error and white noise per reading, drawn from the seed (without it,
+    /// HIGHRES_IMU reports the true mean specific force).
+    #[arg(long)]
+    imu_errors: bool,
+    /// Standard deviation of each entry of the scale-factor and misalignment matrix (with
+    /// `--imu-errors`).
+    #[arg(long, default_value_t = ImuSettings::default().scale_sigma)]
+    imu_scale_sigma: f64,
+    /// Standard deviation of the accelerometer's bias per axis [m/s²] (with `--imu-errors`).
+    #[arg(long, default_value_t = ImuSettings::default().bias_sigma)]
+    imu_bias_sigma: f64,
     /// Exit when the parent process dies (test harnesses; Linux only).
     #[arg(long, hide = true)]
     exit_with_parent: bool,
@@ -155,7 +192,41 @@ fn main() -> Result<()> {
     } else {
         (cli.mavlink.clone(), cli.gcs.clone())
     };
+    let seed = settings.seed;
     let mut sim = Sim::new(&vehicle, track.as_ref(), settings);
+    if cli.imu_errors {
+        let imu = ImuSettings {
+            scale_sigma: cli.imu_scale_sigma,
+            bias_sigma: cli.imu_bias_sigma,
+            ..ImuSettings::default()
+        };
+        if !(imu.scale_sigma >= 0.0 && imu.scale_sigma < 0.5 && imu.bias_sigma >= 0.0) {
+            bail!("--imu-scale-sigma must be in [0, 0.5) and --imu-bias-sigma non-negative");
+        }
+        sim.set_imu(Imu::new(imu, vehicle.gravity, seed));
+    }
+    // The camera's publisher lives as long as the serving loop.
+    let mut publisher = None;
+    if let Some(path) = &cli.camera {
+        let Some(track) = &track else {
+            bail!("--camera needs --track: the detector finds the track's gates");
+        };
+        let camera = config::load_camera(path)?;
+        let camera_settings = CameraSettings {
+            rate_hz: cli.camera_rate,
+            latency_s: cli.camera_latency,
+            miss_probability: cli.miss_probability,
+            false_rate: cli.false_rate,
+            occlusion: !cli.no_occlusion,
+        };
+        camera_settings
+            .validate()
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        sim.set_camera(CameraSim::new(camera, track, camera_settings, seed));
+        let node = ipc::node("sim-camera")?;
+        let port = ipc::detections::detection_publisher(&node, &cli.ipc_instance)?;
+        publisher = Some((node, port));
+    }
     let mut transports = Vec::new();
     for (i, (address, mode)) in onboard
         .iter()
@@ -188,7 +259,8 @@ fn main() -> Result<()> {
 
     let mut links: Vec<&mut dyn transport::Transport> =
         transports.iter_mut().map(|t| t.as_mut() as _).collect();
-    let served = sim::serve::run(
+    let mut dropped = 0u64;
+    let served = sim::serve::run_with_camera(
         &mut sim,
         &mut links,
         &sim::serve::ServeOptions {
@@ -197,7 +269,17 @@ fn main() -> Result<()> {
             stop: None,
             until_disarmed: cli.until_disarmed,
         },
+        &mut |frame| {
+            if let Some((_, port)) = &publisher
+                && ipc::detections::publish(port, frame).is_err()
+            {
+                dropped += 1;
+            }
+        },
     );
+    if dropped > 0 {
+        tracing::warn!(dropped, "camera frames the detection service did not take");
+    }
     let passed = sim.physics.gates_passed().len();
     if let (Some(path), Some(csv)) = (&cli.log, sim.log_csv()) {
         std::fs::write(path, csv)

@@ -104,6 +104,11 @@ impl Physics {
         }
     }
 
+    /// The world's gravity [m/s²].
+    pub fn gravity(&self) -> f64 {
+        self.dynamics.vehicle.gravity
+    }
+
     pub fn dt(&self) -> f64 {
         self.dt
     }

@@ -2,6 +2,7 @@
 
 use crate::{Outgoing, Sim};
 use hal::transport::{self, Transport};
+use ipc::detections::GateDetections;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -78,6 +79,18 @@ fn receive_all(
 /// Serve until the duration is reached or `stop` is set. `links[i]` is the simulator's
 /// link `i` (see [`Sim::add_link`]).
 pub fn run(sim: &mut Sim, links: &mut [&mut dyn Transport], opts: &ServeOptions) -> ServeReport {
+    run_with_camera(sim, links, opts, &mut |_| {})
+}
+
+/// [`run`], handing every camera frame the simulator releases to `publish` before the
+/// state of the same step goes out (a lockstep client that has the state has its frames).
+pub fn run_with_camera(
+    sim: &mut Sim,
+    links: &mut [&mut dyn Transport],
+    opts: &ServeOptions,
+    publish: &mut dyn FnMut(&GateDetections),
+) -> ServeReport {
+    let mut frames: Vec<GateDetections> = Vec::new();
     let mut buf = vec![0u8; 4096];
     let mut out: Vec<Outgoing> = Vec::new();
     let mut report = ServeReport::default();
@@ -114,6 +127,8 @@ pub fn run(sim: &mut Sim, links: &mut [&mut dyn Transport], opts: &ServeOptions)
                 // (the noise drawn per step keeps a run independent of the host's timing).
                 for _ in 0..got.setpoints {
                     sim.advance(step);
+                    sim.take_detections(&mut frames);
+                    frames.drain(..).for_each(|f| publish(&f));
                     sim.telemetry(&mut out, true);
                 }
             } else if last_announce.elapsed() > Duration::from_millis(200) {
@@ -143,6 +158,8 @@ pub fn run(sim: &mut Sim, links: &mut [&mut dyn Transport], opts: &ServeOptions)
             if stepped {
                 sim.sample_report();
             }
+            sim.take_detections(&mut frames);
+            frames.drain(..).for_each(|f| publish(&f));
             sim.telemetry(&mut out, false);
         }
         for o in out.drain(..) {

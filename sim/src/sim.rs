@@ -54,6 +54,14 @@ pub struct Sim {
     /// Armed time so far [s], which drains the battery.
     armed_time: f64,
     log: Option<crate::flight_log::FlightLog>,
+    /// The accelerometer's errors, when they are simulated (else HIGHRES_IMU is the truth).
+    imu: Option<crate::imu::Imu>,
+    /// ∫ specific force dt (body frame) and the time since the last HIGHRES_IMU: what a
+    /// delta-velocity IMU reports as the mean over its interval.
+    imu_sum: (Vector3<f64>, f64),
+    camera: Option<crate::camera::CameraSim>,
+    /// Camera frames released and not yet taken by the host ([`Sim::take_detections`]).
+    detections: Vec<ipc::detections::GateDetections>,
 }
 
 fn quaternion_noise(q: &Vector4<f64>, rot: &Vector3<f64>) -> Vector4<f64> {
@@ -111,6 +119,10 @@ impl Sim {
             origin,
             armed_time: 0.0,
             log: None,
+            imu: None,
+            imu_sum: (Vector3::zeros(), 0.0),
+            camera: None,
+            detections: Vec::new(),
         };
         sim.sample_report();
         sim
@@ -145,13 +157,42 @@ impl Sim {
     }
 
     /// One physics step with the autopilot in the loop.
+    /// Simulate the accelerometer's errors from now on (HIGHRES_IMU).
+    pub fn set_imu(&mut self, imu: crate::imu::Imu) {
+        self.imu = Some(imu);
+    }
+
+    /// Mount a camera with its gate detector; its frames wait in [`Sim::take_detections`].
+    pub fn set_camera(&mut self, camera: crate::camera::CameraSim) {
+        self.camera = Some(camera);
+    }
+
+    /// The camera frames released since the last call, oldest first.
+    pub fn take_detections(&mut self, out: &mut Vec<ipc::detections::GateDetections>) {
+        out.append(&mut self.detections);
+    }
+
     pub fn step(&mut self) {
         let now = self.physics.time();
-        let cmd = self
-            .fc
-            .update(now, &self.physics.state(), self.physics.on_ground());
+        let before = self.physics.state();
+        let cmd = self.fc.update(now, &before, self.physics.on_ground());
         self.physics.command_motors(&cmd);
         self.physics.step();
+        let after = self.physics.state();
+        // The specific force over the step in the body frame at its middle attitude.
+        let dt = self.physics.dt();
+        let gravity = Vector3::new(0.0, 0.0, -self.physics.gravity());
+        let mid = model::math::rotation(&(before.q + after.q).normalize());
+        self.imu_sum.0 += mid.transpose() * (after.v - before.v - gravity * dt);
+        self.imu_sum.1 += dt;
+        if let Some(camera) = &mut self.camera {
+            camera.step(
+                self.physics.time(),
+                &after.p,
+                &after.q,
+                &mut self.detections,
+            );
+        }
         if self.fc.armed() {
             self.armed_time += self.physics.dt();
         }
@@ -205,6 +246,21 @@ impl Sim {
             v: s.v + self.noise.gaussian3(st.velocity_noise),
             w: s.w + self.noise.gaussian3(st.rate_noise),
         };
+    }
+
+    /// The accelerometer's reading over the time since the last one: the mean specific
+    /// force, with this flight's errors when they are simulated.
+    pub fn imu_reading(&mut self) -> Vector3<f64> {
+        let (sum, t) = std::mem::replace(&mut self.imu_sum, (Vector3::zeros(), 0.0));
+        let truth = if t > 0.0 {
+            sum / t
+        } else {
+            self.physics.specific_force()
+        };
+        match &mut self.imu {
+            Some(imu) => imu.corrupt(&truth),
+            None => truth,
+        }
     }
 
     pub fn reported_state(&self) -> ReportedState {
@@ -371,20 +427,26 @@ impl Sim {
     /// them, and only then: one state per step.
     pub fn telemetry(&mut self, out: &mut Vec<Outgoing>, force_state: bool) {
         let now = self.physics.time();
-        let snapshot = self.snapshot();
+        let mut snapshot = self.snapshot();
+        let mut imu_read = false;
         let mut due = std::mem::take(&mut self.due);
         for link in 0..self.links.len() {
             due.clear();
             self.links[link].due(now, &mut due);
             if force_state {
                 due.retain(|m| *m != id::ODOMETRY && *m != id::HIGHRES_IMU);
-                for m in [id::ODOMETRY, id::HIGHRES_IMU] {
+                // The IMU first: a lockstep client takes the state as the step's end.
+                for m in [id::HIGHRES_IMU, id::ODOMETRY] {
                     if self.links[link].streams(m) {
                         due.push(m);
                     }
                 }
             }
             for &m in &due {
+                if m == id::HIGHRES_IMU && !imu_read {
+                    imu_read = true;
+                    snapshot.specific_force = self.imu_reading();
+                }
                 if let Some(msg) = snapshot.message(m) {
                     self.push(link, &msg, out);
                 }
