@@ -82,6 +82,10 @@ pub trait StateSource<H: Hal> {
     fn read(&mut self, hal: &mut H) -> Option<ReportedState>;
     /// `command` just went out: an estimator propagates over the tick that follows.
     fn sent(&mut self, _hal: &mut H, _command: &Command) {}
+    /// An onboard estimate's health and books (None: the flight controller's own).
+    fn estimate(&self) -> Option<crate::vision::EstimateStatus> {
+        None
+    }
 }
 
 /// The flight controller's own estimate, as it reports it.

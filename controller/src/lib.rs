@@ -23,7 +23,7 @@ pub mod mpctc;
 pub mod qp;
 pub mod realtime;
 pub mod reference;
-pub mod vio;
+pub mod vision;
 
 /// Shared by the unit tests: the RPG vehicle of the shipped configs.
 #[cfg(test)]

@@ -7,16 +7,19 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use controller::alloc_count::Counting;
 use controller::control_loop::{
-    Clock, ControlLoop, LoopSettings, Measured, MockClock, neutral_command,
+    Clock, ControlLoop, LoopSettings, Measured, MockClock, StateSource, neutral_command,
 };
 use controller::mission::{MissionSettings, mission};
+use controller::mission_runner::EstimateSummary;
 use controller::mission_runner::{
     FlightSummary, MissionRunner, RunnerSettings, Start, StatusReport, Supervisor, wait_for_start,
 };
 use controller::mpctc::{Mpctc, MpctcSettings};
 use controller::realtime::{MonotonicClock, enable};
+use controller::vision::{HealthSettings, IpcDetections, VioSettings, VisionSource};
 use hal::{Hal, HalSettings, MavlinkHal};
 use model::config;
+use model::spec::StateSourceKind;
 use model::trajectory::Trajectory;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -37,14 +40,13 @@ struct Cli {
     #[arg(long, default_value = "configs/flightd.toml")]
     config: PathBuf,
     /// The race trajectory (CSV from `flightd plan --out`), starting and ending at rest.
-    #[arg(
-        long,
-        required_unless_present = "ipc_instance",
-        conflicts_with = "ipc_instance"
-    )]
+    /// With `--ipc-instance` too, the status and commands go through the flight stack and
+    /// the planner worker's plans are not waited for.
+    #[arg(long, required_unless_present = "ipc_instance")]
     trajectory: Option<PathBuf>,
     /// Take the race trajectory from the planner worker of this flight-stack instance
-    /// (iceoryx2 plan-result service) instead of a file.
+    /// (iceoryx2 plan-result service) unless `--trajectory` is given; report status to it
+    /// and take its ground commands.
     #[arg(long)]
     ipc_instance: Option<String>,
     /// How long to wait for the planner worker's trajectory [s] (a perception plan, stage 3,
@@ -70,6 +72,19 @@ struct Cli {
     /// How long to wait armed on the ground for the race start before disarming [s].
     #[arg(long, default_value_t = 60.0)]
     start_timeout: f64,
+    /// What to fly on: `odometry` (the flight controller's estimate) or `vision` (the onboard
+    /// visual-inertial estimate from HIGHRES_IMU and the gate detector's frames on the
+    /// `gate_detections` service). Default: the configuration's
+    /// `controller.state_source`.
+    #[arg(long)]
+    state_source: Option<StateSourceKind>,
+    /// The flight-stack instance whose gate detections the vision estimate takes (default:
+    /// `--ipc-instance`, else `flightd`).
+    #[arg(long)]
+    detections_instance: Option<String>,
+    /// Vision: write the estimate (time, position, σ; 10 Hz) as CSV here at the end.
+    #[arg(long)]
+    estimate_log: Option<PathBuf>,
     /// Die with the parent process (for supervisors and tests).
     #[arg(long, hide = true)]
     exit_with_parent: bool,
@@ -138,6 +153,41 @@ fn run(cli: Cli) -> Result<()> {
     };
     let vehicle = cfg.vehicle.clone();
     let kind = cfg.controller.command;
+    let source_kind = cli.state_source.unwrap_or(cfg.controller.state_source);
+    // Subscribed before the handshake: in lockstep the simulator's camera takes its first
+    // frames with the first setpoints.
+    let mut vision = match source_kind {
+        StateSourceKind::Odometry => None,
+        StateSourceKind::Vision => {
+            let instance = cli
+                .detections_instance
+                .clone()
+                .or_else(|| cli.ipc_instance.clone())
+                .unwrap_or_else(|| "flightd".into());
+            let node = ipc::node("controller-vision")?;
+            let subscriber = ipc::detections::detection_subscriber(&node, &instance)?;
+            let v = &cfg.controller.vision;
+            let source = VisionSource::new(
+                IpcDetections {
+                    subscriber,
+                    malformed: 0,
+                    errors: 0,
+                },
+                cfg.camera.clone(),
+                &cfg.track,
+                VioSettings::default(),
+                HealthSettings {
+                    degraded_sigma_m: v.degraded_sigma_m,
+                    degraded_blind_s: v.degraded_blind_s,
+                    lost_sigma_m: v.lost_sigma_m,
+                    ..HealthSettings::default()
+                },
+                vehicle.gravity,
+            );
+            tracing::info!(instance, "flying on the vision estimate");
+            Some((node, source))
+        }
+    };
     let neutral = neutral_command(kind);
     let address = cli.mavlink.clone().unwrap_or(cfg.link.address.clone());
     let mut hal = MavlinkHal::open(
@@ -152,6 +202,12 @@ fn run(cli: Cli) -> Result<()> {
                 0.0
             } else {
                 cfg.controller.rate_hz
+            },
+            // The estimate integrates every reading: one per state.
+            imu_rate_hz: if vision.is_some() {
+                cfg.controller.rate_hz
+            } else {
+                0.0
             },
             ..HalSettings::default()
         },
@@ -264,6 +320,7 @@ fn run(cli: Cli) -> Result<()> {
             MissionRunner::new(control, m, runner),
             &mut stack,
             plan_source.as_mut(),
+            vision.as_mut().map(|(_, s)| s),
         )?
     } else {
         let control = ControlLoop::new(
@@ -278,12 +335,28 @@ fn run(cli: Cli) -> Result<()> {
             MissionRunner::new(control, m, runner),
             &mut stack,
             plan_source.as_mut(),
+            vision.as_mut().map(|(_, s)| s),
         )?
     };
     let summary = FlightSummary {
         realtime,
+        state_source: source_kind.name().into(),
+        estimate: vision
+            .as_ref()
+            .map(|(_, s)| EstimateSummary::of(&s.status())),
         ..summary
     };
+    if let (Some(path), Some((_, source))) = (&cli.estimate_log, &vision) {
+        let mut csv = String::from("t,x,y,z,sigma\n");
+        for (t, p, sigma) in source.trace() {
+            csv.push_str(&format!(
+                "{t:.4},{:.4},{:.4},{:.4},{sigma:.4}\n",
+                p.x, p.y, p.z
+            ));
+        }
+        std::fs::write(path, csv)
+            .with_context(|| format!("cannot write the estimate log {}", path.display()))?;
+    }
     if cli.json {
         println!("{}", serde_json::to_string(&summary)?);
     } else {
@@ -331,18 +404,33 @@ impl Supervisor<MavlinkHal> for FlightStack<'_> {
     }
 }
 
-/// Fly the mission with the replans of the planner worker, if there is one.
+/// Fly the mission with the replans of the planner worker, if there is one, on the vision
+/// estimate, if there is one.
 fn fly<C: Clock>(
+    hal: &mut MavlinkHal,
+    runner: MissionRunner<C>,
+    stack: &mut FlightStack<'_>,
+    plans: Option<&mut plans::IpcPlans>,
+    vision: Option<&mut VisionSource<IpcDetections>>,
+) -> Result<FlightSummary> {
+    match vision {
+        Some(source) => fly_on(hal, runner, stack, plans, source),
+        None => fly_on(hal, runner, stack, plans, &mut Measured),
+    }
+}
+
+fn fly_on<C: Clock, S: StateSource<MavlinkHal>>(
     hal: &mut MavlinkHal,
     mut runner: MissionRunner<C>,
     stack: &mut FlightStack<'_>,
     plans: Option<&mut plans::IpcPlans>,
+    state: &mut S,
 ) -> Result<FlightSummary> {
     let outcome = match plans {
-        Some(plans) => runner.fly(hal, &mut Measured, plans, stack)?,
+        Some(plans) => runner.fly(hal, state, plans, stack)?,
         None => runner.fly(
             hal,
-            &mut Measured,
+            state,
             &mut controller::control_loop::FixedTrajectory,
             stack,
         )?,

@@ -126,6 +126,9 @@ pub trait Hal {
     /// Send one command. Non-finite commands are refused, not sent.
     fn send(&mut self, command: &Command) -> Result<(), HalError>;
     fn link(&self) -> LinkStatus;
+    /// The IMU readings taken in with the last [`Hal::state`] and not yet given out, oldest
+    /// first (a flight controller that streams none gives none).
+    fn imu_samples(&mut self, _take: &mut dyn FnMut(messages::ImuSample)) {}
 }
 
 /// What a mission needs of the flight controller beyond the setpoint stream: getting into

@@ -8,7 +8,7 @@
 //! with SET_MESSAGE_INTERVAL and what arrives is measured; once the flight controller leaves
 //! the offboard mode we switched it to (the pilot took over, or a failsafe), we stop.
 
-use crate::messages::{self, ReportedState, px4};
+use crate::messages::{self, ImuSample, ReportedState, px4};
 use crate::transport::{self, Transport};
 use crate::wire::{self, Frame, RxStats};
 use crate::{Command, FcMode, FlightController, Hal, HalError, LinkStatus};
@@ -34,6 +34,9 @@ pub struct HalSettings {
     /// The handshake refuses to go on when ODOMETRY arrives slower than this [Hz] (0: no
     /// check, as in lockstep, where the state comes once per setpoint).
     pub min_state_rate_hz: f64,
+    /// HIGHRES_IMU rate asked for in the handshake [Hz] (0: not asked; a visual-inertial
+    /// estimate asks for the state rate).
+    pub imu_rate_hz: f64,
 }
 
 impl Default for HalSettings {
@@ -47,9 +50,13 @@ impl Default for HalSettings {
             accept_v1: false,
             state_rate_hz: 250.0,
             min_state_rate_hz: 0.0,
+            imu_rate_hz: 0.0,
         }
     }
 }
+
+/// HIGHRES_IMU readings kept between two reads (a tenth of a second at 100 Hz).
+const IMU_QUEUE: usize = 16;
 
 pub struct MavlinkHal {
     link: Box<dyn Transport>,
@@ -75,6 +82,8 @@ pub struct MavlinkHal {
     taken_over: Option<FcMode>,
     /// ODOMETRY messages taken in (for the measured state rate).
     states_received: u64,
+    /// HIGHRES_IMU readings not yet taken, oldest first (a bounded queue: the oldest go).
+    imu: std::collections::VecDeque<ImuSample>,
     acks: Vec<COMMAND_ACK_DATA>,
     rx: RxStats,
     tx_frames: u64,
@@ -120,6 +129,7 @@ impl MavlinkHal {
             offboard_engaged: false,
             taken_over: None,
             states_received: 0,
+            imu: std::collections::VecDeque::with_capacity(IMU_QUEUE),
             acks: Vec::new(),
             rx: RxStats::default(),
             tx_frames: 0,
@@ -264,6 +274,15 @@ impl MavlinkHal {
                 }
                 None => self.rx.rejected += 1,
             },
+            MavMessage::HIGHRES_IMU(m) => match messages::parse_highres_imu(m) {
+                Some(sample) => {
+                    if self.imu.len() == IMU_QUEUE {
+                        self.imu.pop_front();
+                    }
+                    self.imu.push_back(sample);
+                }
+                None => self.rx.rejected += 1,
+            },
             MavMessage::COMMAND_ACK(a) => {
                 let (ours, comp) = (self.settings.system_id, self.settings.component_id);
                 // An ack for somebody else (the autopilot answers every client on the link).
@@ -387,6 +406,24 @@ impl MavlinkHal {
         Ok(())
     }
 
+    /// Ask for HIGHRES_IMU at `imu_rate_hz`, when asked to (SET_MESSAGE_INTERVAL, as for
+    /// ODOMETRY; a refusal is logged, the estimate's health shows the rest).
+    fn request_imu_rate(&mut self) {
+        const HIGHRES_IMU_ID: f32 = 105.0;
+        if self.settings.imu_rate_hz <= 0.0 {
+            return;
+        }
+        let interval_us = (1e6 / self.settings.imu_rate_hz) as f32;
+        if let Err(e) = self.command(
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            [HIGHRES_IMU_ID, interval_us, 0.0, 0.0, 0.0, 0.0, 0.0],
+            "the HIGHRES_IMU rate",
+            Duration::from_secs(2),
+        ) {
+            tracing::warn!("{e}");
+        }
+    }
+
     /// Ask for ODOMETRY at `state_rate_hz` (SET_MESSAGE_INTERVAL). A flight controller that
     /// refuses is not fatal here: the measured rate decides.
     fn request_state_rate(&mut self) -> f64 {
@@ -418,6 +455,7 @@ impl MavlinkHal {
     ) -> Result<(), HalError> {
         self.wait_heartbeat(heartbeat_timeout)?;
         let asked_hz = self.request_state_rate();
+        self.request_imu_rate();
         let (states_before, started) = (self.states_received, Instant::now());
         let check_rate = self.settings.min_state_rate_hz > 0.0;
         // 50 setpoints 20 ms apart. In lockstep a fixed count keeps the simulator
@@ -518,6 +556,13 @@ impl FlightController for MavlinkHal {
 }
 
 impl Hal for MavlinkHal {
+    fn imu_samples(&mut self, take: &mut dyn FnMut(ImuSample)) {
+        // What the last state read took in: the readings up to that state.
+        while let Some(s) = self.imu.pop_front() {
+            take(s);
+        }
+    }
+
     fn state(&mut self) -> Option<ReportedState> {
         let _ = self.poll(Duration::ZERO);
         self.latest.map(|(s, _)| s)

@@ -46,6 +46,34 @@ pub struct ReportedState {
     pub w: Vector3<f64>,
 }
 
+/// One accelerometer and gyroscope reading (body FLU): the mean specific force [m/s²] and
+/// body rates [rad/s] over the interval ending at `time` (the flight controller's clock).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ImuSample {
+    pub time: f64,
+    pub specific_force: Vector3<f64>,
+    pub rates: Vector3<f64>,
+}
+
+/// HIGHRES_IMU (body FRD) as FLU; `None` for a reading without both accelerometer and
+/// gyroscope fields, or a non-finite one.
+pub fn parse_highres_imu(m: &HIGHRES_IMU_DATA) -> Option<ImuSample> {
+    let needed = HighresImuUpdatedFlags::from_bits_truncate(0b111111);
+    if !m.fields_updated.contains(needed) {
+        return None;
+    }
+    let a = Vector3::new(f64::from(m.xacc), f64::from(m.yacc), f64::from(m.zacc));
+    let g = Vector3::new(f64::from(m.xgyro), f64::from(m.ygyro), f64::from(m.zgyro));
+    if !a.iter().chain(g.iter()).all(|v| v.is_finite()) {
+        return None;
+    }
+    Some(ImuSample {
+        time: m.time_usec as f64 * 1e-6,
+        specific_force: flip(&a),
+        rates: flip(&g),
+    })
+}
+
 pub fn odometry(s: &ReportedState) -> MavMessage {
     let q = flip_quaternion(&s.q);
     let p = flip(&s.p);

@@ -7,12 +7,12 @@ use model::state::{NU, NX};
 use model::trajectory::{Trajectory, TrajectorySample};
 
 /// Bumped whenever a payload's layout or meaning changes.
-pub const PROTOCOL_VERSION: u32 = 6;
+pub const PROTOCOL_VERSION: u32 = 7;
 
 // The layouts every process relies on (8-byte fields first, no padding): a field added,
 // removed or moved changes a size here, and `PROTOCOL_VERSION` must change with it.
 const _: () = assert!(std::mem::size_of::<PlanRequest>() == 64);
-const _: () = assert!(std::mem::size_of::<ControllerStatus>() == 176);
+const _: () = assert!(std::mem::size_of::<ControllerStatus>() == 208);
 
 /// Samples one trajectory message holds: 60 s at the controller's 100 Hz (several laps).
 pub const MAX_SAMPLES: usize = 6000;
@@ -295,6 +295,17 @@ pub struct ControllerStatus {
     /// Replans the control loop refused for arriving after their switch time (it flies on
     /// with the plan it has; `controller::control_loop::LoopSettings::max_switch_delay`).
     pub refused_replans: u32,
+    /// The onboard visual-inertial estimate, when the controller flies on it: its health
+    /// (0: none, the flight controller's odometry is flown; 1 good, 2 degraded, 3 lost), the
+    /// position's σ [m], the time since the last camera fix taken [s] (NaN without one), and
+    /// the fixes taken and refused by its outlier gate, and the corners refused as false
+    /// detections.
+    pub estimate_sigma_m: f64,
+    pub estimate_blind_s: f64,
+    pub estimate_health: u32,
+    pub fixes_taken: u32,
+    pub fixes_rejected: u32,
+    pub corners_refused: u32,
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -193,11 +193,7 @@ pub fn run(args: &FlyArgs) -> Result<()> {
     );
     let vision = camera
         .filter(|_| args.vision)
-        .map(|camera| crate::fly_vision::VisionSetup {
-            camera,
-            imu: Default::default(),
-            vio: Default::default(),
-        });
+        .map(crate::fly_vision::VisionSetup::with_camera);
     let options = FlyOptions {
         sim: settings,
         baseline,

@@ -4,7 +4,7 @@
 //! measures the race against its plan. `flightd fly`, `flightd bench controller` and
 //! `flightd bench vision` fly this; only the recorder and the world are the lab's.
 
-use crate::fly_vision::{VisionLoop, VisionSetup, VisionState};
+use crate::fly_vision::{VisionSetup, VisionState, mount};
 use anyhow::{Context, Result};
 use controller::control_loop::{
     ControlLoop, FixedTrajectory, LoopSettings, Measured, MockClock, Tick, neutral_command,
@@ -172,6 +172,9 @@ pub fn fly_plan(
         options.period,
         v.thrust_max,
     );
+    if let Some(setup) = options.vision {
+        mount(&mut hal, setup, track, seed);
+    }
     let neutral = neutral_command(options.command);
     hal.handshake(&neutral, Duration::ZERO)?;
     let ground = hal.state().context("the simulator reports no state")?;
@@ -228,10 +231,8 @@ pub fn fly_plan(
             (outcome, None)
         }
         Some(setup) => {
-            let start = hal.sim.physics.state();
-            let filter = VisionLoop::new(setup, track, &start, v.gravity, seed);
             let window = (race_start, race_start + race.duration());
-            let mut state = VisionState::new(filter, options.period, window);
+            let mut state = VisionState::new(setup, track, &hal, window, seed);
             let outcome = runner.fly(&mut hal, &mut state, &mut FixedTrajectory, &mut recorder)?;
             (outcome, Some(state.report()))
         }

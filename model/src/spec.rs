@@ -160,6 +160,23 @@ named!(
     RotorThrusts = "rotor_thrusts"
 );
 
+/// What the controller flies on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StateSourceKind {
+    /// The flight controller's own estimate (ODOMETRY; the default).
+    Odometry,
+    /// The onboard visual-inertial estimate from the flight controller's IMU stream
+    /// (HIGHRES_IMU) and the gate detector's frames.
+    Vision,
+}
+
+named!(
+    StateSourceKind,
+    "state source",
+    Odometry = "odometry",
+    Vision = "vision"
+);
+
 /// Which perception objectives a plan carries (any combination; none is time-only).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Objectives {

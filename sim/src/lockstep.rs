@@ -4,8 +4,9 @@
 //! the same autopilot code as over MAVLink.
 
 use crate::Sim;
-use hal::messages::{ReportedState, Setpoint, px4};
+use hal::messages::{ImuSample, ReportedState, Setpoint, px4};
 use hal::{Command, FcMode, FlightController, Hal, HalError, LinkStatus};
+use ipc::detections::GateDetections;
 use mavlink::dialects::common::{MavCmd, MavResult};
 use std::cell::Cell;
 use std::time::Duration;
@@ -20,6 +21,10 @@ pub struct LockstepHal {
     offboard_engaged: bool,
     /// The mode the flight controller went to when it left offboard flight.
     taken_over: Cell<Option<FcMode>>,
+    /// The IMU reading of the last period, not yet taken.
+    imu: Option<ImuSample>,
+    /// Camera frames released and not yet taken.
+    frames: Vec<GateDetections>,
 }
 
 impl LockstepHal {
@@ -32,6 +37,16 @@ impl LockstepHal {
             tx_frames: 0,
             offboard_engaged: false,
             taken_over: Cell::new(None),
+            imu: None,
+            frames: Vec::new(),
+        }
+    }
+
+    /// The camera frames released since the last call (a mounted camera's), oldest first,
+    /// as a detector node would have published them by now.
+    pub fn take_detections(&mut self, take: &mut dyn FnMut(&GateDetections)) {
+        for f in self.frames.drain(..) {
+            take(&f);
         }
     }
 
@@ -123,7 +138,19 @@ impl Hal for LockstepHal {
         self.sim.fc.on_setpoint(sp, self.sim.time());
         self.tx_frames += 1;
         self.sim.advance(self.period);
+        self.imu = Some(ImuSample {
+            time: self.sim.time(),
+            specific_force: self.sim.imu_reading(),
+            rates: self.sim.reported_state().w,
+        });
+        self.sim.take_detections(&mut self.frames);
         Ok(())
+    }
+
+    fn imu_samples(&mut self, take: &mut dyn FnMut(ImuSample)) {
+        if let Some(s) = self.imu.take() {
+            take(s);
+        }
     }
 
     fn link(&self) -> LinkStatus {

@@ -24,12 +24,13 @@ mod summary;
 mod tests;
 
 pub use start::{Start, wait_for_start};
-pub use summary::FlightSummary;
+pub use summary::{EstimateSummary, FlightSummary};
 
 use crate::alloc_count::thread_allocations;
 use crate::control_loop::{Clock, ControlLoop, StateSource, Tick, TrajectorySource};
 use crate::mission::Mission;
 use crate::mpctc::Command as LawCommand;
+use crate::vision::{EstimateHealth, EstimateStatus, LostReason};
 use hal::messages::ReportedState;
 use hal::{FcMode, FlightController, HalError};
 use ipc::{GroundCommand, Phase};
@@ -102,6 +103,8 @@ pub struct StatusReport {
     pub deadline_misses: u64,
     pub held_commands: u64,
     pub refused_replans: u64,
+    /// The onboard estimate's health and books, when the runner flies on one.
+    pub estimate: Option<EstimateStatus>,
 }
 
 impl StatusReport {
@@ -125,6 +128,18 @@ impl StatusReport {
             phase: self.phase.into(),
             pid: std::process::id(),
             refused_replans: u32::try_from(self.refused_replans).unwrap_or(u32::MAX),
+            estimate_health: self.estimate.map_or(0, |e| u32::from(e.health.code())),
+            estimate_sigma_m: self.estimate.map_or(f64::NAN, |e| e.position_sigma_m),
+            estimate_blind_s: self.estimate.map_or(f64::NAN, |e| e.blind_s),
+            fixes_taken: self
+                .estimate
+                .map_or(0, |e| u32::try_from(e.fixes_taken).unwrap_or(u32::MAX)),
+            fixes_rejected: self
+                .estimate
+                .map_or(0, |e| u32::try_from(e.fixes_rejected).unwrap_or(u32::MAX)),
+            corners_refused: self
+                .estimate
+                .map_or(0, |e| u32::try_from(e.corners_refused).unwrap_or(u32::MAX)),
         }
     }
 }
@@ -169,6 +184,9 @@ pub enum Ending {
     TakenOver(FcMode),
     /// The supervisor stopped the flight (a lab tool's crash).
     Stopped,
+    /// The onboard estimate was lost: the race ended there and the flight controller
+    /// landed on its own estimate.
+    EstimateLost(LostReason),
 }
 
 /// The flight's outcome, beyond the loop's own books.
@@ -211,6 +229,8 @@ pub struct MissionRunner<C: Clock> {
     offered: FlownPlan,
     /// The vehicle's time of the latest state waited for (lockstep).
     vehicle_time: f64,
+    /// The state source's estimate after the latest tick (None: the flight controller's).
+    estimate: Option<EstimateStatus>,
 }
 
 impl<C: Clock> MissionRunner<C> {
@@ -231,6 +251,7 @@ impl<C: Clock> MissionRunner<C> {
             flown,
             offered: flown,
             vehicle_time: -1.0,
+            estimate: None,
         }
     }
 
@@ -270,6 +291,7 @@ impl<C: Clock> MissionRunner<C> {
             deadline_misses: s.deadline_misses,
             held_commands: s.held_commands,
             refused_replans: self.control.late_switches,
+            estimate: self.estimate,
         }
     }
 
@@ -373,6 +395,25 @@ impl<C: Clock> MissionRunner<C> {
                 ending = Ending::Stopped;
                 break;
             }
+            // A lost estimate is not flown on, not for one more tick towards a gate.
+            self.estimate = state.estimate();
+            if let Some(EstimateStatus {
+                health: EstimateHealth::Lost(reason),
+                position_sigma_m,
+                ..
+            }) = self.estimate
+            {
+                tracing::warn!(
+                    t = tick.t,
+                    sigma_m = position_sigma_m,
+                    "the vision estimate is lost ({}): ending the race, the flight controller lands",
+                    reason.describe()
+                );
+                let report = self.report(self.phase_at(tick.t), tick.law, tick.t, true);
+                supervisor.status(hal, &report);
+                ending = Ending::EstimateLost(reason);
+                break;
+            }
             // 5. At the status rate: the ground station's land command, then the report.
             if ticks_in_flight.is_multiple_of(every) {
                 if supervisor.command() == Some(GroundCommand::Land) {
@@ -398,7 +439,10 @@ impl<C: Clock> MissionRunner<C> {
         let loop_allocations =
             thread_allocations() - alloc_before - (replan_allocations - replan_before_first);
         let books = (ticks_in_flight, loop_allocations, replan_allocations);
-        if matches!(ending, Ending::Finished | Ending::LandCommand) {
+        if matches!(
+            ending,
+            Ending::Finished | Ending::LandCommand | Ending::EstimateLost(_)
+        ) {
             if ending == Ending::Finished {
                 tracing::info!("race finished; landing");
             }

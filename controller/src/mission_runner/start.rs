@@ -99,6 +99,7 @@ where
             deadline_misses: 0,
             held_commands: 0,
             refused_replans: 0,
+            estimate: None,
         };
         supervisor.status(hal, &report);
         if waited > Duration::from_secs(1) && !hal.link().armed {

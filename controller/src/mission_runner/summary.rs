@@ -41,6 +41,48 @@ pub struct FlightSummary {
     /// The flight controller left offboard mode in flight (a pilot's take-over or a
     /// failsafe) and the mode it went to: the controller stopped commanding there.
     pub taken_over: Option<String>,
+    /// What the controller flew on: `odometry` or `vision`.
+    pub state_source: String,
+    /// Vision: the estimate was lost in flight, and why (the race ended there and the flight
+    /// controller landed).
+    pub estimate_lost: Option<String>,
+    /// Vision: the estimate's books over the flight (the binary fills them in).
+    pub estimate: Option<EstimateSummary>,
+}
+
+/// The vision estimate's books of one flight (JSON field names are a contract).
+#[derive(Serialize, Debug, Default, Clone, PartialEq)]
+pub struct EstimateSummary {
+    pub camera_frames: u64,
+    pub fixes_taken: u64,
+    /// Fixes the filter's outlier gate refused.
+    pub fixes_rejected: u64,
+    /// Corners the fixes refused as false detections.
+    pub corners_refused: u64,
+    /// The longest stretch without a fix taken [s], and the largest position σ [m].
+    pub longest_blind_s: f64,
+    pub max_sigma_m: f64,
+    /// The learnt scale error of the thrust axis at the end (E_zz).
+    pub learnt_scale_z: f64,
+    /// Frames older than the estimate's history, or malformed.
+    pub frames_stale: u64,
+    pub frames_malformed: u64,
+}
+
+impl EstimateSummary {
+    pub fn of(s: &crate::vision::EstimateStatus) -> EstimateSummary {
+        EstimateSummary {
+            camera_frames: s.frames,
+            fixes_taken: s.fixes_taken,
+            fixes_rejected: s.fixes_rejected,
+            corners_refused: s.corners_refused,
+            longest_blind_s: s.longest_blind_s,
+            max_sigma_m: s.max_sigma_m,
+            learnt_scale_z: s.scale_z,
+            frames_stale: s.frames_stale,
+            frames_malformed: s.frames_malformed,
+        }
+    }
 }
 
 impl FlightSummary {
@@ -78,6 +120,12 @@ impl FlightSummary {
                 Ending::TakenOver(mode) => Some(format!("{mode:?}")),
                 _ => None,
             },
+            state_source: "odometry".into(),
+            estimate_lost: match &outcome.ending {
+                Ending::EstimateLost(reason) => Some(reason.describe().into()),
+                _ => None,
+            },
+            estimate: None,
         }
     }
 }

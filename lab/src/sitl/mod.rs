@@ -62,6 +62,32 @@ pub struct SimArgs {
     /// listens on 14550). Default: none, so that several flights can run at once.
     #[arg(long)]
     pub gcs_link: Option<String>,
+    /// Fly on the onboard visual-inertial estimate: the simulator mounts the configuration's
+    /// camera with a gate detector (publishing over iceoryx2) and gives its accelerometer
+    /// errors; the controller flies on the estimate from HIGHRES_IMU and the detections.
+    #[arg(long)]
+    pub vision: bool,
+    /// With `--vision`: the accelerometer's scale-factor and misalignment error (standard
+    /// deviation of each entry) and bias [m/s²].
+    #[arg(long, default_value_t = 0.005)]
+    pub imu_scale_sigma: f64,
+    #[arg(long, default_value_t = 0.1)]
+    pub imu_bias_sigma: f64,
+    /// With `--vision`: false detections per true one, and the probability of missing a
+    /// corner.
+    #[arg(long, default_value_t = 0.01)]
+    pub false_rate: f64,
+    #[arg(long, default_value_t = 0.05)]
+    pub miss_probability: f64,
+    /// With `--vision`: nearer gates' frames do not hide corners.
+    #[arg(long)]
+    pub no_occlusion: bool,
+    /// Fly this race (CSV from `flightd plan --out`) instead of asking the planner worker.
+    #[arg(long)]
+    pub race: Option<PathBuf>,
+    /// Print nothing (the caller reads the report).
+    #[arg(skip)]
+    pub quiet: bool,
 }
 
 /// The figures `flightd sim` prints (JSON field names are a contract).
@@ -125,6 +151,53 @@ pub struct SitlReport {
     /// whether stage 3 was asked for and the worker fell back to stage 2 (its log says why).
     pub planned_stage: String,
     pub stage3_fallback: bool,
+    /// What the controller flew on (`odometry`, `vision`); with vision, whether the estimate
+    /// was lost (the race ended and the flight controller landed), the estimate's books from
+    /// the controller, and its distance from the simulator's truth over the flight.
+    pub state_source: String,
+    pub estimate_lost: Option<String>,
+    pub estimate: Option<serde_json::Value>,
+    pub mean_estimate_err_m: Option<f64>,
+    pub max_estimate_err_m: Option<f64>,
+}
+
+/// The estimate's distance from the truth: `estimate.csv` (t, x, y, z, σ) against the
+/// simulator's `flight.csv` (t, x, y, z, ...), matched by time; (mean, max).
+fn estimate_error(estimate: &Path, truth: &Path) -> Option<(f64, f64)> {
+    let rows = |p: &Path| -> Option<Vec<(f64, nalgebra::Vector3<f64>)>> {
+        let text = std::fs::read_to_string(p).ok()?;
+        Some(
+            text.lines()
+                .skip(1)
+                .filter_map(|l| {
+                    let v: Vec<f64> = l
+                        .split(',')
+                        .take(4)
+                        .filter_map(|x| x.parse().ok())
+                        .collect();
+                    (v.len() == 4).then(|| (v[0], nalgebra::Vector3::new(v[1], v[2], v[3])))
+                })
+                .collect(),
+        )
+    };
+    let (est, truth) = (rows(estimate)?, rows(truth)?);
+    let (mut sum, mut max, mut n) = (0.0, 0.0f64, 0usize);
+    let mut j = 0;
+    for (t, p) in &est {
+        // The nearest row of the truth (its log's clock is offset by a physics step).
+        while j + 1 < truth.len() && (truth[j + 1].0 - t).abs() <= (truth[j].0 - t).abs() {
+            j += 1;
+        }
+        let Some((tt, pt)) = truth.get(j) else { break };
+        if (tt - t).abs() > 0.006 {
+            continue;
+        }
+        let e = (p - pt).norm();
+        sum += e;
+        max = max.max(e);
+        n += 1;
+    }
+    (n > 0).then(|| (sum / n as f64, max))
 }
 
 /// The objectives to plan for: the command line's, else the configuration's.
@@ -264,7 +337,8 @@ fn plan_with_worker(
     }
 }
 
-pub fn run(args: &SimArgs) -> Result<()> {
+/// The whole SITL flight through the processes; its report (printed unless `quiet`).
+pub fn fly(args: &SimArgs) -> Result<SitlReport> {
     args.plan.check()?;
     let cfg = config::load_daemon(&args.config)?;
     let dir = match &args.keep {
@@ -286,15 +360,25 @@ pub fn run(args: &SimArgs) -> Result<()> {
     let mut worker = Guard(Some(worker));
     let objectives = perception_of(args, &cfg);
     let full_model = args.stage.unwrap_or(cfg.stage) == Stage::Full;
-    let (traj, planned_stage) = plan_with_worker(
-        &instance,
-        cfg.mode,
-        objectives,
-        args,
-        full_model,
-        worker.0.as_mut().context("planner worker gone")?,
-        &worker_log,
-    )?;
+    let (traj, planned_stage) = match &args.race {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read {}", path.display()))?;
+            let traj = Trajectory::from_csv(&text)
+                .map_err(anyhow::Error::msg)
+                .with_context(|| format!("{}", path.display()))?;
+            (traj, if full_model || objectives.any() { 3 } else { 2 })
+        }
+        None => plan_with_worker(
+            &instance,
+            cfg.mode,
+            objectives,
+            args,
+            full_model,
+            worker.0.as_mut().context("planner worker gone")?,
+            &worker_log,
+        )?,
+    };
     let race = dir.join("race.csv");
     std::fs::write(&race, traj.to_csv())
         .with_context(|| format!("cannot write {}", race.display()))?;
@@ -325,6 +409,18 @@ pub fn run(args: &SimArgs) -> Result<()> {
     if let Some(gcs) = &args.gcs_link {
         sim.args(["--gcs", gcs]);
     }
+    if args.vision {
+        sim.arg("--camera")
+            .arg(&cfg.camera_path)
+            .args(["--ipc-instance", &instance, "--imu-errors"])
+            .args(["--imu-scale-sigma", &args.imu_scale_sigma.to_string()])
+            .args(["--imu-bias-sigma", &args.imu_bias_sigma.to_string()])
+            .args(["--false-rate", &args.false_rate.to_string()])
+            .args(["--miss-probability", &args.miss_probability.to_string()]);
+        if args.no_occlusion {
+            sim.arg("--no-occlusion");
+        }
+    }
     let sim = sim
         .stdout(Stdio::piped())
         .stderr(std::fs::File::create(&sim_log)?)
@@ -345,7 +441,16 @@ pub fn run(args: &SimArgs) -> Result<()> {
     if args.lockstep {
         ctl.arg("--lockstep");
     }
-    if !args.json {
+    let estimate_log = dir.join("estimate.csv");
+    if args.vision {
+        ctl.args(["--state-source", "vision"])
+            .arg("--estimate-log")
+            .arg(&estimate_log);
+    }
+    if args.race.is_some() {
+        ctl.arg("--trajectory").arg(&race);
+    }
+    if !args.json && !args.quiet {
         eprintln!(
             "flying {} ({:.2} s race) in {} SITL; logs in {}",
             cfg.track.name,
@@ -455,6 +560,10 @@ pub fn run(args: &SimArgs) -> Result<()> {
         f(&controller, "max_contour_err_m"),
     );
     let overruns = u(&controller, "compute_overruns");
+    let estimate_err = args
+        .vision
+        .then(|| estimate_error(&estimate_log, &flight_log))
+        .flatten();
     let report = SitlReport {
         gates_passed: u(&outcome, "gates_passed"),
         gates_total: u(&outcome, "gates_total"),
@@ -501,6 +610,11 @@ pub fn run(args: &SimArgs) -> Result<()> {
         )
         .uncertainty
         .mean,
+        state_source: if args.vision { "vision" } else { "odometry" }.into(),
+        estimate_lost: controller["estimate_lost"].as_str().map(String::from),
+        estimate: Some(controller["estimate"].clone()).filter(|v| !v.is_null()),
+        mean_estimate_err_m: estimate_err.map(|e| e.0),
+        max_estimate_err_m: estimate_err.map(|e| e.1),
     };
     // The flight's record for the user: plan, ground truth, and the picture of both.
     let picture = write_flight_record(&args.out, &cfg.track, &traj, &dir.join("flight.csv"), {
@@ -515,7 +629,8 @@ pub fn run(args: &SimArgs) -> Result<()> {
             args.out.display()
         );
     }
-    if args.json {
+    if args.quiet {
+    } else if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
         println!(
@@ -589,8 +704,19 @@ pub fn run(args: &SimArgs) -> Result<()> {
     if args.keep.is_none() && !failed {
         let _ = std::fs::remove_dir_all(&dir);
     }
-    if failed {
+    Ok(report)
+}
+
+/// `flightd sim`: fly, report, and exit 3 when the flight failed.
+pub fn run(args: &SimArgs) -> Result<()> {
+    let report = fly(args)?;
+    if failed(&report) {
         std::process::exit(3);
     }
     Ok(())
+}
+
+/// Not every gate, a crash, or not landed.
+pub fn failed(report: &SitlReport) -> bool {
+    report.crashed || report.gates_passed < report.gates_total || !report.landed
 }

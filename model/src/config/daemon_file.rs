@@ -2,7 +2,7 @@
 
 use super::span::KeyPath;
 use super::{ConfigError, Source, Validator, load_camera, load_track, load_vehicle, resolve};
-use crate::spec::{CommandKind, Mode, Objectives, SpecError, Stage};
+use crate::spec::{CommandKind, Mode, Objectives, SpecError, Stage, StateSourceKind};
 use crate::{Camera, Track, Vehicle};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
@@ -74,8 +74,38 @@ pub struct ControllerSettings {
     /// current PX4) or `rotor_thrusts` (per motor, for flight controllers that accept it)
     /// (default `rates`).
     pub command: CommandKind,
+    /// What the controller flies on: `odometry` (the flight controller's estimate) or
+    /// `vision` (the onboard visual-inertial estimate from HIGHRES_IMU and the gate
+    /// detector's frames) (default `odometry`).
+    pub state_source: StateSourceKind,
     /// The MPCTC weights, `[flightd.controller.weights]`.
     pub weights: TrackingWeights,
+    /// When the vision estimate degrades and when it is lost,
+    /// `[flightd.controller.vision]`.
+    pub vision: VisionHealth,
+}
+
+/// The vision estimate's health limits, `[flightd.controller.vision]`: a degraded estimate
+/// is flown and reported; a lost one ends the race, and the flight controller lands.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VisionHealth {
+    /// Position σ above which the estimate is degraded [m] (default 0.15).
+    pub degraded_sigma_m: f64,
+    /// Time without a camera fix after which it is degraded [s] (default 1).
+    pub degraded_blind_s: f64,
+    /// Position σ above which it is lost [m] (default 0.35).
+    pub lost_sigma_m: f64,
+}
+
+impl Default for VisionHealth {
+    fn default() -> Self {
+        VisionHealth {
+            degraded_sigma_m: 0.15,
+            degraded_blind_s: 1.0,
+            lost_sigma_m: 0.35,
+        }
+    }
 }
 
 /// The MPCTC's cost weights (paper eq. 60) and its clock pull,
@@ -127,7 +157,9 @@ impl Default for ControllerSettings {
             realtime: true,
             priority: 80,
             command: CommandKind::Rates,
+            state_source: StateSourceKind::Odometry,
             weights: TrackingWeights::default(),
+            vision: VisionHealth::default(),
         }
     }
 }
@@ -326,6 +358,26 @@ pub(crate) fn parse(source: &Source) -> Result<DaemonConfig, ConfigError> {
             format!("must be between 1 and 99, got {}", s.controller.priority),
         ));
     }
+    let vk = c.key("vision");
+    let vision = &s.controller.vision;
+    v.in_range(
+        &vk.key("degraded_sigma_m"),
+        vision.degraded_sigma_m,
+        0.01,
+        10.0,
+    )?;
+    v.in_range(
+        &vk.key("degraded_blind_s"),
+        vision.degraded_blind_s,
+        0.05,
+        60.0,
+    )?;
+    v.in_range(
+        &vk.key("lost_sigma_m"),
+        vision.lost_sigma_m,
+        vision.degraded_sigma_m,
+        10.0,
+    )?;
     let w = c.key("weights");
     let weights = &s.controller.weights;
     for (name, val) in [

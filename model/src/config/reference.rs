@@ -6,7 +6,7 @@
 
 use super::daemon_file::{
     ControllerSettings, GroundStationSettings, LinkSettings, SupervisorSettings, TrackingWeights,
-    default_mode, default_perception, default_stage,
+    VisionHealth, default_mode, default_perception, default_stage,
 };
 
 const SOURCE: &str = include_str!("daemon_file.rs");
@@ -129,6 +129,12 @@ fn generated() -> String {
         "TrackingWeights",
         "controller.weights.",
         table(TrackingWeights::default()),
+        &mut out,
+    );
+    rows(
+        "VisionHealth",
+        "controller.vision.",
+        table(VisionHealth::default()),
         &mut out,
     );
     rows(
