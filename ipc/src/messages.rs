@@ -266,7 +266,7 @@ impl ControllerStatus {
 }
 
 /// What the controller is doing, at 10 Hz, for the daemon and the ground station.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("flightd::ControllerStatus")]
 #[repr(C)]
 pub struct ControllerStatus {

@@ -70,6 +70,7 @@ struct Recorder {
     stop_at: Option<u64>,
     take_over_at: Option<u64>,
     max_error: f64,
+    estimate: Option<crate::vision::EstimateStatus>,
 }
 
 impl Supervisor<LockstepHal> for Recorder {
@@ -79,6 +80,7 @@ impl Supervisor<LockstepHal> for Recorder {
             .map(|(_, c)| c)
     }
     fn status(&mut self, _hal: &mut LockstepHal, report: &StatusReport) {
+        self.estimate = report.estimate.or(self.estimate);
         if self.phases.last() != Some(&report.phase) {
             self.phases.push(report.phase);
         }
@@ -340,4 +342,59 @@ fn the_race_start_waits_for_the_ground_station() {
     );
     assert_eq!(r.expect("waits"), Start::Disarmed("disarm command".into()));
     assert!(!hal.link().armed, "disarmed on the ground");
+}
+
+/// A camera that sees nothing: the estimate flies on its accelerometer alone.
+struct Blind;
+
+impl crate::vision::DetectionFeed<LockstepHal> for Blind {
+    fn frames(
+        &mut self,
+        _hal: &mut LockstepHal,
+        _take: &mut dyn FnMut(&ipc::detections::GateDetections),
+    ) {
+    }
+}
+
+#[test]
+fn a_lost_estimate_ends_the_race_and_the_flight_controller_lands() {
+    use crate::vision::{HealthSettings, LostReason, VioSettings, VisionSource};
+    let (mut hal, mut runner) = setup(CommandKind::Rates);
+    let gravity = hal.sim.physics.gravity();
+    hal.sim.set_imu(sim::imu::Imu::new(
+        sim::imu::ImuSettings::default(),
+        gravity,
+        3,
+    ));
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    let track = model::config::load_track(&dir.join("tracks/split_s.toml")).expect("a track");
+    let camera = model::config::load_camera(&dir.join("cameras/rpg.toml")).expect("a camera");
+    let mut source = VisionSource::new(
+        Blind,
+        camera,
+        &track,
+        VioSettings::default(),
+        HealthSettings::default(),
+        gravity,
+    );
+    let mut rec = Recorder::default();
+    let outcome = runner
+        .fly(&mut hal, &mut source, &mut FixedTrajectory, &mut rec)
+        .expect("flies");
+    assert_eq!(outcome.ending, Ending::EstimateLost(LostReason::Uncertain));
+    let planned = (runner.mission.trajectory.duration() / 0.01) as u64;
+    assert!(outcome.ticks_in_flight < planned, "ended early");
+    assert!(outcome.landed, "the flight controller landed");
+    assert!(hal.sim.physics.crash().is_none());
+    assert_eq!(rec.phases.last(), Some(&Phase::Landing));
+    // The last status before the landing said so.
+    let said = rec.estimate.expect("the status carried the estimate");
+    assert_eq!(
+        said.health,
+        crate::vision::EstimateHealth::Lost(LostReason::Uncertain)
+    );
+    assert!(said.position_sigma_m > HealthSettings::default().lost_sigma_m);
+    assert_eq!(said.fixes_taken, 0);
+    let summary = FlightSummary::of(&runner, &outcome);
+    assert_eq!(summary.estimate_lost.as_deref(), Some("too uncertain"));
 }

@@ -2,7 +2,8 @@
 //! transport, as the companion computer's component (MAV_COMP_ID_ONBOARD_COMPUTER by
 //! default). HEARTBEAT and SYS_STATUS at 1 Hz, ATTITUDE, LOCAL_POSITION_NED and
 //! NAMED_VALUE_FLOAT (`contour_m`, `solve_ms`, and `pos_unc_m`, the position uncertainty
-//! of eq. 48 where the vehicle is) at the telemetry rate from the controller's status,
+//! of eq. 48 where the vehicle is; with the vision estimate also `est_sig_m`, `est_blind`
+//! and `est_health`) at the telemetry rate from the controller's status,
 //! STATUSTEXT for events. Frames and quaternions leave our z-up world through
 //! `hal::frames`, the one place that knows NED.
 
@@ -148,11 +149,20 @@ impl GroundStation {
             &Vector3::from(s.position),
             &Vector3::from(s.velocity),
         ));
+        let estimate = super::estimate_health::values(s);
+        let with_estimate = if s.estimate_health == super::estimate_health::NONE {
+            0
+        } else {
+            estimate.len()
+        };
         for (name, value) in [
             ("contour_m", s.contour_error_m),
             ("solve_ms", s.solve_ms),
             ("pos_unc_m", position_uncertainty_m),
-        ] {
+        ]
+        .into_iter()
+        .chain(estimate.into_iter().take(with_estimate))
+        {
             self.send(&MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
                 time_boot_ms: boot_ms,
                 value: value as f32,

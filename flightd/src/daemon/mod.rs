@@ -6,6 +6,7 @@
 
 pub mod backoff;
 pub mod commands;
+pub mod estimate_health;
 pub mod ground;
 pub mod notify;
 pub mod router;

@@ -231,6 +231,12 @@ impl<'a> Supervision<'a> {
             self.flight.on_status(s.phase());
         }
         self.count_gates(&s);
+        let before = self
+            .last_status
+            .map_or(super::estimate_health::NONE, |l| l.estimate_health);
+        if let Some((severity, text)) = super::estimate_health::change_text(before, &s) {
+            self.ground.text(severity, &text);
+        }
         if self
             .last_status
             .is_some_and(|l| l.refused_replans < s.refused_replans)
