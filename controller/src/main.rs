@@ -307,7 +307,7 @@ fn run(cli: Cli) -> Result<()> {
     } else {
         RunnerSettings::default()
     };
-    let summary = if cli.lockstep {
+    let flown = if cli.lockstep {
         let control = ControlLoop::new(
             settings,
             MockClock::default(),
@@ -321,7 +321,7 @@ fn run(cli: Cli) -> Result<()> {
             &mut stack,
             plan_source.as_mut(),
             vision.as_mut().map(|(_, s)| s),
-        )?
+        )
     } else {
         let control = ControlLoop::new(
             settings,
@@ -336,16 +336,9 @@ fn run(cli: Cli) -> Result<()> {
             &mut stack,
             plan_source.as_mut(),
             vision.as_mut().map(|(_, s)| s),
-        )?
+        )
     };
-    let summary = FlightSummary {
-        realtime,
-        state_source: source_kind.name().into(),
-        estimate: vision
-            .as_ref()
-            .map(|(_, s)| EstimateSummary::of(&s.status())),
-        ..summary
-    };
+    // The estimate's log is kept for a failed flight too: that is when it is read.
     if let (Some(path), Some((_, source))) = (&cli.estimate_log, &vision) {
         let mut csv = String::from("t,x,y,z,sigma\n");
         for (t, p, sigma) in source.trace() {
@@ -357,6 +350,15 @@ fn run(cli: Cli) -> Result<()> {
         std::fs::write(path, csv)
             .with_context(|| format!("cannot write the estimate log {}", path.display()))?;
     }
+    let summary = flown?;
+    let summary = FlightSummary {
+        realtime,
+        state_source: source_kind.name().into(),
+        estimate: vision
+            .as_ref()
+            .map(|(_, s)| EstimateSummary::of(&s.status())),
+        ..summary
+    };
     if cli.json {
         println!("{}", serde_json::to_string(&summary)?);
     } else {

@@ -506,3 +506,60 @@ fn a_vehicle_heavier_than_its_model_is_replanned_for_in_flight_and_finishes_the_
     assert!(texts.iter().any(|t| t == "flying plan 2"), "{texts:?}");
     flight.assert_finished(&texts);
 }
+
+/// The daemon configured to fly on the vision estimate (`state_source = "vision"`) with a
+/// camera that detects nothing: the estimate's σ grows on the accelerometer alone until it is
+/// lost; the controller ends the race there and the flight controller lands; the ground
+/// station is told (STATUSTEXT and the `est_health` value), and no gate is flown into.
+#[test]
+fn a_lost_vision_estimate_is_reported_to_the_ground_and_the_vehicle_lands_untouched() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let instance = format!("test-vision-lost-{}", std::process::id());
+    let camera = tests::config("cameras/rpg.toml");
+    let mut flight = common::DaemonFlight::start_configured(
+        "vision-lost",
+        true,
+        true,
+        &[(
+            "command = \"rates\"",
+            "command = \"rates\"\nstate_source = \"vision\"",
+        )],
+        &[
+            "--camera",
+            camera.to_str().expect("a UTF-8 path"),
+            "--ipc-instance",
+            &instance,
+            "--imu-errors",
+            "--miss-probability",
+            "1",
+        ],
+    );
+    assert_eq!(flight.instance, instance);
+    let ground = flight.ground.try_clone().unwrap();
+    let mut texts = Vec::new();
+    let mut lost_value = false;
+    listen(&ground, &mut texts, |m, texts| {
+        if let MavMessage::NAMED_VALUE_FLOAT(v) = m
+            && v.name.to_str().unwrap_or("") == "est_health"
+            && v.value == 3.0
+        {
+            lost_value = true;
+        }
+        texts
+            .iter()
+            .any(|t| t.starts_with("flight finished") || t.starts_with("controller"))
+    });
+    eprintln!("{texts:?}");
+    assert!(
+        texts.iter().any(|t| t.starts_with("vision LOST")),
+        "{texts:?}"
+    );
+    assert!(lost_value, "est_health 3 never reached the ground station");
+    assert!(
+        texts.iter().any(|t| t == "flight finished: landed"),
+        "{texts:?}"
+    );
+    let outcome = flight.outcome();
+    assert_eq!(outcome["crashed"], false, "{outcome}");
+    assert!(outcome["gates_passed"].as_u64().unwrap() < 14, "{outcome}");
+}

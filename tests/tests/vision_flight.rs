@@ -1,6 +1,8 @@
 //! `flightd fly --vision`: the controller flies on a visual-inertial estimate (accelerometer
 //! and the gate corners the camera sees) instead of the simulator's measurement.
 
+mod common;
+use common::{assert_clean_race, sitl};
 use tests::flightd_json;
 
 fn fly_vision(extra: &[&str]) -> serde_json::Value {
@@ -51,5 +53,50 @@ fn the_pum_plan_keeps_the_estimate_tighter_than_the_time_optimal_plan() {
     assert!(
         vision(&pum, "max_estimate_err_m") < vision(&time_only, "max_estimate_err_m"),
         "{pum}\n{time_only}"
+    );
+}
+
+/// `flightd sim --vision`: the `sim` process's camera and detector publish over iceoryx2,
+/// the `controller` process flies on its visual-inertial estimate from HIGHRES_IMU and the
+/// detections; in lockstep the flight is a function of its seed.
+#[test]
+fn a_vision_flight_on_the_real_processes_repeats_exactly_for_its_seed() {
+    let args = [
+        "--lockstep",
+        "--vision",
+        "--perception",
+        "none",
+        "--stage",
+        "poly",
+        "--seed",
+        "4",
+        "--imu-scale-sigma",
+        "0.01",
+    ];
+    let (first, second) = (sitl(&args), sitl(&args));
+    assert_clean_race(&first);
+    assert_eq!(first["state_source"], "vision", "{first}");
+    for key in [
+        "estimate",
+        "gates_passed",
+        "flown_time_s",
+        "mean_contour_err_m",
+        "max_contour_err_m",
+        "mean_estimate_err_m",
+        "max_estimate_err_m",
+    ] {
+        assert_eq!(first[key], second[key], "{key}: {first}\n{second}");
+    }
+    let estimate = &first["estimate"];
+    let taken = estimate["fixes_taken"].as_f64().unwrap();
+    assert!(
+        taken > 0.5 * estimate["camera_frames"].as_f64().unwrap(),
+        "{first}"
+    );
+    // False detections are made (1% of the corners) and refused.
+    assert!(estimate["corners_refused"].as_u64().unwrap() > 0, "{first}");
+    assert!(
+        first["max_estimate_err_m"].as_f64().unwrap() < 0.5,
+        "{first}"
     );
 }

@@ -153,8 +153,11 @@ fn worst_corner(
 
 /// Each bearing f from the camera at x to corner c says (I − f fᵀ)(c − x) = 0: linear
 /// least squares in x, weighted by 1/(σ d)² (bearing noise is angular, so a far corner
-/// pins the position less). The first solve gives the distances for the second. The
-/// camera's position and the information matrix of the last solve.
+/// pins the position less); the first solve gives the distances for the second. That
+/// pseudo-linear solution is biased in depth at this noise (its weights are held fixed while
+/// x moves), so Gauss-Newton on the angles themselves, r = f × u(x) with u the unit vector
+/// to the corner, takes it to the maximum-likelihood point. The camera's position and the
+/// information matrix there.
 fn solve_bearings(
     observations: &[Observation],
     used: &[bool; MAX_OBSERVATIONS],
@@ -183,7 +186,34 @@ fn solve_bearings(
         x = Some(solved);
         information = a;
     }
-    Some((x?, information))
+    let mut x = x?;
+    for _ in 0..3 {
+        // ∂r/∂x = −[f]× (I − u uᵀ) / d.
+        let (mut h, mut g) = (Matrix3::zeros(), Vector3::zeros());
+        for (i, o) in observations.iter().enumerate() {
+            if !used[i] {
+                continue;
+            }
+            let f = bearing(o);
+            let to = o.corner - x;
+            let d = to.norm().max(1e-3);
+            let u = to / d;
+            let r = f.cross(&u);
+            let j = -crate::math::skew(&f) * (Matrix3::identity() - u * u.transpose()) / d;
+            h += j.transpose() * j;
+            g += j.transpose() * r;
+        }
+        let step = h.cholesky()?.solve(&(-g));
+        if !step.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        x += step;
+        information = h / (sigma * sigma);
+        if step.norm() < 1e-6 {
+            break;
+        }
+    }
+    Some((x, information))
 }
 
 /// The image a camera on the vehicle at `p` with attitude `q` takes of the `corners`
@@ -364,6 +394,33 @@ mod tests {
         assert!(
             wrong <= wrong_honest + 6,
             "{wrong} wrong fixes, {wrong_honest} honest ones"
+        );
+    }
+
+    /// Many frames of one gate 6 m ahead: the fixes' mean lies within a tenth of their
+    /// spread of the truth (a pseudo-linear solve alone is off in depth by half of it).
+    #[test]
+    fn fixes_of_a_far_gate_are_not_biased_in_depth() {
+        let camera = rpg();
+        let gate = square(Vector3::new(6.0, 0.0, 4.2));
+        let p = Vector3::new(0.0, 0.0, 1.0);
+        let mut rng = Rng::new(8);
+        let (mut sum, mut var, mut n) = (Vector3::zeros(), 0.0, 0);
+        for _ in 0..2000 {
+            let image = simulated_image(&camera, &gate, &p, &level(), &mut rng);
+            if let Some(fix) = fix_from_pixels(&camera, &image, &level()).fix {
+                sum += fix.position - p;
+                var += fix.covariance[(0, 0)];
+                n += 1;
+            }
+        }
+        assert!(n > 1900, "{n} fixes of 2000 frames");
+        let (mean, sigma) = (sum / n as f64, (var / n as f64).sqrt());
+        eprintln!("mean error {mean}, depth sigma {sigma}");
+        assert!(
+            mean.x.abs() < 0.1 * sigma,
+            "depth bias {} m, σ {sigma} m",
+            mean.x
         );
     }
 }
