@@ -43,6 +43,9 @@ pub struct BenchVisionArgs {
     /// The daemon configuration: vehicle, camera, track, controller.
     #[arg(long, default_value = "configs/flightd.toml")]
     pub config: PathBuf,
+    /// Fly this track instead of the configuration's.
+    #[arg(long)]
+    pub track: Option<PathBuf>,
     /// The picture of success rate against error level per plan.
     #[arg(long, default_value = "bench-vision.png")]
     pub plot: PathBuf,
@@ -102,9 +105,10 @@ pub fn run(args: &BenchVisionArgs) -> Result<()> {
             .all(|b| b.is_finite() && *b >= 0.0),
         "--scale, --bias, --false-rate and --miss-probability must be non-negative"
     );
-    let cfg = config::load_daemon(&args.config)?;
     let work = std::env::temp_dir().join(format!("flightd-bench-vision-{}", std::process::id()));
     std::fs::create_dir_all(&work)?;
+    let config_path = configuration(args, &work)?;
+    let cfg = config::load_daemon(&config_path)?;
     let mut rows = Vec::new();
     for &objectives in &args.perception {
         let spec = PlanSpec {
@@ -123,7 +127,7 @@ pub fn run(args: &BenchVisionArgs) -> Result<()> {
         for scale in levels {
             let mut reports = Vec::new();
             for seed in 1..=args.runs {
-                let r = fly_one(args, &race, &work, seed, scale)?;
+                let r = fly_one(args, &config_path, &race, &work, seed, scale)?;
                 eprintln!(
                     "{objectives} scale {scale:?} seed {seed}: {}/{} gates{}{}{}",
                     r.gates_passed,
@@ -155,9 +159,40 @@ pub fn run(args: &BenchVisionArgs) -> Result<()> {
     Ok(())
 }
 
+/// The configuration to fly: `--config`, or with `--track` a copy of it in `work` naming
+/// that track (and the configuration's other files by absolute path).
+fn configuration(args: &BenchVisionArgs, work: &Path) -> Result<PathBuf> {
+    let Some(track) = &args.track else {
+        return Ok(args.config.clone());
+    };
+    let track = track
+        .canonicalize()
+        .with_context(|| format!("no track {}", track.display()))?;
+    let text = std::fs::read_to_string(&args.config)
+        .with_context(|| format!("cannot read {}", args.config.display()))?;
+    let dir = args.config.parent().unwrap_or(Path::new("."));
+    let dir = dir.canonicalize().unwrap_or_else(|_| dir.to_path_buf());
+    let mut out = String::new();
+    for line in text.lines() {
+        let key = line.split('=').next().unwrap_or("").trim();
+        let value = line.split('"').nth(1);
+        let line = match (key, value) {
+            ("track", Some(_)) => format!("track = \"{}\"", track.display()),
+            ("vehicle" | "camera", Some(v)) => format!("{key} = \"{}\"", dir.join(v).display()),
+            _ => line.to_string(),
+        };
+        out.push_str(&line);
+        out.push('\n');
+    }
+    let copy = work.join("flightd.toml");
+    std::fs::write(&copy, out)?;
+    Ok(copy)
+}
+
 /// One lockstep SITL flight of `race` for `seed`: on vision at `scale`, or the control.
 fn fly_one(
     args: &BenchVisionArgs,
+    config: &Path,
     race: &Path,
     work: &Path,
     seed: u64,
@@ -166,7 +201,7 @@ fn fly_one(
     let mut argv: Vec<String> = vec![
         "sim".into(),
         "--config".into(),
-        args.config.display().to_string(),
+        config.display().to_string(),
         "--lockstep".into(),
         "--seed".into(),
         seed.to_string(),

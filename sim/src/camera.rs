@@ -294,7 +294,7 @@ frame_width = 0.3
         assert_eq!(seen_of(&all, 1), 4, "g2 in view without occlusion");
         assert_eq!(seen_of(&occluded, 0), 4);
         let hidden = 4 - seen_of(&occluded, 1);
-        assert!(hidden >= 1 && hidden < 4, "{hidden} of g2's corners hidden");
+        assert!((1..4).contains(&hidden), "{hidden} of g2's corners hidden");
         // Exactly the corners whose line of sight crosses g1's frame are missing.
         let g1 = SolidGate::new(&track.gates[0]);
         let pose = CameraPose::of_vehicle(&camera(), [p.x, p.y, p.z], [1.0, 0.0, 0.0, 0.0]);

@@ -67,6 +67,11 @@ pub struct EstimateSummary {
     /// Frames older than the estimate's history, or malformed.
     pub frames_stale: u64,
     pub frames_malformed: u64,
+    /// IMU readings refused (a gap, a time stamp ahead of the state), and readings and
+    /// frames beyond what one tick takes.
+    pub imu_rejected: u64,
+    pub imu_dropped: u64,
+    pub frames_dropped: u64,
 }
 
 impl EstimateSummary {
@@ -81,6 +86,9 @@ impl EstimateSummary {
             learnt_scale_z: s.scale_z,
             frames_stale: s.frames_stale,
             frames_malformed: s.frames_malformed,
+            imu_rejected: s.imu_rejected,
+            imu_dropped: s.imu_dropped,
+            frames_dropped: s.frames_dropped,
         }
     }
 }

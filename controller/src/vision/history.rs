@@ -9,6 +9,10 @@ use nalgebra::{Matrix3, Vector3, Vector4};
 /// Readings kept: 0.32 s at 100 Hz, well beyond a detector's latency.
 pub const DEPTH: usize = 32;
 
+/// How far past the newest reading a frame may be stamped and still be taken [s] (two
+/// readings at 100 Hz).
+pub const FUTURE_SLACK_S: f64 = 0.02;
+
 #[derive(Clone, Copy, Debug)]
 struct Record {
     /// The flight controller's clock [s].
@@ -75,8 +79,13 @@ impl History {
     }
 
     /// How many records back from the newest the one at or just before `t` is; `None` when
-    /// `t` is older than the history (or newer than the newest by more than a reading).
+    /// `t` is older than the history, or newer than the newest by more than
+    /// [`FUTURE_SLACK_S`] (a detector's clock ahead of the flight controller's: not a
+    /// measurement to extrapolate the estimate to).
     fn find(&self, t: f64) -> Option<usize> {
+        if t > self.latest_time() + FUTURE_SLACK_S {
+            return None;
+        }
         (0..self.len).find(|&back| self.records[self.index(back)].time <= t + 1e-6)
     }
 

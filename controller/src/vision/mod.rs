@@ -111,4 +111,9 @@ pub struct EstimateStatus {
     /// Frames older than the estimate's history, and frames that failed their checks.
     pub frames_stale: u64,
     pub frames_malformed: u64,
+    /// IMU readings refused (a gap or a time stamp ahead of the state), and readings and
+    /// frames beyond what one read takes (16 and 8).
+    pub imu_rejected: u64,
+    pub imu_dropped: u64,
+    pub frames_dropped: u64,
 }

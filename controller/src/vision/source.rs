@@ -22,6 +22,10 @@ use nalgebra::{Vector2, Vector3};
 pub trait DetectionFeed<H> {
     /// Every frame that arrived since the last call, oldest first.
     fn frames(&mut self, hal: &mut H, take: &mut dyn FnMut(&GateDetections));
+    /// Frames the feed refused as malformed so far.
+    fn malformed(&self) -> u64 {
+        0
+    }
 }
 
 /// The detector's frames over iceoryx2 (the flight process's feed).
@@ -38,6 +42,10 @@ impl<H> DetectionFeed<H> for IpcDetections {
             Ok(bad) => self.malformed += bad,
             Err(_) => self.errors += 1,
         }
+    }
+
+    fn malformed(&self) -> u64 {
+        self.malformed
     }
 }
 
@@ -64,9 +72,34 @@ impl CornerMap {
     }
 }
 
+/// A degraded estimate is good again below this share of the degraded limits.
+const RECOVER: f64 = 0.7;
+
+/// IMU readings further apart than this [s] are not integrated as one: a gap (or a bad time
+/// stamp) is the health's to judge, not a step of the filter.
+const MAX_IMU_GAP_S: f64 = 0.1;
+
 /// Estimate samples kept for the post-flight comparison with the truth (10 minutes at
 /// 10 Hz; later ones are not kept, so that the loop never allocates).
 const TRACE_CAPACITY: usize = 6000;
+
+/// The attitude at `t` between (t0, q0) and (t1, q1), the shorter way round.
+fn between(
+    t0: f64,
+    q0: &nalgebra::Vector4<f64>,
+    t1: f64,
+    q1: &nalgebra::Vector4<f64>,
+    t: f64,
+) -> nalgebra::Vector4<f64> {
+    let span = t1 - t0;
+    let w = if span > 0.0 {
+        ((t - t0) / span).clamp(0.0, 1.0)
+    } else {
+        1.0
+    };
+    let sign = if q0.dot(q1) < 0.0 { -1.0 } else { 1.0 };
+    (q0 * (1.0 - w) + q1 * (w * sign)).normalize()
+}
 
 /// The visual-inertial state source.
 pub struct VisionSource<F> {
@@ -85,6 +118,10 @@ pub struct VisionSource<F> {
     imu: [Option<ImuSample>; 16],
     frames: [Option<GateDetections>; 8],
     trace: Vec<(f64, Vector3<f64>, f64)>,
+    /// The flight controller's previous state (time, attitude): readings between it and the
+    /// newest take their attitude between the two.
+    previous: Option<(f64, nalgebra::Vector4<f64>)>,
+    feed_malformed: u64,
 }
 
 impl<F> VisionSource<F> {
@@ -114,6 +151,8 @@ impl<F> VisionSource<F> {
             imu: [None; 16],
             frames: [None; 8],
             trace: Vec::with_capacity(TRACE_CAPACITY),
+            previous: None,
+            feed_malformed: 0,
         }
     }
 
@@ -160,6 +199,12 @@ impl<F> VisionSource<F> {
             };
             n += 1;
         }
+        // A frame older than the last fix taken would replay the history from before that
+        // fix and erase it (a detector whose latency varies, a second publisher).
+        if frame.time_s <= self.last_fix_time {
+            self.status.frames_stale += 1;
+            return;
+        }
         let Some(q) = history.attitude_at(frame.time_s) else {
             self.status.frames_stale += 1;
             return;
@@ -172,9 +217,7 @@ impl<F> VisionSource<F> {
         match history.correct_at(&self.vio, frame.time_s, &fix.position, &fix.covariance) {
             Some(FixOutcome::Taken) => {
                 self.status.fixes_taken += 1;
-                if !(self.last_fix_time >= frame.time_s) {
-                    self.last_fix_time = frame.time_s;
-                }
+                self.last_fix_time = frame.time_s;
             }
             Some(FixOutcome::Rejected) => self.status.fixes_rejected += 1,
             None => self.status.frames_stale += 1,
@@ -195,7 +238,9 @@ impl<F> VisionSource<F> {
         self.status.scale_z = est.scale_error()[(2, 2)];
         self.status.longest_blind_s = self.status.longest_blind_s.max(self.status.blind_s);
         self.status.max_sigma_m = self.status.max_sigma_m.max(sigma);
-        let imu_silent = !(time - self.last_imu_time <= s.imu_timeout_s);
+        let imu_silent = (time - self.last_imu_time).partial_cmp(&s.imu_timeout_s)
+            != Some(std::cmp::Ordering::Less);
+        self.status.frames_malformed = self.feed_malformed;
         let lost = if !est.is_finite() {
             Some(LostReason::NonFinite)
         } else if imu_silent {
@@ -211,6 +256,14 @@ impl<F> VisionSource<F> {
             (EstimateHealth::Lost(r), _) => EstimateHealth::Lost(r),
             (_, Some(r)) => EstimateHealth::Lost(r),
             _ if sigma > s.degraded_sigma_m || self.status.blind_s > s.degraded_blind_s => {
+                EstimateHealth::Degraded
+            }
+            // Back to good only well inside the limits: no flapping (and no STATUSTEXT per
+            // fix) about the threshold.
+            (EstimateHealth::Degraded, None)
+                if sigma > RECOVER * s.degraded_sigma_m
+                    || self.status.blind_s > RECOVER * s.degraded_blind_s =>
+            {
                 EstimateHealth::Degraded
             }
             _ => EstimateHealth::Good,
@@ -237,46 +290,71 @@ impl<H: Hal, F: DetectionFeed<H>> StateSource<H> for VisionSource<F> {
             self.last_fix_time = measured.time;
         }
         let mut n = 0;
+        let mut dropped = 0;
         let slots = &mut self.imu;
         hal.imu_samples(&mut |s| {
             if n < slots.len() {
                 slots[n] = Some(s);
                 n += 1;
+            } else {
+                dropped += 1;
             }
         });
+        self.status.imu_dropped += dropped;
+        let (t0, q0) = self.previous.unwrap_or((measured.time, measured.q));
         if let Some(history) = &mut self.history {
             for sample in self.imu[..n].iter_mut().filter_map(Option::take) {
                 let dt = sample.time - self.last_imu_time;
-                if !(dt > 0.0) {
+                if dt.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
                     continue;
                 }
-                let q_before = history.latest_attitude();
+                if dt > MAX_IMU_GAP_S || sample.time > measured.time + MAX_IMU_GAP_S {
+                    self.status.imu_rejected += 1;
+                    continue;
+                }
+                // The attitude at the reading's time, between the last two states (the
+                // flight controller streams HIGHRES_IMU and ODOMETRY apart).
+                let q = between(t0, &q0, measured.time, &measured.q, sample.time);
                 let input = ImuInput {
                     accel: sample.specific_force,
-                    r_wb: midway(&q_before, &measured.q),
+                    r_wb: midway(&history.latest_attitude(), &q),
                     dt,
                 };
-                history.push(&self.vio, input, sample.time, measured.q);
+                history.push(&self.vio, input, sample.time, q);
                 self.last_imu_time = sample.time;
             }
         }
+        self.previous = Some((measured.time, measured.q));
         let mut m = 0;
+        let mut frames_dropped = 0;
         let frames = &mut self.frames;
         self.feed.frames(hal, &mut |f| {
             if m < frames.len() {
                 frames[m] = Some(*f);
                 m += 1;
+            } else {
+                frames_dropped += 1;
             }
         });
+        self.status.frames_dropped += frames_dropped;
+        self.feed_malformed = self.feed.malformed();
         for i in 0..m {
             if let Some(frame) = self.frames[i].take() {
                 self.take_frame(&frame);
             }
         }
         self.assess(measured.time);
-        let est = self.history.as_ref()?.latest();
+        // A lost estimate is not flown on: no state, and the loop holds its last command
+        // for the tick in which the runner ends the race.
+        if matches!(self.status.health, EstimateHealth::Lost(_)) {
+            return None;
+        }
+        let history = self.history.as_ref()?;
+        let est = history.latest();
+        // The estimate is at the newest reading; the state may be a little newer.
+        let ahead = (measured.time - history.latest_time()).clamp(0.0, MAX_IMU_GAP_S);
         Some(ReportedState {
-            p: est.position(),
+            p: est.position() + est.velocity() * ahead,
             v: est.velocity(),
             ..measured
         })

@@ -215,6 +215,12 @@ fn a_late_frame_corrects_the_instant_it_was_exposed() {
     late.correct_at(&vio, 0.05, &fix, &cov);
     assert!((late.latest().x - on_time.latest().x).norm() < 1e-12);
     assert!((late.latest().p - on_time.latest().p).norm() < 1e-12);
-    // A frame older than the history corrects nothing.
+    // A frame older than the history corrects nothing, nor one stamped ahead of the
+    // newest reading (a detector's clock ahead of the flight controller's).
     assert!(late.correct_at(&vio, -1.0, &fix, &cov).is_none());
+    assert!(late.correct_at(&vio, 0.5, &fix, &cov).is_none());
+    assert!(
+        late.correct_at(&vio, 0.11, &fix, &cov).is_some(),
+        "within the slack"
+    );
 }
