@@ -46,6 +46,10 @@ pub struct BenchVisionArgs {
     /// Fly this track instead of the configuration's.
     #[arg(long)]
     pub track: Option<PathBuf>,
+    /// Keep the plans (`race-PLAN.csv`) and every flight's logs (`PLAN-SCALE-SEED/`: the
+    /// processes' logs, the simulator's truth, the estimate) here.
+    #[arg(long)]
+    pub keep: Option<PathBuf>,
     /// The picture of success rate against error level per plan.
     #[arg(long, default_value = "bench-vision.png")]
     pub plot: PathBuf,
@@ -105,8 +109,10 @@ pub fn run(args: &BenchVisionArgs) -> Result<()> {
             .all(|b| b.is_finite() && *b >= 0.0),
         "--scale, --bias, --false-rate and --miss-probability must be non-negative"
     );
-    let work = std::env::temp_dir().join(format!("flightd-bench-vision-{}", std::process::id()));
-    std::fs::create_dir_all(&work)?;
+    let work = args.keep.clone().unwrap_or_else(|| {
+        std::env::temp_dir().join(format!("flightd-bench-vision-{}", std::process::id()))
+    });
+    std::fs::create_dir_all(&work).with_context(|| format!("cannot create {}", work.display()))?;
     let config_path = configuration(args, &work)?;
     let cfg = config::load_daemon(&config_path)?;
     let mut rows = Vec::new();
@@ -127,7 +133,13 @@ pub fn run(args: &BenchVisionArgs) -> Result<()> {
         for scale in levels {
             let mut reports = Vec::new();
             for seed in 1..=args.runs {
-                let r = fly_one(args, &config_path, &race, &work, seed, scale)?;
+                let logs = args.keep.as_ref().map(|k| {
+                    k.join(format!(
+                        "{objectives}-{}-{seed}",
+                        scale.map_or("odometry".into(), |s| format!("{s}"))
+                    ))
+                });
+                let r = fly_one(args, &config_path, &race, &work, seed, scale, logs)?;
                 eprintln!(
                     "{objectives} scale {scale:?} seed {seed}: {}/{} gates{}{}{}",
                     r.gates_passed,
@@ -147,7 +159,9 @@ pub fn run(args: &BenchVisionArgs) -> Result<()> {
             rows.push(row(args, objectives, scale, duration, &reports));
         }
     }
-    let _ = std::fs::remove_dir_all(&work);
+    if args.keep.is_none() {
+        let _ = std::fs::remove_dir_all(&work);
+    }
     if let Err(e) = plot_success(&args.plot, &rows) {
         eprintln!("bench vision: the picture {}: {e:#}", args.plot.display());
     }
@@ -197,6 +211,7 @@ fn fly_one(
     work: &Path,
     seed: u64,
     scale: Option<f64>,
+    logs: Option<PathBuf>,
 ) -> Result<crate::sitl::SitlReport> {
     let mut argv: Vec<String> = vec![
         "sim".into(),
@@ -228,6 +243,9 @@ fn fly_one(
         if args.no_occlusion {
             argv.push("--no-occlusion".into());
         }
+    }
+    if let Some(logs) = logs {
+        argv.extend(["--keep".to_string(), logs.display().to_string()]);
     }
     let mut sim = SimCommand::try_parse_from(&argv)?.args;
     sim.quiet = true;
