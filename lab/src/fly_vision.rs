@@ -119,6 +119,11 @@ impl VisionState {
         }
     }
 
+    /// The estimate's books, as the controller process reports them.
+    pub fn status(&self) -> EstimateStatus {
+        self.source.status()
+    }
+
     pub fn report(&self) -> EstimateReport {
         let s = self.source.status();
         EstimateReport {

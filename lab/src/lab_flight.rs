@@ -234,7 +234,7 @@ pub fn fly_plan(
             let window = (race_start, race_start + race.duration());
             let mut state = VisionState::new(setup, track, &hal, window, seed);
             let outcome = runner.fly(&mut hal, &mut state, &mut FixedTrajectory, &mut recorder)?;
-            (outcome, Some(state.report()))
+            (outcome, Some((state.report(), state.status())))
         }
     };
     // A crash stops the flight (`Ending::Stopped`) without its landing.
@@ -258,8 +258,15 @@ pub fn fly_plan(
         min_frame_clearance_m: recorder.clearance,
         estimated_mass_kg: mass,
         estimated_drag_scale: drag_scale,
-        vision,
-        flight: FlightSummary::of(&runner, &outcome),
+        vision: vision.as_ref().map(|(report, _)| report.clone()),
+        flight: match &vision {
+            Some((_, status)) => FlightSummary {
+                state_source: "vision".into(),
+                estimate: Some(controller::mission_runner::EstimateSummary::of(status)),
+                ..FlightSummary::of(&runner, &outcome)
+            },
+            None => FlightSummary::of(&runner, &outcome),
+        },
     };
     Ok(LabFlight {
         report,

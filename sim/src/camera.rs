@@ -116,7 +116,7 @@ impl CameraSim {
             rng: Rng::new(seed ^ 0x0ca3_e7a5),
             frame: 0,
             next_exposure: 0.0,
-            pending: VecDeque::new(),
+            pending: VecDeque::with_capacity(16),
         }
     }
 

@@ -38,7 +38,7 @@ impl LockstepHal {
             offboard_engaged: false,
             taken_over: Cell::new(None),
             imu: None,
-            frames: Vec::new(),
+            frames: Vec::with_capacity(16),
         }
     }
 

@@ -122,7 +122,8 @@ impl Sim {
             imu: None,
             imu_sum: (Vector3::zeros(), 0.0),
             camera: None,
-            detections: Vec::new(),
+            // Room for a few frames: a lockstep flight's loop allocates nothing for them.
+            detections: Vec::with_capacity(16),
         };
         sim.sample_report();
         sim

@@ -31,7 +31,9 @@ fn a_vision_flight_repeats_exactly_for_its_seed() {
 }
 
 /// The PUM plan keeps gates in view: more camera fixes, a shorter blind stretch and a
-/// tighter estimate than the time-optimal plan on the same seed, and both fly the track.
+/// tighter estimate than the time-optimal plan on the same seed, and flies the track (the
+/// time-optimal plan, blind for most of a second at a time, may touch a frame: half of its
+/// flights do in `bench vision`).
 #[test]
 fn the_pum_plan_keeps_the_estimate_tighter_than_the_time_optimal_plan() {
     let time_only = fly_vision(&["--stage", "full", "--seed", "1"]);
@@ -41,10 +43,9 @@ fn the_pum_plan_keeps_the_estimate_tighter_than_the_time_optimal_plan() {
             / r["vision"]["camera_frames"].as_f64().unwrap()
     };
     let vision = |r: &serde_json::Value, key: &str| r["vision"][key].as_f64().unwrap();
-    for r in [&time_only, &pum] {
-        assert_eq!(r["gates_passed"], 14, "{r}");
-        assert_eq!(r["crashed"], false, "{r}");
-    }
+    assert_eq!(pum["gates_passed"], 14, "{pum}");
+    assert_eq!(pum["crashed"], false, "{pum}");
+    assert_eq!(pum["flight"]["state_source"], "vision", "{pum}");
     assert!(fixes(&pum) > fixes(&time_only) + 0.2, "{pum}\n{time_only}");
     assert!(
         vision(&pum, "longest_blind_s") < 0.5 * vision(&time_only, "longest_blind_s"),
