@@ -234,9 +234,7 @@ impl<'a> Supervision<'a> {
         let before = self
             .last_status
             .map_or(super::estimate_health::NONE, |l| l.estimate_health);
-        if let Some((severity, text)) = super::estimate_health::change_text(before, &s) {
-            self.ground.text(severity, &text);
-        }
+        let health_changed = super::estimate_health::change_text(before, &s);
         if self
             .last_status
             .is_some_and(|l| l.refused_replans < s.refused_replans)
@@ -262,6 +260,12 @@ impl<'a> Supervision<'a> {
         self.replan_on_error(&s)?;
         self.replan_for_mass(&s)?;
         self.last_status = Some(s);
+        // A change of the estimate's health goes out at once, text and values, not at the
+        // next telemetry tick (a lost estimate's landing may be over by then in lockstep).
+        if let Some((severity, text)) = health_changed {
+            self.ground.text(severity, &text);
+            self.on_telemetry();
+        }
         Ok(())
     }
 
