@@ -82,7 +82,8 @@ struct Cli {
     /// `--ipc-instance`, else `flightd`).
     #[arg(long)]
     detections_instance: Option<String>,
-    /// Vision: write the estimate (time, position, σ; 10 Hz) as CSV here at the end.
+    /// Vision: write the estimate (time, position, σ; 10 Hz) as CSV here at the end, and its
+    /// books (the summary's `estimate`) as JSON beside it (`.json`), for a failed flight too.
     #[arg(long)]
     estimate_log: Option<PathBuf>,
     /// Die with the parent process (for supervisors and tests).
@@ -349,6 +350,11 @@ fn run(cli: Cli) -> Result<()> {
         }
         std::fs::write(path, csv)
             .with_context(|| format!("cannot write the estimate log {}", path.display()))?;
+        // The estimate's books beside it: a failed flight prints no summary.
+        let books = serde_json::to_string(&EstimateSummary::of(&source.status()))?;
+        let books_path = path.with_extension("json");
+        std::fs::write(&books_path, books)
+            .with_context(|| format!("cannot write {}", books_path.display()))?;
     }
     let summary = flown?;
     let summary = FlightSummary {

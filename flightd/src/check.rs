@@ -36,7 +36,7 @@ pub fn summary(file: &ConfigFile) -> String {
             t.polyline_length()
         ),
         ConfigFile::Daemon(d) => format!(
-            "daemon: vehicle \"{}\", camera \"{}\", track \"{}\", mode {}, perception {}, flight controller at {}, ground station at {}",
+            "daemon: vehicle \"{}\", camera \"{}\", track \"{}\", mode {}, perception {}, flying on {}, flight controller at {}, ground station at {}",
             d.vehicle.name,
             d.camera.name,
             d.track.name,
@@ -45,6 +45,7 @@ pub fn summary(file: &ConfigFile) -> String {
                 model::track::Mode::Togt => "togt",
             },
             d.perception,
+            d.controller.state_source.name(),
             d.link.address,
             d.ground_station.address
         ),

@@ -406,42 +406,38 @@ impl MavlinkHal {
         Ok(())
     }
 
-    /// Ask for HIGHRES_IMU at `imu_rate_hz`, when asked to (SET_MESSAGE_INTERVAL, as for
-    /// ODOMETRY; a refusal is logged, the estimate's health shows the rest).
-    fn request_imu_rate(&mut self) {
-        const HIGHRES_IMU_ID: f32 = 105.0;
-        if self.settings.imu_rate_hz <= 0.0 {
-            return;
-        }
-        let interval_us = (1e6 / self.settings.imu_rate_hz) as f32;
+    /// Ask for message `id` at `hz` (SET_MESSAGE_INTERVAL). A flight controller that
+    /// refuses is logged, not fatal: what arrives decides (the measured state rate, the
+    /// estimate's health).
+    fn request_interval(&mut self, id: u32, hz: f64, what: &str) {
+        let interval_us = (1e6 / hz) as f32;
         if let Err(e) = self.command(
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            [HIGHRES_IMU_ID, interval_us, 0.0, 0.0, 0.0, 0.0, 0.0],
-            "the HIGHRES_IMU rate",
+            [id as f32, interval_us, 0.0, 0.0, 0.0, 0.0, 0.0],
+            what,
             Duration::from_secs(2),
         ) {
             tracing::warn!("{e}");
         }
     }
 
-    /// Ask for ODOMETRY at `state_rate_hz` (SET_MESSAGE_INTERVAL). A flight controller that
-    /// refuses is not fatal here: the measured rate decides.
+    /// Ask for HIGHRES_IMU at `imu_rate_hz`, when asked to.
+    fn request_imu_rate(&mut self) {
+        const HIGHRES_IMU_ID: u32 = 105;
+        if self.settings.imu_rate_hz > 0.0 {
+            let hz = self.settings.imu_rate_hz;
+            self.request_interval(HIGHRES_IMU_ID, hz, "the HIGHRES_IMU rate");
+        }
+    }
+
+    /// Ask for ODOMETRY at `state_rate_hz`, at least a fifth above what the controller needs.
     fn request_state_rate(&mut self) -> f64 {
-        const ODOMETRY_ID: f32 = 331.0;
-        // At least a fifth above what the controller needs.
+        const ODOMETRY_ID: u32 = 331;
         let asked_hz = self
             .settings
             .state_rate_hz
             .max(1.2 * self.settings.min_state_rate_hz);
-        let interval_us = (1e6 / asked_hz) as f32;
-        if let Err(e) = self.command(
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            [ODOMETRY_ID, interval_us, 0.0, 0.0, 0.0, 0.0, 0.0],
-            "the ODOMETRY rate",
-            Duration::from_secs(2),
-        ) {
-            tracing::warn!("{e}");
-        }
+        self.request_interval(ODOMETRY_ID, asked_hz, "the ODOMETRY rate");
         asked_hz
     }
 

@@ -29,14 +29,8 @@ pub struct BenchVisionArgs {
     /// Standard deviation of the accelerometer's bias [m/s²].
     #[arg(long, default_value_t = 0.1)]
     pub bias: f64,
-    /// False detections per true one, and the probability of missing a corner.
-    #[arg(long, default_value_t = 0.01)]
-    pub false_rate: f64,
-    #[arg(long, default_value_t = 0.05)]
-    pub miss_probability: f64,
-    /// Nearer gates' frames do not hide corners.
-    #[arg(long)]
-    pub no_occlusion: bool,
+    #[command(flatten)]
+    pub detector: crate::sitl::DetectorArgs,
     /// The plans to compare, comma-separated (`none` is the time-optimal baseline).
     #[arg(long, value_delimiter = ',', default_values_t = [Objectives::NONE, "pum".parse::<Objectives>().unwrap_or_default()])]
     pub perception: Vec<Objectives>,
@@ -105,7 +99,11 @@ pub fn run(args: &BenchVisionArgs) -> Result<()> {
     anyhow::ensure!(
         args.scale
             .iter()
-            .chain([&args.bias, &args.false_rate, &args.miss_probability])
+            .chain([
+                &args.bias,
+                &args.detector.false_rate,
+                &args.detector.miss_probability
+            ])
             .all(|b| b.is_finite() && *b >= 0.0),
         "--scale, --bias, --false-rate and --miss-probability must be non-negative"
     );
@@ -233,16 +231,10 @@ fn fly_one(
                 &scale.to_string(),
                 "--imu-bias-sigma",
                 &args.bias.to_string(),
-                "--false-rate",
-                &args.false_rate.to_string(),
-                "--miss-probability",
-                &args.miss_probability.to_string(),
             ]
             .map(String::from),
         );
-        if args.no_occlusion {
-            argv.push("--no-occlusion".into());
-        }
+        argv.extend(args.detector.flags());
     }
     if let Some(logs) = logs {
         argv.extend(["--keep".to_string(), logs.display().to_string()]);
@@ -277,8 +269,8 @@ fn row(
         vision: scale.is_some(),
         scale_sigma: scale,
         bias_sigma_m_s2: args.bias,
-        false_rate: args.false_rate,
-        occlusion: !args.no_occlusion,
+        false_rate: args.detector.false_rate,
+        occlusion: !args.detector.no_occlusion,
         runs: reports.len() as u64,
         successes: reports.iter().filter(|r| !crate::sitl::failed(r)).count() as u64,
         crashes: reports.iter().filter(|r| r.crashed).count() as u64,
@@ -307,8 +299,12 @@ fn print_table(args: &BenchVisionArgs, track: &str, rows: &[Row]) {
     println!(
         "{track} (configured vehicle and camera, TOGT, stage 3) on the real processes in lockstep: accelerometer bias {} m/s², {} false detections per true one, occlusion {}; {} seeds per row; medians",
         args.bias,
-        args.false_rate,
-        if args.no_occlusion { "off" } else { "on" },
+        args.detector.false_rate,
+        if args.detector.no_occlusion {
+            "off"
+        } else {
+            "on"
+        },
         args.runs
     );
     println!(

@@ -73,21 +73,44 @@ pub struct SimArgs {
     pub imu_scale_sigma: f64,
     #[arg(long, default_value_t = 0.1)]
     pub imu_bias_sigma: f64,
-    /// With `--vision`: false detections per true one, and the probability of missing a
-    /// corner.
-    #[arg(long, default_value_t = 0.01)]
-    pub false_rate: f64,
-    #[arg(long, default_value_t = 0.05)]
-    pub miss_probability: f64,
-    /// With `--vision`: nearer gates' frames do not hide corners.
-    #[arg(long)]
-    pub no_occlusion: bool,
+    /// With `--vision`: the gate detector's errors.
+    #[command(flatten)]
+    pub detector: DetectorArgs,
     /// Fly this race (CSV from `flightd plan --out`) instead of asking the planner worker.
     #[arg(long)]
     pub race: Option<PathBuf>,
     /// Print nothing (the caller reads the report).
     #[arg(skip)]
     pub quiet: bool,
+}
+
+/// The simulated gate detector's errors (`sim`'s flags of the same names).
+#[derive(clap::Args, Debug, Clone)]
+pub struct DetectorArgs {
+    /// False detections per true one, and the probability of missing a corner.
+    #[arg(long, default_value_t = 0.01)]
+    pub false_rate: f64,
+    #[arg(long, default_value_t = 0.05)]
+    pub miss_probability: f64,
+    /// Nearer gates' frames do not hide corners.
+    #[arg(long)]
+    pub no_occlusion: bool,
+}
+
+impl DetectorArgs {
+    /// The flags that give `sim` (or `flightd sim`) these errors.
+    pub fn flags(&self) -> Vec<String> {
+        let mut out = vec![
+            "--false-rate".to_string(),
+            self.false_rate.to_string(),
+            "--miss-probability".to_string(),
+            self.miss_probability.to_string(),
+        ];
+        if self.no_occlusion {
+            out.push("--no-occlusion".into());
+        }
+        out
+    }
 }
 
 /// The figures `flightd sim` prints (JSON field names are a contract).
@@ -415,11 +438,7 @@ pub fn fly(args: &SimArgs) -> Result<SitlReport> {
             .args(["--ipc-instance", &instance, "--imu-errors"])
             .args(["--imu-scale-sigma", &args.imu_scale_sigma.to_string()])
             .args(["--imu-bias-sigma", &args.imu_bias_sigma.to_string()])
-            .args(["--false-rate", &args.false_rate.to_string()])
-            .args(["--miss-probability", &args.miss_probability.to_string()]);
-        if args.no_occlusion {
-            sim.arg("--no-occlusion");
-        }
+            .args(args.detector.flags());
     }
     let sim = sim
         .stdout(Stdio::piped())
@@ -612,7 +631,13 @@ pub fn fly(args: &SimArgs) -> Result<SitlReport> {
         .mean,
         state_source: if args.vision { "vision" } else { "odometry" }.into(),
         estimate_lost: controller["estimate_lost"].as_str().map(String::from),
-        estimate: Some(controller["estimate"].clone()).filter(|v| !v.is_null()),
+        // A failed controller printed no summary; its estimate's books are beside its log.
+        estimate: Some(controller["estimate"].clone())
+            .filter(|v| !v.is_null())
+            .or_else(|| {
+                let text = std::fs::read_to_string(estimate_log.with_extension("json")).ok()?;
+                serde_json::from_str(&text).ok()
+            }),
         mean_estimate_err_m: estimate_err.map(|e| e.0),
         max_estimate_err_m: estimate_err.map(|e| e.1),
     };
