@@ -265,6 +265,15 @@ impl ControllerStatus {
     }
 }
 
+/// The codes of [`ControllerStatus::estimate_health`].
+pub mod estimate_health {
+    /// No estimate of the controller's: it flies on the flight controller's odometry.
+    pub const NONE: u32 = 0;
+    pub const GOOD: u32 = 1;
+    pub const DEGRADED: u32 = 2;
+    pub const LOST: u32 = 3;
+}
+
 /// What the controller is doing, at 10 Hz, for the daemon and the ground station.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("flightd::ControllerStatus")]

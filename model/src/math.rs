@@ -42,6 +42,15 @@ pub fn d_rotate_transpose_dq(q: &Vector4<f64>, a: &Vector3<f64>) -> Matrix3x4<f6
 }
 
 /// Hamilton product `p ⊗ r` of quaternions stored as `[w, x, y, z]`.
+/// The attitude a share `w` of the way from `a` to `b` (normalised linear interpolation, the
+/// shorter way round: q and −q are one attitude); `a` when the blend vanishes.
+pub fn quat_nlerp(a: &Vector4<f64>, b: &Vector4<f64>, w: f64) -> Vector4<f64> {
+    let sign = if a.dot(b) < 0.0 { -1.0 } else { 1.0 };
+    let q = a * (1.0 - w) + b * (w * sign);
+    let n = q.norm();
+    if n > 0.0 { q / n } else { *a }
+}
+
 pub fn quat_mul(p: &Vector4<f64>, r: &Vector4<f64>) -> Vector4<f64> {
     let a = Quaternion::new(p[0], p[1], p[2], p[3]);
     let b = Quaternion::new(r[0], r[1], r[2], r[3]);

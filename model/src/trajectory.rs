@@ -78,18 +78,10 @@ impl Trajectory {
         let i = (u.floor() as usize).min(n - 2);
         let w = u - i as f64;
         let (a, b) = (&self.samples[i], &self.samples[i + 1]);
-        let (xa, mut xb) = (a.state.to_vector(), b.state.to_vector());
-        // q and −q are one attitude: blend the representatives on the same side.
-        if xa.fixed_rows::<4>(3).dot(&xb.fixed_rows::<4>(3)) < 0.0 {
-            let neg = -xb.fixed_rows::<4>(3).into_owned();
-            xb.fixed_rows_mut::<4>(3).copy_from(&neg);
-        }
+        let (xa, xb) = (a.state.to_vector(), b.state.to_vector());
         let mut x = xa * (1.0 - w) + xb * w;
-        let qn = x.fixed_rows::<4>(3).norm();
-        if qn > 0.0 {
-            let q = x.fixed_rows::<4>(3) / qn;
-            x.fixed_rows_mut::<4>(3).copy_from(&q);
-        }
+        let q = crate::math::quat_nlerp(&a.state.q, &b.state.q, w);
+        x.fixed_rows_mut::<4>(3).copy_from(&q);
         Some(TrajectorySample {
             t: a.t + w * (b.t - a.t),
             state: State::from_vector(&x),

@@ -128,7 +128,9 @@ impl StatusReport {
             phase: self.phase.into(),
             pid: std::process::id(),
             refused_replans: u32::try_from(self.refused_replans).unwrap_or(u32::MAX),
-            estimate_health: self.estimate.map_or(0, |e| u32::from(e.health.code())),
+            estimate_health: self
+                .estimate
+                .map_or(ipc::estimate_health::NONE, |e| e.health.code()),
             estimate_sigma_m: self.estimate.map_or(f64::NAN, |e| e.position_sigma_m),
             estimate_blind_s: self.estimate.map_or(f64::NAN, |e| e.blind_s),
             fixes_taken: self

@@ -4,6 +4,7 @@
 //! readings since are applied again. Fixed size (a ring), allocated once.
 
 use super::filter::{Estimate, FixOutcome, ImuInput, Vio};
+use model::math::quat_nlerp;
 use nalgebra::{Matrix3, Vector3, Vector4};
 
 /// Readings kept: 0.32 s at 100 Hz, well beyond a detector's latency.
@@ -99,19 +100,7 @@ impl History {
             return Some(before.q);
         }
         let after = &self.records[self.index(back - 1)];
-        let span = after.time - before.time;
-        let w = if span > 0.0 {
-            ((t - before.time) / span).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
-        // The shorter way round.
-        let sign = if before.q.dot(&after.q) < 0.0 {
-            -1.0
-        } else {
-            1.0
-        };
-        Some((before.q * (1.0 - w) + after.q * (w * sign)).normalize())
+        Some(between((before.time, &before.q), (after.time, &after.q), t))
     }
 
     /// Correct the estimate at `t` with a fix and apply the readings since again; `None` when
@@ -143,8 +132,23 @@ impl History {
     }
 }
 
-/// The attitude half-way between `a` and `b` (the interval's middle).
+/// The attitude at `t` between the attitudes `q0` at `t0` and `q1` at `t1` (the later one
+/// when they share a time).
+pub fn between(
+    (t0, q0): (f64, &Vector4<f64>),
+    (t1, q1): (f64, &Vector4<f64>),
+    t: f64,
+) -> Vector4<f64> {
+    let span = t1 - t0;
+    let w = if span > 0.0 {
+        ((t - t0) / span).clamp(0.0, 1.0)
+    } else {
+        1.0
+    };
+    quat_nlerp(q0, q1, w)
+}
+
+/// The attitude half-way between `a` and `b` (the interval's middle), as a rotation.
 pub fn midway(a: &Vector4<f64>, b: &Vector4<f64>) -> Matrix3<f64> {
-    let sign = if a.dot(b) < 0.0 { -1.0 } else { 1.0 };
-    model::math::rotation(&(a + b * sign).normalize())
+    model::math::rotation(&quat_nlerp(a, b, 0.5))
 }

@@ -52,12 +52,12 @@ pub enum EstimateHealth {
 }
 
 impl EstimateHealth {
-    /// The status message's code: 1 good, 2 degraded, 3 lost (0: no estimate of ours).
-    pub fn code(self) -> u8 {
+    /// The status message's code (`ipc::estimate_health`).
+    pub fn code(self) -> u32 {
         match self {
-            EstimateHealth::Good => 1,
-            EstimateHealth::Degraded => 2,
-            EstimateHealth::Lost(_) => 3,
+            EstimateHealth::Good => ipc::estimate_health::GOOD,
+            EstimateHealth::Degraded => ipc::estimate_health::DEGRADED,
+            EstimateHealth::Lost(_) => ipc::estimate_health::LOST,
         }
     }
 }

@@ -6,7 +6,7 @@
 //! the detector has published since, each at its exposure's time.
 
 use super::filter::{Estimate, FixOutcome, ImuInput, Vio, VioSettings};
-use super::history::{History, midway};
+use super::history::{History, between, midway};
 use super::{EstimateHealth, EstimateStatus, HealthSettings, LostReason};
 use crate::control_loop::StateSource;
 use hal::Hal;
@@ -82,24 +82,6 @@ const MAX_IMU_GAP_S: f64 = 0.1;
 /// Estimate samples kept for the post-flight comparison with the truth (10 minutes at
 /// 10 Hz; later ones are not kept, so that the loop never allocates).
 const TRACE_CAPACITY: usize = 6000;
-
-/// The attitude at `t` between (t0, q0) and (t1, q1), the shorter way round.
-fn between(
-    t0: f64,
-    q0: &nalgebra::Vector4<f64>,
-    t1: f64,
-    q1: &nalgebra::Vector4<f64>,
-    t: f64,
-) -> nalgebra::Vector4<f64> {
-    let span = t1 - t0;
-    let w = if span > 0.0 {
-        ((t - t0) / span).clamp(0.0, 1.0)
-    } else {
-        1.0
-    };
-    let sign = if q0.dot(q1) < 0.0 { -1.0 } else { 1.0 };
-    (q0 * (1.0 - w) + q1 * (w * sign)).normalize()
-}
 
 /// The visual-inertial state source.
 pub struct VisionSource<F> {
@@ -314,7 +296,7 @@ impl<H: Hal, F: DetectionFeed<H>> StateSource<H> for VisionSource<F> {
                 }
                 // The attitude at the reading's time, between the last two states (the
                 // flight controller streams HIGHRES_IMU and ODOMETRY apart).
-                let q = between(t0, &q0, measured.time, &measured.q, sample.time);
+                let q = between((t0, &q0), (measured.time, &measured.q), sample.time);
                 let input = ImuInput {
                     accel: sample.specific_force,
                     r_wb: midway(&history.latest_attitude(), &q),

@@ -4,11 +4,7 @@
 
 use mavlink::dialects::common::MavSeverity;
 
-/// The health codes of `ipc::ControllerStatus::estimate_health`.
-pub const NONE: u32 = 0;
-pub const GOOD: u32 = 1;
-pub const DEGRADED: u32 = 2;
-pub const LOST: u32 = 3;
+pub use ipc::estimate_health::{DEGRADED, GOOD, LOST, NONE};
 
 /// The STATUSTEXT for a change of health from `before` to the status `s`'s (one STATUSTEXT:
 /// at most 50 characters); `None` when nothing changed or there is no estimate.

@@ -184,25 +184,27 @@ pub struct SitlReport {
     pub max_estimate_err_m: Option<f64>,
 }
 
+/// The (t, x, y, z) leading each row of a CSV log with a header (the simulator's
+/// `flight.csv`, the controller's `estimate.csv`); rows that do not parse are skipped.
+fn positions(csv: &str) -> Vec<(f64, nalgebra::Vector3<f64>)> {
+    csv.lines()
+        .skip(1)
+        .filter_map(|line| {
+            let v: Vec<f64> = line
+                .split(',')
+                .take(4)
+                .map(|x| x.parse().unwrap_or(f64::NAN))
+                .collect();
+            (v.len() == 4 && v.iter().all(|x| x.is_finite()))
+                .then(|| (v[0], nalgebra::Vector3::new(v[1], v[2], v[3])))
+        })
+        .collect()
+}
+
 /// The estimate's distance from the truth: `estimate.csv` (t, x, y, z, σ) against the
 /// simulator's `flight.csv` (t, x, y, z, ...), matched by time; (mean, max).
 fn estimate_error(estimate: &Path, truth: &Path) -> Option<(f64, f64)> {
-    let rows = |p: &Path| -> Option<Vec<(f64, nalgebra::Vector3<f64>)>> {
-        let text = std::fs::read_to_string(p).ok()?;
-        Some(
-            text.lines()
-                .skip(1)
-                .filter_map(|l| {
-                    let v: Vec<f64> = l
-                        .split(',')
-                        .take(4)
-                        .filter_map(|x| x.parse().ok())
-                        .collect();
-                    (v.len() == 4).then(|| (v[0], nalgebra::Vector3::new(v[1], v[2], v[3])))
-                })
-                .collect(),
-        )
-    };
+    let rows = |p: &Path| std::fs::read_to_string(p).ok().map(|text| positions(&text));
     let (est, truth) = (rows(estimate)?, rows(truth)?);
     let (mut sum, mut max, mut n) = (0.0, 0.0f64, 0usize);
     let mut j = 0;
@@ -282,17 +284,7 @@ fn write_flight_record(
         )
     })?;
     std::fs::write(out.join("flight.csv"), &csv)?;
-    let mut flown = Vec::new();
-    for line in csv.lines().skip(1) {
-        let v: Vec<f64> = line
-            .split(',')
-            .take(4)
-            .map(|x| x.parse().unwrap_or(f64::NAN))
-            .collect();
-        if v.len() == 4 && v.iter().all(|x| x.is_finite()) {
-            flown.push((v[0], nalgebra::Vector3::new(v[1], v[2], v[3])));
-        }
-    }
+    let flown = positions(&csv);
     let png = out.join("flight.png");
     crate::plot::planned_vs_flown(
         &png,
