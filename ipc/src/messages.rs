@@ -7,11 +7,11 @@ use model::state::{NU, NX};
 use model::trajectory::{Trajectory, TrajectorySample};
 
 /// Bumped whenever a payload's layout or meaning changes.
-pub const PROTOCOL_VERSION: u32 = 7;
+pub const PROTOCOL_VERSION: u32 = 8;
 
 // The layouts every process relies on (8-byte fields first, no padding): a field added,
 // removed or moved changes a size here, and `PROTOCOL_VERSION` must change with it.
-const _: () = assert!(std::mem::size_of::<PlanRequest>() == 64);
+const _: () = assert!(std::mem::size_of::<PlanRequest>() == 80);
 const _: () = assert!(std::mem::size_of::<ControllerStatus>() == 208);
 
 /// Samples one trajectory message holds: 60 s at the controller's 100 Hz (several laps).
@@ -67,6 +67,10 @@ pub struct PlanRequest {
     /// The vehicle's mass to plan for [kg]; 0: the configured vehicle's. A replan for the
     /// mass the controller measured in flight (within half to twice the configured one).
     pub mass_kg: f64,
+    /// Stage 3's wall-clock budget [s] in a time-only plan and in a perception plan (`[flightd]
+    /// stage3_time_limit_s`, `perception_time_limit_s`); past it stage 2's plan is flown.
+    pub stage3_time_limit_s: f64,
+    pub perception_time_limit_s: f64,
     pub version: u32,
     /// `model::spec::Mode` (towp 0, togt 1): read with [`PlanRequest::mode`].
     pub mode: u8,
@@ -369,6 +373,8 @@ impl PlanRequest {
             replan_of: 0,
             from_time_s: 0.0,
             mass_kg: 0.0,
+            stage3_time_limit_s: model::spec::DEFAULT_STAGE3_TIME_LIMIT_S,
+            perception_time_limit_s: model::spec::DEFAULT_PERCEPTION_TIME_LIMIT_S,
             version: PROTOCOL_VERSION,
             mode: mode.to_u8(),
             profile: profile as u8,
@@ -382,6 +388,15 @@ impl PlanRequest {
         PlanRequest {
             perception: objectives.bits() as u8,
             full_model: u8::from(stage == Stage::Full),
+            ..self
+        }
+    }
+
+    /// The same request with stage 3's time limits [s] (time-only, perception).
+    pub fn with_time_limits(self, stage3_s: f64, perception_s: f64) -> PlanRequest {
+        PlanRequest {
+            stage3_time_limit_s: stage3_s,
+            perception_time_limit_s: perception_s,
             ..self
         }
     }
@@ -435,10 +450,14 @@ impl PlanRequest {
             && self.dt > 0.0
             && self.dt <= 1.0
             && self.from_time_s.is_finite()
-            && (0.0..f64::INFINITY).contains(&self.mass_kg);
+            && (0.0..f64::INFINITY).contains(&self.mass_kg)
+            && self.stage3_time_limit_s > 0.0
+            && self.stage3_time_limit_s.is_finite()
+            && self.perception_time_limit_s > 0.0
+            && self.perception_time_limit_s.is_finite();
         if !in_range {
             return Err(MessageError::Malformed(
-                "margin, clearance, dt or mass out of range",
+                "margin, clearance, dt, mass or time limits out of range",
             ));
         }
         Ok(())

@@ -17,10 +17,29 @@ pub struct BenchPlanArgs {
     /// Print one JSON array instead of a table.
     #[arg(long)]
     pub json: bool,
-    /// Instead of the reference tracks, plan this many seeded random tracks (5–20 gates of
-    /// random shape, size and orientation) with the RPG vehicle in TOGT mode.
+    /// Instead of the reference tracks, plan this many seeded random tracks (seeds 0 to
+    /// N-1) of each `--style`, in each `--mode`, with `--vehicle`.
     #[arg(long)]
     pub random: Option<usize>,
+    /// With --random: the track generators, comma-separated: `classic` (5-20 polygon gates,
+    /// gentle turns; the tracks stage 3 was tuned on) and `mixed` (polygons, tunnels and
+    /// balls, 6-15 gates, turns up to 180°, 3-20 m apart, heights 0.5-6 m, some 2 laps).
+    #[arg(long, value_delimiter = ',', default_value = "classic")]
+    pub style: Vec<model::track_gen::TrackStyle>,
+    /// With --random: the first seed (the tracks are seeds S to S+N-1), to plan one track
+    /// of a run again (`RUST_LOG=planner_worker=debug` narrates each attempt).
+    #[arg(long, default_value_t = 0)]
+    pub first_seed: u64,
+    /// With --random and --stage full: stage 3's wall-clock budget per plan [s] (default 8,
+    /// as a flight's).
+    #[arg(long)]
+    pub time_limit: Option<f64>,
+    /// With --random: the modes, comma-separated (`togt`, `towp`).
+    #[arg(long, value_delimiter = ',', default_value = "togt")]
+    pub mode: Vec<Mode>,
+    /// With --random: the vehicle file.
+    #[arg(long, default_value = "configs/vehicles/cpc.toml")]
+    pub vehicle: std::path::PathBuf,
     /// `poly` (stages 1-2, baseline stage 1 alone) or `full` (stages 1-3, baseline stages
     /// 1-2 of the same run).
     #[arg(long, default_value = "poly")]
@@ -108,71 +127,30 @@ fn scaling(runs: usize, json: bool) -> Result<()> {
     Ok(())
 }
 
-fn random_tracks(n: usize, json: bool, three: bool) -> Result<()> {
-    let v = config::load_vehicle(Path::new("configs/vehicles/rpg.toml"))?;
-    let settings = PolySettings::default();
-    let (mut ok, mut times, mut failures) = (0usize, Vec::new(), Vec::new());
-    let (mut slower, mut retried) = (0usize, 0usize);
-    let first_margin = planner_worker::full::race::RaceSettings::default().rate_margin;
-    for seed in 0..n as u64 {
-        let gates = 5 + (seed as usize % 16);
-        let track = model::track_gen::random_track(seed, gates);
-        let t0 = std::time::Instant::now();
-        if three {
-            // Stage 3 converged (and was verified and taken), and never longer than stage 2.
-            match stage3(&v, &track, model::track::Mode::Togt)? {
-                None => failures.push(format!("seed {seed} ({gates} gates): stages 1-2 failed")),
-                Some((_, full)) => {
-                    if full.total_time > full.stage2_time + 1e-9 {
-                        slower += 1;
-                    }
-                    // The checked solve kept a wider rate margin: the rate retry ran.
-                    if full.rate_margin > first_margin + 1e-12 {
-                        retried += 1;
-                    }
-                    match full.fallback {
-                        None => ok += 1,
-                        Some(why) => failures.push(format!("seed {seed} ({gates} gates): {why}")),
-                    }
-                }
-            }
-        } else {
-            match planner_worker::poly::planner::plan(
-                &v,
-                &track,
-                model::track::Mode::Togt,
-                &settings,
-            ) {
-                Ok(_) => ok += 1,
-                Err(e) => failures.push(format!("seed {seed} ({gates} gates): {e}")),
-            }
-        }
-        times.push(t0.elapsed().as_secs_f64());
+/// `--random N`: one row per generator and mode; JSON: one object per row and line.
+fn random_tracks(args: &BenchPlanArgs, n: usize) -> Result<()> {
+    let v = config::load_vehicle(&args.vehicle)?;
+    let vehicle_name = args
+        .vehicle
+        .file_stem()
+        .map_or_else(|| "vehicle".into(), |s| s.to_string_lossy().into_owned());
+    let three = args.stage == model::spec::Stage::Full;
+    let mut full = planner_worker::full::FullSettings::default();
+    if let Some(t) = args.time_limit {
+        anyhow::ensure!(
+            t.is_finite() && t > 0.0,
+            "--time-limit must be a positive number of seconds, got {t}"
+        );
+        full.solver.time_limit = Some(t);
     }
-    if three && !json {
-        println!("stage 3: {slower} of {n} results longer than their stage-2 warm start");
-        println!(
-            "stage 3: {retried} of {n} solved again with a wider rate margin (the rate retry)"
-        );
-    }
-    times.sort_by(|a, b| a.total_cmp(b));
-    let pick = |q: f64| times[((times.len() - 1) as f64 * q).round() as usize];
-    if json {
-        println!(
-            "{}",
-            serde_json::json!({ "tracks": n, "converged": ok, "compute_min_s": pick(0.0), "compute_median_s": pick(0.5), "compute_max_s": pick(1.0), "failures": failures, "stage3_longer_than_stage2": three.then_some(slower), "rate_retries": three.then_some(retried) })
-        );
-    } else {
-        println!("random tracks (RPG, TOGT, 5-20 gates): {ok} of {n} planned within the limits");
-        println!(
-            "computation: min {:.3} s, median {:.3} s, p90 {:.3} s, max {:.3} s",
-            pick(0.0),
-            pick(0.5),
-            pick(0.9),
-            pick(1.0)
-        );
-        for f in &failures {
-            println!("  {f}");
+    for &style in &args.style {
+        for &mode in &args.mode {
+            let row = crate::bench_random::run_case(&v, &vehicle_name, style, mode, args.first_seed..args.first_seed + n as u64, three.then_some(&full));
+            if args.json {
+                println!("{}", serde_json::to_string(&row)?);
+            } else {
+                crate::bench_random::print_row(&row, style);
+            }
         }
     }
     Ok(())
@@ -214,7 +192,7 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
     anyhow::ensure!(args.runs >= 1, "--runs must be at least 1");
     if let Some(n) = args.random {
         anyhow::ensure!(n >= 1, "--random must be at least 1");
-        return random_tracks(n, args.json, args.stage == model::spec::Stage::Full);
+        return random_tracks(args, n);
     }
     if args.scaling {
         return scaling(args.runs, args.json);

@@ -7,6 +7,7 @@
 mod bench;
 mod bench_controller;
 mod bench_perception;
+mod bench_random;
 mod bench_router;
 mod bench_vision;
 mod evaluate;

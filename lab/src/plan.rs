@@ -47,6 +47,10 @@ pub struct PlanArgs {
     /// la-fov-pum (needs --camera and --stage full).
     #[arg(long, default_value = "none")]
     pub perception: Objectives,
+    /// Stage 3's wall-clock budget [s]; past it the stage-2 plan is returned with the status
+    /// `time_limit` (default 8 for a time-only plan, 60 with perception objectives).
+    #[arg(long)]
+    pub time_limit: Option<f64>,
     /// Write the perception pictures into this folder (needs --camera).
     #[arg(long)]
     pub plot: Option<PathBuf>,
@@ -116,6 +120,10 @@ pub struct PlanReport {
     pub iterations: usize,
     pub escalations: usize,
     pub segment_durations_s: Vec<f64>,
+    /// When stages 1–2's first attempt failed: the recovery that planned it, and what the
+    /// first attempt said (absent otherwise).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recovery: Option<String>,
     /// Stage 3 only: the solver's iterations are in `iterations`; these are added.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub max_defect_m: Option<f64>,
@@ -166,6 +174,7 @@ pub fn plan_and_report(
         iterations: result.stage1.iterations + result.stage2.iterations,
         escalations: result.escalations,
         segment_durations_s: result.stage2.segment_durations(),
+        recovery: result.recovery.as_ref().map(ToString::to_string),
         max_defect_m: None,
         stage2_time_s: None,
         nodes: None,
@@ -291,6 +300,14 @@ pub fn run(args: &PlanArgs) -> Result<()> {
             if let Some(h) = args.warm_start_heading {
                 settings.warm_start_heading = (h > 0.0).then_some(h);
             }
+            if let Some(t) = args.time_limit {
+                anyhow::ensure!(
+                    t.is_finite() && t > 0.0,
+                    "--time-limit must be a positive number of seconds, got {t}"
+                );
+                settings.solver.time_limit = Some(t);
+                settings.perception_time_limit = Some(t);
+            }
             let request = camera.as_ref().map(|camera| PerceptionRequest {
                 camera,
                 objectives: args.perception,
@@ -345,6 +362,9 @@ pub fn run(args: &PlanArgs) -> Result<()> {
             100.0 * report.peak_rate_frac
         );
         println!("status            {}", report.status);
+        if let Some(r) = &report.recovery {
+            println!("stages 1-2        planned by the recovery {r}");
+        }
         if let Some(d) = report.max_defect_m {
             println!(
                 "stage 3           {} nodes, largest node defect {d:.1e} m (stage 2: {:.3} s)",

@@ -119,6 +119,12 @@ impl TryFrom<u8> for Mode {
 pub const DEFAULT_MARGIN: f64 = 0.08;
 /// Default clearance from gate frames beyond the collision radius [m].
 pub const DEFAULT_GATE_CLEARANCE: f64 = 0.1;
+/// Default wall-clock budget of stage 3 in a time-only plan [s]: the issue-22 bound on its
+/// computation; past it the verified stage-2 plan is returned, with status `time_limit`.
+pub const DEFAULT_STAGE3_TIME_LIMIT_S: f64 = 8.0;
+/// ... and in a perception plan [s] (they took 2.7-10.9 s on split_s, and up to 3.5x the
+/// time-only plan of the same track).
+pub const DEFAULT_PERCEPTION_TIME_LIMIT_S: f64 = 60.0;
 
 /// How far the planner goes for a time-only race flown from the track's start (perception
 /// objectives always plan with stage 3; replans in flight always with stage 2).

@@ -14,9 +14,10 @@ use model::track::TrackState;
 use model::track::{Mode, Track};
 use model::trajectory::Trajectory;
 
-pub use model::spec::{DEFAULT_GATE_CLEARANCE, DEFAULT_MARGIN};
-/// Wall-clock budget of a perception plan's stage 3 in the worker [s].
-pub const STAGE3_TIME_LIMIT_S: f64 = 120.0;
+pub use model::spec::{
+    DEFAULT_GATE_CLEARANCE, DEFAULT_MARGIN, DEFAULT_PERCEPTION_TIME_LIMIT_S,
+    DEFAULT_STAGE3_TIME_LIMIT_S,
+};
 
 /// The configured vehicle with the mass a plan request asks for (0: its own): a replan for
 /// the mass the controller measured in flight. Only the mass changes (the rotors, their
@@ -47,6 +48,10 @@ pub struct FlightPlanSettings {
     pub gate_clearance: f64,
     /// Output sample spacing [s] (default 0.01: the controller's rate).
     pub dt: f64,
+    /// Stage 3's wall-clock budget in a time-only plan (default 8 s) and in a perception
+    /// plan (default 60 s) [s]; past it the stage-2 plan is flown, with the status.
+    pub stage3_time_limit_s: f64,
+    pub perception_time_limit_s: f64,
     pub poly: PolySettings,
 }
 
@@ -56,6 +61,8 @@ impl Default for FlightPlanSettings {
             margin: DEFAULT_MARGIN,
             gate_clearance: DEFAULT_GATE_CLEARANCE,
             dt: 0.01,
+            stage3_time_limit_s: DEFAULT_STAGE3_TIME_LIMIT_S,
+            perception_time_limit_s: DEFAULT_PERCEPTION_TIME_LIMIT_S,
             poly: PolySettings::default(),
         }
     }
@@ -156,12 +163,13 @@ fn plan_perception_for_flight(
     };
     let cleared = track.with_frame_clearance(planning.collision_radius);
     let landmarks = track.landmarks();
-    // Bounded: stage 3 stops after two minutes (checked at each iteration, after stages 1–2
+    // Bounded: stage 3 stops at its time limit (checked at each iteration, after stages 1–2
     // took their seconds); a newer request cancels it, as it does stages 1–2.
     let base = crate::full::FullSettings {
         output_dt: settings.dt,
+        perception_time_limit: Some(settings.perception_time_limit_s),
         solver: crate::full::IpmSettings {
-            time_limit: Some(STAGE3_TIME_LIMIT_S),
+            time_limit: Some(settings.stage3_time_limit_s),
             cancel: settings
                 .poly
                 .lbfgs
@@ -244,6 +252,9 @@ fn plan_poly_for_flight(
             ..settings.poly.clone()
         },
     )?;
+    if let Some(how) = &planned.recovery {
+        tracing::warn!("stages 1-2 planned {} by a recovery: {how}", track.name);
+    }
     let set_gates = cleared
         .traversal_sets(mode, planning.collision_radius)
         .map_err(|(gate, e)| PlanError::Gate {

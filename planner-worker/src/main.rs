@@ -120,6 +120,8 @@ fn start(
         margin: request.margin,
         gate_clearance: request.gate_clearance,
         dt: request.dt,
+        stage3_time_limit_s: request.stage3_time_limit_s,
+        perception_time_limit_s: request.perception_time_limit_s,
         poly,
     };
     let previous = match request.replan_of {

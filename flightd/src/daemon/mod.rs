@@ -209,6 +209,10 @@ fn plan_request(cfg: &DaemonConfig, id: u64) -> PlanRequest {
         model::spec::DEFAULT_GATE_CLEARANCE,
     )
     .planning(cfg.stage, cfg.perception)
+    .with_time_limits(
+        cfg.planner.stage3_time_limit_s,
+        cfg.planner.perception_time_limit_s,
+    )
 }
 
 /// Replan the rest of the flown plan from its state `replan_switch_ahead_s` from now.

@@ -304,6 +304,7 @@ fn plan_with_worker(
     objectives: planner_worker::perception::Objectives,
     args: &SimArgs,
     full_model: bool,
+    planner: &model::config::PlannerSettings,
     worker: &mut Child,
     log: &Path,
 ) -> Result<(Trajectory, u32)> {
@@ -319,7 +320,8 @@ fn plan_with_worker(
         args.plan.margin,
         args.plan.gate_clearance,
     )
-    .planning(stage, objectives);
+    .planning(stage, objectives)
+    .with_time_limits(planner.stage3_time_limit_s, planner.perception_time_limit_s);
     ipc::send_request(&requests, request)?;
     // A perception plan (stage 3) may take the worker its whole budget of two minutes.
     let deadline = Instant::now() + Duration::from_secs(240);
@@ -390,6 +392,7 @@ pub fn fly(args: &SimArgs) -> Result<SitlReport> {
             objectives,
             args,
             full_model,
+            &cfg.planner,
             worker.0.as_mut().context("planner worker gone")?,
             &worker_log,
         )?,

@@ -38,6 +38,8 @@ pub(super) struct Section {
     #[serde(default = "default_stage")]
     stage: String,
     #[serde(default)]
+    planner: PlannerSettings,
+    #[serde(default)]
     controller: ControllerSettings,
     #[serde(default)]
     link: LinkSettings,
@@ -57,6 +59,26 @@ pub(super) fn default_perception() -> String {
 
 pub(super) fn default_stage() -> String {
     "full".into()
+}
+
+/// The planner worker's budgets, `[flightd.planner]`.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlannerSettings {
+    /// Stage 3's wall-clock budget in a time-only plan, 0.1–600 s: past it the verified
+    /// stage-2 plan is flown, and the worker's log names the status `time_limit` (default 8).
+    pub stage3_time_limit_s: f64,
+    /// ... in a perception plan, 0.1–600 s (default 60).
+    pub perception_time_limit_s: f64,
+}
+
+impl Default for PlannerSettings {
+    fn default() -> Self {
+        PlannerSettings {
+            stage3_time_limit_s: crate::spec::DEFAULT_STAGE3_TIME_LIMIT_S,
+            perception_time_limit_s: crate::spec::DEFAULT_PERCEPTION_TIME_LIMIT_S,
+        }
+    }
 }
 
 /// Controller loop settings, `[flightd.controller]`.
@@ -286,6 +308,7 @@ pub struct DaemonConfig {
     pub perception: Objectives,
     /// `[flightd] stage` (default `full`).
     pub stage: Stage,
+    pub planner: PlannerSettings,
     pub controller: ControllerSettings,
     pub link: LinkSettings,
     pub ground_station: GroundStationSettings,
@@ -350,6 +373,19 @@ pub(crate) fn parse(source: &Source) -> Result<DaemonConfig, ConfigError> {
         .stage
         .parse()
         .map_err(|e: SpecError| v.fail(&root.key("stage"), e.to_string()))?;
+    let p = root.key("planner");
+    v.in_range(
+        &p.key("stage3_time_limit_s"),
+        s.planner.stage3_time_limit_s,
+        0.1,
+        600.0,
+    )?;
+    v.in_range(
+        &p.key("perception_time_limit_s"),
+        s.planner.perception_time_limit_s,
+        0.1,
+        600.0,
+    )?;
     let c = root.key("controller");
     v.in_range(&c.key("rate_hz"), s.controller.rate_hz, 10.0, 1000.0)?;
     if !(1..=99).contains(&s.controller.priority) {
@@ -470,6 +506,7 @@ pub(crate) fn parse(source: &Source) -> Result<DaemonConfig, ConfigError> {
         mode,
         perception,
         stage,
+        planner: s.planner,
         controller: s.controller,
         link: s.link,
         ground_station: s.ground_station,

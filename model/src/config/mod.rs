@@ -16,7 +16,7 @@ mod vehicle_file;
 
 pub use daemon_file::{
     ControllerSettings, DaemonConfig, GroundStationSettings, LinkSettings, SupervisorSettings,
-    TrackingWeights, VisionHealth,
+    PlannerSettings, TrackingWeights, VisionHealth,
 };
 use span::{KeyPath, line_col, locate, path_at};
 pub use track_file::shape_vertices;

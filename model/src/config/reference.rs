@@ -6,7 +6,7 @@
 
 use super::daemon_file::{
     ControllerSettings, GroundStationSettings, LinkSettings, SupervisorSettings, TrackingWeights,
-    VisionHealth, default_mode, default_perception, default_stage,
+    VisionHealth, PlannerSettings, default_mode, default_perception, default_stage,
 };
 
 const SOURCE: &str = include_str!("daemon_file.rs");
@@ -119,6 +119,12 @@ fn generated() -> String {
             None => panic!("`{field}` states the default {stated} but has none in the code"),
         }
     }
+    rows(
+        "PlannerSettings",
+        "planner.",
+        table(PlannerSettings::default()),
+        &mut out,
+    );
     rows(
         "ControllerSettings",
         "controller.",

@@ -28,6 +28,17 @@ pub struct IpmResult {
     /// Largest equality residual or inequality excess.
     pub constraint_violation: f64,
     pub solve_time: f64,
+    /// The multipliers at the last accepted iterate (to start a related solve from).
+    pub duals: Duals,
+}
+
+/// The multipliers of every stage: of the local and link equalities and of the
+/// inequalities.
+#[derive(Clone, Debug, Default)]
+pub struct Duals {
+    pub local: Vec<Vec<f64>>,
+    pub link: Vec<Vec<f64>>,
+    pub inequality: Vec<Vec<f64>>,
 }
 
 /// Primal and dual variables of every stage.
@@ -50,6 +61,16 @@ struct Residuals {
     /// Scale factors of the stationarity and complementarity errors (IPOPT's s_d, s_c).
     scale_d: f64,
     scale_c: f64,
+    /// Where `violation` is largest: stage, and the row (local, link or inequality).
+    worst: (usize, WorstRow),
+}
+
+/// A row of a stage, for the debug log.
+#[derive(Clone, Copy, Debug)]
+enum WorstRow {
+    Local(usize),
+    Link(usize),
+    Inequality(usize),
 }
 
 /// Threads for the per-stage work (the stages are independent given the iterate).
@@ -125,6 +146,7 @@ fn residuals(dims: &[StageDims], evals: &[StageEval], it: &Iterate, mu: f64) -> 
     let mut dual = Vec::with_capacity(n);
     let (mut stat, mut viol, mut comp) = (0.0f64, 0.0f64, 0.0f64);
     let (mut lam_sum, mut z_sum, mut rows, mut ineqs) = (0.0, 0.0, 0usize, 0usize);
+    let mut worst = (0, WorstRow::Local(0));
     for k in 0..n {
         let e = &evals[k];
         let mut g = stage_lagrangian_gradient(e, &it.lam_local[k], &it.lam_link[k], &it.z[k]);
@@ -133,11 +155,20 @@ fn residuals(dims: &[StageDims], evals: &[StageEval], it: &Iterate, mu: f64) -> 
         }
         stat = stat.max(g.amax());
         dual.push(g);
-        for v in e.local.iter().chain(e.link.iter()) {
-            viol = viol.max(v.abs());
+        let mut note = |v: f64, row: WorstRow| {
+            if v > viol {
+                viol = v;
+                worst = (k, row);
+            }
+        };
+        for (r, v) in e.local.iter().enumerate() {
+            note(v.abs(), WorstRow::Local(r));
+        }
+        for (r, v) in e.link.iter().enumerate() {
+            note(v.abs(), WorstRow::Link(r));
         }
         for i in 0..dims[k].ineq {
-            viol = viol.max((e.ineq[i] + it.s[k][i]).abs());
+            note((e.ineq[i] + it.s[k][i]).abs(), WorstRow::Inequality(i));
             comp = comp.max((it.s[k][i] * it.z[k][i] - mu).abs());
         }
         lam_sum += it.lam_local[k].lp_norm(1) + it.lam_link[k].lp_norm(1);
@@ -155,6 +186,7 @@ fn residuals(dims: &[StageDims], evals: &[StageEval], it: &Iterate, mu: f64) -> 
         complementarity: comp,
         scale_d,
         scale_c,
+        worst,
     }
 }
 
@@ -184,6 +216,35 @@ fn merit(evals: &[StageEval], s: &[DVector<f64>], mu: f64, nu: f64) -> f64 {
     phi
 }
 
+/// The parts of the merit function at an iterate: cost, ℓ1 violation, Σ ln s. The merit is
+/// cost + ν·violation − μ·Σ ln s, so earlier iterates' merits can be taken at today's μ, ν.
+#[derive(Clone, Copy, Debug)]
+struct MeritParts {
+    cost: f64,
+    violation: f64,
+    log_slack: f64,
+}
+
+impl MeritParts {
+    fn at(evals: &[StageEval], s: &[DVector<f64>]) -> MeritParts {
+        MeritParts {
+            cost: evals.iter().map(|e| e.cost).sum(),
+            violation: violation_l1(evals, s),
+            log_slack: s.iter().flat_map(|s| s.iter()).map(|v| v.ln()).sum(),
+        }
+    }
+
+    fn merit(&self, mu: f64, nu: f64) -> f64 {
+        self.cost + nu * self.violation - mu * self.log_slack
+    }
+}
+
+/// Iterates whose merit the line search may compare against ([`IpmSettings::nonmonotone`]).
+const NONMONOTONE_MEMORY: usize = 4;
+/// Line searches in a row that cut the step below an eighth before the search turns
+/// non-monotone (for the rest of the solve).
+const CRAWL_ITERATIONS: usize = 5;
+
 fn violation_l1(evals: &[StageEval], s: &[DVector<f64>]) -> f64 {
     let mut v = 0.0;
     for (e, s) in evals.iter().zip(s) {
@@ -211,6 +272,19 @@ fn fraction_to_boundary(v: &[DVector<f64>], dv: &[DVector<f64>], tau: f64) -> f6
         }
     }
     alpha
+}
+
+/// The stage and row of the slack that limits [`fraction_to_boundary`] (for the debug log).
+fn blocking_row(v: &[DVector<f64>], dv: &[DVector<f64>], tau: f64) -> Option<(usize, usize)> {
+    let mut best = (1.0, None);
+    for (k, (v, dv)) in v.iter().zip(dv).enumerate() {
+        for i in 0..v.len() {
+            if dv[i] < 0.0 && -tau * v[i] / dv[i] < best.0 {
+                best = (-tau * v[i] / dv[i], Some((k, i)));
+            }
+        }
+    }
+    best.1
 }
 
 /// An accepted trial: step length, stage variables, slacks.
@@ -306,6 +380,18 @@ fn direction(
 
 /// Solve `problem` from its initial point.
 pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmResult {
+    solve_from(problem, settings, None)
+}
+
+/// Solve `problem` from its initial point and, when they fit its rows, these multipliers
+/// (a related problem's, e.g. the same race with tighter bounds): without them the
+/// multipliers start at zero and μ/s, and the solver spends its first tens of iterations
+/// finding them again.
+pub fn solve_from<P: StagedNlp + Sync>(
+    problem: &P,
+    settings: &IpmSettings,
+    duals: Option<&Duals>,
+) -> IpmResult {
     let started = Instant::now();
     let n = problem.stages();
     let dims: Vec<StageDims> = (0..n).map(|k| problem.dims(k)).collect();
@@ -346,6 +432,24 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
         it.s.push(s);
         it.z.push(z);
     }
+    let fits = |v: &Vec<Vec<f64>>, len: &dyn Fn(&StageDims) -> usize| {
+        v.len() == n
+            && v.iter().zip(&dims).all(|(v, d)| v.len() == len(d))
+            && v.iter().flatten().all(|x| x.is_finite())
+    };
+    if let Some(d) = duals.filter(|d| {
+        fits(&d.local, &|d| d.local) && fits(&d.link, &|d| d.link) && fits(&d.inequality, &|d| d.ineq)
+    }) {
+        for k in 0..n {
+            it.lam_local[k] = DVector::from_column_slice(&d.local[k]);
+            it.lam_link[k] = DVector::from_column_slice(&d.link[k]);
+            // Kept positive and within the κ_Σ band of μ/s (step 7's safeguard).
+            for i in 0..dims[k].ineq {
+                let s = it.s[k][i];
+                it.z[k][i] = d.inequality[k][i].clamp(mu / (1e10 * s), 1e10 * mu / s);
+            }
+        }
+    }
     let mut nu: f64 = 1.0;
     let mut delta_w: f64 = 0.0;
     // Step-length feedback on the proximal term (Levenberg–Marquardt style; see step 6).
@@ -356,6 +460,9 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
     let mut iterations = 0;
     let mut failures = 0;
     let mut history: Vec<f64> = Vec::new();
+    let mut recent: Vec<MeritParts> = Vec::with_capacity(NONMONOTONE_MEMORY + 1);
+    // Consecutive line searches that cut the step below an eighth of what the bounds allow.
+    let mut crawls = 0usize;
     let mut timing = [0.0f64; 3];
 
     loop {
@@ -519,6 +626,20 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
             break;
         }
         let phi0 = merit(&evals, &it.s, mu, nu);
+        // Non-monotone (Grippo–Lampariello–Lucidi): a trial may beat the worst merit of the
+        // last few iterates, at today's μ and ν, rather than the current one's.
+        recent.push(MeritParts::at(&evals, &it.s));
+        if recent.len() > NONMONOTONE_MEMORY {
+            recent.remove(0);
+        }
+        let reference = if settings.nonmonotone && crawls >= CRAWL_ITERATIONS {
+            recent
+                .iter()
+                .map(|m| m.merit(mu, nu))
+                .fold(phi0, f64::max)
+        } else {
+            phi0
+        };
         let slope = d_f - nu * v1;
 
         // Step 6: backtracking on the merit function, with one second-order correction.
@@ -530,7 +651,7 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
             let s_t: Vec<DVector<f64>> = (0..n).map(|k| &it.s[k] + &dir.ds[k] * alpha).collect();
             evaluate_all(problem, &y_t, &mut trial, false);
             let phi = merit(&trial, &s_t, mu, nu);
-            if phi.is_finite() && phi <= phi0 + 1e-4 * alpha * slope.min(0.0) {
+            if phi.is_finite() && phi <= reference + 1e-4 * alpha * slope.min(0.0) {
                 accepted = Some((alpha, y_t, s_t));
                 break;
             }
@@ -566,7 +687,7 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
                     (0..n).map(|k| &it.s[k] + &soc.ds[k] * a_soc).collect();
                 evaluate_all(problem, &y_c, &mut trial, false);
                 let phi = merit(&trial, &s_c, mu, nu);
-                if phi.is_finite() && phi <= phi0 + 1e-4 * alpha * slope.min(0.0) {
+                if phi.is_finite() && phi <= reference + 1e-4 * alpha * slope.min(0.0) {
                     accepted = Some((a_soc, y_c, s_c));
                     break;
                 }
@@ -588,6 +709,11 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
             continue;
         };
         failures = 0;
+        if alpha < 0.125 * alpha_p {
+            crawls += 1;
+        } else if crawls < CRAWL_ITERATIONS {
+            crawls = 0;
+        }
         // A step the line search cut below a tenth of what the bounds allow trusted the
         // quadratic model too far: damp the next ones (shorter, closer to steepest descent,
         // accepted whole) instead of crawling along a long direction at 1/64 of it; full
@@ -600,13 +726,34 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
                 damping = if damping > floor { damping / 10.0 } else { 0.0 };
             }
         }
-        tracing::debug!(
-            "ipm {iterations:3}: objective {:.6} error {:.1e} violation {:.1e} mu {mu:.1e} nu {nu:.1e} alpha {alpha:.1e} (max {alpha_p:.1e}) delta_w {delta_w:.1e} damping {damping:.1e} |dy| {:.1e}",
-            evals.iter().map(|e| e.cost).sum::<f64>(),
-            res0.error(),
-            res0.violation,
-            dir.dy.iter().map(|d| d.amax()).fold(0.0, f64::max),
-        );
+        if tracing::enabled!(tracing::Level::DEBUG) {
+            let (k, row) = res0.worst;
+            let worst = match row {
+                WorstRow::Local(r) => format!("local {r}"),
+                WorstRow::Link(r) => format!("link {r}"),
+                WorstRow::Inequality(r) => problem.inequality_name(k, r),
+            };
+            let largest_z = it.z.iter().map(|z| z.amax()).fold(0.0, f64::max);
+            let largest_lam = it
+                .lam_local
+                .iter()
+                .chain(&it.lam_link)
+                .map(|l| l.amax())
+                .fold(0.0, f64::max);
+            let blocking = blocking_row(&it.s, &dir.ds, tau).map_or_else(
+                || "none".to_string(),
+                |(k, r)| format!("stage {k} {} (slack {:.1e})", problem.inequality_name(k, r), it.s[k][r]),
+            );
+            tracing::debug!(
+                "ipm {iterations:3}: blocking {blocking}; objective {:.6} error {:.1e} (stationarity {:.1e}, complementarity {:.1e}) violation {:.1e} at stage {k} {worst}; mu {mu:.1e} nu {nu:.1e} |lambda| {largest_lam:.1e} |z| {largest_z:.1e}; alpha {alpha:.1e} (bounds allow {alpha_p:.1e}, dual {alpha_d:.1e}) soc {tried_soc} delta_w {delta_w:.1e} damping {damping:.1e} |dy| {:.1e}",
+                evals.iter().map(|e| e.cost).sum::<f64>(),
+                res0.error(),
+                res0.stationarity / res0.scale_d,
+                res0.complementarity / res0.scale_c,
+                res0.violation,
+                dir.dy.iter().map(|d| d.amax()).fold(0.0, f64::max),
+            );
+        }
 
         // Step 7: move, update the multipliers, keep z near μ/s (IPOPT's κ_Σ safeguard).
         let y_old = std::mem::replace(&mut it.y, y_new);
@@ -658,5 +805,10 @@ pub fn solve<P: StagedNlp + Sync>(problem: &P, settings: &IpmSettings) -> IpmRes
         kkt_error: res0.error(),
         constraint_violation: violation,
         solve_time: started.elapsed().as_secs_f64(),
+        duals: Duals {
+            local: it.lam_local.iter().map(|v| v.as_slice().to_vec()).collect(),
+            link: it.lam_link.iter().map(|v| v.as_slice().to_vec()).collect(),
+            inequality: it.z.iter().map(|v| v.as_slice().to_vec()).collect(),
+        },
     }
 }

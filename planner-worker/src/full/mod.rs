@@ -40,16 +40,37 @@ use std::time::Instant;
 pub use verify::Verification;
 
 /// Settings of stage 3.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct FullSettings {
     pub race: RaceSettings,
+    /// The solver's; its `time_limit` bounds a time-only plan (default
+    /// [`model::spec::DEFAULT_STAGE3_TIME_LIMIT_S`], 8 s) ...
     pub solver: IpmSettings,
+    /// ... and this one a plan with perception costs (default
+    /// [`model::spec::DEFAULT_PERCEPTION_TIME_LIMIT_S`], 60 s). Past it the verified
+    /// stage-2 plan is returned with the status `time_limit`.
+    pub perception_time_limit: Option<f64>,
     /// Sample spacing of the output trajectory [s] (default 0.01 when zero).
     pub output_dt: f64,
     /// The warm start's heading: `None` (default) keeps stage 2's constant yaw; `Some(H)`
     /// turns it, after the start, towards where the path is H seconds ahead, so that a
     /// forward camera starts out facing the way the vehicle flies (perception plans).
     pub warm_start_heading: Option<f64>,
+}
+
+impl Default for FullSettings {
+    fn default() -> Self {
+        FullSettings {
+            race: RaceSettings::default(),
+            solver: IpmSettings {
+                time_limit: Some(model::spec::DEFAULT_STAGE3_TIME_LIMIT_S),
+                ..IpmSettings::default()
+            },
+            perception_time_limit: Some(model::spec::DEFAULT_PERCEPTION_TIME_LIMIT_S),
+            output_dt: 0.0,
+            warm_start_heading: None,
+        }
+    }
 }
 
 /// Heading (unwrapped) of the path `horizon` seconds ahead, every `step` seconds over
@@ -107,6 +128,26 @@ pub struct FullPlan {
     pub rate_margin: f64,
 }
 
+/// Stage 3's fixed initial state: the warm start's at t = 0 with its rotor thrusts within
+/// [f_min, f_max].
+///
+/// Why: stage 2's polynomial starts at rest with its snap free, so its thrusts at t = 0
+/// already differ per rotor (the torque of the first turn), and its 1 ms check lets them
+/// dip 1% of f_max below f_min. Fixed as the initial state, such a thrust contradicts the
+/// node's own bound f ≥ f_min: the problem has no feasible point, the bound's multiplier
+/// grows without limit (to 1e7 on mixed track 7, TOGT), and the solver crawls until its
+/// iteration or time limit. (Starting from hover instead also converges, but the first
+/// 30 ms interval's linear thrust ramp then delays the first turn: on the reference tracks
+/// 13 ms longer laps and twice the iterations.)
+fn start_state(vehicle: &Vehicle, warm: model::dynamics::StateVector) -> model::dynamics::StateVector {
+    use model::state::idx;
+    let mut x = warm;
+    for i in 0..4 {
+        x[idx::F + i] = x[idx::F + i].clamp(vehicle.thrust_min, vehicle.thrust_max);
+    }
+    x
+}
+
 /// The rows of the traversal sets in stage 2's order.
 pub fn gate_rows(vehicle: &Vehicle, track: &Track, mode: Mode) -> Result<Vec<GateRows>, String> {
     let sets = track
@@ -124,7 +165,20 @@ pub fn plan_full(
     settings: &FullSettings,
     costs: Vec<&dyn StageCost>,
 ) -> Result<FullPlan, String> {
-    settings.solver.validate().map_err(|e| e.to_string())?;
+    // The budget of this kind of plan: perception costs take their own.
+    let budget = IpmSettings {
+        time_limit: if costs.is_empty() {
+            settings.solver.time_limit
+        } else {
+            settings.perception_time_limit
+        },
+        ..settings.solver.clone()
+    };
+    budget.validate().map_err(|e| e.to_string())?;
+    let settings = &FullSettings {
+        solver: budget,
+        ..settings.clone()
+    };
     let started = Instant::now();
     let stage2 = &poly.stage2;
     let yaw = poly.yaw;
@@ -177,7 +231,7 @@ pub fn plan_full(
         }
     };
     let spec = RaceSpec {
-        start: guess(0.0).0,
+        start: start_state(vehicle, guess(0.0).0),
         end_position: track.end.position,
         end_velocity: track.end.velocity,
         gates: gate_rows(vehicle, track, mode)?,
@@ -192,21 +246,24 @@ pub fn plan_full(
     }
     // Perception costs trade lap time for seeing: only a time-only plan must beat stage 2.
     let costs_empty = costs.is_empty();
-    let solve = |race: RaceSettings, solver: &IpmSettings| {
-        let problem = RaceProblem::new(
+    let solve = |race: RaceSettings, solver: &IpmSettings, from: Option<&ipm::IpmResult>| {
+        let mut problem = RaceProblem::new(
             Dynamics::new(vehicle.clone()),
             spec.clone(),
             race,
             guess,
             costs.clone(),
         );
-        let result = ipm::solve(&problem, solver);
+        if let Some(first) = from {
+            problem = problem.start_from(&first.y);
+        }
+        let result = ipm::solve_from(&problem, solver, from.map(|r| &r.duals));
         let (trajectory, verification) = verify::reintegrate(&problem, &result.y, output_dt);
         (result, trajectory, verification, problem.intervals())
     };
     let mut race = settings.race.clone();
     let (mut result, mut trajectory, mut verification, nodes) =
-        solve(race.clone(), &settings.solver);
+        solve(race.clone(), &settings.solver, None);
     let mut iterations = result.iterations;
     // The rates are bounded at the nodes and half-way between them; where they overshoot
     // further between, solve once more with the margin widened by the overshoot and 1%
@@ -230,11 +287,16 @@ pub fn plan_full(
         let first_margin = race.rate_margin;
         race.rate_margin += overshoot + 0.01;
         retried = Some((verification.peak_rate_frac, first_margin, race.rate_margin));
+        // From the first solution and its multipliers, which only overshoot the new margin
+        // a little, with the barrier at its floor (tolerance / 10) as the first solve ended:
+        // on five mixed TOWP tracks the retry took 11-15 iterations so, 42-95 from stage 2's
+        // warm start, and 13-24 from the solution at μ = 1e-6.
         let solver = IpmSettings {
             time_limit: remaining,
+            mu_init: settings.solver.tolerance / 10.0,
             ..settings.solver.clone()
         };
-        let again = solve(race.clone(), &solver);
+        let again = solve(race.clone(), &solver, Some(&result));
         iterations += again.0.iterations;
         (result, trajectory, verification, _) = again;
     }
@@ -283,5 +345,7 @@ pub fn plan_full(
     })
 }
 
+#[cfg(test)]
+mod robustness_tests;
 #[cfg(test)]
 mod tests;

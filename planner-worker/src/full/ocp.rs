@@ -89,6 +89,10 @@ pub trait StagedNlp {
         out: &mut StageEval,
         derivatives: bool,
     );
+    /// What an inequality row of stage k is, for the solver's debug log.
+    fn inequality_name(&self, _k: usize, row: usize) -> String {
+        format!("inequality {row}")
+    }
     /// The exact Hessian in y_k of cost_k + λ_localᵀc_k + λ_linkᵀl_k + zᵀg_k, if the problem
     /// has it (then the solver uses it with inertia correction instead of BFGS).
     fn hessian(

@@ -49,6 +49,16 @@ pub struct IpmSettings {
     /// over a Newton step (split_s TOWP with PUM: 246 iterations without, 145 with); the
     /// time-optimal problems do not need it (split_s TOGT: 71 without, 155 with).
     pub step_damping: bool,
+    /// Non-monotone line search once the solve crawls (default true): after five line
+    /// searches in a row cut the step below an eighth of what the bounds allowed, a trial is
+    /// accepted when its merit beats the worst of the last four iterates' (at the current μ
+    /// and ν) instead of the current one's, for the rest of the solve. Far from the optimum
+    /// (stage 3 takes 10% off stage 2's lap on some tracks) full steps along the dynamics'
+    /// curvature raise the ℓ1 violation a little, and the monotone search cut every step to
+    /// 1/32 for hundreds of iterations (mixed tracks 28 and 32, TOWP: time limit after 150
+    /// iterations). Non-monotone from the first iteration, the reference plans took twice
+    /// their iterations (the acceptable stop waits for a flat objective).
+    pub nonmonotone: bool,
     /// Wall-clock budget [s] (default none).
     pub time_limit: Option<f64>,
     /// Checked every iteration: once set, the solve stops with `Cancelled` (a newer plan
@@ -88,6 +98,7 @@ impl Default for IpmSettings {
             acceptable_iterations: 10,
             acceptable_objective_change: 1e-5,
             step_damping: false,
+            nonmonotone: true,
             time_limit: None,
             cancel: None,
         }

@@ -6,6 +6,7 @@ pub mod lbfgs;
 pub mod minco;
 pub mod planner;
 pub mod problem;
+pub mod recovery;
 pub mod surjection;
 #[cfg(test)]
 mod tests;

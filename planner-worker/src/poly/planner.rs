@@ -6,6 +6,7 @@ use super::flat::FlatMap;
 use super::lbfgs::{LbfgsSettings, LbfgsStatus, minimize};
 use super::minco::Minco;
 use super::problem::{Penalties, Problem};
+use super::recovery::{Attempt, Recovered, Recovery};
 use super::surjection::{SetMap, duration_inverse};
 use model::Vehicle;
 use model::flatness::{FlatOutput, flat_to_state};
@@ -67,6 +68,9 @@ pub struct PolySettings {
     /// gains nothing, while a hard low cap can leave stage 2 in a worse basin.
     pub stage1_window: usize,
     pub stage1_delta: f64,
+    /// When the first attempt ends outside the limits or non-finite, try the recoveries of
+    /// [`super::recovery`] before failing (default true; off for baselines).
+    pub recover: bool,
     pub lbfgs: LbfgsSettings,
 }
 
@@ -93,6 +97,7 @@ impl Default for PolySettings {
             stage1_max_iterations: 4500,
             stage1_window: 100,
             stage1_delta: 1e-4,
+            recover: true,
             lbfgs: LbfgsSettings {
                 // Memory 64 costs 0.31 instead of 0.37 ms an iteration on uzh_19g, with
                 // about the same progress per iteration as 128.
@@ -124,13 +129,16 @@ pub enum PlanError {
     #[error("gate {gate}: {reason}")]
     Gate { gate: String, reason: String },
     #[error(
-        "the track cannot be flown within the vehicle's limits: {quantity} reaches {percent:.0}% of its limit before gate {gate} (after {escalations} rounds of stronger penalties)"
+        "the track cannot be flown within the vehicle's limits: {quantity} reaches {percent:.0}% of its limit before {place} (after {escalations} rounds of stronger penalties and {recoveries} restarts)",
+        place = place(.gate)
     )]
     LimitsExceeded {
         gate: String,
         quantity: String,
         percent: f64,
         escalations: usize,
+        /// Recoveries tried after the first attempt ([`super::recovery`]), all failed.
+        recoveries: usize,
     },
     #[error("the vehicle model is degenerate: {0}")]
     Vehicle(String),
@@ -145,6 +153,21 @@ pub enum PlanError {
     #[error(transparent)]
     Path(#[from] model::solid_gate::PathFault),
 }
+
+/// "gate NAME", or "the end" for the last segment.
+fn place(gate: &str) -> String {
+    if gate == END {
+        END.to_string()
+    } else {
+        format!("gate {gate}")
+    }
+}
+
+/// A peak load (fraction of its limit) past which an attempt counts as diverged.
+const DIVERGED: f64 = 3.0;
+
+/// The name a failure after the last gate gives as its gate.
+pub const END: &str = "the end";
 
 /// A piecewise polynomial result with its bookkeeping.
 #[derive(Clone, Debug)]
@@ -281,6 +304,8 @@ pub struct PolyPlan {
     /// The gate names of the traversal sets, in order.
     pub gate_names: Vec<String>,
     pub yaw: f64,
+    /// When the first attempt failed: the recovery that found this plan.
+    pub recovery: Option<Recovered>,
 }
 
 struct Setup {
@@ -461,7 +486,9 @@ fn initial_split(su: &Setup, prev: &PolyTrajectory, m: usize) -> Vec<f64> {
     x
 }
 
-/// Plan stages 1 and 2.
+/// Plan stages 1 and 2; when the first attempt fails within the limits' check or
+/// numerically, the recoveries of [`super::recovery`] in turn, and the first attempt's error
+/// only when all of them fail.
 pub fn plan(
     vehicle: &Vehicle,
     track: &Track,
@@ -470,28 +497,87 @@ pub fn plan(
 ) -> Result<PolyPlan, PlanError> {
     let started = Instant::now();
     let su = setup(vehicle, track, mode)?;
-    let mut x1 = initial_stage1(&su, settings);
+    let finish = |mut plan: PolyPlan, recovery| {
+        plan.compute_time = started.elapsed().as_secs_f64();
+        plan.recovery = recovery;
+        plan
+    };
+    let first_error = match attempt(vehicle, &su, &Attempt::first(settings)) {
+        Ok(plan) => return Ok(finish(plan, None)),
+        Err(e) => e,
+    };
+    let recoverable = matches!(
+        first_error,
+        PlanError::LimitsExceeded { .. } | PlanError::Numerical(..)
+    );
+    if !settings.recover || !recoverable {
+        return Err(first_error);
+    }
+    let mut failed_before = Vec::new();
+    for recovery in Recovery::ORDER {
+        if !recovery.applies(settings) {
+            continue;
+        }
+        match attempt(vehicle, &su, &recovery.attempt(settings)) {
+            Ok(plan) => {
+                let recovered = Recovered {
+                    recovery,
+                    failed_before,
+                    first_error: first_error.to_string(),
+                };
+                return Ok(finish(plan, Some(recovered)));
+            }
+            Err(PlanError::Cancelled) => return Err(PlanError::Cancelled),
+            Err(_) => failed_before.push(recovery),
+        }
+    }
+    Err(match first_error {
+        PlanError::LimitsExceeded {
+            gate,
+            quantity,
+            percent,
+            escalations,
+            ..
+        } => PlanError::LimitsExceeded {
+            gate,
+            quantity,
+            percent,
+            escalations,
+            recoveries: failed_before.len(),
+        },
+        other => other,
+    })
+}
+
+/// One run of stages 1 and 2 with the 1 ms check and its escalations.
+fn attempt(vehicle: &Vehicle, su: &Setup, attempt: &Attempt) -> Result<PolyPlan, PlanError> {
+    let settings = &attempt.settings;
+    let mut x1 = initial_stage1(su, settings);
     let stage1 = run_stage(
         vehicle,
-        &su,
+        su,
         settings,
         1,
         settings.samples_stage1,
-        0,
+        attempt.first_round,
         &mut x1,
     )?;
-    let mut x2 = if settings.pieces_stage2 > 1 {
-        initial_split(&su, &stage1, settings.pieces_stage2)
-    } else {
-        x1.clone()
+    let split = |stage1: &PolyTrajectory| {
+        if settings.pieces_stage2 > 1 {
+            initial_split(su, stage1, settings.pieces_stage2)
+        } else {
+            x1.clone()
+        }
     };
-    let mut round = 0;
+    let mut x2 = split(&stage1);
+    let mut round = attempt.first_round;
     loop {
-        // Escalations continue from the previous stage-2 solution with stronger penalties.
+        // Escalations continue from the previous stage-2 solution with stronger penalties
+        // (or, in a continuation, from stage 1's).
         let stage2 = if settings.pieces_stage2 > 1 || round > 0 {
             run_stage(
                 vehicle,
-                &su,
+                su,
                 settings,
                 settings.pieces_stage2,
                 settings.samples_stage2,
@@ -507,20 +593,36 @@ pub fn plan(
         let thrust_ok = pk.thrust_frac <= 1.0 + tol
             && pk.thrust_min >= vehicle.thrust_min - tol * vehicle.thrust_max;
         let rate_ok = pk.rate_frac <= 1.0 + tol;
+        tracing::debug!(
+            "stages 1-2, round {round}: stage 1 {:.3} s ({} it., {:?}), stage 2 {:.3} s ({} it., {:?}), peak thrust {:.3}, min thrust {:.3} N, peak rate {:.3}",
+            stage1.duration(),
+            stage1.iterations,
+            stage1.status,
+            stage2.duration(),
+            stage2.iterations,
+            stage2.status,
+            pk.thrust_frac,
+            pk.thrust_min,
+            pk.rate_frac
+        );
+        // Diverged: far outside the limits (or non-finite), stronger weights from here do
+        // not bring it back, and each round costs a whole run; leave it to the recoveries.
+        let diverged = !(pk.thrust_frac <= DIVERGED && pk.rate_frac <= DIVERGED);
         if thrust_ok && rate_ok {
             return Ok(PolyPlan {
                 stage1,
                 stage2,
                 peaks: pk,
-                compute_time: started.elapsed().as_secs_f64(),
+                compute_time: 0.0,
                 escalations: round,
                 gate_names: su.names.clone(),
                 yaw: settings.yaw,
+                recovery: None,
             });
         }
-        if round >= settings.escalations {
+        if diverged || round >= attempt.first_round + settings.escalations {
             let (quantity, percent, t) = if !thrust_ok {
-                if pk.thrust_frac > 1.0 + tol {
+                if !(pk.thrust_frac <= 1.0 + tol) {
                     (
                         "single-rotor thrust".to_string(),
                         100.0 * pk.thrust_frac,
@@ -541,15 +643,19 @@ pub fn plan(
                 .names
                 .get(seg)
                 .cloned()
-                .unwrap_or_else(|| "the end".into());
+                .unwrap_or_else(|| END.into());
             return Err(PlanError::LimitsExceeded {
                 gate,
                 quantity,
                 percent,
-                escalations: round,
+                escalations: round - attempt.first_round,
+                recoveries: 0,
             });
         }
         round += 1;
+        if attempt.escalate_from_stage1 {
+            x2 = split(&stage1);
+        }
     }
 }
 

@@ -132,3 +132,4 @@ fn random_tracks_plan_within_the_limits() {
         );
     }
 }
+

@@ -75,6 +75,23 @@ impl StageRows {
     pub fn total(&self) -> usize {
         self.gate.end()
     }
+
+    /// The block an inequality row belongs to and its index in it (for the debug log).
+    pub fn name(&self, row: usize) -> String {
+        let blocks = [
+            ("thrust", self.thrust),
+            ("rates", self.rates),
+            ("thrust_rates", self.thrust_rates),
+            ("time_step", self.time_step),
+            ("mid_rates", self.mid_rates),
+            ("height", self.height),
+            ("gate", self.gate),
+        ];
+        blocks
+            .iter()
+            .find(|(_, b)| b.range().contains(&row))
+            .map_or_else(|| format!("row {row}"), |(n, b)| format!("{n}[{}]", row - b.start))
+    }
 }
 
 /// The node layout of a race: nodes per segment (⌈T_s / dt⌉, at least one) and the nominal

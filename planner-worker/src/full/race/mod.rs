@@ -179,6 +179,18 @@ impl<'a> RaceProblem<'a> {
         p
     }
 
+    /// Start from an earlier solution of the same race (the same nodes: the same spec and
+    /// node spacing) instead of the warm start; `y` is ignored unless its shape fits.
+    pub fn start_from(mut self, y: &[Vec<f64>]) -> Self {
+        let fits = y.len() == self.initial.len()
+            && y.iter().zip(&self.initial).all(|(a, b)| a.len() == b.len())
+            && y.iter().flatten().all(|v| v.is_finite());
+        if fits {
+            self.initial = y.to_vec();
+        }
+        self
+    }
+
     /// Total number of intervals N.
     /// The minimum-height row sits at every node between the fixed ends.
     fn height_row(&self, k: usize) -> bool {
@@ -254,6 +266,10 @@ impl StagedNlp for RaceProblem<'_> {
             link,
             ineq: self.rows(k).total(),
         }
+    }
+
+    fn inequality_name(&self, k: usize, row: usize) -> String {
+        self.rows(k).name(row)
     }
 
     fn hessian(

@@ -1,0 +1,58 @@
+//! Stage 3 on generated tracks it once failed on, one per failure class (issue 22), and its
+//! time limit.
+
+use super::{FullSettings, SolverStatus, Stage3Fallback, plan_full};
+use crate::poly::planner::{PolySettings, plan};
+use model::track::Mode;
+use model::track_gen::mixed_track;
+use std::path::Path;
+
+fn cpc() -> model::Vehicle {
+    model::config::load_vehicle(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/vehicles/cpc.toml"),
+    )
+    .expect("the shipped CPC vehicle loads")
+}
+
+/// Mixed track 7 (11 gates, TOGT): stage 2 starts at rest with one rotor 0.007 N below
+/// f_min = 0 (the torque of its first turn). Taken as stage 3's fixed initial state, that
+/// thrust contradicted the node's bound: the bound's multiplier grew to 1e7 and the solver
+/// crawled to its time limit. Within the bound it converges.
+#[test]
+fn a_start_thrust_below_f_min_is_clamped_so_stage_3_converges_on_mixed_track_7() {
+    let v = cpc();
+    let track = mixed_track(7);
+    let poly = plan(&v, &track, Mode::Togt, &PolySettings::default()).expect("stage 2");
+    let f0 = poly.stage2.sample(&v, poly.yaw, 0.01).samples[0].state.f;
+    assert!(f0.min() < v.thrust_min, "the class: stage 2 starts below f_min ({f0:?})");
+    let full = plan_full(&v, &track, Mode::Togt, &poly, &FullSettings::default(), Vec::new())
+        .expect("stage 3 runs");
+    assert!(full.fallback.is_none(), "{:?}", full.fallback.as_ref().map(|f| f.to_string()));
+    assert!(full.total_time < full.stage2_time);
+    assert!(full.verification.holds(v.thrust_min, v.thrust_max).is_ok());
+    let start = &full.trajectory.samples[0].state;
+    assert!(start.f.min() >= v.thrust_min, "{:?}", start.f);
+}
+
+#[test]
+fn past_its_time_limit_stage_3_returns_the_stage_2_plan_with_time_limit() {
+    let v = cpc();
+    let track = mixed_track(7);
+    let poly = plan(&v, &track, Mode::Togt, &PolySettings::default()).expect("stage 2");
+    let mut settings = FullSettings::default();
+    settings.solver.time_limit = Some(0.05);
+    let full = plan_full(&v, &track, Mode::Togt, &poly, &settings, Vec::new()).expect("runs");
+    assert_eq!(full.status, SolverStatus::TimeLimit);
+    assert_eq!(
+        full.fallback,
+        Some(Stage3Fallback::SolverStopped(SolverStatus::TimeLimit))
+    );
+    assert_eq!(full.total_time, poly.stage2.duration());
+    assert!(full.compute_time < 2.0, "{} s", full.compute_time);
+    // The flown trajectory is stage 2's, sampled: its lap and its end at the track's end.
+    let last = full.trajectory.samples.last().expect("samples");
+    assert!((last.state.p - track.end.position).norm() < 1e-3);
+    assert!(
+        FullSettings::default().solver.time_limit == Some(model::spec::DEFAULT_STAGE3_TIME_LIMIT_S)
+    );
+}
