@@ -145,7 +145,14 @@ fn random_tracks(args: &BenchPlanArgs, n: usize) -> Result<()> {
     }
     for &style in &args.style {
         for &mode in &args.mode {
-            let row = crate::bench_random::run_case(&v, &vehicle_name, style, mode, args.first_seed..args.first_seed + n as u64, three.then_some(&full));
+            let row = crate::bench_random::run_case(
+                &v,
+                &vehicle_name,
+                style,
+                mode,
+                args.first_seed..args.first_seed + n as u64,
+                three.then_some(&full),
+            );
             if args.json {
                 println!("{}", serde_json::to_string(&row)?);
             } else {

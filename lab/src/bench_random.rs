@@ -34,9 +34,12 @@ pub struct RandomRow {
     pub stage3_converged: Option<usize>,
     /// Why stage 2's plan was returned instead, per track.
     pub stage3_fallbacks: Vec<String>,
-    /// Stage 3's lap over its warm start's: median, and how many were longer.
+    /// Stage 3's lap over its warm start's, where stage 3 was taken: median and largest;
+    /// and how many flown plans were longer than stage 2's.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub stage3_lap_ratio_median: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stage3_lap_ratio_max: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub stage3_longer_than_stage2: Option<usize>,
     /// Stage 3 alone [s].
@@ -104,6 +107,7 @@ pub fn run_case(
         stage3_converged: three.then_some(0),
         stage3_fallbacks: Vec::new(),
         stage3_lap_ratio_median: None,
+        stage3_lap_ratio_max: None,
         stage3_longer_than_stage2: three.then_some(0),
         stage3_compute_median_s: None,
         stage3_compute_max_s: None,
@@ -178,7 +182,9 @@ pub fn run_case(
         let s3 = sorted(stage3_times);
         row.stage3_compute_median_s = Some(quantile(&s3, 0.5));
         row.stage3_compute_max_s = Some(quantile(&s3, 1.0));
-        row.stage3_lap_ratio_median = Some(quantile(&sorted(ratios), 0.5));
+        let ratios = sorted(ratios);
+        row.stage3_lap_ratio_median = Some(quantile(&ratios, 0.5));
+        row.stage3_lap_ratio_max = Some(quantile(&ratios, 1.0));
     }
     row.converged = row.stage3_converged.unwrap_or(row.stage2_planned);
     row.failures = row
@@ -200,7 +206,9 @@ fn stage3(
     match full {
         Err(e) => row.stage3_fallbacks.push(format!("{name}: {e}")),
         Ok(full) => {
-            ratios.push(full.stage3_time / full.stage2_time);
+            if full.fallback.is_none() {
+                ratios.push(full.total_time / full.stage2_time);
+            }
             if full.total_time > full.stage2_time + 1e-9
                 && let Some(n) = &mut row.stage3_longer_than_stage2
             {
@@ -247,10 +255,11 @@ pub fn print_row(row: &RandomRow, style: TrackStyle) {
     }
     if let Some(c) = row.stage3_converged {
         println!(
-            "  stage 3 converged and verified: {c} of {}; longer than stage 2: {}; lap / stage 2's lap: median {:.4}",
+            "  stage 3 converged and verified: {c} of {}; longer than stage 2: {}; lap / stage 2's lap: median {:.4}, largest {:.4}",
             row.tracks,
             row.stage3_longer_than_stage2.unwrap_or(0),
-            row.stage3_lap_ratio_median.unwrap_or(f64::NAN)
+            row.stage3_lap_ratio_median.unwrap_or(f64::NAN),
+            row.stage3_lap_ratio_max.unwrap_or(f64::NAN)
         );
         println!(
             "  stage 3 alone: median {:.2} s, max {:.2} s",

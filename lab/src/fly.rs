@@ -29,8 +29,9 @@ pub struct FlyArgs {
     pub track: PathBuf,
     #[arg(long, default_value = "configs/vehicles/rpg.toml")]
     pub vehicle: PathBuf,
-    /// The daemon configuration whose `[flightd.controller]` the flight uses: its command
-    /// mode, weights and rate, as the shipped controller flies.
+    /// The daemon configuration whose `[flightd.controller]` the flight uses (its command
+    /// mode, weights and rate, as the shipped controller flies) and whose
+    /// `[flightd.planner]` bounds stage 3's time.
     #[arg(long, default_value = "configs/flightd.toml")]
     pub config: PathBuf,
     /// Override the configuration's command: `rates` or `rotor_thrusts`.
@@ -137,10 +138,14 @@ pub fn run(args: &FlyArgs) -> Result<()> {
     let v = config::load_vehicle(&args.vehicle)?;
     let track = config::load_track(&args.track)?;
     args.plan.check()?;
-    let controller = config::load_daemon(&args.config)?.controller;
+    let daemon = config::load_daemon(&args.config)?;
+    let controller = daemon.controller;
+    // Stage 3's budgets as the daemon's worker has them.
     let plan_settings = FlightPlanSettings {
         margin: args.plan.margin,
         gate_clearance: args.plan.gate_clearance,
+        stage3_time_limit_s: daemon.planner.stage3_time_limit_s,
+        perception_time_limit_s: daemon.planner.perception_time_limit_s,
         ..FlightPlanSettings::default()
     };
     let spec = PlanSpec {

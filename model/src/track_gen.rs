@@ -249,14 +249,15 @@ fn open_layout(rng: &mut Rng, gates: usize) -> Vec<(Vector3<f64>, f64)> {
         for _ in 0..30 {
             let mut turn = uniform(rng, -PI, PI);
             let step = uniform(rng, 3.0, 20.0);
-            let mut next = p + Vector3::new((heading + turn).cos(), (heading + turn).sin(), 0.0) * step;
+            let mut next =
+                p + Vector3::new((heading + turn).cos(), (heading + turn).sin(), 0.0) * step;
             if next.x.abs() > MIXED_BOX || next.y.abs() > MIXED_BOX {
                 turn = (-p.y).atan2(-p.x) - heading + uniform(rng, -0.5, 0.5);
                 next = p + Vector3::new((heading + turn).cos(), (heading + turn).sin(), 0.0) * step;
             }
             // Climbs of at most 0.4 m per metre flown.
-            next.z = (p.z + uniform(rng, -1.0, 1.0) * (0.4 * step).min(3.0))
-                .clamp(MIXED_Z.0, MIXED_Z.1);
+            next.z =
+                (p.z + uniform(rng, -1.0, 1.0) * (0.4 * step).min(3.0)).clamp(MIXED_Z.0, MIXED_Z.1);
             if out.iter().all(|(q, _)| (q - next).norm() >= 3.0) {
                 placed = Some((next, heading + turn));
                 break;
@@ -342,10 +343,7 @@ pub fn mixed_track(seed: u64) -> Track {
     for (i, (p, heading)) in layout.iter().enumerate() {
         let (shape, half_height) = mixed_shape(&mut rng);
         let yaw = heading + uniform(&mut rng, -0.5, 0.5);
-        let (roll, pitch) = (
-            uniform(&mut rng, -0.6, 0.6),
-            uniform(&mut rng, -0.3, 0.3),
-        );
+        let (roll, pitch) = (uniform(&mut rng, -0.6, 0.6), uniform(&mut rng, -0.3, 0.3));
         let mut position = *p;
         position.z = position.z.max(half_height + 0.3);
         let framed = matches!(shape, GateShape::Polygon { .. });
@@ -360,7 +358,9 @@ pub fn mixed_track(seed: u64) -> Track {
     }
     let facing = |g: &Gate| {
         let x = g.rotation.column(0);
-        Vector3::new(x[0], x[1], 0.0).try_normalize(1e-6).unwrap_or(Vector3::x())
+        Vector3::new(x[0], x[1], 0.0)
+            .try_normalize(1e-6)
+            .unwrap_or(Vector3::x())
     };
     let (first, last) = (&list[0], &list[gates - 1]);
     let mut start = first.position - facing(first) * uniform(&mut rng, 3.0, 6.0);
@@ -423,10 +423,18 @@ mod tests {
                 }
             }
         }
-        assert!(tunnels > 20 && balls > 20, "{tunnels} tunnels, {balls} balls");
+        assert!(
+            tunnels > 20 && balls > 20,
+            "{tunnels} tunnels, {balls} balls"
+        );
         assert!((8..=25).contains(&loops), "{loops} loops of 60");
         assert!(sharp > 10, "{sharp} turns beyond 143 degrees");
         assert_eq!("mixed".parse::<TrackStyle>(), Ok(TrackStyle::Mixed));
-        assert!("wild".parse::<TrackStyle>().unwrap_err().contains("classic or mixed"));
+        assert!(
+            "wild"
+                .parse::<TrackStyle>()
+                .unwrap_err()
+                .contains("classic or mixed")
+        );
     }
 }

@@ -323,8 +323,11 @@ fn plan_with_worker(
     .planning(stage, objectives)
     .with_time_limits(planner.stage3_time_limit_s, planner.perception_time_limit_s);
     ipc::send_request(&requests, request)?;
-    // A perception plan (stage 3) may take the worker its whole budget of two minutes.
-    let deadline = Instant::now() + Duration::from_secs(240);
+    // A stage-3 plan may take the worker its whole budget after stages 1-2's seconds.
+    let budget = planner
+        .stage3_time_limit_s
+        .max(planner.perception_time_limit_s);
+    let deadline = Instant::now() + Duration::from_secs_f64(2.0 * budget + 120.0);
     loop {
         // The request is kept for the worker until it subscribes; this delivers it then.
         requests.update_connections()?;

@@ -15,8 +15,8 @@ mod validate;
 mod vehicle_file;
 
 pub use daemon_file::{
-    ControllerSettings, DaemonConfig, GroundStationSettings, LinkSettings, SupervisorSettings,
-    PlannerSettings, TrackingWeights, VisionHealth,
+    ControllerSettings, DaemonConfig, GroundStationSettings, LinkSettings, PlannerSettings,
+    SupervisorSettings, TrackingWeights, VisionHealth,
 };
 use span::{KeyPath, line_col, locate, path_at};
 pub use track_file::shape_vertices;

@@ -5,8 +5,8 @@
 //! docs/config.md holds the table (`UPDATE_DOCS=1` rewrites it).
 
 use super::daemon_file::{
-    ControllerSettings, GroundStationSettings, LinkSettings, SupervisorSettings, TrackingWeights,
-    VisionHealth, PlannerSettings, default_mode, default_perception, default_stage,
+    ControllerSettings, GroundStationSettings, LinkSettings, PlannerSettings, SupervisorSettings,
+    TrackingWeights, VisionHealth, default_mode, default_perception, default_stage,
 };
 
 const SOURCE: &str = include_str!("daemon_file.rs");

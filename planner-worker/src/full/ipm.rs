@@ -438,7 +438,9 @@ pub fn solve_from<P: StagedNlp + Sync>(
             && v.iter().flatten().all(|x| x.is_finite())
     };
     if let Some(d) = duals.filter(|d| {
-        fits(&d.local, &|d| d.local) && fits(&d.link, &|d| d.link) && fits(&d.inequality, &|d| d.ineq)
+        fits(&d.local, &|d| d.local)
+            && fits(&d.link, &|d| d.link)
+            && fits(&d.inequality, &|d| d.ineq)
     }) {
         for k in 0..n {
             it.lam_local[k] = DVector::from_column_slice(&d.local[k]);
@@ -633,10 +635,7 @@ pub fn solve_from<P: StagedNlp + Sync>(
             recent.remove(0);
         }
         let reference = if settings.nonmonotone && crawls >= CRAWL_ITERATIONS {
-            recent
-                .iter()
-                .map(|m| m.merit(mu, nu))
-                .fold(phi0, f64::max)
+            recent.iter().map(|m| m.merit(mu, nu)).fold(phi0, f64::max)
         } else {
             phi0
         };
@@ -742,7 +741,13 @@ pub fn solve_from<P: StagedNlp + Sync>(
                 .fold(0.0, f64::max);
             let blocking = blocking_row(&it.s, &dir.ds, tau).map_or_else(
                 || "none".to_string(),
-                |(k, r)| format!("stage {k} {} (slack {:.1e})", problem.inequality_name(k, r), it.s[k][r]),
+                |(k, r)| {
+                    format!(
+                        "stage {k} {} (slack {:.1e})",
+                        problem.inequality_name(k, r),
+                        it.s[k][r]
+                    )
+                },
             );
             tracing::debug!(
                 "ipm {iterations:3}: blocking {blocking}; objective {:.6} error {:.1e} (stationarity {:.1e}, complementarity {:.1e}) violation {:.1e} at stage {k} {worst}; mu {mu:.1e} nu {nu:.1e} |lambda| {largest_lam:.1e} |z| {largest_z:.1e}; alpha {alpha:.1e} (bounds allow {alpha_p:.1e}, dual {alpha_d:.1e}) soc {tried_soc} delta_w {delta_w:.1e} damping {damping:.1e} |dy| {:.1e}",

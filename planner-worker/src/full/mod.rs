@@ -139,7 +139,10 @@ pub struct FullPlan {
 /// iteration or time limit. (Starting from hover instead also converges, but the first
 /// 30 ms interval's linear thrust ramp then delays the first turn: on the reference tracks
 /// 13 ms longer laps and twice the iterations.)
-fn start_state(vehicle: &Vehicle, warm: model::dynamics::StateVector) -> model::dynamics::StateVector {
+fn start_state(
+    vehicle: &Vehicle,
+    warm: model::dynamics::StateVector,
+) -> model::dynamics::StateVector {
     use model::state::idx;
     let mut x = warm;
     for i in 0..4 {

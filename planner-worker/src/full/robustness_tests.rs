@@ -24,10 +24,24 @@ fn a_start_thrust_below_f_min_is_clamped_so_stage_3_converges_on_mixed_track_7()
     let track = mixed_track(7);
     let poly = plan(&v, &track, Mode::Togt, &PolySettings::default()).expect("stage 2");
     let f0 = poly.stage2.sample(&v, poly.yaw, 0.01).samples[0].state.f;
-    assert!(f0.min() < v.thrust_min, "the class: stage 2 starts below f_min ({f0:?})");
-    let full = plan_full(&v, &track, Mode::Togt, &poly, &FullSettings::default(), Vec::new())
-        .expect("stage 3 runs");
-    assert!(full.fallback.is_none(), "{:?}", full.fallback.as_ref().map(|f| f.to_string()));
+    assert!(
+        f0.min() < v.thrust_min,
+        "the class: stage 2 starts below f_min ({f0:?})"
+    );
+    let full = plan_full(
+        &v,
+        &track,
+        Mode::Togt,
+        &poly,
+        &FullSettings::default(),
+        Vec::new(),
+    )
+    .expect("stage 3 runs");
+    assert!(
+        full.fallback.is_none(),
+        "{:?}",
+        full.fallback.as_ref().map(|f| f.to_string())
+    );
     assert!(full.total_time < full.stage2_time);
     assert!(full.verification.holds(v.thrust_min, v.thrust_max).is_ok());
     let start = &full.trajectory.samples[0].state;

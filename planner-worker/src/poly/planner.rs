@@ -639,11 +639,7 @@ fn attempt(vehicle: &Vehicle, su: &Setup, attempt: &Attempt) -> Result<PolyPlan,
                 ("body rate".to_string(), 100.0 * pk.rate_frac, pk.rate_time)
             };
             let seg = segment_at(&stage2, t);
-            let gate = su
-                .names
-                .get(seg)
-                .cloned()
-                .unwrap_or_else(|| END.into());
+            let gate = su.names.get(seg).cloned().unwrap_or_else(|| END.into());
             return Err(PlanError::LimitsExceeded {
                 gate,
                 quantity,

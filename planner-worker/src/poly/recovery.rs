@@ -165,8 +165,8 @@ mod tests {
     use std::path::Path;
 
     fn vehicle(name: &str) -> model::Vehicle {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join(format!("../configs/vehicles/{name}.toml"));
+        let path =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../configs/vehicles/{name}.toml"));
         config::load_vehicle(&path).expect("a shipped vehicle")
     }
 
@@ -195,7 +195,8 @@ mod tests {
             recover: false,
             ..settings.clone()
         };
-        let first = plan(&v, &track, Mode::Togt, &unrecovered).expect_err("the warm start diverges");
+        let first =
+            plan(&v, &track, Mode::Togt, &unrecovered).expect_err("the warm start diverges");
         assert!(matches!(first, PlanError::LimitsExceeded { .. }), "{first}");
         let recovered = plan(&v, &track, Mode::Togt, &settings).expect("recovered");
         let how = recovered.recovery.expect("planned by a recovery");
@@ -221,7 +222,10 @@ mod tests {
         };
         // All but the fresh start (there is no warm start) were tried.
         assert_eq!(*recoveries, Recovery::ORDER.len() - 1, "{e}");
-        assert!(gate == "r1" || gate == "r2" || gate == crate::poly::planner::END, "{e}");
+        assert!(
+            gate == "r1" || gate == "r2" || gate == crate::poly::planner::END,
+            "{e}"
+        );
         assert!(e.to_string().contains("single-rotor thrust"), "{e}");
     }
 
@@ -251,7 +255,11 @@ mod tests {
         }
         let p = plan(&v, &track, Mode::Towp, &PolySettings::default()).expect("recovered");
         assert!(p.recovery.is_some());
-        assert!(p.peaks.thrust_frac <= 1.01 && p.peaks.rate_frac <= 1.01, "{:?}", p.peaks);
+        assert!(
+            p.peaks.thrust_frac <= 1.01 && p.peaks.rate_frac <= 1.01,
+            "{:?}",
+            p.peaks
+        );
     }
 
     /// Mixed track 6 (8 gates, TOGT): the escalations from the last stage-2 solution stop
@@ -264,6 +272,10 @@ mod tests {
         let how = p.recovery.expect("the class: the first attempt fails");
         assert_eq!(how.recovery, Recovery::ContinuedPenalties, "{how}");
         assert!(how.first_error.contains("body rate"), "{how}");
-        assert!(p.peaks.thrust_frac <= 1.01 && p.peaks.rate_frac <= 1.01, "{:?}", p.peaks);
+        assert!(
+            p.peaks.thrust_frac <= 1.01 && p.peaks.rate_frac <= 1.01,
+            "{:?}",
+            p.peaks
+        );
     }
 }

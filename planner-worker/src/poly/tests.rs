@@ -132,4 +132,3 @@ fn random_tracks_plan_within_the_limits() {
         );
     }
 }
-

@@ -90,7 +90,10 @@ impl StageRows {
         blocks
             .iter()
             .find(|(_, b)| b.range().contains(&row))
-            .map_or_else(|| format!("row {row}"), |(n, b)| format!("{n}[{}]", row - b.start))
+            .map_or_else(
+                || format!("row {row}"),
+                |(n, b)| format!("{n}[{}]", row - b.start),
+            )
     }
 }
 
