@@ -215,7 +215,7 @@ fn mixed_shape(rng: &mut Rng) -> (GateShape, f64) {
         ),
         76..88 => {
             // A tunnel: a square or hexagonal section 1-3 m long, with a section inside.
-            let section = if rng.next_u64() % 2 == 0 {
+            let section = if rng.next_u64().is_multiple_of(2) {
                 regular_polygon(4, 0.5 * size * std::f64::consts::SQRT_2, FRAC_PI_4)
             } else {
                 regular_polygon(6, 0.55 * size, 0.0)
@@ -305,7 +305,11 @@ fn loop_layout(rng: &mut Rng, gates: usize) -> Vec<(Vector3<f64>, f64)> {
 fn loop_points(rng: &mut Rng, gates: usize) -> Vec<Vector3<f64>> {
     let (a, b) = (uniform(rng, 7.0, 22.0), uniform(rng, 6.0, 15.0));
     let turn = uniform(rng, -PI, PI);
-    let sense = if rng.next_u64() % 2 == 0 { 1.0 } else { -1.0 };
+    let sense = if rng.next_u64().is_multiple_of(2) {
+        1.0
+    } else {
+        -1.0
+    };
     let (zc, za, phase) = (
         uniform(rng, 2.0, 4.0),
         uniform(rng, 0.5, 2.0),
@@ -331,7 +335,7 @@ fn loop_points(rng: &mut Rng, gates: usize) -> Vec<Vector3<f64>> {
 /// A mixed-style track (see the module's documentation); the seed picks the gate count,
 /// the layout (open, or a loop flown twice) and every gate.
 pub fn mixed_track(seed: u64) -> Track {
-    let mut rng = Rng::new(seed.wrapping_mul(0x2545_F491_4F6C_DD1D) ^ 0x6D69_7865_64);
+    let mut rng = Rng::new(seed.wrapping_mul(0x2545_F491_4F6C_DD1D) ^ 0x006D_6978_6564);
     let gates = 6 + (rng.next_u64() % 10) as usize;
     let laps = if rng.uniform() < 0.25 { 2 } else { 1 };
     let layout = if laps > 1 {

@@ -8,7 +8,7 @@ use flightd::children::{STOP_GRACE, request_stop, sibling};
 use flightd::mass_check::MassRule;
 use ipc::{PlanRequest, Profile, UpdateConnections};
 use model::config;
-use model::spec::{Mode, Stage};
+use model::spec::Stage;
 use model::trajectory::Trajectory;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -300,14 +300,14 @@ fn write_flight_record(
 /// Ask the instance's planner worker for the flight plan and wait for its answer.
 fn plan_with_worker(
     instance: &str,
-    mode: Mode,
+    cfg: &model::config::DaemonConfig,
     objectives: planner_worker::perception::Objectives,
     args: &SimArgs,
     full_model: bool,
-    planner: &model::config::PlannerSettings,
     worker: &mut Child,
     log: &Path,
 ) -> Result<(Trajectory, u32)> {
+    let (mode, planner) = (cfg.mode, &cfg.planner);
     let node = ipc::node("flightd")?;
     let requests = ipc::request_publisher(&node, instance)?;
     let results = ipc::result_subscriber(&node, instance)?;
@@ -391,11 +391,10 @@ pub fn fly(args: &SimArgs) -> Result<SitlReport> {
         }
         None => plan_with_worker(
             &instance,
-            cfg.mode,
+            &cfg,
             objectives,
             args,
             full_model,
-            &cfg.planner,
             worker.0.as_mut().context("planner worker gone")?,
             &worker_log,
         )?,

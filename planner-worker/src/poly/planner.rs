@@ -622,7 +622,7 @@ fn attempt(vehicle: &Vehicle, su: &Setup, attempt: &Attempt) -> Result<PolyPlan,
         }
         if diverged || round >= attempt.first_round + settings.escalations {
             let (quantity, percent, t) = if !thrust_ok {
-                if !(pk.thrust_frac <= 1.0 + tol) {
+                if pk.thrust_frac.is_nan() || pk.thrust_frac > 1.0 + tol {
                     (
                         "single-rotor thrust".to_string(),
                         100.0 * pk.thrust_frac,
