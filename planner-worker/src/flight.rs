@@ -457,10 +457,14 @@ fn replan_once(
             .collect(),
         points: points.iter().skip(k).copied().collect(),
     };
+    // No recoveries in flight: a replan that cannot be made from this state must fail in
+    // a fraction of a second, so that the daemon asks again from a later switch time (the
+    // recoveries' several stage 1-2 runs took a heavier vehicle's replan past its race).
     let settings = FlightPlanSettings {
         poly: PolySettings {
             yaw,
             warm_start: Some(warm),
+            recover: false,
             ..settings.poly.clone()
         },
         ..settings.clone()

@@ -23,7 +23,9 @@
 //! 5. [`Recovery::StageOne`]: stage 1's own plan (one piece per segment), when it is within
 //!    the limits.
 //!
-//! Only when all fail is the first attempt's error returned, naming the gate.
+//! Only when all fail is the first attempt's error returned, naming the gate. Replans in
+//! flight do not recover (`flight::replan` turns it off): one that cannot be made from the
+//! flown state must fail fast, so that the daemon asks again from a later switch time.
 
 use super::planner::PolySettings;
 use std::fmt;
