@@ -93,6 +93,16 @@ def main():
     start = (pv.north_m, pv.east_m)
     offboard.set_position_ned(PositionNedYaw(start[0], start[1], -2.0, 0.0))
     offboard.start()
+    # The mode is telemetry: it follows the HEARTBEAT after the switch (MAVSDK 4.1 returns
+    # the cached one, still HOLD, when asked at once), as against PX4.
+    try:
+        wait_for(
+            "the OFFBOARD mode",
+            lambda: telemetry.flight_mode().name == "OFFBOARD",
+            3,
+        )
+    except SystemExit:
+        pass
     report["flight_mode_offboard"] = telemetry.flight_mode().name
     target = (start[0] + 3.0, start[1], -2.0)
     offboard.set_position_ned(PositionNedYaw(*target, 0.0))
