@@ -373,7 +373,7 @@ impl PlanRequest {
             replan_of: 0,
             from_time_s: 0.0,
             mass_kg: 0.0,
-            stage3_time_limit_s: model::spec::DEFAULT_STAGE3_TIME_LIMIT_S,
+            stage3_time_limit_s: model::spec::DEFAULT_FLIGHT_STAGE3_TIME_LIMIT_S,
             perception_time_limit_s: model::spec::DEFAULT_PERCEPTION_TIME_LIMIT_S,
             version: PROTOCOL_VERSION,
             mode: mode.to_u8(),

@@ -122,6 +122,11 @@ pub const DEFAULT_GATE_CLEARANCE: f64 = 0.1;
 /// Default wall-clock budget of stage 3 in a time-only plan [s]: the issue-22 bound on its
 /// computation; past it the verified stage-2 plan is returned, with status `time_limit`.
 pub const DEFAULT_STAGE3_TIME_LIMIT_S: f64 = 8.0;
+/// A flight's default budget of a time-only stage 3 [s] (`[flightd.planner]`,
+/// `FlightPlanSettings`, `PlanRequest`): a flight is planned on the companion computer,
+/// slower than the bench machine or busy, and the shipped split_s flight plan's stage 3
+/// took 5–6 s here alone and more than 8 s under the test suite's load.
+pub const DEFAULT_FLIGHT_STAGE3_TIME_LIMIT_S: f64 = 30.0;
 /// ... and in a perception plan [s] (they took 2.7-10.9 s on split_s, and up to 3.5x the
 /// time-only plan of the same track).
 pub const DEFAULT_PERCEPTION_TIME_LIMIT_S: f64 = 60.0;

@@ -15,8 +15,8 @@ use model::track::{Mode, Track};
 use model::trajectory::Trajectory;
 
 pub use model::spec::{
-    DEFAULT_GATE_CLEARANCE, DEFAULT_MARGIN, DEFAULT_PERCEPTION_TIME_LIMIT_S,
-    DEFAULT_STAGE3_TIME_LIMIT_S,
+    DEFAULT_FLIGHT_STAGE3_TIME_LIMIT_S, DEFAULT_GATE_CLEARANCE, DEFAULT_MARGIN,
+    DEFAULT_PERCEPTION_TIME_LIMIT_S,
 };
 
 /// The configured vehicle with the mass a plan request asks for (0: its own): a replan for
@@ -48,8 +48,8 @@ pub struct FlightPlanSettings {
     pub gate_clearance: f64,
     /// Output sample spacing [s] (default 0.01: the controller's rate).
     pub dt: f64,
-    /// Stage 3's wall-clock budget in a time-only plan (default 8 s) and in a perception
-    /// plan (default 60 s) [s]; past it the stage-2 plan is flown, with the status.
+    /// Stage 3's wall-clock budget in a time-only plan (default 30 s, as `[flightd.planner]`)
+    /// and in a perception plan (default 60 s) [s]; past it the stage-2 plan is flown.
     pub stage3_time_limit_s: f64,
     pub perception_time_limit_s: f64,
     pub poly: PolySettings,
@@ -61,7 +61,7 @@ impl Default for FlightPlanSettings {
             margin: DEFAULT_MARGIN,
             gate_clearance: DEFAULT_GATE_CLEARANCE,
             dt: 0.01,
-            stage3_time_limit_s: DEFAULT_STAGE3_TIME_LIMIT_S,
+            stage3_time_limit_s: DEFAULT_FLIGHT_STAGE3_TIME_LIMIT_S,
             perception_time_limit_s: DEFAULT_PERCEPTION_TIME_LIMIT_S,
             poly: PolySettings::default(),
         }

@@ -66,7 +66,8 @@ pub(super) fn default_stage() -> String {
 #[serde(deny_unknown_fields, default)]
 pub struct PlannerSettings {
     /// Stage 3's wall-clock budget in a time-only plan, 0.1–600 s: past it the verified
-    /// stage-2 plan is flown, and the worker's log names the status `time_limit` (default 8).
+    /// stage-2 plan is flown, and the worker's log names the status `time_limit`; the planner's own default, for `flightd plan` and the
+    /// benchmarks, is 8 s (default 30).
     pub stage3_time_limit_s: f64,
     /// ... in a perception plan, 0.1–600 s (default 60).
     pub perception_time_limit_s: f64,
@@ -75,7 +76,7 @@ pub struct PlannerSettings {
 impl Default for PlannerSettings {
     fn default() -> Self {
         PlannerSettings {
-            stage3_time_limit_s: crate::spec::DEFAULT_STAGE3_TIME_LIMIT_S,
+            stage3_time_limit_s: crate::spec::DEFAULT_FLIGHT_STAGE3_TIME_LIMIT_S,
             perception_time_limit_s: crate::spec::DEFAULT_PERCEPTION_TIME_LIMIT_S,
         }
     }
