@@ -90,7 +90,9 @@ fn daemon_notifies_systemd_restarts_a_killed_worker_and_stops_on_sigterm() {
     unsafe {
         libc::kill(daemon.0.id() as i32, libc::SIGTERM);
     }
-    wait_for(&socket, "STOPPING=1", Duration::from_secs(3), &mut seen);
+    // Generous: under the whole suite's load the stop (the worker's cancelled plan, the
+    // children's exit) has taken over 3 s.
+    wait_for(&socket, "STOPPING=1", Duration::from_secs(15), &mut seen);
     let deadline = Instant::now() + Duration::from_secs(5);
     let status = loop {
         if let Some(s) = daemon.0.try_wait().unwrap() {
