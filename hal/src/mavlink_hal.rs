@@ -527,6 +527,7 @@ fn add_stats(total: &mut RxStats, s: &RxStats) {
     total.truncated += s.truncated;
     total.bad_crc += s.bad_crc;
     total.unknown_id += s.unknown_id;
+    total.unknown_flags += s.unknown_flags;
     total.bad_payload += s.bad_payload;
     total.v1_rejected += s.v1_rejected;
     total.rejected += s.rejected;

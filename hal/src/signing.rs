@@ -3,6 +3,10 @@
 //! link id ‖ timestamp); the incompatibility flag 0x01 marks it (and is covered by the CRC).
 //! A receiver accepts a frame only with a valid signature and a timestamp newer than the
 //! last one it accepted on that (system, component, link) stream, which defeats replays.
+//! A stream it has not seen yet is accepted only if its timestamp is at most one minute
+//! behind the local timestamp (the newest of the clock and every timestamp accepted or
+//! restored): the spec's rule that stops a frame recorded earlier from being replayed after
+//! a restart. [`Verifier::to_text`] and [`Verifier::restore`] carry the streams across one.
 
 use crate::wire::Frame;
 use mavlink::Message;
@@ -34,6 +38,19 @@ pub enum SignatureError {
     Bad,
     #[error("replayed or old timestamp")]
     Replay,
+    #[error("a new stream's timestamp is more than a minute behind ours (a recorded frame?)")]
+    Stale,
+}
+
+/// The spec's window for a new stream: one minute, in signing time units (10 µs).
+pub const NEW_STREAM_WINDOW: u64 = 60 * 100_000;
+
+/// A malformed line in a saved signing state.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("line {line}: expected `system component link timestamp` (decimal), got {text:?}")]
+pub struct StateError {
+    pub line: usize,
+    pub text: String,
 }
 
 impl SigningKey {
@@ -116,6 +133,8 @@ impl Signer {
 pub struct Verifier {
     key: SigningKey,
     last: HashMap<(u8, u8, u8), u64>,
+    /// The newest timestamp accepted or restored (the clock is the other floor).
+    local: u64,
 }
 
 impl Verifier {
@@ -123,11 +142,27 @@ impl Verifier {
         Verifier {
             key,
             last: HashMap::new(),
+            local: 0,
         }
+    }
+
+    /// The local timestamp the one-minute rule measures new streams against.
+    pub fn local_timestamp(&self) -> u64 {
+        self.local.max(timestamp_now())
     }
 
     /// `bytes` is the buffer the frame was decoded from (its `span` points into it).
     pub fn verify(&mut self, frame: &Frame, bytes: &[u8]) -> Result<(), SignatureError> {
+        self.verify_at(frame, bytes, timestamp_now())
+    }
+
+    /// [`Verifier::verify`] with the clock given (10 µs units since 2015): for tests.
+    pub fn verify_at(
+        &mut self,
+        frame: &Frame,
+        bytes: &[u8],
+        now: u64,
+    ) -> Result<(), SignatureError> {
         if !frame.signed {
             return Err(SignatureError::Unsigned);
         }
@@ -152,14 +187,67 @@ impl Verifier {
             frame.header.component_id,
             link,
         );
-        if self
-            .last
-            .get(&stream)
-            .is_some_and(|&last| timestamp <= last)
-        {
-            return Err(SignatureError::Replay);
+        match self.last.get(&stream) {
+            Some(&last) if timestamp <= last => return Err(SignatureError::Replay),
+            Some(_) => {}
+            None => {
+                if timestamp.saturating_add(NEW_STREAM_WINDOW) < self.local.max(now) {
+                    return Err(SignatureError::Stale);
+                }
+            }
         }
         self.last.insert(stream, timestamp);
+        self.local = self.local.max(timestamp);
+        Ok(())
+    }
+
+    /// The streams seen, one `system component link timestamp` line each (sorted), and a
+    /// `0 0 0 local` line for the newest timestamp accepted (not the clock: the text changes
+    /// only when a frame is accepted, so it is saved only then): what
+    /// [`Verifier::restore`] reads back.
+    pub fn to_text(&self) -> String {
+        let mut streams: Vec<_> = self.last.iter().collect();
+        streams.sort();
+        let mut out = format!("0 0 0 {}\n", self.local);
+        for ((sys, comp, link), ts) in streams {
+            out.push_str(&format!("{sys} {comp} {link} {ts}\n"));
+        }
+        out
+    }
+
+    /// Take back what [`Verifier::to_text`] wrote (newer timestamps already known win).
+    pub fn restore(&mut self, text: &str) -> Result<(), StateError> {
+        for (i, line) in text.lines().enumerate() {
+            let line = line.trim();
+            if line.is_empty() {
+                continue;
+            }
+            let bad = || StateError {
+                line: i + 1,
+                text: line.chars().take(80).collect(),
+            };
+            let fields: Vec<&str> = line.split_ascii_whitespace().collect();
+            let [sys, comp, link, ts] = fields[..] else {
+                return Err(bad());
+            };
+            let (Ok(sys), Ok(comp), Ok(link), Ok(ts)) = (
+                sys.parse::<u8>(),
+                comp.parse::<u8>(),
+                link.parse::<u8>(),
+                ts.parse::<u64>(),
+            ) else {
+                return Err(bad());
+            };
+            // Signing timestamps are 48 bits.
+            if ts >= 1 << 48 {
+                return Err(bad());
+            }
+            self.local = self.local.max(ts);
+            if (sys, comp, link) != (0, 0, 0) {
+                let last = self.last.entry((sys, comp, link)).or_insert(0);
+                *last = (*last).max(ts);
+            }
+        }
         Ok(())
     }
 }
@@ -214,5 +302,64 @@ mod tests {
             Err(SignatureError::Unsigned)
         );
         assert_eq!(SigningKey::from_hex("12"), Err(SignatureError::BadKey));
+    }
+
+    fn signed_at(key: &SigningKey, link: u8, timestamp: u64) -> (Vec<u8>, Frame) {
+        let mut signer = Signer::new(key.clone(), link);
+        // The signer never goes behind the clock: set its last timestamp after `new`.
+        let mut bytes = frame();
+        signer.timestamp = timestamp - 1;
+        sign_without_clock(&mut signer, &mut bytes);
+        let mut frames = Vec::new();
+        wire::decode(&bytes, false, &mut RxStats::default(), &mut frames);
+        (bytes, frames.remove(0))
+    }
+
+    /// [`Signer::sign`] with the timestamp it holds + 1, whatever the clock says.
+    fn sign_without_clock(signer: &mut Signer, bytes: &mut Vec<u8>) {
+        let len = usize::from(bytes[1]);
+        bytes[2] |= SIGNED;
+        let crc = mavlink::calculate_crc(&bytes[1..10 + len], MavMessage::extra_crc(76));
+        bytes[10 + len] = crc as u8;
+        bytes[10 + len + 1] = (crc >> 8) as u8;
+        signer.timestamp += 1;
+        bytes.push(signer.link_id);
+        bytes.extend_from_slice(&signer.timestamp.to_le_bytes()[..6]);
+        let sig = signer.key.signature(bytes);
+        bytes.extend_from_slice(&sig);
+    }
+
+    #[test]
+    fn a_new_stream_more_than_a_minute_behind_is_refused_and_a_restored_one_replays_nothing() {
+        let key = SigningKey::from_hex(&"c3".repeat(32)).unwrap();
+        // The saved local timestamp is the clock at saving: the test's "now" is the clock.
+        let now = timestamp_now();
+        // A frame recorded 61 s ago, first heard now: refused; 59 s ago: accepted.
+        let (old, old_frame) = signed_at(&key, 1, now - 61 * 100_000);
+        let (recent, recent_frame) = signed_at(&key, 2, now - 59 * 100_000);
+        let mut verifier = Verifier::new(key.clone());
+        assert_eq!(
+            verifier.verify_at(&old_frame, &old, now),
+            Err(SignatureError::Stale)
+        );
+        assert_eq!(verifier.verify_at(&recent_frame, &recent, now), Ok(()));
+        // A restart that restores the saved streams refuses the recent frame again.
+        let saved = verifier.to_text();
+        let mut restarted = Verifier::new(key.clone());
+        restarted.restore(&saved).unwrap();
+        assert_eq!(
+            restarted.verify_at(&recent_frame, &recent, now),
+            Err(SignatureError::Replay)
+        );
+        // The newest accepted timestamp survives too: a new stream is measured against
+        // it even when the clock went back (no real-time clock on the companion computer).
+        let (older, older_frame) = signed_at(&key, 3, now - 120 * 100_000);
+        assert_eq!(
+            restarted.verify_at(&older_frame, &older, 0),
+            Err(SignatureError::Stale)
+        );
+        assert!(restarted.restore("1 2 x 4").is_err());
+        assert!(restarted.restore("1 2 3").is_err());
+        assert!(restarted.restore("1 2 3 999999999999999999").is_err());
     }
 }

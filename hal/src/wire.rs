@@ -24,6 +24,9 @@ pub struct RxStats {
     pub truncated: u64,
     pub bad_crc: u64,
     pub unknown_id: u64,
+    /// MAVLink 2 frames with an incompatibility flag we do not understand (anything but
+    /// "signed"): the spec says such a frame cannot be parsed safely and is dropped.
+    pub unknown_flags: u64,
     /// Known id but a payload the dialect rejects (bad enum value, oversize payload).
     pub bad_payload: u64,
     /// MAVLink 1 frames (accepted only when `accept_v1` is set).
@@ -41,6 +44,7 @@ impl RxStats {
         self.truncated
             + self.bad_crc
             + self.unknown_id
+            + self.unknown_flags
             + self.bad_payload
             + self.v1_rejected
             + self.rejected
@@ -115,6 +119,11 @@ pub fn decode_all(
                 match e {
                     FrameError::Crc => stats.bad_crc += 1,
                     FrameError::UnknownId => stats.unknown_id += 1,
+                    FrameError::UnknownFlags(total) => {
+                        // A whole, CRC-checked frame: skip it, not just its marker.
+                        stats.unknown_flags += 1;
+                        i += total - 1;
+                    }
                     FrameError::Payload(command) => {
                         stats.bad_payload += 1;
                         unknown.extend(command);
@@ -133,6 +142,8 @@ enum FrameError {
     Truncated,
     Crc,
     UnknownId,
+    /// A valid frame (its length is given) with incompatibility flags we do not know.
+    UnknownFlags(usize),
     /// The payload does not decode; for a command, what is known of it.
     Payload(Option<UnknownCommand>),
 }
@@ -187,6 +198,9 @@ fn decode_one(b: &[u8], _stats: &mut RxStats) -> Result<(Frame, usize), FrameErr
     }
     if mavlink::calculate_crc(&b[1..header_len + len], MavMessage::extra_crc(id)) != crc {
         return Err(FrameError::Crc);
+    }
+    if flags & !IFLAG_SIGNED != 0 {
+        return Err(FrameError::UnknownFlags(total));
     }
     let version = if v2 {
         MavlinkVersion::V2
@@ -306,6 +320,24 @@ mod tests {
             assert!(out.is_empty());
             assert!(check(&stats), "{stats:?}");
         }
+    }
+
+    #[test]
+    fn a_frame_with_an_unknown_incompatibility_flag_is_dropped_whole() {
+        let mut flagged = heartbeat_bytes();
+        flagged[2] = 0x02;
+        let len = usize::from(flagged[1]);
+        let crc = mavlink::calculate_crc(&flagged[1..10 + len], MavMessage::extra_crc(0));
+        flagged[10 + len] = crc as u8;
+        flagged[10 + len + 1] = (crc >> 8) as u8;
+        let mut bytes = flagged.clone();
+        bytes.extend(heartbeat_bytes());
+        let (mut stats, mut out) = (RxStats::default(), Vec::new());
+        decode(&bytes, false, &mut stats, &mut out);
+        assert_eq!(out.len(), 1, "only the good heartbeat after it: {stats:?}");
+        assert_eq!(stats.unknown_flags, 1);
+        assert_eq!(stats.garbage_bytes, 0, "the flagged frame is skipped whole");
+        assert_eq!(stats.errors(), 1);
     }
 
     #[test]

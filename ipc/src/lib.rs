@@ -9,9 +9,11 @@
 //! is zero-copy.
 
 pub mod detections;
+pub mod instance;
 pub mod messages;
 pub mod services;
 
 pub use detections::*;
+pub use instance::{InstanceError, InstanceLock};
 pub use messages::*;
 pub use services::*;

@@ -31,7 +31,7 @@ pub struct BenchPlanArgs {
     #[arg(long, default_value_t = 0)]
     pub first_seed: u64,
     /// With --random and --stage full: stage 3's wall-clock budget per plan [s] (default 8,
-    /// as a flight's).
+    /// the planner's own; a flight's is 30, `[flightd.planner] stage3_time_limit_s`).
     #[arg(long)]
     pub time_limit: Option<f64>,
     /// With --random: the modes, comma-separated (`togt`, `towp`).

@@ -39,9 +39,13 @@ fn pymavlink_reads_heartbeat_and_position_arms_and_switches_mode() {
 }
 
 /// flightd's ground-station link with MAVLink 2 signing on: pymavlink verifies what flightd
-/// sends, flightd accepts pymavlink's signed command and ignores the same command unsigned.
+/// sends, flightd accepts pymavlink's signed command and ignores the same command unsigned;
+/// and after flightd restarts, the signed command recorded in the first run is refused (it
+/// is seconds old, inside the spec's one-minute window for a new stream: only the streams
+/// saved in the state directory refuse it).
 #[test]
-fn pymavlink_verifies_flightd_signatures_and_flightd_only_obeys_signed_commands() {
+fn pymavlink_verifies_flightd_signatures_flightd_only_obeys_signed_commands_and_no_replay_after_a_restart()
+ {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     if pymavlink_missing() {
         return;
@@ -62,37 +66,55 @@ fn pymavlink_verifies_flightd_signatures_and_flightd_only_obeys_signed_commands(
             &format!("signing_key_hex = \"{key}\""),
         );
     std::fs::write(&config, text).unwrap();
-    let port = free_udp_port();
-    let script = Command::new("python3")
-        .arg(workspace().join("tests/python/gs_signing.py"))
-        .args([&port.to_string(), &key])
-        .env("MAVLINK20", "1")
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .expect("python3 runs");
-    std::thread::sleep(std::time::Duration::from_millis(500));
-    let _daemon = tests::ChildGuard(
-        tests::binary("flightd", "flightd")
-            .args(["run", "--perception", "none"])
-            .arg("--config")
-            .arg(&config)
-            .args([
-                "--instance",
-                &format!("test-signing-{}", std::process::id()),
-            ])
-            .args(["--ground-station", &format!("udpout:127.0.0.1:{port}")])
-            .args([
-                "--mavlink",
-                &format!("udpout:127.0.0.1:{}", free_udp_port()),
-            ])
+    // A key in a file others can read is refused: the config holding it is such a file.
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&config, std::fs::Permissions::from_mode(0o600)).unwrap();
+    let instance = format!("test-signing-{}", std::process::id());
+    let recorded = dir.join("user_1.bin");
+    for mode in ["record", "replay"] {
+        let port = free_udp_port();
+        let script = Command::new("python3")
+            .arg(workspace().join("tests/python/gs_signing.py"))
+            .args([&port.to_string(), &key, mode])
+            .arg(&recorded)
+            .env("MAVLINK20", "1")
+            .stdout(std::process::Stdio::piped())
             .spawn()
-            .unwrap(),
-    );
-    let out = script.wait_with_output().unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    eprintln!("{stdout}");
-    assert!(out.status.success(), "signing interop failed:\n{stdout}");
-    assert!(stdout.contains("all checks passed"));
+            .expect("python3 runs");
+        std::thread::sleep(std::time::Duration::from_millis(500));
+        let mut daemon = tests::ChildGuard(
+            tests::binary("flightd", "flightd")
+                .args(["run", "--perception", "none"])
+                .arg("--config")
+                .arg(&config)
+                .args(["--instance", &instance])
+                .args(["--ground-station", &format!("udpout:127.0.0.1:{port}")])
+                .args([
+                    "--mavlink",
+                    &format!("udpout:127.0.0.1:{}", free_udp_port()),
+                ])
+                // The signing streams go here (XDG_STATE_HOME/flightd/INSTANCE.signing).
+                .env("XDG_STATE_HOME", &dir)
+                .env_remove("STATE_DIRECTORY")
+                .spawn()
+                .unwrap(),
+        );
+        let out = script.wait_with_output().unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        eprintln!("{mode}: {stdout}");
+        assert!(
+            out.status.success(),
+            "signing interop ({mode}) failed:\n{stdout}"
+        );
+        assert!(stdout.contains("all checks passed"));
+        // A clean stop (SIGTERM), as systemd restarts it.
+        // SAFETY: signalling our own child.
+        unsafe { libc::kill(daemon.0.id() as i32, libc::SIGTERM) };
+        let _ = daemon.0.wait();
+    }
+    let saved = std::fs::read_to_string(dir.join("flightd").join(format!("{instance}.signing")))
+        .expect("the signing streams were saved");
+    assert!(saved.lines().any(|l| l.starts_with("255 190 ")), "{saved}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

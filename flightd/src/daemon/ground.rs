@@ -46,20 +46,15 @@ pub struct GroundStation {
 }
 
 impl GroundStation {
-    /// Over `link` (flightd's endpoint of its router); `signing_key_hex`: 64 hex characters,
-    /// or empty for no signing.
+    /// Over `link` (flightd's endpoint of its router); with `signing`, what it sends is
+    /// signed with that key and commands are obeyed only signed with it (and not replayed).
     pub fn with_transport(
         link: Box<dyn Transport>,
         system_id: u8,
         component_id: u8,
-        signing_key_hex: &str,
+        signing: Option<(SigningKey, Verifier)>,
     ) -> anyhow::Result<Self> {
-        let signing = if signing_key_hex.trim().is_empty() {
-            None
-        } else {
-            let key = SigningKey::from_hex(signing_key_hex)?;
-            Some((Signer::new(key.clone(), 0), Verifier::new(key)))
-        };
+        let signing = signing.map(|(key, verifier)| (Signer::new(key, 0), verifier));
         Ok(GroundStation {
             signing,
             unsigned_refused: 0,

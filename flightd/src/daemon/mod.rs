@@ -10,6 +10,7 @@ pub mod estimate_health;
 pub mod ground;
 pub mod notify;
 pub mod router;
+pub mod signing_state;
 mod supervision;
 
 use crate::children::{STOP_GRACE, request_stop, sibling};
@@ -154,6 +155,8 @@ fn listen(instance: String) -> Result<tokio::sync::mpsc::Receiver<Event>> {
 
 pub fn run(args: &RunArgs) -> Result<()> {
     let mut cfg = config::load_daemon(&args.config)?;
+    // Before any shared-memory service: a second daemon on this instance would join them.
+    let _instance = ipc::InstanceLock::acquire(&args.instance)?;
     if let Some(objectives) = args.perception {
         cfg.perception = objectives;
     }

@@ -10,9 +10,10 @@
 //! the [`Transport`] returned by [`start`] (the ground-station code signs and verifies them as
 //! before).
 
+use super::signing_state::SigningState;
 use anyhow::{Context, Result};
 use hal::router::{EndpointKind, Router};
-use hal::signing::{SigningKey, Verifier};
+use hal::signing::Verifier;
 use hal::transport::{self, Transport};
 use hal::wire;
 use mavlink::Message;
@@ -77,13 +78,14 @@ const LOCAL_QUEUE: usize = 256;
 /// Open the flight controller's and the ground station's links and a loopback port for the
 /// controller, and route between them on a thread of its own until flightd's endpoint is
 /// dropped. `vehicle_system`: the flight controller's system id, which no ground station may
-/// claim. With `signing`, a ground station's frames go anywhere only signed with that key.
+/// claim. With `signing`, a ground station's frames go anywhere only signed with its key
+/// (and not replayed: its streams are saved to `state` as they are accepted).
 pub fn start(
     fc_address: &str,
     ground_address: &str,
     vehicle_system: u8,
     ground_rate_hz: f64,
-    signing: Option<SigningKey>,
+    signing: Option<(Verifier, SigningState)>,
 ) -> Result<RouterHandle> {
     let fc = transport::open(fc_address)
         .with_context(|| format!("cannot open the flight controller's link `{fc_address}`"))?;
@@ -106,7 +108,7 @@ pub fn start(
         vehicle_system,
         ground_rate_hz,
     );
-    let verifier = signing.map(Verifier::new);
+    let (verifier, signing_state) = signing.unzip();
     std::thread::Builder::new()
         .name("mavlink-router".into())
         .spawn(move || {
@@ -115,6 +117,8 @@ pub fn start(
                 links: [fc, controller, ground],
                 to_local,
                 verifier,
+                signing_state,
+                signing_save_errors: 0,
                 out: Vec::new(),
                 dropped_for_flightd: 0,
                 unsigned_from_ground: 0,
@@ -145,6 +149,8 @@ struct Routing {
     links: [Box<dyn Transport>; 3],
     to_local: mpsc::SyncSender<Vec<u8>>,
     verifier: Option<Verifier>,
+    signing_state: Option<SigningState>,
+    signing_save_errors: u64,
     out: Vec<usize>,
     dropped_for_flightd: u64,
     unsigned_from_ground: u64,
@@ -219,9 +225,13 @@ impl Routing {
                     }
                     Err(mpsc::TryRecvError::Empty) => break,
                     // flightd's side is gone (the daemon is shutting down): stop routing.
-                    Err(mpsc::TryRecvError::Disconnected) => return,
+                    Err(mpsc::TryRecvError::Disconnected) => {
+                        self.save_signing(true);
+                        return;
+                    }
                 }
             }
+            self.save_signing(false);
             if last_report.elapsed() > Duration::from_secs(10) {
                 last_report = Instant::now();
                 let bad: u64 = inbound.iter().map(|i| i.rx.errors()).sum();
@@ -237,6 +247,19 @@ impl Routing {
                     );
                 }
             }
+        }
+    }
+
+    /// The accepted signing streams to disk (rate-limited unless `force`).
+    fn save_signing(&mut self, force: bool) {
+        if let (Some(v), Some(state)) = (&self.verifier, &mut self.signing_state)
+            && let Err(e) = state.save(v, force)
+        {
+            // Not fatal in flight: the one-minute rule still holds without the file.
+            if force || self.signing_save_errors == 0 {
+                tracing::warn!("{e:#}");
+            }
+            self.signing_save_errors += 1;
         }
     }
 
@@ -298,6 +321,7 @@ fn add(total: &mut wire::RxStats, s: &wire::RxStats) {
     total.frames_ok += s.frames_ok;
     total.bad_crc += s.bad_crc;
     total.unknown_id += s.unknown_id;
+    total.unknown_flags += s.unknown_flags;
     total.bad_payload += s.bad_payload;
     total.v1_rejected += s.v1_rejected;
 }

@@ -7,9 +7,11 @@ use super::backoff::Backoff;
 use super::commands::{self, Action, Context as CommandContext, Flight, decide};
 use super::ground::GroundStation;
 use super::notify::Notifier;
+use super::signing_state::{self, SigningState};
 use super::{RunArgs, plan_request, replan_request, router, spawn_controller, spawn_worker, stop};
 use crate::mass_check::{MassReplans, MassRule};
 use anyhow::{Context, Result};
+use hal::signing::Verifier;
 use ipc::UpdateConnections;
 use mavlink::dialects::common::MavSeverity;
 use model::config::DaemonConfig;
@@ -74,23 +76,35 @@ impl<'a> Supervision<'a> {
         let fc_address = args.mavlink.clone().unwrap_or(cfg.link.address.clone());
         // flightd routes: the flight controller's link, the controller behind it on the
         // loopback, the ground station in front (docs/ARCHITECTURE.md, "One link").
-        let signing = if gs.signing_key_hex.trim().is_empty() {
-            None
-        } else {
-            Some(hal::signing::SigningKey::from_hex(&gs.signing_key_hex)?)
+        // With signing, both the router (all ground-station traffic) and flightd's own
+        // command handler check signatures; both start from the streams saved last run.
+        let mut signing = None;
+        if !gs.signing_key_hex.trim().is_empty() {
+            let key = hal::signing::SigningKey::from_hex(&gs.signing_key_hex)?;
+            let (mut routed, mut ours) = (Verifier::new(key.clone()), Verifier::new(key.clone()));
+            let state = SigningState::open(
+                &signing_state::state_dir(),
+                &args.instance,
+                &mut [&mut routed, &mut ours],
+            )?;
+            signing = Some((key, routed, ours, state));
+        }
+        let (router_signing, ground_signing) = match signing {
+            Some((key, routed, ours, state)) => (Some((routed, state)), Some((key, ours))),
+            None => (None, None),
         };
         let router = router::start(
             &fc_address,
             &gs_address,
             cfg.link.target_system_id,
             gs.telemetry_hz,
-            signing,
+            router_signing,
         )?;
         let ground = GroundStation::with_transport(
             router.local,
             cfg.link.system_id,
             gs.component_id,
-            &gs.signing_key_hex,
+            ground_signing,
         )
         .with_context(|| format!("ground station link `{gs_address}`"))?;
         let node = ipc::node("flightd")?;

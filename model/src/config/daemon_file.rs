@@ -232,7 +232,13 @@ pub struct GroundStationSettings {
     /// [255]).
     pub allowed_system_ids: Vec<u8>,
     /// MAVLink 2 signing secret as 64 hex characters; empty disables signing (default "").
+    /// The config file must then be readable by its owner alone (mode 600): prefer
+    /// `signing_key_file`.
     pub signing_key_hex: String,
+    /// A file holding the signing secret (64 hex characters), relative to this file; it must
+    /// be readable by its owner alone (mode 600, or 400). Loaded into `signing_key_hex`
+    /// (default "": none).
+    pub signing_key_file: String,
     /// Telemetry rate, 0.1–100 Hz: flightd's, and the flight controller's fast streams
     /// routed to the ground station (default 10).
     pub telemetry_hz: f64,
@@ -245,6 +251,7 @@ impl Default for GroundStationSettings {
             component_id: 191,
             allowed_system_ids: vec![255],
             signing_key_hex: String::new(),
+            signing_key_file: String::new(),
             telemetry_hz: 10.0,
         }
     }
@@ -357,6 +364,88 @@ pub fn check_mavlink_address(addr: &str) -> Result<(), String> {
     Ok(())
 }
 
+/// Group or other permission bits on a file holding a secret.
+#[cfg(unix)]
+fn shared_mode(path: &std::path::Path) -> std::io::Result<Option<u32>> {
+    use std::os::unix::fs::PermissionsExt;
+    let mode = std::fs::metadata(path)?.permissions().mode() & 0o777;
+    Ok((mode & 0o077 != 0).then_some(mode))
+}
+
+#[cfg(not(unix))]
+fn shared_mode(_: &std::path::Path) -> std::io::Result<Option<u32>> {
+    Ok(None)
+}
+
+/// The signing secret, inline or from `signing_key_file`: 64 hex characters, not all zero,
+/// kept where only its owner can read it.
+fn signing_key(
+    v: &Validator,
+    g: &KeyPath,
+    gs: &GroundStationSettings,
+) -> Result<String, ConfigError> {
+    let (key, at) = match (
+        gs.signing_key_hex.is_empty(),
+        gs.signing_key_file.is_empty(),
+    ) {
+        (true, true) => return Ok(String::new()),
+        (false, false) => {
+            return Err(v.fail(
+                &g.key("signing_key_file"),
+                "give the signing key inline (signing_key_hex) or in a file, not both",
+            ));
+        }
+        (false, true) => {
+            // Inline: the config file itself is the secret's file.
+            // (`name` is the path it was loaded from; a text parsed from memory has no dir.)
+            if v.source.dir.is_some()
+                && let Ok(Some(mode)) = shared_mode(std::path::Path::new(v.source.name))
+            {
+                return Err(v.fail(
+                    &g.key("signing_key_hex"),
+                    format!(
+                        "the signing key is in a file others can read (mode {mode:03o}): \
+                         chmod 600 it, or move the key to signing_key_file"
+                    ),
+                ));
+            }
+            (gs.signing_key_hex.clone(), g.key("signing_key_hex"))
+        }
+        (true, false) => {
+            let at = g.key("signing_key_file");
+            let path = super::resolve(v.source.dir, &gs.signing_key_file);
+            match shared_mode(&path) {
+                Err(e) => {
+                    return Err(v.fail(&at, format!("cannot read {}: {e}", path.display())));
+                }
+                Ok(Some(mode)) => {
+                    return Err(v.fail(
+                        &at,
+                        format!(
+                            "{} can be read by others (mode {mode:03o}): chmod 600 it",
+                            path.display()
+                        ),
+                    ));
+                }
+                Ok(None) => {}
+            }
+            let text = std::fs::read_to_string(&path)
+                .map_err(|e| v.fail(&at, format!("cannot read {}: {e}", path.display())))?;
+            (text.trim().to_string(), at)
+        }
+    };
+    if key.len() != 64 || !key.chars().all(|ch| ch.is_ascii_hexdigit()) {
+        return Err(v.fail(
+            &at,
+            "must be empty or 64 hexadecimal characters (a 32-byte secret)",
+        ));
+    }
+    if key.chars().all(|ch| ch == '0') {
+        return Err(v.fail(&at, "an all-zero signing key is no secret"));
+    }
+    Ok(key)
+}
+
 pub(crate) fn parse(source: &Source) -> Result<DaemonConfig, ConfigError> {
     let file: File = source.deserialize()?;
     let s = file.flightd;
@@ -449,11 +538,29 @@ pub(crate) fn parse(source: &Source) -> Result<DaemonConfig, ConfigError> {
             ),
         ));
     }
-    let key = &s.ground_station.signing_key_hex;
-    if !key.is_empty() && (key.len() != 64 || !key.chars().all(|ch| ch.is_ascii_hexdigit())) {
+    let mut s = s;
+    s.ground_station.signing_key_hex = signing_key(&v, &g, &s.ground_station)?;
+    for (table, key, id) in [
+        (&l, "system_id", s.link.system_id),
+        (&l, "target_system_id", s.link.target_system_id),
+        (&l, "component_id", s.link.component_id),
+    ] {
+        if id == 0 {
+            return Err(v.fail(
+                &table.key(key),
+                "must not be 0 (MAVLink's broadcast address, no one's id)",
+            ));
+        }
+    }
+    if let Some(i) = s
+        .ground_station
+        .allowed_system_ids
+        .iter()
+        .position(|&id| id == 0)
+    {
         return Err(v.fail(
-            &g.key("signing_key_hex"),
-            "must be empty or 64 hexadecimal characters (a 32-byte secret)",
+            &g.key("allowed_system_ids").index(i),
+            "0 is MAVLink's broadcast address, no ground station's id",
         ));
     }
     let sup = root.key("supervisor");

@@ -302,3 +302,55 @@ fn garbage_never_panics() {
         }
     }
 }
+
+#[test]
+fn signing_keys_live_in_owner_only_files_are_not_all_zero_and_ids_are_not_broadcast() {
+    use std::os::unix::fs::PermissionsExt;
+    let gs = |line: &str| shipped("flightd.toml").replace("signing_key_hex = \"\"", line);
+    expect_error(
+        &gs(&format!("signing_key_hex = \"{}\"", "0".repeat(64))),
+        "flightd.ground_station.signing_key_hex",
+        "signing_key_hex",
+    );
+    let dir = std::env::temp_dir().join(format!("flightd-keyfile-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let key = dir.join("key");
+    std::fs::write(&key, format!("{}\n", "ab".repeat(32))).unwrap();
+    std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o644)).unwrap();
+    let with_file = gs(&format!("signing_key_file = \"{}\"", key.display()));
+    let err = expect_error(
+        &with_file,
+        "flightd.ground_station.signing_key_file",
+        "signing_key_file",
+    );
+    assert!(err.to_string().contains("chmod 600"), "{err}");
+    std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
+    let ConfigFile::Daemon(cfg) = parse_text(&with_file).unwrap() else {
+        panic!("a daemon config");
+    };
+    assert_eq!(cfg.ground_station.signing_key_hex, "ab".repeat(32));
+    // An inline key in a config file others can read is refused too.
+    let inline = dir.join("flightd.toml");
+    let text = gs(&format!("signing_key_hex = \"{}\"", "ab".repeat(32)))
+        .replace(
+            "\"vehicles/",
+            &format!("\"{}/vehicles/", configs_dir().display()),
+        )
+        .replace(
+            "\"cameras/",
+            &format!("\"{}/cameras/", configs_dir().display()),
+        )
+        .replace(
+            "\"tracks/",
+            &format!("\"{}/tracks/", configs_dir().display()),
+        );
+    std::fs::write(&inline, text).unwrap();
+    std::fs::set_permissions(&inline, std::fs::Permissions::from_mode(0o644)).unwrap();
+    let err = load_daemon(&inline).expect_err("readable by others");
+    assert!(err.to_string().contains("mode 644"), "{err}");
+    std::fs::set_permissions(&inline, std::fs::Permissions::from_mode(0o600)).unwrap();
+    load_daemon(&inline).expect("owner-only");
+    let _ = std::fs::remove_dir_all(&dir);
+    let text = shipped("flightd.toml").replace("system_id = 1", "system_id = 0");
+    expect_error(&text, "flightd.link.system_id", "system_id = 0");
+}
