@@ -231,13 +231,11 @@ pub struct GroundStationSettings {
     /// System ids whose commands are accepted, QGroundControl's and MAVProxy's (default
     /// [255]).
     pub allowed_system_ids: Vec<u8>,
-    /// MAVLink 2 signing secret as 64 hex characters; empty disables signing (default "").
-    /// The config file must then be readable by its owner alone (mode 600): prefer
-    /// `signing_key_file`.
+    /// MAVLink 2 signing secret as 64 hex characters, in a config file readable by its
+    /// owner alone (mode 600; prefer `signing_key_file`); empty disables signing (default "").
     pub signing_key_hex: String,
     /// A file holding the signing secret (64 hex characters), relative to this file; it must
-    /// be readable by its owner alone (mode 600, or 400). Loaded into `signing_key_hex`
-    /// (default "": none).
+    /// be readable by its owner alone (mode 600, or 400); empty: none (default "").
     pub signing_key_file: String,
     /// Telemetry rate, 0.1–100 Hz: flightd's, and the flight controller's fast streams
     /// routed to the ground station (default 10).
