@@ -67,7 +67,42 @@ fn get_vec<const N: usize>(node: &Yaml, key: &str, ctx: &str) -> Result<[f64; N]
     Ok(out)
 }
 
+/// The largest file an import reads: a track of a thousand gates is well under 1 MB.
+const MAX_YAML_BYTES: usize = 4 << 20;
+
+/// Refuses aliases (`*name`): the loader copies the anchored node at every alias, so a few
+/// hundred bytes of nested aliases expand to gigabytes ("billion laughs"). TOGT-Planner's
+/// and the CPC's files use none.
+struct NoAliases {
+    alias_at: Option<yaml_rust2::scanner::Marker>,
+}
+
+impl yaml_rust2::parser::MarkedEventReceiver for NoAliases {
+    fn on_event(&mut self, ev: yaml_rust2::parser::Event, mark: yaml_rust2::scanner::Marker) {
+        if matches!(ev, yaml_rust2::parser::Event::Alias(_)) && self.alias_at.is_none() {
+            self.alias_at = Some(mark);
+        }
+    }
+}
+
 fn load_yaml(text: &str) -> Result<Yaml, ImportError> {
+    if text.len() > MAX_YAML_BYTES {
+        return Err(ImportError(format!(
+            "the file is {} bytes; an import reads at most {MAX_YAML_BYTES}",
+            text.len()
+        )));
+    }
+    let mut scan = NoAliases { alias_at: None };
+    yaml_rust2::parser::Parser::new_from_str(text)
+        .load(&mut scan, true)
+        .map_err(|e| ImportError(format!("not valid YAML: {e}")))?;
+    if let Some(at) = scan.alias_at {
+        return Err(ImportError(format!(
+            "line {}, column {}: YAML aliases (`*name`) are not supported: write the values out",
+            at.line(),
+            at.col() + 1
+        )));
+    }
     let docs =
         YamlLoader::load_from_str(text).map_err(|e| ImportError(format!("not valid YAML: {e}")))?;
     docs.into_iter()
@@ -128,21 +163,51 @@ pub fn detect(text: &str) -> Result<PeerFormat, ImportError> {
     }
 }
 
-/// Import any supported track format.
+/// Import any supported track format, checked as `flightd check` would check it.
 pub fn import_track(text: &str, name: &str, source: &str) -> Result<String, ImportError> {
-    match detect(text)? {
+    let toml = match detect(text)? {
         PeerFormat::TogtTrack => import_togt_track(text, name, source),
         PeerFormat::CpcTrack => import_cpc_track(text, name, source),
         _ => err("this is a vehicle file; use `flightd vehicle import`"),
+    }?;
+    validated(toml, "track")
+}
+
+/// What an import writes must load: a value the peer accepts but we do not (99 tunnel
+/// midpoints, a zero quaternion) is an error naming the key, not a file that fails later.
+fn validated(toml: String, what: &str) -> Result<String, ImportError> {
+    match crate::config::parse(&crate::config::Source {
+        name: "the imported file",
+        text: &toml,
+        dir: None,
+    }) {
+        Ok(_) => Ok(toml),
+        Err(e) => Err(ImportError(format!(
+            "the peer file converts to an invalid {what}: {e}"
+        ))),
     }
+}
+
+/// A TOML string literal (quotes and control characters escaped): names come from file
+/// names and the peer file's keys.
+fn quoted(s: &str) -> String {
+    toml::Value::String(s.to_string()).to_string()
+}
+
+/// A file name for a comment line: no line breaks or other control characters.
+fn commented(s: &str) -> String {
+    s.chars()
+        .map(|c| if c.is_control() { '?' } else { c })
+        .collect()
 }
 
 fn header(out: &mut String, name: &str, source: &str, what: &str) {
     let _ = writeln!(
         out,
-        "# Imported from {source} ({what}) by `flightd track import`."
+        "# Imported from {} ({what}) by `flightd track import`.",
+        commented(source)
     );
-    let _ = writeln!(out, "[track]\nname = \"{name}\"\nlaps = 1\n");
+    let _ = writeln!(out, "[track]\nname = {}\nlaps = 1\n", quoted(name));
 }
 
 fn boundary(out: &mut String, which: &str, pos: [f64; 3], vel: [f64; 3]) {
@@ -209,7 +274,7 @@ pub fn import_togt_track(text: &str, name: &str, source: &str) -> Result<String,
             .as_str()
             .ok_or_else(|| ImportError(format!("{ctx}: missing `type`")))?;
         let position = get_vec::<3>(g, "position", ctx)?;
-        let _ = writeln!(out, "[[track.gate]]\nname = \"{gname}\"");
+        let _ = writeln!(out, "[[track.gate]]\nname = {}", quoted(gname));
         let positive = |v: f64, what: &str| -> Result<f64, ImportError> {
             if v > 0.0 {
                 Ok(v)
@@ -394,8 +459,13 @@ pub fn import_cpc_track(text: &str, name: &str, source: &str) -> Result<String, 
     Ok(out)
 }
 
-/// Import a CPC `quad.yaml` or TOGT-Planner `*_quad.yaml` as a vehicle file.
+/// Import a CPC `quad.yaml` or TOGT-Planner `*_quad.yaml` as a vehicle file, checked as
+/// `flightd check` would check it.
 pub fn import_vehicle(text: &str, name: &str, source: &str) -> Result<String, ImportError> {
+    validated(vehicle_toml(text, name, source)?, "vehicle")
+}
+
+fn vehicle_toml(text: &str, name: &str, source: &str) -> Result<String, ImportError> {
     let y = load_yaml(text)?;
     let format = detect(text)?;
     let (mass, inertia, arm, torque, thrust_max, rates, gravity) = match format {
@@ -448,7 +518,8 @@ pub fn import_vehicle(text: &str, name: &str, source: &str) -> Result<String, Im
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "# Imported from {source} by `flightd vehicle import`. The peer applies arm_length directly as"
+        "# Imported from {} by `flightd vehicle import`. The peer applies arm_length directly as",
+        commented(source)
     );
     let _ = writeln!(
         out,
@@ -460,7 +531,8 @@ pub fn import_vehicle(text: &str, name: &str, source: &str) -> Result<String, Im
     );
     let _ = writeln!(
         out,
-        "[vehicle]\nname = \"{name}\"\nmass = {}\ninertia = {}",
+        "[vehicle]\nname = {}\nmass = {}\ninertia = {}",
+        quoted(name),
         fmt(mass),
         fmt3(inertia)
     );
@@ -527,6 +599,40 @@ mod tests {
     }
 
     const TOGT_SAMPLE: &str = "initState:\n  pos: [-5.0, 4.5, 1.2]\n  vel: [0, 0, 0]\nendState:\n  pos: [4.75, -0.9, 1.2]\norders: ['A', 'B']\nA:\n  type: 'TrianglePrisma'\n  position: [1, 2, 3]\n  rpy: [0.0, -90, 30.0]\n  width: 2.4\n  height: 2.0\n  margin: 0.4\n  length: 0.0\n  midpoints: 0\nB:\n  type: 'SingleBall'\n  position: [4, 5, 6]\n  radius: 0.5\n  margin: 0.1\n";
+
+    #[test]
+    fn a_yaml_alias_bomb_is_refused_before_it_expands() {
+        let mut bomb = String::from("a: &a [x, x, x, x, x, x, x, x, x, x]\n");
+        for (i, prev) in ('b'..='j').zip('a'..='i') {
+            bomb.push_str(&format!("{i}: &{i} [*{prev}, *{prev}, *{prev}, *{prev}, *{prev}, *{prev}, *{prev}, *{prev}, *{prev}, *{prev}]\n"));
+        }
+        bomb.push_str("orders: [*j]\ninitState: {pos: [0, 0, 1]}\n");
+        assert!(bomb.len() < 1000);
+        for import in [import_track, import_vehicle] {
+            let e = import(&bomb, "bomb", "bomb.yaml").unwrap_err().to_string();
+            assert!(e.contains("aliases") && e.contains("line 2"), "{e}");
+        }
+    }
+
+    #[test]
+    fn an_import_that_would_not_load_is_an_error_naming_the_key_and_names_are_escaped() {
+        let too_many = TOGT_SAMPLE
+            .replace("midpoints: 0", "midpoints: 99")
+            .replace("length: 0.0", "length: 2.0");
+        let e = import_track(&too_many, "sample", "sample.yaml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("midpoints"), "{e}");
+        let cpc = "initial:\n  position: [0, 0, 1]\n  attitude: [0, 0, 0, 0]\nend:\n  position: [6, 0, 1]\ngates:\n  - [3, 0, 1]\n";
+        let e = import_track(cpc, "cpc", "cpc.yaml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("attitude"), "{e}");
+        assert!(import_track(&cpc.replace("[0, 0, 0, 0]", "[1, 0, 0, 0]"), "cpc", "c").is_ok());
+        let toml = import_track(TOGT_SAMPLE, "a\"b\nc", "x\ny.yaml").unwrap();
+        let track = parse_track(&toml);
+        assert_eq!(track.name, "a\"b\nc");
+    }
 
     #[test]
     fn togt_gate_becomes_an_upright_gate_facing_its_yaw() {
