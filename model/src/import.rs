@@ -629,9 +629,13 @@ mod tests {
             .to_string();
         assert!(e.contains("attitude"), "{e}");
         assert!(import_track(&cpc.replace("[0, 0, 0, 0]", "[1, 0, 0, 0]"), "cpc", "c").is_ok());
-        let toml = import_track(TOGT_SAMPLE, "a\"b\nc", "x\ny.yaml").unwrap();
+        let toml = import_track(TOGT_SAMPLE, "a\"b = 1", "x\ny.yaml").unwrap();
         let track = parse_track(&toml);
-        assert_eq!(track.name, "a\"b\nc");
+        assert_eq!(track.name, "a\"b = 1");
+        let e = import_track(TOGT_SAMPLE, "a\nb", "x")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("control characters"), "{e}");
     }
 
     #[test]

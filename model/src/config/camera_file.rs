@@ -26,7 +26,7 @@ struct Section {
     fov_vertical_deg: f64,
     depth_min: f64,
     tilt_deg: f64,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "super::exact::exact")]
     position_body: [f64; 3],
     pixel_noise_px: f64,
 }

@@ -7,6 +7,7 @@
 
 mod camera_file;
 mod daemon_file;
+mod exact;
 #[cfg(test)]
 mod reference;
 pub mod span;

@@ -119,7 +119,10 @@ fn unknown_key_is_named_with_its_line() {
 fn negative_mass_is_rejected() {
     let text = shipped("vehicles/rpg.toml").replace("mass = 0.7 ", "mass = -0.7 ");
     let err = expect_error(&text, "vehicle.mass", "mass = -0.7");
-    assert!(err.to_string().contains("positive"));
+    assert!(
+        err.to_string().contains("within [0.001, 1000.0] kg"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -353,4 +356,148 @@ fn signing_keys_live_in_owner_only_files_are_not_all_zero_and_ids_are_not_broadc
     let _ = std::fs::remove_dir_all(&dir);
     let text = shipped("flightd.toml").replace("system_id = 1", "system_id = 0");
     expect_error(&text, "flightd.link.system_id", "system_id = 0");
+}
+
+#[test]
+fn fixed_length_arrays_take_exactly_their_length_whatever_follows() {
+    let vehicle = shipped("vehicles/rpg.toml");
+    for (from, to) in [
+        (
+            "inertia = [0.0024, 0.0018, 0.0037]",
+            "inertia = [0.0024, 0.0018, 0.0037, 1.0]",
+        ),
+        (
+            "inertia = [0.0024, 0.0018, 0.0037]",
+            "inertia = [0.0024, 0.0018]",
+        ),
+    ] {
+        assert!(vehicle.contains(from));
+        let err = parse_text(&vehicle.replace(from, to)).expect_err(to);
+        let text = err.to_string();
+        assert!(
+            text.contains("exactly 3 numbers") && text.contains(":13:"),
+            "{text}"
+        );
+    }
+    let track = shipped("tracks/split_s.toml");
+    for (from, to, n) in [
+        (
+            "position = [-5.0, 4.5, 1.2]",
+            "position = [-5.0, 4.5, \"x\"]",
+            3,
+        ),
+        (
+            "position = [-5.0, 4.5, 1.2]",
+            "position = [-5.0, 4.5, 1.2, \"x\"]",
+            3,
+        ),
+        (
+            "rpy_deg = [0.0, 0.0, 0.0]",
+            "rpy_deg = [0.0, 0.0, 0.0, 0.0]",
+            3,
+        ),
+    ] {
+        let err = parse_text(&track.replacen(from, to, 1)).expect_err(to);
+        let text = err.to_string();
+        assert!(
+            text.contains(&format!("exactly {n} numbers")) || text.contains("invalid type"),
+            "{to}: {text}"
+        );
+    }
+    let polygon = shipped("tracks/multishape_7g.toml").replace(
+        "shape = \"triangle\"\nwidth = 2.4\nheight = 2.4",
+        "shape = \"polygon\"\nvertices = [[0.0, 1.0], [-1.0, -1.0], [1.0, -1.0, 5.0]]",
+    );
+    let err = parse_text(&polygon).expect_err("a vertex of 3 numbers");
+    assert!(err.to_string().contains("exactly 2 numbers"), "{err}");
+    assert!(parse_text(&polygon.replace(", 5.0]", "]")).is_ok());
+}
+
+#[test]
+fn huge_and_tiny_values_are_refused_by_key_with_readable_numbers() {
+    let vehicle = shipped("vehicles/rpg.toml");
+    for (from, to, key) in [
+        ("mass = 0.7 ", "mass = 1e-300 ", "vehicle.mass"),
+        (
+            "inertia = [0.0024, 0.0018, 0.0037]",
+            "inertia = [1e300, 0.0018, 0.0037]",
+            "vehicle.inertia[0]",
+        ),
+        (
+            "thrust_max = 8.5 ",
+            "thrust_max = 1e300 ",
+            "vehicle.thrust_max",
+        ),
+    ] {
+        assert!(vehicle.contains(from), "{from}");
+        let err = expect_error(
+            &vehicle.replace(from, to),
+            key,
+            to.split(' ').next().unwrap(),
+        );
+        let text = err.to_string();
+        assert!(text.contains("plausible") && text.len() < 300, "{text}");
+        assert!(
+            !text.contains("000000000000"),
+            "numbers print short: {text}"
+        );
+    }
+    let track = shipped("tracks/split_s.toml");
+    let err = expect_error(
+        &track.replacen(
+            "position = [-5.0, 4.5, 1.2]",
+            "position = [-5.0, 1e300, 1.2]",
+            1,
+        ),
+        "track.start.position[1]",
+        "1e300",
+    );
+    assert!(err.to_string().contains("1e300"), "{err}");
+}
+
+#[test]
+fn a_start_or_gate_below_the_ground_is_named() {
+    let track = shipped("tracks/split_s.toml");
+    let err = expect_error(
+        &track.replacen(
+            "position = [-5.0, 4.5, 1.2]",
+            "position = [-5.0, 4.5, -1.0]",
+            1,
+        ),
+        "track.start.position[2]",
+        "-1.0",
+    );
+    assert!(err.to_string().contains("below the ground"), "{err}");
+    expect_error(
+        &track.replacen(
+            "position = [-1.1, -1.6, 3.6]",
+            "position = [-1.1, -1.6, -0.5]",
+            1,
+        ),
+        "track.gate[0].position[2]",
+        "-0.5",
+    );
+}
+
+#[test]
+fn names_with_control_characters_are_refused() {
+    let vehicle = shipped("vehicles/rpg.toml");
+    let line = vehicle.lines().find(|l| l.starts_with("name = ")).unwrap();
+    let err = expect_error(
+        &vehicle.replace(line, "name = \"rpg\\u001b[31m\""),
+        "vehicle.name",
+        "name",
+    );
+    assert!(err.to_string().contains("control characters"), "{err}");
+}
+
+#[test]
+fn tunnels_take_at_most_the_midpoints_that_plan() {
+    let text = shipped("tracks/multishape_7g.toml");
+    let gate = "shape = \"triangle\"\nwidth = 2.4\nheight = 2.4";
+    assert!(text.contains(gate));
+    let with = |m: usize| text.replace(gate, &format!("{gate}\nlength = 3.0\nmidpoints = {m}"));
+    assert!(parse_text(&with(super::track_file::MAX_TUNNEL_MIDPOINTS)).is_ok());
+    let err = expect_error(&with(15), "track.gate[0].midpoints", "midpoints = 15");
+    assert!(err.to_string().contains("at most 14"), "{err}");
 }

@@ -47,11 +47,13 @@ fn default_tolerance() -> f64 {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct BoundarySection {
+    #[serde(deserialize_with = "super::exact::exact")]
     position: [f64; 3],
-    #[serde(default)]
+    #[serde(default, deserialize_with = "super::exact::exact")]
     velocity: [f64; 3],
+    #[serde(default, deserialize_with = "super::exact::exact_opt")]
     attitude: Option<[f64; 4]>,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "super::exact::exact")]
     body_rates: [f64; 3],
 }
 
@@ -60,14 +62,18 @@ struct BoundarySection {
 struct GateSection {
     name: Option<String>,
     shape: String,
+    #[serde(deserialize_with = "super::exact::exact")]
     position: [f64; 3],
+    #[serde(default, deserialize_with = "super::exact::exact_opt")]
     rpy_deg: Option<[f64; 3]>,
+    #[serde(default, deserialize_with = "super::exact::exact_opt")]
     quaternion: Option<[f64; 4]>,
     width: Option<f64>,
     height: Option<f64>,
     side: Option<f64>,
     radius: Option<f64>,
     tolerance: Option<f64>,
+    #[serde(default, deserialize_with = "super::exact::exact_list")]
     vertices: Option<Vec<[f64; 2]>>,
     length: Option<f64>,
     midpoints: Option<usize>,
@@ -124,16 +130,36 @@ pub fn shape_vertices(
     })
 }
 
+/// How far from the origin a track may reach [m]: ten kilometres.
+const MAX_DISTANCE_M: f64 = 1e4;
+/// The largest gate, tunnel or tolerance [m].
+const MAX_SIZE_M: f64 = 100.0;
+/// The most midpoints a tunnel may have (`flightd track import` writes what it reads).
+pub const MAX_TUNNEL_MIDPOINTS: usize = 14;
+
+/// Heights are above the ground plane z = 0 (z up, as the simulator's ground).
+fn above_ground(v: &Validator, path: &KeyPath, z: f64) -> Result<(), ConfigError> {
+    if z < 0.0 {
+        return Err(v.fail(
+            &path.index(2),
+            format!("is {z:?} m: below the ground (z = 0, z points up)"),
+        ));
+    }
+    Ok(())
+}
+
 fn boundary(v: &Validator, path: &KeyPath, b: &BoundarySection) -> Result<TrackState, ConfigError> {
     let attitude = match b.attitude {
         Some(q) => v.unit_quaternion(&path.key("attitude"), q)?,
         None => Vector4::new(1.0, 0.0, 0.0, 0.0),
     };
+    let position = v.vec3_up_to(&path.key("position"), b.position, MAX_DISTANCE_M, "m")?;
+    above_ground(v, &path.key("position"), position.z)?;
     Ok(TrackState {
-        position: v.vec3(&path.key("position"), b.position)?,
-        velocity: v.vec3(&path.key("velocity"), b.velocity)?,
+        position,
+        velocity: v.vec3_up_to(&path.key("velocity"), b.velocity, 100.0, "m/s")?,
         attitude,
-        body_rates: v.vec3(&path.key("body_rates"), b.body_rates)?,
+        body_rates: v.vec3_up_to(&path.key("body_rates"), b.body_rates, 100.0, "rad/s")?,
         acceleration: nalgebra::Vector3::zeros(),
         jerk: nalgebra::Vector3::zeros(),
     })
@@ -200,7 +226,7 @@ fn gate(v: &Validator, path: &KeyPath, index: usize, g: &GateSection) -> Result<
             ));
         }
         (Some(rpy), None) => {
-            let r = v.vec3(&path.key("rpy_deg"), rpy)?;
+            let r = v.vec3_up_to(&path.key("rpy_deg"), rpy, 360.0, "deg")?;
             rotation_from_rpy(r.x.to_radians(), r.y.to_radians(), r.z.to_radians())
         }
         (None, Some(q)) => {
@@ -209,7 +235,8 @@ fn gate(v: &Validator, path: &KeyPath, index: usize, g: &GateSection) -> Result<
         }
         (None, None) => Matrix3::identity(),
     };
-    let position = v.vec3(&path.key("position"), g.position)?;
+    let position = v.vec3_up_to(&path.key("position"), g.position, MAX_DISTANCE_M, "m")?;
+    above_ground(v, &path.key("position"), position.z)?;
     let name = match &g.name {
         Some(n) => {
             v.non_empty(&path.key("name"), n)?;
@@ -220,17 +247,29 @@ fn gate(v: &Validator, path: &KeyPath, index: usize, g: &GateSection) -> Result<
 
     let shape = match g.shape.as_str() {
         "ball" => GateShape::Ball {
-            radius: v.positive(&path.key("radius"), g.radius.unwrap_or(0.0))?,
+            radius: v.positive_up_to(
+                &path.key("radius"),
+                g.radius.unwrap_or(0.0),
+                MAX_SIZE_M,
+                "m",
+            )?,
         },
         "waypoint" => GateShape::Waypoint {
-            tolerance: v.positive(&path.key("tolerance"), g.tolerance.unwrap_or(0.0))?,
+            tolerance: v.positive_up_to(
+                &path.key("tolerance"),
+                g.tolerance.unwrap_or(0.0),
+                MAX_SIZE_M,
+                "m",
+            )?,
         },
         shape => {
             let raw = if shape == "polygon" {
                 let pts = g.vertices.clone().unwrap_or_default();
                 for (i, p) in pts.iter().enumerate() {
-                    v.finite(&path.key("vertices").index(i).index(0), p[0])?;
-                    v.finite(&path.key("vertices").index(i).index(1), p[1])?;
+                    for (j, x) in p.iter().enumerate() {
+                        let at = path.key("vertices").index(i).index(j);
+                        v.plausible(&at, *x, -MAX_SIZE_M, MAX_SIZE_M, "m")?;
+                    }
                 }
                 pts.iter().map(|p| Vector2::new(p[0], p[1])).collect()
             } else {
@@ -242,7 +281,7 @@ fn gate(v: &Validator, path: &KeyPath, index: usize, g: &GateSection) -> Result<
                     ("radius", g.radius),
                 ]) {
                     if let Some(x) = val {
-                        *slot = v.positive(&path.key(key), x)?;
+                        *slot = v.positive_up_to(&path.key(key), x, MAX_SIZE_M, "m")?;
                     }
                 }
                 shape_vertices(shape, dims[0], dims[1], dims[2], dims[3]).unwrap_or_default()
@@ -263,7 +302,13 @@ fn gate(v: &Validator, path: &KeyPath, index: usize, g: &GateSection) -> Result<
             })?;
             GateShape::Polygon {
                 vertices,
-                length: v.non_negative(&path.key("length"), g.length.unwrap_or(0.0))?,
+                length: v.plausible(
+                    &path.key("length"),
+                    g.length.unwrap_or(0.0),
+                    0.0,
+                    MAX_SIZE_M,
+                    "m",
+                )?,
                 midpoints: g.midpoints.unwrap_or(0),
             }
         }
@@ -278,10 +323,14 @@ fn gate(v: &Validator, path: &KeyPath, index: usize, g: &GateSection) -> Result<
                 "midpoints need a tunnel: set `length` > 0",
             ));
         }
-        if *midpoints > 16 {
+        // 15 and 16 passed this check but never planned (stage 2 stalls with a
+        // single-rotor thrust far past its limit): the bound is where planning works.
+        if *midpoints > MAX_TUNNEL_MIDPOINTS {
             return Err(v.fail(
                 &path.key("midpoints"),
-                format!("at most 16 midpoints per tunnel, got {midpoints}"),
+                format!(
+                    "at most {MAX_TUNNEL_MIDPOINTS} midpoints per tunnel (more do not plan), got {midpoints}"
+                ),
             ));
         }
     }
@@ -290,13 +339,19 @@ fn gate(v: &Validator, path: &KeyPath, index: usize, g: &GateSection) -> Result<
         position,
         rotation,
         shape,
-        frame_width: v.non_negative(
+        frame_width: v.plausible(
             &path.key("frame_width"),
             g.frame_width.unwrap_or(DEFAULT_FRAME_WIDTH),
+            0.0,
+            10.0,
+            "m",
         )?,
-        frame_depth: v.non_negative(
+        frame_depth: v.plausible(
             &path.key("frame_depth"),
             g.frame_depth.unwrap_or(DEFAULT_FRAME_DEPTH),
+            0.0,
+            10.0,
+            "m",
         )?,
     })
 }
@@ -313,7 +368,12 @@ pub(crate) fn parse(source: &Source) -> Result<Track, ConfigError> {
             format!("must be between 1 and 100, got {}", s.laps),
         ));
     }
-    v.positive(&root.key("waypoint_tolerance"), s.waypoint_tolerance)?;
+    v.positive_up_to(
+        &root.key("waypoint_tolerance"),
+        s.waypoint_tolerance,
+        MAX_SIZE_M,
+        "m",
+    )?;
     if s.gate.is_empty() {
         return Err(v.fail(&root, "a track needs at least one [[track.gate]]"));
     }

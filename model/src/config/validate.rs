@@ -17,7 +17,7 @@ impl Validator<'_, '_> {
         if v.is_finite() {
             Ok(v)
         } else {
-            Err(self.fail(path, format!("must be a finite number, got {v}")))
+            Err(self.fail(path, format!("must be a finite number, got {v:?}")))
         }
     }
 
@@ -26,7 +26,7 @@ impl Validator<'_, '_> {
         if v > 0.0 {
             Ok(v)
         } else {
-            Err(self.fail(path, format!("must be positive, got {v}")))
+            Err(self.fail(path, format!("must be positive, got {v:?}")))
         }
     }
 
@@ -35,7 +35,7 @@ impl Validator<'_, '_> {
         if v >= 0.0 {
             Ok(v)
         } else {
-            Err(self.fail(path, format!("must not be negative, got {v}")))
+            Err(self.fail(path, format!("must not be negative, got {v:?}")))
         }
     }
 
@@ -44,24 +44,60 @@ impl Validator<'_, '_> {
         if (lo..=hi).contains(&v) {
             Ok(v)
         } else {
-            Err(self.fail(path, format!("must be within [{lo}, {hi}], got {v}")))
+            Err(self.fail(path, format!("must be within [{lo:?}, {hi:?}], got {v:?}")))
         }
+    }
+
+    /// Within `[lo, hi]` (a physically plausible range: a value far outside it is a typo or
+    /// a unit error, and would reach the optimisers as inf or NaN), `unit` for the message.
+    pub fn plausible(
+        &self,
+        path: &KeyPath,
+        v: f64,
+        lo: f64,
+        hi: f64,
+        unit: &str,
+    ) -> Result<f64, ConfigError> {
+        self.finite(path, v)?;
+        if (lo..=hi).contains(&v) {
+            Ok(v)
+        } else {
+            Err(self.fail(
+                path,
+                format!("must be within [{lo:?}, {hi:?}] {unit} (a plausible range), got {v:?}"),
+            ))
+        }
+    }
+
+    /// Positive and at most `hi`.
+    pub fn positive_up_to(
+        &self,
+        path: &KeyPath,
+        v: f64,
+        hi: f64,
+        unit: &str,
+    ) -> Result<f64, ConfigError> {
+        self.positive(path, v)?;
+        self.plausible(path, v, 0.0, hi, unit)
+    }
+
+    /// Each component within ±`bound`.
+    pub fn vec3_up_to(
+        &self,
+        path: &KeyPath,
+        v: [f64; 3],
+        bound: f64,
+        unit: &str,
+    ) -> Result<nalgebra::Vector3<f64>, ConfigError> {
+        for (i, x) in v.iter().enumerate() {
+            self.plausible(&path.index(i), *x, -bound, bound, unit)?;
+        }
+        Ok(nalgebra::Vector3::from(v))
     }
 
     pub fn vec3(&self, path: &KeyPath, v: [f64; 3]) -> Result<nalgebra::Vector3<f64>, ConfigError> {
         for (i, x) in v.iter().enumerate() {
             self.finite(&path.index(i), *x)?;
-        }
-        Ok(nalgebra::Vector3::from(v))
-    }
-
-    pub fn positive3(
-        &self,
-        path: &KeyPath,
-        v: [f64; 3],
-    ) -> Result<nalgebra::Vector3<f64>, ConfigError> {
-        for (i, x) in v.iter().enumerate() {
-            self.positive(&path.index(i), *x)?;
         }
         Ok(nalgebra::Vector3::from(v))
     }
@@ -86,9 +122,15 @@ impl Validator<'_, '_> {
         Ok(q / n)
     }
 
+    /// A name: not blank, no control characters (names reach terminals and STATUSTEXT).
     pub fn non_empty(&self, path: &KeyPath, s: &str) -> Result<(), ConfigError> {
         if s.trim().is_empty() {
             Err(self.fail(path, "must not be empty"))
+        } else if let Some(c) = s.chars().find(|c| c.is_control()) {
+            Err(self.fail(
+                path,
+                format!("must not contain control characters, found {c:?}"),
+            ))
         } else {
             Ok(())
         }

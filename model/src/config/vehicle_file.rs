@@ -20,13 +20,15 @@ struct File {
 struct Section {
     name: String,
     mass: f64,
+    #[serde(deserialize_with = "super::exact::exact")]
     inertia: [f64; 3],
     torque_coefficient: f64,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "super::exact::exact")]
     drag: [f64; 3],
     thrust_min: f64,
     thrust_max: f64,
     thrust_rate_max: f64,
+    #[serde(deserialize_with = "super::exact::exact")]
     body_rate_max: [f64; 3],
     #[serde(default)]
     collision_radius: f64,
@@ -42,6 +44,7 @@ fn default_gravity() -> f64 {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RotorSection {
+    #[serde(deserialize_with = "super::exact::exact")]
     position: [f64; 2],
     torque_sign: i8,
 }
@@ -54,27 +57,34 @@ pub(crate) fn parse(source: &Source) -> Result<Vehicle, ConfigError> {
     let k = |name: &str| root.key(name);
 
     v.non_empty(&k("name"), &s.name)?;
-    v.positive(&k("mass"), s.mass)?;
-    let inertia = v.positive3(&k("inertia"), s.inertia)?;
-    v.positive(&k("torque_coefficient"), s.torque_coefficient)?;
-    for (i, d) in s.drag.iter().enumerate() {
-        v.non_negative(&k("drag").index(i), *d)?;
+    // Plausible ranges span a 20 g micro quadrotor to a 1000 kg cargo one.
+    v.plausible(&k("mass"), s.mass, 1e-3, 1e3, "kg")?;
+    for (i, j) in s.inertia.iter().enumerate() {
+        v.plausible(&k("inertia").index(i), *j, 1e-8, 1e3, "kg m²")?;
     }
-    v.non_negative(&k("thrust_min"), s.thrust_min)?;
-    v.positive(&k("thrust_max"), s.thrust_max)?;
+    let inertia = Vector3::from(s.inertia);
+    v.positive_up_to(&k("torque_coefficient"), s.torque_coefficient, 1.0, "m")?;
+    for (i, d) in s.drag.iter().enumerate() {
+        v.plausible(&k("drag").index(i), *d, 0.0, 100.0, "1/s")?;
+    }
+    v.plausible(&k("thrust_min"), s.thrust_min, 0.0, 1e4, "N")?;
+    v.positive_up_to(&k("thrust_max"), s.thrust_max, 1e4, "N")?;
     if s.thrust_min >= s.thrust_max {
         return Err(v.fail(
             &k("thrust_max"),
             format!(
-                "must exceed thrust_min ({} N), got {} N",
+                "must exceed thrust_min ({:?} N), got {:?} N",
                 s.thrust_min, s.thrust_max
             ),
         ));
     }
-    v.positive(&k("thrust_rate_max"), s.thrust_rate_max)?;
-    let body_rate_max = v.positive3(&k("body_rate_max"), s.body_rate_max)?;
-    v.non_negative(&k("collision_radius"), s.collision_radius)?;
-    v.positive(&k("gravity"), s.gravity)?;
+    v.positive_up_to(&k("thrust_rate_max"), s.thrust_rate_max, 1e6, "N/s")?;
+    for (i, w) in s.body_rate_max.iter().enumerate() {
+        v.positive_up_to(&k("body_rate_max").index(i), *w, 100.0, "rad/s")?;
+    }
+    let body_rate_max = Vector3::from(s.body_rate_max);
+    v.plausible(&k("collision_radius"), s.collision_radius, 0.0, 10.0, "m")?;
+    v.plausible(&k("gravity"), s.gravity, 0.1, 100.0, "m/s²")?;
 
     if s.rotor.len() != 4 {
         return Err(v.fail(
@@ -91,8 +101,8 @@ pub(crate) fn parse(source: &Source) -> Result<Vehicle, ConfigError> {
     }; 4];
     for (i, r) in s.rotor.iter().enumerate() {
         let p = k("rotor").index(i);
-        v.finite(&p.key("position").index(0), r.position[0])?;
-        v.finite(&p.key("position").index(1), r.position[1])?;
+        v.plausible(&p.key("position").index(0), r.position[0], -10.0, 10.0, "m")?;
+        v.plausible(&p.key("position").index(1), r.position[1], -10.0, 10.0, "m")?;
         if r.torque_sign != 1 && r.torque_sign != -1 {
             return Err(v.fail(
                 &p.key("torque_sign"),
@@ -128,7 +138,7 @@ pub(crate) fn parse(source: &Source) -> Result<Vehicle, ConfigError> {
         return Err(v.fail(
             &k("thrust_max"),
             format!(
-                "the vehicle cannot hover: rotor {} needs {:.3} N, outside [{}, {}] N",
+                "the vehicle cannot hover: rotor {} needs {:.3} N, outside [{:?}, {:?}] N",
                 i + 1,
                 hover[i],
                 vehicle.thrust_min,
