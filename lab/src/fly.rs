@@ -188,13 +188,20 @@ pub fn run(args: &FlyArgs) -> Result<()> {
         catch_up_s: args.catch_up_s.unwrap_or(defaults.catch_up_s),
         ..defaults
     };
+    let (lo, hi) = TrackingWeights::RANGE;
+    for (flag, w) in [
+        ("--q-lag", weights.q_lag),
+        ("--q-contour", weights.q_contour),
+    ] {
+        anyhow::ensure!(
+            (lo..=hi).contains(&w),
+            "{flag} must be within [{lo:?}, {hi:?}] (beyond it the QP is too ill-conditioned to fly), got {w:?}"
+        );
+    }
     anyhow::ensure!(
-        weights.q_lag.is_finite()
-            && weights.q_lag > 0.0
-            && weights.q_contour.is_finite()
-            && weights.q_contour > 0.0
-            && (0.0..=1.0).contains(&weights.catch_up_s),
-        "--q-lag and --q-contour must be positive and finite, --catch-up-s within [0, 1] s"
+        (0.0..=1.0).contains(&weights.catch_up_s),
+        "--catch-up-s must be within [0, 1] s, got {:?}",
+        weights.catch_up_s
     );
     let vision = camera
         .filter(|_| args.vision)
@@ -251,7 +258,12 @@ pub fn run(args: &FlyArgs) -> Result<()> {
         crate::plot::corner_cutting(path, &track, &traj, &mpctc, &mpc)
             .with_context(|| format!("cannot draw {}", path.display()))?;
     }
-    print_report(&flight.report, &track.name, args.json)
+    print_report(&flight.report, &track.name, args.json)?;
+    // A crash or a missed gate fails the command, as it fails `flightd sim`.
+    if flight.report.crashed || flight.report.gates_passed < flight.report.gates_total {
+        std::process::exit(3);
+    }
+    Ok(())
 }
 
 /// The plan a flight tracks (`planner_worker::flight::plan_flight`): stage 2 with a thrust

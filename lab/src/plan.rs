@@ -29,7 +29,7 @@ pub struct PlanArgs {
     /// Write the trajectory, sampled every `--dt` seconds, as CSV.
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Sample spacing of `--out` [s].
+    /// Sample spacing of `--out` [s], 0.0001 to 1 (at most 2 million samples).
     #[arg(long, default_value_t = 0.001)]
     pub dt: f64,
     /// Print one JSON object instead of text.
@@ -66,8 +66,8 @@ pub struct PlanArgs {
     /// Override w_MR, the motion regularisation that comes with any objective.
     #[arg(long)]
     pub mr_weight: Option<f64>,
-    /// Stage 3's warm start faces where the path is this many seconds ahead (0: stage 2's
-    /// constant yaw). Default: t_LA for perception plans, 0 for time-only ones.
+    /// Stage 3's warm start faces where the path is this many seconds ahead, 0 to 10 (0:
+    /// stage 2's constant yaw). Default: t_LA for perception plans, 0 for time-only ones.
     #[arg(long)]
     pub warm_start_heading: Option<f64>,
 }
@@ -253,11 +253,23 @@ pub fn full_and_report(
     Ok((report, full))
 }
 
+/// The finest `--dt` [s]: a 20 s race is then 200 000 samples.
+const MIN_DT_S: f64 = 1e-4;
+/// The most samples `--out` (and stage 3's output) may hold.
+const MAX_SAMPLES: f64 = 2e6;
+
 pub fn run(args: &PlanArgs) -> Result<()> {
     anyhow::ensure!(
-        args.dt.is_finite() && args.dt > 0.0 && args.dt <= 1.0,
-        "--dt must be within (0, 1] s"
+        (MIN_DT_S..=1.0).contains(&args.dt),
+        "--dt must be within [{MIN_DT_S}, 1] s, got {:?}",
+        args.dt
     );
+    if let Some(h) = args.warm_start_heading {
+        anyhow::ensure!(
+            (0.0..=10.0).contains(&h),
+            "--warm-start-heading must be within [0, 10] s, got {h:?}"
+        );
+    }
     let vehicle = config::load_vehicle(&args.vehicle)?;
     let track = config::load_track(&args.track)?;
     let camera = args
@@ -280,6 +292,14 @@ pub fn run(args: &PlanArgs) -> Result<()> {
         "--plot draws the perception figures: give --camera FILE"
     );
     let (report, result) = plan_and_report(&vehicle, &track, args.mode, &args.profile.settings())?;
+    // Stage 3 is never longer than stage 2: its duration bounds the samples either way.
+    let samples = result.stage2.duration() / args.dt;
+    anyhow::ensure!(
+        samples <= MAX_SAMPLES,
+        "--dt {:?} s would sample the {:.1} s trajectory {samples:.0} times (at most {MAX_SAMPLES}): use a larger --dt",
+        args.dt,
+        result.stage2.duration()
+    );
     let (report, traj) = match args.stage {
         Stage::Poly => {
             let traj = args
@@ -298,6 +318,7 @@ pub fn run(args: &PlanArgs) -> Result<()> {
                 },
             );
             if let Some(h) = args.warm_start_heading {
+                // Checked above: 0 is stage 2's constant yaw.
                 settings.warm_start_heading = (h > 0.0).then_some(h);
             }
             if let Some(t) = args.time_limit {

@@ -86,3 +86,57 @@ fn import_of_a_non_peer_file_exits_2() {
     assert_eq!(code, 2);
     assert!(stderr.contains("error:"), "{stderr}");
 }
+
+/// Absurd flags are refused before any work, naming the flag; a flight that crashes fails
+/// the command (exit 3, as `flightd sim`), with its report still printed.
+#[test]
+fn absurd_flags_are_refused_and_a_crashed_fly_exits_3() {
+    let (track, vehicle) = (config("tracks/split_s.toml"), config("vehicles/rpg.toml"));
+    let plan = |extra: &[&str]| -> Vec<String> {
+        ["plan", "--track", &track.display().to_string(), "--vehicle"]
+            .iter()
+            .map(|s| s.to_string())
+            .chain([vehicle.display().to_string()])
+            .chain(extra.iter().map(|s| s.to_string()))
+            .collect()
+    };
+    for (args, flag) in [
+        (
+            ["fly", "--lockstep", "--q-contour", "1e9"]
+                .map(String::from)
+                .to_vec(),
+            "--q-contour",
+        ),
+        (plan(&["--dt", "0.000001"]), "--dt"),
+        (
+            plan(&["--warm-start-heading", "NaN"]),
+            "--warm-start-heading",
+        ),
+        (plan(&["--warm-start-heading=-1"]), "--warm-start-heading"),
+    ] {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let args = &args[..];
+        let (code, _, stderr) = flightd(args);
+        assert_ne!(code, 0, "{args:?} accepted");
+        assert!(
+            stderr.contains(flag) && stderr.contains("within"),
+            "{args:?}: {stderr}"
+        );
+    }
+    // Tracking weights far too weak (but in range) let the vehicle drift into g4's frame.
+    let (code, stdout, stderr) = flightd(&[
+        "fly",
+        "--lockstep",
+        "--ideal",
+        "--stage",
+        "poly",
+        "--q-contour",
+        "1e-6",
+        "--q-lag",
+        "1e-6",
+        "--json",
+    ]);
+    assert_eq!(code, 3, "{stdout}{stderr}");
+    let report: serde_json::Value = serde_json::from_str(stdout.trim()).expect("the report");
+    assert_eq!(report["crashed"], true, "{report}");
+}

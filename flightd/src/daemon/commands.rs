@@ -238,9 +238,10 @@ pub fn after(f: &Flight, action: &Action) -> Flight {
     }
 }
 
-/// What a ground station's replan (MAV_CMD_USER_1) may change: param1 the thrust margin,
-/// param2 the gate clearance [m]; 0 (or NaN, as ground stations send for "unchanged")
-/// keeps the configured one.
+/// What a ground station's replan (MAV_CMD_USER_1) may change: param1 the thrust margin in
+/// (0, 0.9), param2 the gate clearance in (0, 2] m. 0 or NaN (what ground stations send for
+/// "unchanged") keeps the configured one; anything else outside the range, negative or
+/// infinite included, is refused (DENIED, with the reason).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct ReplanOverrides {
     pub margin: Option<f64>,
@@ -249,7 +250,7 @@ pub struct ReplanOverrides {
 
 impl ReplanOverrides {
     pub fn from_params(param1: f32, param2: f32) -> Result<ReplanOverrides, String> {
-        let given = |p: f32| (p.is_finite() && p != 0.0).then_some(f64::from(p));
+        let given = |p: f32| (!p.is_nan() && p != 0.0).then_some(f64::from(p));
         let (margin, gate_clearance) = (given(param1), given(param2));
         if let Some(m) = margin
             && !(0.0..0.9).contains(&m)
@@ -441,7 +442,15 @@ mod tests {
                 .unwrap_err()
                 .contains("margin")
         );
-        assert!(ReplanOverrides::from_params(-0.1, 0.0).is_err());
+        // One rule, as docs/features.md states it: 0 and NaN keep, the rest must be in range.
+        assert_eq!(
+            ReplanOverrides::from_params(f32::NAN, 0.0),
+            Ok(ReplanOverrides::default())
+        );
+        for bad in [-0.1, -1.0, f32::INFINITY, f32::NEG_INFINITY] {
+            assert!(ReplanOverrides::from_params(bad, 0.0).is_err(), "{bad}");
+            assert!(ReplanOverrides::from_params(0.0, bad).is_err(), "{bad}");
+        }
         assert!(
             ReplanOverrides::from_params(0.0, 3.0)
                 .unwrap_err()

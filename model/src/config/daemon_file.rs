@@ -158,6 +158,13 @@ pub struct TrackingWeights {
     pub catch_up_s: f64,
 }
 
+impl TrackingWeights {
+    /// Every weight lies within this range: the defaults span 1e-2 to 800, and far beyond
+    /// the range the QP's Riccati recursion loses the small terms (a q_contour of 1e9 flies
+    /// into the ground).
+    pub const RANGE: (f64, f64) = (1e-6, 1e6);
+}
+
 impl Default for TrackingWeights {
     fn default() -> Self {
         TrackingWeights {
@@ -513,7 +520,8 @@ pub(crate) fn parse(source: &Source) -> Result<DaemonConfig, ConfigError> {
         ("q_thrust", weights.q_thrust),
         ("q_input", weights.q_input),
     ] {
-        v.positive(&w.key(name), val)?;
+        let (lo, hi) = TrackingWeights::RANGE;
+        v.plausible(&w.key(name), val, lo, hi, "")?;
     }
     v.in_range(&w.key("catch_up_s"), weights.catch_up_s, 0.0, 1.0)?;
     let l = root.key("link");

@@ -63,6 +63,12 @@ fn bad_tracking_weights_are_rejected_by_name() {
         "flightd.controller.weights.q_contour",
         "q_contour = -1.0",
     );
+    let text = shipped("flightd.toml").replace("q_contour = 800.0", "q_contour = 1e9");
+    expect_error(
+        &text,
+        "flightd.controller.weights.q_contour",
+        "q_contour = 1e9",
+    );
     let text = shipped("flightd.toml").replace("catch_up_s = 0.1", "catch_up_s = 5.0");
     expect_error(
         &text,

@@ -64,7 +64,10 @@ impl Validator<'_, '_> {
         } else {
             Err(self.fail(
                 path,
-                format!("must be within [{lo:?}, {hi:?}] {unit} (a plausible range), got {v:?}"),
+                format!(
+                    "must be within [{lo:?}, {hi:?}]{}{unit} (a plausible range), got {v:?}",
+                    if unit.is_empty() { "" } else { " " }
+                ),
             ))
         }
     }
