@@ -27,6 +27,9 @@ pub trait Transport: Send {
     fn local_port(&self) -> Option<u16> {
         None
     }
+    /// Only frames from these MAVLink system ids may make a sender the link's peer
+    /// (`udpin`; the other transports have one peer by construction).
+    fn allow_peers(&mut self, _system_ids: &[u8]) {}
 }
 
 /// Wait until one of `fds` is readable or `timeout` passes; true when one is. An empty list
@@ -103,6 +106,16 @@ pub struct UdpIn {
     /// Where to send before any peer has spoken (PX4 SITL's `-o` port), if anywhere.
     default_remote: Option<SocketAddr>,
     local: String,
+    /// System ids that may become the peer (empty: any).
+    allowed: Vec<u8>,
+}
+
+impl UdpIn {
+    /// A datagram whose first frame is a valid MAVLink frame from an allowed system.
+    fn may_become_peer(&self, datagram: &[u8]) -> bool {
+        crate::wire::first_frame_system(datagram)
+            .is_some_and(|sys| self.allowed.is_empty() || self.allowed.contains(&sys))
+    }
 }
 
 impl Transport for UdpIn {
@@ -122,7 +135,9 @@ impl Transport for UdpIn {
         }
         match self.socket.recv_from(buf) {
             Ok((n, from)) => {
-                self.peer = Some(from);
+                if self.peer != Some(from) && self.may_become_peer(&buf[..n]) {
+                    self.peer = Some(from);
+                }
                 Ok(n)
             }
             Err(e) if would_block(&e) => Ok(0),
@@ -150,6 +165,10 @@ impl Transport for UdpIn {
 
     fn local_port(&self) -> Option<u16> {
         self.socket.local_addr().ok().map(|a| a.port())
+    }
+
+    fn allow_peers(&mut self, system_ids: &[u8]) {
+        self.allowed = system_ids.to_vec();
     }
 }
 
@@ -251,6 +270,7 @@ pub fn open(address: &str) -> io::Result<Box<dyn Transport>> {
                 socket,
                 peer: None,
                 default_remote: remote,
+                allowed: Vec::new(),
             }))
         }
         "udpout" => {
@@ -315,6 +335,20 @@ pub fn open(address: &str) -> io::Result<Box<dyn Transport>> {
 mod tests {
     use super::*;
 
+    fn heartbeat(system_id: u8) -> Vec<u8> {
+        let mut out = Vec::new();
+        crate::wire::encode(
+            mavlink::MavHeader {
+                system_id: system_id.into(),
+                component_id: 190,
+                sequence: 0,
+            },
+            &mavlink::dialects::common::MavMessage::HEARTBEAT(Default::default()),
+            &mut out,
+        );
+        out
+    }
+
     fn listener() -> (UdpSocket, SocketAddr) {
         let s = UdpSocket::bind("127.0.0.1:0").unwrap();
         s.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
@@ -332,13 +366,62 @@ mod tests {
         assert_eq!(&buf[..n], b"hello");
         // A peer that speaks is answered from then on.
         let (peer, _) = listener();
-        peer.send_to(b"x", from).unwrap();
+        let hb = heartbeat(255);
+        peer.send_to(&hb, from).unwrap();
         assert!(wait_any(&[link.poll_fd().unwrap()], Duration::from_secs(2)).unwrap());
-        assert_eq!(link.recv(&mut buf, Duration::from_millis(100)).unwrap(), 1);
+        let mut buf = [0u8; 64];
+        assert_eq!(
+            link.recv(&mut buf, Duration::from_millis(100)).unwrap(),
+            hb.len()
+        );
         link.send(b"reply").unwrap();
         let (n, _) = peer.recv_from(&mut buf).unwrap();
         assert_eq!(&buf[..n], b"reply");
         assert!(link.describe().ends_with(&client_addr.to_string()));
+    }
+
+    #[test]
+    fn a_stray_datagram_or_a_foreign_system_does_not_take_the_peer_over() {
+        let mut link = open("udpin:127.0.0.1:0").unwrap();
+        link.allow_peers(&[255]);
+        let at: SocketAddr = format!("127.0.0.1:{}", link.local_port().unwrap())
+            .parse()
+            .unwrap();
+        let (peer, _) = listener();
+        let (intruder, _) = listener();
+        let mut buf = [0u8; 64];
+        let mut deliver = |from: &UdpSocket, bytes: &[u8], link: &mut Box<dyn Transport>| {
+            from.send_to(bytes, at).unwrap();
+            assert!(wait_any(&[link.poll_fd().unwrap()], Duration::from_secs(2)).unwrap());
+            link.recv(&mut buf, Duration::from_millis(100)).unwrap()
+        };
+        // Garbage before any peer binds nothing.
+        deliver(&intruder, b"\x00", &mut link);
+        assert_eq!(
+            link.send(b"r").unwrap_err().kind(),
+            io::ErrorKind::NotConnected
+        );
+        deliver(&peer, &heartbeat(255), &mut link);
+        // One byte, a corrupt frame, a valid frame from system 7: the peer keeps the link.
+        let mut corrupt = heartbeat(255);
+        let last = corrupt.len() - 1;
+        corrupt[last] ^= 0xFF;
+        for stray in [&b"\xFD"[..], &corrupt, &heartbeat(7)] {
+            deliver(&intruder, stray, &mut link);
+            link.send(b"reply").unwrap();
+            let mut got = [0u8; 16];
+            let (n, _) = peer.recv_from(&mut got).unwrap();
+            assert_eq!(&got[..n], b"reply");
+        }
+        // The allowed system from a new port (a restarted ground station) is the peer then.
+        deliver(&intruder, &heartbeat(255), &mut link);
+        link.send(b"moved").unwrap();
+        let mut got = [0u8; 16];
+        intruder
+            .set_read_timeout(Some(Duration::from_secs(2)))
+            .unwrap();
+        let (n, _) = intruder.recv_from(&mut got).unwrap();
+        assert_eq!(&got[..n], b"moved");
     }
 
     #[test]

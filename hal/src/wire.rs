@@ -138,6 +138,17 @@ pub fn decode_all(
     bytes.len()
 }
 
+/// The system id of `datagram`'s first frame when it starts with a valid MAVLink frame
+/// (known id, good CRC, decodable payload): what lets a sender become a `udpin` link's peer.
+pub fn first_frame_system(datagram: &[u8]) -> Option<u8> {
+    match datagram.first() {
+        Some(&STX_V1 | &STX_V2) => decode_one(datagram, &mut RxStats::default())
+            .ok()
+            .map(|(f, _)| f.header.system_id as u8),
+        _ => None,
+    }
+}
+
 enum FrameError {
     Truncated,
     Crc,

@@ -142,6 +142,7 @@ pub fn run(args: &BenchRouterArgs) -> Result<()> {
             &format!("udpout:127.0.0.1:{nobody}"),
             1,
             10.0,
+            &[255],
             None,
         )?;
         let mut through = transport::open(&handle.controller_address)?;

@@ -78,19 +78,23 @@ const LOCAL_QUEUE: usize = 256;
 /// Open the flight controller's and the ground station's links and a loopback port for the
 /// controller, and route between them on a thread of its own until flightd's endpoint is
 /// dropped. `vehicle_system`: the flight controller's system id, which no ground station may
-/// claim. With `signing`, a ground station's frames go anywhere only signed with its key
+/// claim; `ground_systems`: the ground stations' ids (only they become a `udpin` peer). With `signing`, a ground station's frames go anywhere only signed with its key
 /// (and not replayed: its streams are saved to `state` as they are accepted).
 pub fn start(
     fc_address: &str,
     ground_address: &str,
     vehicle_system: u8,
     ground_rate_hz: f64,
+    ground_systems: &[u8],
     signing: Option<(Verifier, SigningState)>,
 ) -> Result<RouterHandle> {
-    let fc = transport::open(fc_address)
+    let mut fc = transport::open(fc_address)
         .with_context(|| format!("cannot open the flight controller's link `{fc_address}`"))?;
-    let ground = transport::open(ground_address)
+    let mut ground = transport::open(ground_address)
         .with_context(|| format!("cannot open the ground station's link `{ground_address}`"))?;
+    // A listening link answers only its own peer: the flight controller, a ground station.
+    fc.allow_peers(&[vehicle_system]);
+    ground.allow_peers(ground_systems);
     let controller = transport::open("udpin:127.0.0.1:0")
         .context("cannot open a loopback port for the controller")?;
     let port = controller

@@ -98,6 +98,7 @@ impl<'a> Supervision<'a> {
             &gs_address,
             cfg.link.target_system_id,
             gs.telemetry_hz,
+            &gs.allowed_system_ids,
             router_signing,
         )?;
         let ground = GroundStation::with_transport(
