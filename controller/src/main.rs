@@ -100,7 +100,21 @@ fn main() {
         .init();
     if let Err(e) = run(Cli::parse()) {
         eprintln!("controller: {e:#}");
-        std::process::exit(1);
+        // The daemon tells the ground station why from the code.
+        let code = if e
+            .chain()
+            .any(|c| matches!(c.downcast_ref(), Some(hal::HalError::NoHeartbeat(_))))
+        {
+            ipc::EXIT_NO_FLIGHT_CONTROLLER
+        } else if e
+            .chain()
+            .any(|c| c.downcast_ref::<plans::NoPlan>().is_some())
+        {
+            ipc::EXIT_NO_PLAN
+        } else {
+            1
+        };
+        std::process::exit(code);
     }
 }
 

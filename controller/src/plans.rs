@@ -38,6 +38,14 @@ struct WorkerBeats {
     timeout: Duration,
 }
 
+/// No plan came while the controller waited for its first.
+#[derive(Debug, thiserror::Error)]
+#[error("no trajectory from the planner worker of instance `{instance}` within {timeout} s")]
+pub struct NoPlan {
+    pub instance: String,
+    pub timeout: f64,
+}
+
 impl IpcPlans {
     /// Wait for the first plan (a plan from the track's start, not a replan).
     pub fn first(instance: &str, timeout: f64) -> Result<(IpcPlans, Trajectory)> {
@@ -47,7 +55,11 @@ impl IpcPlans {
         loop {
             let mut newest = None;
             while let Some(sample) = results.receive().context("receiving plan results")? {
-                if sample.replan_of == 0 {
+                if sample.replan_of == 0 && sample.status != ipc::PLAN_OK {
+                    // A failed or superseded plan: the worker publishes the plan to fly
+                    // after it (a newer one, or the last good one again).
+                    tracing::info!(id = sample.id, "not a plan to fly: waiting for the next");
+                } else if sample.replan_of == 0 {
                     // Converted right away: the sample is shared memory lent by the worker.
                     newest = Some((sample.id, sample.to_trajectory()));
                 }
@@ -69,9 +81,11 @@ impl IpcPlans {
                 return Ok((plans, t));
             }
             if Instant::now() > deadline {
-                bail!(
-                    "no trajectory from the planner worker of instance `{instance}` within {timeout} s"
-                );
+                return Err(NoPlan {
+                    instance: instance.to_string(),
+                    timeout,
+                }
+                .into());
             }
             if node.wait(Duration::from_millis(20)).is_err() {
                 bail!("interrupted while waiting for a trajectory");

@@ -99,6 +99,9 @@ pub enum HalError {
     },
     #[error("{0}")]
     Timeout(String),
+    /// No heartbeat from the flight controller: nothing is connected, or not there.
+    #[error("{0}")]
+    NoHeartbeat(String),
     #[error("the flight controller refused {what}: {result}")]
     Refused { what: String, result: String },
     #[error("command has non-finite values: {0:?}")]

@@ -308,7 +308,7 @@ impl MavlinkHal {
                 return Ok(());
             }
         }
-        Err(HalError::Timeout(format!(
+        Err(HalError::NoHeartbeat(format!(
             "no HEARTBEAT from system {} on {} within {:.1} s: is the flight controller (or `sim`) running and is the address right?",
             self.settings.target_system,
             self.link.describe(),

@@ -114,6 +114,11 @@ pub struct PlanResult {
 }
 
 /// Which process a heartbeat comes from.
+/// The controller's exit code when no flight controller's heartbeat came while arming.
+pub const EXIT_NO_FLIGHT_CONTROLLER: i32 = 4;
+/// The controller's exit code when no plan came from the planner worker while arming.
+pub const EXIT_NO_PLAN: i32 = 5;
+
 pub const PROCESS_PLANNER_WORKER: u32 = 1;
 pub const PROCESS_CONTROLLER: u32 = 2;
 

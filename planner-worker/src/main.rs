@@ -95,6 +95,8 @@ type Outcome = std::result::Result<(FlightPlan, Option<(u64, f64)>), String>;
 /// A plan in progress on its thread.
 struct Running {
     id: u64,
+    /// A plan from the track's start (not a replan of a flown one).
+    fresh: bool,
     cancel: Arc<AtomicBool>,
     thread: std::thread::JoinHandle<Outcome>,
 }
@@ -192,6 +194,7 @@ fn start(
         .context("cannot start a planning thread")?;
     Ok(Running {
         id: request.id,
+        fresh: request.replan_of == 0,
         cancel,
         thread,
     })
@@ -215,6 +218,10 @@ fn run(cli: Cli) -> Result<()> {
     tracing::info!(instance = cli.instance, track = cfg.track.name, "ready");
     // The recent plans, for replans of them (a replan names the plan it continues).
     let mut plans: Vec<(u64, planner_worker::flight::FlightPlan)> = Vec::new();
+    // The newest plan from the track's start that succeeded: a fresh request that fails (a
+    // margin no plan can keep) leaves it the plan to fly, published again after the failure
+    // (the result service keeps one sample, which the failure would otherwise replace).
+    let mut last_fresh: Option<u64> = None;
     // Planning runs on a thread of its own so this loop keeps reading requests: a newer one
     // cancels the plan in progress (checked every optimiser iteration) and runs next.
     let mut running: Option<Running> = None;
@@ -246,7 +253,7 @@ fn run(cli: Cli) -> Result<()> {
         if running.as_ref().is_some_and(|r| r.thread.is_finished())
             && let Some(r) = running.take()
         {
-            let id = r.id;
+            let (id, fresh) = (r.id, r.fresh);
             let outcome = r
                 .thread
                 .join()
@@ -268,6 +275,9 @@ fn run(cli: Cli) -> Result<()> {
                         if plan.stage3 { 3 } else { 2 },
                         Ok((&plan.trajectory, plan.total_time, plan.compute_time)),
                     )?;
+                    if fresh {
+                        last_fresh = Some(id);
+                    }
                     plans.push((id, plan));
                     if plans.len() > KEPT_PLANS {
                         plans.remove(0);
@@ -276,6 +286,21 @@ fn run(cli: Cli) -> Result<()> {
                 Err(e) => {
                     tracing::warn!(id, "planning failed: {e}");
                     ipc::send_result(&results, id, None, 0, Err(&e))?;
+                    let kept = last_fresh.and_then(|k| plans.iter().find(|(i, _)| *i == k));
+                    if fresh && let Some((kept_id, plan)) = kept {
+                        tracing::info!(
+                            id,
+                            kept = kept_id,
+                            "the last good plan stays the one to fly"
+                        );
+                        ipc::send_result(
+                            &results,
+                            *kept_id,
+                            None,
+                            if plan.stage3 { 3 } else { 2 },
+                            Ok((&plan.trajectory, plan.total_time, plan.compute_time)),
+                        )?;
+                    }
                 }
             }
         }

@@ -77,6 +77,8 @@ pub struct Context {
     pub ready: bool,
     /// The newest plan result was a failure (its id): there is nothing to start a race with.
     pub failed_plan: Option<u64>,
+    /// The plan a start flies (the newest that succeeded), for the ground station's text.
+    pub ready_plan: Option<u64>,
 }
 
 /// What a command asks the supervisor to do.
@@ -86,6 +88,10 @@ pub enum Action {
     StartController { wait_for_start: bool },
     /// Send this command to the running controller.
     Send(ipc::GroundCommand),
+    /// Stop a controller that is still arming (waiting for a plan or for the flight
+    /// controller's heartbeat, where it reads no commands): a DISARM or LAND then must not
+    /// wait out its timeouts.
+    CancelArming,
     /// Plan: the rest of the flown plan from the state ahead (`in_air`), else a fresh plan.
     Plan {
         in_air: bool,
@@ -146,7 +152,12 @@ pub fn decide(cmd: MavCmd, param1: f32, param2: f32, f: &Flight, c: &Context) ->
                         wait_for_start: true,
                     },
                     info,
-                    "arming: the race starts on MISSION_START",
+                    &format!(
+                        "arming{}: the race starts on MISSION_START",
+                        c.ready_plan
+                            .map(|id| format!(" with plan {id}"))
+                            .unwrap_or_default()
+                    ),
                 ),
             },
             ArmedOnGround | Starting | Flying => answer(MAV_RESULT_ACCEPTED),
@@ -156,7 +167,7 @@ pub fn decide(cmd: MavCmd, param1: f32, param2: f32, f: &Flight, c: &Context) ->
         MavCmd::MAV_CMD_COMPONENT_ARM_DISARM if param1 == 0.0 => match f.state {
             Idle | Disarming => answer(MAV_RESULT_ACCEPTED),
             ArmedOnGround => act(Action::Send(ipc::GroundCommand::Disarm), info, "disarming"),
-            Arming => answer(MAV_RESULT_TEMPORARILY_REJECTED),
+            Arming => act(Action::CancelArming, info, "arming cancelled"),
             Starting | Flying => refuse(
                 MAV_RESULT_DENIED,
                 "disarm refused in flight: land first".into(),
@@ -212,7 +223,8 @@ pub fn decide(cmd: MavCmd, param1: f32, param2: f32, f: &Flight, c: &Context) ->
                 "landing on command",
             ),
             ArmedOnGround => act(Action::Send(ipc::GroundCommand::Disarm), info, "disarming"),
-            Idle | Arming | Disarming => answer(MAV_RESULT_TEMPORARILY_REJECTED),
+            Arming => act(Action::CancelArming, info, "arming cancelled"),
+            Idle | Disarming => answer(MAV_RESULT_TEMPORARILY_REJECTED),
         },
         _ => answer(MAV_RESULT_UNSUPPORTED),
     }
@@ -234,6 +246,10 @@ pub fn after(f: &Flight, action: &Action) -> Flight {
                 ..*f
             }
         }
+        Action::CancelArming => Flight {
+            state: FlightState::Disarming,
+            ..*f
+        },
         _ => *f,
     }
 }
@@ -287,6 +303,7 @@ mod tests {
     const READY: Context = Context {
         ready: true,
         failed_plan: None,
+        ready_plan: Some(2),
     };
     const ARM: MavCmd = MavCmd::MAV_CMD_COMPONENT_ARM_DISARM;
 
@@ -306,6 +323,10 @@ mod tests {
         let mut f = Flight::IDLE;
         let d = decide(ARM, 1.0, 0.0, &f, &READY);
         assert_eq!(d.result, MAV_RESULT_ACCEPTED);
+        assert!(
+            d.text.unwrap().1.contains("with plan 2"),
+            "says which plan is armed"
+        );
         f = after(&f, &d.action.unwrap());
         assert_eq!(f.state, Arming);
         // Not reachable yet: START waits.
@@ -332,9 +353,12 @@ mod tests {
             decide(ARM, 0.0, 0.0, &flight(ArmedOnGround), &READY).action,
             Some(Action::Send(ipc::GroundCommand::Disarm))
         );
+        // Arming (no plan yet, or no flight controller): cancelled at once.
+        let d = decide(ARM, 0.0, 0.0, &flight(Arming), &READY);
+        assert_eq!(d.action, Some(Action::CancelArming));
         assert_eq!(
-            result(ARM, 0.0, Arming, &READY),
-            MAV_RESULT_TEMPORARILY_REJECTED
+            after(&flight(Arming), &Action::CancelArming).state,
+            Disarming
         );
         assert_eq!(
             result(ARM, 0.0, Disarming, &READY),
@@ -362,6 +386,7 @@ mod tests {
         let failed = Context {
             ready: true,
             failed_plan: Some(3),
+            ready_plan: None,
         };
         let d = decide(ARM, 1.0, 0.0, &Flight::IDLE, &failed);
         assert_eq!(d.result, MAV_RESULT_DENIED);
@@ -390,7 +415,7 @@ mod tests {
             Some(Action::Send(ipc::GroundCommand::Disarm))
         );
         assert_eq!(d(Idle).result, MAV_RESULT_TEMPORARILY_REJECTED);
-        assert_eq!(d(Arming).result, MAV_RESULT_TEMPORARILY_REJECTED);
+        assert_eq!(d(Arming).action, Some(Action::CancelArming));
     }
 
     #[test]

@@ -51,6 +51,8 @@ pub(super) struct Supervision<'a> {
     /// What the daemon knows of the controller's flight, and whether the newest plan failed.
     flight: Flight,
     failed_plan: Option<u64>,
+    /// The newest plan that succeeded: the one a start flies.
+    ready_plan: Option<u64>,
     plan_id: u64,
     replan_sent: Option<Instant>,
     last_status: Option<ipc::ControllerStatus>,
@@ -139,6 +141,7 @@ impl<'a> Supervision<'a> {
             controller: None,
             flight: Flight::IDLE,
             failed_plan: None,
+            ready_plan: None,
             plan_id: 0,
             replan_sent: None,
             last_status: None,
@@ -208,15 +211,25 @@ impl<'a> Supervision<'a> {
             .sys_status(healthy, load.clamp(0.0, 1000.0) as u16);
     }
 
-    /// A plan result: said on the ground station; a failed plan on the ground blocks a start.
+    /// A plan result: said on the ground station; a failed plan on the ground blocks a start
+    /// unless an earlier plan succeeded (the worker then publishes that one again).
     pub fn on_plan(&mut self, id: u64, outcome: Result<(f64, u32), String>) {
         match outcome {
             Ok((total, stage)) => {
                 self.failed_plan = None;
-                self.ground.text(
-                    MavSeverity::MAV_SEVERITY_INFO,
-                    &format!("plan {id} ready: {total:.2} s (stage {stage})"),
-                );
+                let text = if self.ready_plan == Some(id) {
+                    format!("plan {id} stays the plan to fly: {total:.2} s (stage {stage})")
+                } else {
+                    format!("plan {id} ready: {total:.2} s (stage {stage})")
+                };
+                self.ready_plan = Some(id);
+                self.ground.text(MavSeverity::MAV_SEVERITY_INFO, &text);
+            }
+            // Superseded by a newer request of ours (cancelled in progress or before it
+            // ran): not a failure of anything the vehicle could fly.
+            Err(why) if id < self.plan_id => {
+                tracing::info!(id, newest = self.plan_id, "plan superseded: {why}");
+                self.mass_replans.on_failed(id);
             }
             Err(why) => {
                 tracing::warn!(id, "plan failed: {why}");
@@ -404,6 +417,7 @@ impl<'a> Supervision<'a> {
             let context = CommandContext {
                 ready: self.ready,
                 failed_plan: self.failed_plan,
+                ready_plan: self.ready_plan,
             };
             let decision = decide(cmd.command, cmd.param1, cmd.param2, &self.flight, &context);
             if let Some(action) = &decision.action {
@@ -423,6 +437,12 @@ impl<'a> Supervision<'a> {
     fn act(&mut self, action: &Action) -> Result<()> {
         match action {
             Action::StartController { wait_for_start } => self.start_flight(*wait_for_start)?,
+            Action::CancelArming => {
+                if let Some(pid) = self.controller.as_ref().and_then(|c| c.id()) {
+                    tracing::info!("arming cancelled: stopping the controller");
+                    crate::children::request_stop(pid);
+                }
+            }
             Action::Send(kind) => {
                 self.command_id += 1;
                 let command = ipc::ControllerCommand::new(self.command_id, *kind);
@@ -491,9 +511,22 @@ impl<'a> Supervision<'a> {
         // Not restarted: a controller that stopped mid-flight must not take off again on
         // its own; the flight controller's failsafe has the vehicle.
         tracing::info!("the controller finished ({status})");
+        let cancelled = self.flight.state == commands::FlightState::Disarming;
         let (severity, text) = match (status.success(), self.flight.left_ground) {
             (true, false) => (MavSeverity::MAV_SEVERITY_INFO, "disarmed on the ground"),
             (true, true) => (MavSeverity::MAV_SEVERITY_INFO, "flight finished: landed"),
+            (false, false) if cancelled => (
+                MavSeverity::MAV_SEVERITY_INFO,
+                "arming cancelled: disarmed on the ground",
+            ),
+            (false, false) if status.code() == Some(ipc::EXIT_NO_FLIGHT_CONTROLLER) => (
+                MavSeverity::MAV_SEVERITY_ERROR,
+                "not armed: no heartbeat from the flight controller (connected? address?)",
+            ),
+            (false, false) if status.code() == Some(ipc::EXIT_NO_PLAN) => (
+                MavSeverity::MAV_SEVERITY_ERROR,
+                "not armed: the controller got no plan from the planner",
+            ),
             (false, false) => (
                 MavSeverity::MAV_SEVERITY_ERROR,
                 "controller stopped on the ground: see its log",
