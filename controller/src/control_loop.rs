@@ -141,6 +141,11 @@ pub struct LoopSettings {
     /// a reference that slower replan puts behind it by then is a jump: in real time a
     /// stage-2 replan of a stage-3 plan that came 0.3 s late left the vehicle 3–4 m off.
     pub max_switch_delay: f64,
+    /// The longest a state is predicted ahead over the link's latency [s] (default 0.15):
+    /// with TIMESYNC's measure, the law runs on the state the command will meet when it
+    /// arrives (the state's age by its time stamp plus the one-way latency), and at the
+    /// reference time of then.
+    pub max_prediction: f64,
 }
 
 impl Default for LoopSettings {
@@ -151,6 +156,7 @@ impl Default for LoopSettings {
             command: CommandKind::Rates,
             follow_vehicle_clock: None,
             max_switch_delay: 0.05,
+            max_prediction: 0.15,
         }
     }
 }
@@ -443,7 +449,18 @@ impl<C: Clock> ControlLoop<C> {
                     f: self.thrusts,
                 }
                 .to_vector();
-                let c = self.law.step(&x, &self.trajectory, t);
+                // Over a measured latency: the state and the reference of when the command
+                // arrives (unmeasured, as in lockstep: the state as it is).
+                let link = hal.link();
+                let (x, t_law) = match (link.latency, link.state_age) {
+                    (Some(latency), Some(age)) => {
+                        let lead = latency.as_secs_f64().min(self.settings.max_prediction);
+                        let horizon = (age.as_secs_f64() + lead).min(self.settings.max_prediction);
+                        (self.law.predict(&x, horizon), t + lead)
+                    }
+                    _ => (x, t),
+                };
+                let c = self.law.step(&x, &self.trajectory, t_law);
                 law = Some(c);
                 if c.fresh {
                     self.thrusts = c.expected_thrusts;

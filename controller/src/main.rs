@@ -224,6 +224,8 @@ fn run(cli: Cli) -> Result<()> {
             } else {
                 0.0
             },
+            // In lockstep the simulator's clock runs only as setpoints come.
+            timesync: !cli.lockstep,
             ..HalSettings::default()
         },
         &vehicle,

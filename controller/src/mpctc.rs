@@ -177,6 +177,27 @@ impl Mpctc {
         self.closest.reset(0);
     }
 
+    /// Where the model (with the online estimate's mass and drag) carries `x` in `dt`
+    /// seconds: the state a latency-late command will meet. The body rates and the
+    /// collective thrust are held (the flight controller's rate loop holds the rates it was
+    /// last sent; the law's expected rotor torques, integrated blind, would spin the
+    /// prediction up). Steps of at most 10 ms; fixed-size, no allocation.
+    pub fn predict(&self, x: &StateVector, dt: f64) -> StateVector {
+        let steps = (dt / 0.01).ceil().clamp(1.0, 50.0) as usize;
+        let h = dt / steps as f64;
+        let mut y = *x;
+        let f = y.fixed_rows::<4>(idx::F).into_owned();
+        // Equal rotor thrusts of the same sum: the collective without torque.
+        y.fixed_rows_mut::<4>(idx::F).fill(f.sum() / 4.0);
+        for _ in 0..steps {
+            let w = y.fixed_rows::<3>(idx::W).into_owned();
+            y = self.dynamics.rk4(&y, &Input::zeros(), h);
+            y.fixed_rows_mut::<3>(idx::W).copy_from(&w);
+        }
+        y.fixed_rows_mut::<4>(idx::F).copy_from(&f);
+        y
+    }
+
     /// The online parameter estimate: (mass the model uses [kg], drag scale).
     pub fn estimated_parameters(&self) -> (f64, f64) {
         (self.estimator.mass(), self.estimator.drag_scale())

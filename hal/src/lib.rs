@@ -10,6 +10,7 @@ pub mod mavlink_hal;
 pub mod messages;
 pub mod router;
 pub mod signing;
+pub mod timesync;
 pub mod transport;
 pub mod wire;
 
@@ -79,8 +80,17 @@ pub struct LinkStatus {
     pub connected: bool,
     pub armed: bool,
     pub mode: FcMode,
-    /// Age of the newest state.
+    /// Age of the newest state: from its time stamp on the flight controller's clock once
+    /// TIMESYNC has measured that clock (a late datagram is old whenever it arrives), else
+    /// since it arrived.
     pub state_age: Option<Duration>,
+    /// One-way link latency measured by TIMESYNC (half the median round trip).
+    pub latency: Option<Duration>,
+    /// States that arrived after a newer one (a reordering link), not taken.
+    pub out_of_order_states: u64,
+    /// The flight controller's frames lost over the last whole second, from the gaps in
+    /// their sequence numbers (as QGroundControl's link quality), 0 to 1.
+    pub loss: Option<f64>,
     /// The flight controller left offboard mode after we had switched to it (a pilot's
     /// take-over or a failsafe), and the mode it went to. From then on we send no setpoint
     /// and no mode change.

@@ -9,6 +9,7 @@
 //! the offboard mode we switched it to (the pilot took over, or a failsafe), we stop.
 
 use crate::messages::{self, ImuSample, ReportedState, px4};
+use crate::timesync::TimeSync;
 use crate::transport::{self, Transport};
 use crate::wire::{self, Frame, RxStats};
 use crate::{Command, FcMode, FlightController, Hal, HalError, LinkStatus};
@@ -37,6 +38,9 @@ pub struct HalSettings {
     /// HIGHRES_IMU rate asked for in the handshake [Hz] (0: not asked; a visual-inertial
     /// estimate asks for the state rate).
     pub imu_rate_hz: f64,
+    /// Measure the flight controller's clock by TIMESYNC (5 Hz) and age states by their time
+    /// stamps. Off in lockstep, where the simulator's clock runs only as setpoints arrive.
+    pub timesync: bool,
 }
 
 impl Default for HalSettings {
@@ -51,6 +55,7 @@ impl Default for HalSettings {
             state_rate_hz: 250.0,
             min_state_rate_hz: 0.0,
             imu_rate_hz: 0.0,
+            timesync: true,
         }
     }
 }
@@ -88,7 +93,53 @@ pub struct MavlinkHal {
     rx: RxStats,
     tx_frames: u64,
     tx_errors: u64,
+    timesync: TimeSync,
+    last_timesync_sent: Option<Instant>,
+    out_of_order_states: u64,
+    loss: SequenceLoss,
 }
+
+/// Frames lost on the way from the flight controller, by its sequence numbers, counted per
+/// second: how far the newest sequence number moved on against how many frames came (a
+/// reordered frame still counts as come; a duplicate makes the loss look smaller).
+#[derive(Clone, Copy, Debug, Default)]
+struct SequenceLoss {
+    last: Option<u8>,
+    received: u32,
+    advanced: u32,
+    window_start: Option<Instant>,
+    /// The last whole second's fraction lost.
+    fraction: Option<f64>,
+}
+
+impl SequenceLoss {
+    fn frame(&mut self, sequence: u8) {
+        let now = Instant::now();
+        let start = *self.window_start.get_or_insert(now);
+        if now.duration_since(start) >= Duration::from_secs(1) {
+            self.fraction = (self.advanced > 0).then(|| {
+                f64::from(self.advanced.saturating_sub(self.received)) / f64::from(self.advanced)
+            });
+            (self.received, self.advanced, self.window_start) = (0, 0, Some(now));
+        }
+        self.received += 1;
+        match self.last {
+            // A step back (reordered) or a repeat (duplicated) does not move it on.
+            Some(last) if sequence.wrapping_sub(last).wrapping_sub(1) >= 128 => {}
+            Some(last) => {
+                self.advanced += u32::from(sequence.wrapping_sub(last));
+                self.last = Some(sequence);
+            }
+            None => {
+                self.advanced += 1;
+                self.last = Some(sequence);
+            }
+        }
+    }
+}
+
+/// TIMESYNC requests while the link runs.
+const TIMESYNC_PERIOD: Duration = Duration::from_millis(200);
 
 impl MavlinkHal {
     /// Open the link; nothing is sent until [`Self::handshake`] or [`Hal::send`].
@@ -134,7 +185,41 @@ impl MavlinkHal {
             rx: RxStats::default(),
             tx_frames: 0,
             tx_errors: 0,
+            timesync: TimeSync::default(),
+            last_timesync_sent: None,
+            out_of_order_states: 0,
+            loss: SequenceLoss::default(),
         }
+    }
+
+    /// A TIMESYNC request, every [`TIMESYNC_PERIOD`].
+    fn timesync_if_due(&mut self) {
+        if !self.settings.timesync
+            || self
+                .last_timesync_sent
+                .is_some_and(|t| t.elapsed() < TIMESYNC_PERIOD)
+        {
+            return;
+        }
+        self.last_timesync_sent = Some(Instant::now());
+        let ts1 = self.timesync.request(self.uptime());
+        let _ = self.transmit(&MavMessage::TIMESYNC(TIMESYNC_DATA {
+            tc1: 0,
+            ts1,
+            target_system: self.settings.target_system,
+            target_component: self.settings.target_component,
+        }));
+    }
+
+    /// The newest state's age: by its time stamp once the flight controller's clock is
+    /// known, else since it arrived.
+    fn state_age(&self) -> Option<Duration> {
+        let (s, arrived) = self.latest?;
+        let by_stamp = self
+            .timesync
+            .to_local(s.time)
+            .map(|t| Duration::from_secs_f64((self.uptime() - t).max(0.0)));
+        Some(by_stamp.unwrap_or_else(|| arrived.elapsed()))
     }
 
     fn header(&mut self) -> MavHeader {
@@ -247,6 +332,7 @@ impl MavlinkHal {
             return;
         }
         self.last_rx = Some(Instant::now());
+        self.loss.frame(f.header.sequence);
         match &f.message {
             MavMessage::HEARTBEAT(hb) => {
                 self.last_heartbeat = Some(Instant::now());
@@ -268,12 +354,20 @@ impl MavlinkHal {
                 }
             }
             MavMessage::ODOMETRY(o) => match messages::parse_odometry(o) {
+                // A reordering link delivers an older state after a newer one: not taken.
+                Some(s) if self.latest.is_some_and(|(l, _)| s.time <= l.time) => {
+                    self.out_of_order_states += 1;
+                }
                 Some(s) => {
                     self.latest = Some((s, Instant::now()));
                     self.states_received += 1;
                 }
                 None => self.rx.rejected += 1,
             },
+            MavMessage::TIMESYNC(t) if t.tc1 != 0 => {
+                let now = self.uptime();
+                self.timesync.answer(t.tc1, t.ts1, now);
+            }
             MavMessage::HIGHRES_IMU(m) => match messages::parse_highres_imu(m) {
                 Some(sample) => {
                     if self.imu.len() == IMU_QUEUE {
@@ -573,6 +667,7 @@ impl Hal for MavlinkHal {
             return Err(HalError::TakenOver(mode));
         }
         self.heartbeat_if_due();
+        self.timesync_if_due();
         let target = (self.settings.target_system, self.settings.target_component);
         let msg = messages::Setpoint::from_command(command, self.thrust_max)
             .to_message(self.uptime(), target);
@@ -586,7 +681,10 @@ impl Hal for MavlinkHal {
                 .is_some_and(|t| t.elapsed() < self.settings.timeout),
             armed: self.armed,
             mode: self.mode,
-            state_age: self.latest.map(|(_, t)| t.elapsed()),
+            state_age: self.state_age(),
+            latency: self.timesync.latency().map(Duration::from_secs_f64),
+            out_of_order_states: self.out_of_order_states,
+            loss: self.loss.fraction,
             taken_over: self.taken_over,
             rx: self.rx,
             tx_frames: self.tx_frames,

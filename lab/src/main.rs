@@ -14,6 +14,7 @@ mod evaluate;
 mod fly;
 mod fly_vision;
 mod lab_flight;
+mod link_impairment;
 mod plan;
 mod plot;
 mod sitl;

@@ -167,6 +167,7 @@ impl Hal for LockstepHal {
             rx: self.sim.rx,
             tx_frames: self.tx_frames,
             tx_errors: 0,
+            ..LinkStatus::default()
         }
     }
 }

@@ -55,6 +55,15 @@ pub struct RunnerSettings {
     pub land_timeout: Duration,
     /// A status report every this many ticks (default 10: 10 Hz at 100 Hz).
     pub status_every: u64,
+    /// A link worse than this for `link_degraded_for` ends the race and lands through the
+    /// flight controller, rather than racing on: more of the flight controller's frames
+    /// lost than this fraction over a second (default 0.15)...
+    pub link_degraded_loss: f64,
+    /// ... or a one-way latency above this (default 60 ms: predicting further than that
+    /// at race speed is guessing)...
+    pub link_degraded_latency: Duration,
+    /// ... for this long (default 0.5 s).
+    pub link_degraded_for: Duration,
 }
 
 impl Default for RunnerSettings {
@@ -65,6 +74,9 @@ impl Default for RunnerSettings {
             link_loss: Duration::from_secs(3),
             land_timeout: Duration::from_secs(30),
             status_every: 10,
+            link_degraded_loss: 0.15,
+            link_degraded_latency: Duration::from_millis(60),
+            link_degraded_for: Duration::from_millis(500),
         }
     }
 }
@@ -189,6 +201,9 @@ pub enum Ending {
     /// The onboard estimate was lost: the race ended there and the flight controller
     /// landed on its own estimate.
     EstimateLost(LostReason),
+    /// The link stayed worse than its bounds (`RunnerSettings::link_degraded_*`): the race
+    /// ended there and the flight controller landed. Loss fraction and latency [s].
+    LinkDegraded { loss: f64, latency_s: f64 },
 }
 
 /// The flight's outcome, beyond the loop's own books.
@@ -206,6 +221,8 @@ pub struct Outcome {
     pub replan_allocations: u64,
     /// The flight's duration [s]: by the vehicle's clock in lockstep, the wall's otherwise.
     pub flight_time_s: f64,
+    /// The link's state at the end.
+    pub link: hal::LinkStatus,
 }
 
 /// What ends a flight as a fault (a refused or broken link is the HAL's).
@@ -329,6 +346,7 @@ impl<C: Clock> MissionRunner<C> {
         let mut replan_before_first = 0u64;
         let mut ticks_in_flight = 0u64;
         let mut silent_since: Option<Instant> = None;
+        let mut degraded_since: Option<Instant> = None;
         let every = self.settings.status_every.max(1);
         // The end moves with replans: fly until the current trajectory (with its hover) ends.
         let mut ending = Ending::Finished;
@@ -379,8 +397,35 @@ impl<C: Clock> MissionRunner<C> {
                 alloc_before = thread_allocations();
                 replan_before_first = replan_allocations;
             }
-            // 4. The link: held commands go out while it is silent, for a while.
-            if hal.link().connected {
+            // 4. The link: held commands go out while it is silent, for a while; a link that
+            // stays worse than its bounds ends the race (the flight controller lands).
+            let link = hal.link();
+            let (loss, latency) = (
+                link.loss.unwrap_or(0.0),
+                link.latency.unwrap_or(Duration::ZERO),
+            );
+            if !self.settings.lockstep
+                && (loss > self.settings.link_degraded_loss
+                    || latency > self.settings.link_degraded_latency)
+            {
+                let since = *degraded_since.get_or_insert_with(Instant::now);
+                if since.elapsed() > self.settings.link_degraded_for {
+                    tracing::warn!(
+                        t = tick.t,
+                        loss,
+                        latency_ms = latency.as_secs_f64() * 1e3,
+                        "the link to the flight controller is degraded: ending the race, the flight controller lands"
+                    );
+                    ending = Ending::LinkDegraded {
+                        loss,
+                        latency_s: latency.as_secs_f64(),
+                    };
+                    break;
+                }
+            } else {
+                degraded_since = None;
+            }
+            if link.connected {
                 silent_since = None;
             } else {
                 let silent = silent_since.get_or_insert_with(Instant::now).elapsed();
@@ -428,7 +473,13 @@ impl<C: Clock> MissionRunner<C> {
             }
             if !race_reported && tick.t >= self.mission.race_start {
                 race_reported = true;
-                tracing::info!("race started");
+                let link = hal.link();
+                tracing::info!(
+                    latency_ms = link.latency.map(|l| l.as_secs_f64() * 1e3),
+                    state_age_ms = link.state_age.map(|a| a.as_secs_f64() * 1e3),
+                    loss = link.loss,
+                    "race started"
+                );
             }
             let link = hal.link();
             if link.connected && !link.armed && tick.t > 1.0 {
@@ -443,13 +494,16 @@ impl<C: Clock> MissionRunner<C> {
         let books = (ticks_in_flight, loop_allocations, replan_allocations);
         if matches!(
             ending,
-            Ending::Finished | Ending::LandCommand | Ending::EstimateLost(_)
+            Ending::Finished
+                | Ending::LandCommand
+                | Ending::EstimateLost(_)
+                | Ending::LinkDegraded { .. }
         ) {
             if ending == Ending::Finished {
                 tracing::info!("race finished; landing");
             }
             match self.land(hal, supervisor) {
-                Ok(landed) => return Ok(self.outcome(ending, landed, books, started)),
+                Ok(landed) => return Ok(self.outcome(hal, ending, landed, books, started)),
                 // The pilot took over as the race ended: theirs, as at any other moment.
                 Err(RunnerError::Hal(HalError::TakenOver(mode))) => {
                     ending = Ending::TakenOver(mode)
@@ -464,17 +518,19 @@ impl<C: Clock> MissionRunner<C> {
             );
         }
         let landed = !hal.link().armed;
-        Ok(self.outcome(ending, landed, books, started))
+        Ok(self.outcome(hal, ending, landed, books, started))
     }
 
-    fn outcome(
+    fn outcome<H: hal::Hal>(
         &self,
+        hal: &H,
         ending: Ending,
         landed: bool,
         (ticks_in_flight, loop_allocations, replan_allocations): (u64, u64, u64),
         started: Instant,
     ) -> Outcome {
         Outcome {
+            link: hal.link(),
             ending,
             landed,
             ticks_in_flight,

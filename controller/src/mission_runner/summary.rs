@@ -46,6 +46,13 @@ pub struct FlightSummary {
     /// Vision: the estimate was lost in flight, and why (the race ended there and the flight
     /// controller landed).
     pub estimate_lost: Option<String>,
+    /// The race was ended because the link to the flight controller stayed degraded, and
+    /// how (the flight controller landed).
+    pub link_degraded: Option<String>,
+    /// TIMESYNC's one-way latency at the end [ms], and the flight controller's frames lost
+    /// in the last second.
+    pub link_latency_ms: Option<f64>,
+    pub link_loss: Option<f64>,
     /// Vision: the estimate's books over the flight (the binary fills them in).
     pub estimate: Option<EstimateSummary>,
 }
@@ -133,6 +140,16 @@ impl FlightSummary {
                 Ending::EstimateLost(reason) => Some(reason.describe().into()),
                 _ => None,
             },
+            link_degraded: match &outcome.ending {
+                Ending::LinkDegraded { loss, latency_s } => Some(format!(
+                    "{:.0}% of the flight controller's frames lost, {:.0} ms one way",
+                    loss * 100.0,
+                    latency_s * 1e3
+                )),
+                _ => None,
+            },
+            link_latency_ms: outcome.link.latency.map(|l| l.as_secs_f64() * 1e3),
+            link_loss: outcome.link.loss,
             estimate: None,
         }
     }

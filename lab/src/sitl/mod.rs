@@ -79,6 +79,20 @@ pub struct SimArgs {
     /// Fly this race (CSV from `flightd plan --out`) instead of asking the planner worker.
     #[arg(long)]
     pub race: Option<PathBuf>,
+    /// A bad controller ↔ flight-controller link: a seeded loopback proxy between the
+    /// controller and `sim` that loses, delays (± jitter, reordering) and duplicates
+    /// datagrams, e.g. `loss=0.05,delay_ms=20,jitter_ms=10,duplicate=0,seed=1`.
+    #[arg(long)]
+    pub link: Option<String>,
+    /// The link's loss probability (overrides `--link`'s).
+    #[arg(long)]
+    pub link_loss: Option<f64>,
+    /// The link's one-way delay [ms] (overrides `--link`'s).
+    #[arg(long)]
+    pub link_delay_ms: Option<f64>,
+    /// The link's jitter [ms], at most the delay (overrides `--link`'s).
+    #[arg(long)]
+    pub link_jitter_ms: Option<f64>,
     /// Print nothing (the caller reads the report).
     #[arg(skip)]
     pub quiet: bool,
@@ -117,6 +131,12 @@ impl DetectorArgs {
 #[derive(Serialize, Debug)]
 pub struct SitlReport {
     pub gates_passed: u64,
+    /// The controller link's impairment and what the proxy did (none: a perfect loopback).
+    pub link: Option<LinkReport>,
+    /// The controller ended the race for a degraded link (how), and the link's one-way
+    /// latency (TIMESYNC) at the end [ms].
+    pub link_degraded: Option<String>,
+    pub link_latency_ms: Option<f64>,
     pub gates_total: u64,
     pub crashed: bool,
     pub crash: Option<String>,
@@ -182,6 +202,27 @@ pub struct SitlReport {
     pub estimate: Option<serde_json::Value>,
     pub mean_estimate_err_m: Option<f64>,
     pub max_estimate_err_m: Option<f64>,
+}
+
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct LinkReport {
+    pub impairment: crate::link_impairment::Impairment,
+    pub counts: crate::link_impairment::LinkCounts,
+}
+
+impl SimArgs {
+    /// `--link` with the separate flags over it; `None` for a perfect link.
+    pub fn impairment(&self) -> Result<Option<crate::link_impairment::Impairment>> {
+        let mut imp = match &self.link {
+            Some(spec) => crate::link_impairment::Impairment::parse(spec)?,
+            None => crate::link_impairment::Impairment::default(),
+        };
+        imp.loss = self.link_loss.unwrap_or(imp.loss);
+        imp.delay_ms = self.link_delay_ms.unwrap_or(imp.delay_ms);
+        imp.jitter_ms = self.link_jitter_ms.unwrap_or(imp.jitter_ms);
+        imp.check()?;
+        Ok((!imp.is_perfect()).then_some(imp))
+    }
 }
 
 /// The (t, x, y, z) leading each row of a CSV log with a header (the simulator's
@@ -360,6 +401,7 @@ fn plan_with_worker(
 /// The whole SITL flight through the processes; its report (printed unless `quiet`).
 pub fn fly(args: &SimArgs) -> Result<SitlReport> {
     args.plan.check()?;
+    let impairment = args.impairment()?;
     let cfg = config::load_daemon(&args.config)?;
     let dir = match &args.keep {
         Some(d) => d.clone(),
@@ -443,6 +485,11 @@ pub fn fly(args: &SimArgs) -> Result<SitlReport> {
         .spawn()
         .context("cannot start sim")?;
     let mut sim = Guard(Some(sim));
+    // The controller talks to the simulator through the bad link, if there is one.
+    let proxy = impairment
+        .map(|imp| crate::link_impairment::LinkProxy::start(([127, 0, 0, 1], port).into(), imp))
+        .transpose()?;
+    let controller_port = proxy.as_ref().map_or(port, |p| p.address.port());
 
     let mut ctl = Command::new(sibling("controller")?);
     // The controller takes the trajectory from the worker over shared memory (race.csv is
@@ -451,7 +498,7 @@ pub fn fly(args: &SimArgs) -> Result<SitlReport> {
         .arg(&args.config)
         .args(["--ipc-instance", &instance])
         .arg("--mavlink")
-        .arg(format!("udpout:127.0.0.1:{port}"))
+        .arg(format!("udpout:127.0.0.1:{controller_port}"))
         .args(["--motor-time-constant", &motor_time_constant.to_string()])
         .args(["--json", "--exit-with-parent"]);
     if args.lockstep {
@@ -534,6 +581,9 @@ pub fn fly(args: &SimArgs) -> Result<SitlReport> {
         std::thread::sleep(Duration::from_millis(20));
     }
     let sim_out = child.wait_with_output()?;
+    let link = impairment
+        .zip(proxy.map(|p| p.stop()))
+        .map(|(impairment, counts)| LinkReport { impairment, counts });
     let outcome = json_of(&sim_out.stdout, "the simulator", &sim_log)?;
 
     let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
@@ -581,6 +631,7 @@ pub fn fly(args: &SimArgs) -> Result<SitlReport> {
         .then(|| estimate_error(&estimate_log, &flight_log))
         .flatten();
     let report = SitlReport {
+        link,
         gates_passed: u(&outcome, "gates_passed"),
         gates_total: u(&outcome, "gates_total"),
         crashed: outcome["crashed"].as_bool().unwrap_or(true),
@@ -628,6 +679,8 @@ pub fn fly(args: &SimArgs) -> Result<SitlReport> {
         .mean,
         state_source: if args.vision { "vision" } else { "odometry" }.into(),
         estimate_lost: controller["estimate_lost"].as_str().map(String::from),
+        link_degraded: controller["link_degraded"].as_str().map(String::from),
+        link_latency_ms: controller["link_latency_ms"].as_f64(),
         // A failed controller printed no summary; its estimate's books are beside its log.
         estimate: Some(controller["estimate"].clone())
             .filter(|v| !v.is_null())
