@@ -456,6 +456,32 @@ mod tests {
     }
 
     #[test]
+    fn prediction_keeps_a_hover_in_place_and_carries_a_turning_vehicle_on_its_rates() {
+        let v = rpg();
+        let law = Mpctc::new(&v, MpctcSettings::default());
+        let p = Vector3::new(1.0, -2.0, 3.0);
+        let hover = State::at_rest(p, v.hover_thrusts().unwrap()).to_vector();
+        let ahead = law.predict(&hover, 0.04);
+        assert!((ahead - hover).norm() < 1e-9, "hover is an equilibrium");
+        // At 10 m/s, yawing at 2 rad/s, with the rotors' torques unbalanced: the position
+        // moves on by v·dt, the rates are held (not spun up by the torques), the thrusts
+        // come back as they were, the quaternion stays unit.
+        let mut x = hover;
+        x.fixed_rows_mut::<3>(idx::V)
+            .copy_from(&Vector3::new(10.0, 0.0, 0.0));
+        x.fixed_rows_mut::<3>(idx::W)
+            .copy_from(&Vector3::new(0.0, 0.0, 2.0));
+        x[idx::F] += 0.5;
+        let y = law.predict(&x, 0.05);
+        assert!((y[idx::P] - (p.x + 0.5)).abs() < 0.01, "{}", y[idx::P]);
+        assert_eq!(y.fixed_rows::<3>(idx::W), x.fixed_rows::<3>(idx::W));
+        assert_eq!(y.fixed_rows::<4>(idx::F), x.fixed_rows::<4>(idx::F));
+        assert!((y.fixed_rows::<4>(idx::Q).norm() - 1.0).abs() < 1e-9);
+        let yaw = 2.0 * y[idx::Q + 3].atan2(y[idx::Q]);
+        assert!((yaw - 0.1).abs() < 1e-6, "{yaw}");
+    }
+
+    #[test]
     fn hover_gives_zero_error_hover_thrust_and_no_drift() {
         let v = rpg();
         let p = Vector3::new(1.0, -2.0, 3.0);

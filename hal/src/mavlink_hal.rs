@@ -101,7 +101,7 @@ pub struct MavlinkHal {
 
 /// Frames lost on the way from the flight controller, by its sequence numbers, counted per
 /// second: how far the newest sequence number moved on against how many frames came (a
-/// reordered frame still counts as come; a duplicate makes the loss look smaller).
+/// reordered frame still counts as come, a repeat of the last one does not).
 #[derive(Clone, Copy, Debug, Default)]
 struct SequenceLoss {
     last: Option<u8>,
@@ -122,9 +122,17 @@ impl SequenceLoss {
             });
             (self.received, self.advanced, self.window_start) = (0, 0, Some(now));
         }
-        self.received += 1;
         match self.last {
-            // A step back (reordered) or a repeat (duplicated) does not move it on.
+            // The same frame again (a duplicating link): not one more received.
+            Some(last) if sequence == last => return,
+            // A step back (reordered): received, but it does not move the sequence on.
+            Some(last) if sequence.wrapping_sub(last).wrapping_sub(1) >= 128 => {
+                self.received += 1;
+                return;
+            }
+            _ => self.received += 1,
+        }
+        match self.last {
             Some(last) if sequence.wrapping_sub(last).wrapping_sub(1) >= 128 => {}
             Some(last) => {
                 self.advanced += u32::from(sequence.wrapping_sub(last));

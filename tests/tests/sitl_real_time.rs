@@ -21,6 +21,28 @@ fn real_time_flight_passes_every_gate_and_lands() {
     assert!(u > 0.0 && u < 0.35, "{r}");
 }
 
+/// A bad controller ↔ flight-controller link, in real time: 5% loss and 20 ± 10 ms each
+/// way (so reordered) is flown through every gate, the HAL measuring the latency by
+/// TIMESYNC and the controller predicting over it (without the prediction the vehicle hits
+/// g1's frame); at 20% loss the link counts as degraded and the race ends in a landing
+/// through the flight controller, never a crash.
+#[test]
+fn a_lossy_late_link_is_flown_and_a_degraded_one_ends_in_a_landing() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let r = sitl(&["--link", "loss=0.05,delay_ms=20,jitter_ms=10,seed=1"]);
+    assert_clean_race(&r);
+    let latency = r["link_latency_ms"].as_f64().unwrap();
+    assert!((15.0..35.0).contains(&latency), "{r}");
+    assert!(r["link"]["counts"]["lost"].as_u64().unwrap() > 0, "{r}");
+    assert!(r["link_degraded"].is_null(), "{r}");
+    let (code, r) = common::sitl_outcome(&["--link", "loss=0.2,delay_ms=20,jitter_ms=10,seed=2"]);
+    eprintln!("{r}");
+    assert_eq!(code, 3, "not every gate: a failed race, though a safe one");
+    assert_eq!(r["crashed"], false, "{r}");
+    assert_eq!(r["landed"], true, "{r}");
+    assert!(r["link_degraded"].as_str().unwrap().contains("lost"), "{r}");
+}
+
 /// In-flight replanning, as a ground station asks for it: `flightd run --fly` in real time,
 /// MAV_CMD_USER_1 a few seconds into the race; the worker replans the rest of the track from
 /// the state `replan_switch_ahead_s` ahead, the controller switches at that time stamp, and

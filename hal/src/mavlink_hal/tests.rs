@@ -257,7 +257,7 @@ impl Transport for ScriptedPx4 {
             let hb = heartbeat(*self.mode.lock().unwrap(), true);
             let mut q = self.inbox.lock().unwrap();
             q.push_back(frame_from(1, 1, &hb));
-            q.push_back(datagram(1, &state_msg(0.0)));
+            q.push_back(stamped(due as f64 / self.state_hz, 0.0, due as u8));
         }
         drop(sent);
         match self.inbox.lock().unwrap().pop_front() {
@@ -396,4 +396,98 @@ fn a_heartbeat_still_showing_the_old_mode_after_the_switch_is_not_a_take_over() 
         "{link:?}"
     );
     assert!(hal.send(&neutral()).is_ok());
+}
+
+fn stamped(time: f64, x: f64, sequence: u8) -> Vec<u8> {
+    let mut out = Vec::new();
+    let msg = odometry(&ReportedState {
+        time,
+        p: Vector3::new(x, 0.0, 1.0),
+        q: Vector4::new(1.0, 0.0, 0.0, 0.0),
+        v: Vector3::zeros(),
+        w: Vector3::zeros(),
+    });
+    wire::encode(
+        MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence,
+        },
+        &msg,
+        &mut out,
+    );
+    out
+}
+
+/// A reordering link: an older state after a newer one is not taken, and counted; and
+/// once TIMESYNC has answered, a state's age comes from its time stamp, so a state that
+/// arrives late is old on arrival.
+#[test]
+fn an_older_state_after_a_newer_one_is_dropped_and_a_late_one_is_aged_by_its_stamp() {
+    let mem = Memory::default();
+    let mut hal =
+        MavlinkHal::with_transport(Box::new(mem.clone()), HalSettings::default(), &vehicle());
+    mem.inbox
+        .lock()
+        .unwrap()
+        .extend([stamped(2.0, 2.0, 0), stamped(1.0, 1.0, 1)]);
+    assert_eq!(hal.state().unwrap().p.x, 2.0);
+    assert_eq!(hal.link().out_of_order_states, 1);
+    // A TIMESYNC request goes out with the next setpoint; answer it as the autopilot
+    // would, its clock 100 s ahead of ours.
+    hal.send(&neutral()).unwrap();
+    let sent = mem.sent.lock().unwrap().clone();
+    let mut frames = Vec::new();
+    for d in &sent {
+        wire::decode(d, false, &mut RxStats::default(), &mut frames);
+    }
+    let ts1 = frames
+        .iter()
+        .find_map(|f| match &f.message {
+            MavMessage::TIMESYNC(t) if t.tc1 == 0 => Some(t.ts1),
+            _ => None,
+        })
+        .expect("a TIMESYNC request");
+    let theirs_now = hal.uptime() + 100.0;
+    let answer = MavMessage::TIMESYNC(TIMESYNC_DATA {
+        tc1: (theirs_now * 1e9) as i64,
+        ts1,
+        target_system: 1,
+        target_component: 191,
+    });
+    // A state stamped 0.3 s ago on their clock, arriving now.
+    mem.inbox
+        .lock()
+        .unwrap()
+        .extend([datagram(1, &answer), stamped(theirs_now - 0.3, 3.0, 2)]);
+    assert_eq!(hal.state().unwrap().p.x, 3.0);
+    let link = hal.link();
+    let age = link.state_age.unwrap().as_secs_f64();
+    assert!((0.29..0.45).contains(&age), "{age}");
+    assert!(link.latency.is_some());
+}
+
+/// Lost frames are counted from the gaps in the flight controller's sequence numbers over
+/// a second; reordered and repeated ones are not losses.
+#[test]
+fn lost_frames_are_measured_from_sequence_gaps() {
+    let mut loss = super::SequenceLoss::default();
+    // Every fifth frame lost, some of the rest repeated, pairs swapped.
+    let kept: Vec<u8> = (0u16..600)
+        .filter(|s| s % 5 != 0)
+        .map(|s| s as u8)
+        .collect();
+    for pair in kept.chunks(2) {
+        for (i, &s) in pair.iter().rev().enumerate() {
+            loss.frame(s);
+            // A repeat straight after (a duplicating link) is not one more received.
+            if i == 0 && s % 7 == 0 {
+                loss.frame(s);
+            }
+        }
+    }
+    std::thread::sleep(Duration::from_millis(1010));
+    loss.frame(100);
+    let f = loss.fraction.expect("a second's figure");
+    assert!((0.15..0.22).contains(&f), "{f}");
 }

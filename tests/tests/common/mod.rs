@@ -43,6 +43,31 @@ pub fn sitl(extra: &[&str]) -> serde_json::Value {
     serde_json::from_str(stdout.trim()).expect("one JSON object")
 }
 
+/// `flightd sim --json` with extra flags whose flight may end short of the gates (exit 3,
+/// its report printed all the same): the exit code and the report.
+#[allow(dead_code)]
+pub fn sitl_outcome(extra: &[&str]) -> (i32, serde_json::Value) {
+    let _ = binary("sim", "sim");
+    let _ = binary("controller", "controller");
+    let _ = binary("planner-worker", "planner-worker");
+    let out = binary("flightd", "flightd")
+        .args(["sim", "--json"])
+        .args(extra)
+        .output()
+        .expect("flightd runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let code = out.status.code().unwrap_or(-1);
+    assert!(
+        code == 0 || code == 3,
+        "{}\n{stdout}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (
+        code,
+        serde_json::from_str(stdout.trim()).expect("one JSON object"),
+    )
+}
+
 #[allow(dead_code)]
 pub fn assert_clean_race(r: &serde_json::Value) {
     eprintln!("{r}");
