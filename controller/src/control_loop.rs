@@ -454,9 +454,12 @@ impl<C: Clock> ControlLoop<C> {
                 let link = hal.link();
                 let (x, t_law) = match (link.latency, link.state_age) {
                     (Some(latency), Some(age)) => {
-                        let lead = latency.as_secs_f64().min(self.settings.max_prediction);
-                        let horizon = (age.as_secs_f64() + lead).min(self.settings.max_prediction);
-                        (self.law.predict(&x, horizon), t + lead)
+                        let age = age.as_secs_f64();
+                        let horizon =
+                            (age + latency.as_secs_f64()).min(self.settings.max_prediction);
+                        // The reference of the instant predicted to (the state's own
+                        // instant is `age` before now).
+                        (self.law.predict(&x, horizon), t + (horizon - age))
                     }
                     _ => (x, t),
                 };

@@ -24,6 +24,7 @@ use model::trajectory::Trajectory;
 use std::path::PathBuf;
 use std::time::Duration;
 
+mod cancel;
 mod outbox;
 mod plans;
 
@@ -251,8 +252,17 @@ fn run(cli: Cli) -> Result<()> {
     } else {
         "not requested".into()
     };
+    // Until the flight controller answers, a SIGTERM (flightd cancelling an ARM) may end us
+    // at once: nothing is armed. From the handshake on it is taken as "disarm and stop":
+    // dying there would leave the flight controller armed with no setpoints.
+    hal.wait_heartbeat(Duration::from_secs(20))
+        .context("handshake with the flight controller")?;
+    let sigterm = cancel::catch_sigterm();
     hal.handshake(&neutral, Duration::from_secs(20))
         .context("handshake with the flight controller")?;
+    if sigterm.seen() {
+        return cancel::disarm_and_stop(&mut hal);
+    }
     if cli.wait_for_start && stack.link.is_some() {
         let plan_id = plan_source.as_ref().map_or(0, |p| p.current);
         let timeout = Duration::from_secs_f64(cli.start_timeout);
@@ -279,6 +289,12 @@ fn run(cli: Cli) -> Result<()> {
             return Ok(());
         }
         tracing::info!("race start from the ground station");
+    }
+    // In the air a SIGTERM ends us at once again (the flight controller's offboard-loss
+    // failsafe has the vehicle, as with any controller that stops); one that came while
+    // armed on the ground disarms first.
+    if sigterm.release() {
+        return cancel::disarm_and_stop(&mut hal);
     }
     let ground = hal
         .wait_state(-1.0, Duration::from_secs(5))

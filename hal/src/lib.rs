@@ -89,8 +89,14 @@ pub struct LinkStatus {
     /// States that arrived after a newer one (a reordering link), not taken.
     pub out_of_order_states: u64,
     /// The flight controller's frames lost over the last whole second, from the gaps in
-    /// their sequence numbers (as QGroundControl's link quality), 0 to 1.
+    /// their sequence numbers (as QGroundControl's link quality), 0 to 1. Behind flightd's
+    /// router this overstates: frames the flight controller addresses to a ground station
+    /// use up sequence numbers but are not routed to the controller.
     pub loss: Option<f64>,
+    /// The states missing against the rate measured in the handshake, over each of the last
+    /// two whole seconds (the smaller of the two: one bad second is not a bad link), 0 to 1.
+    /// What the controller flies on, whoever else shares the link.
+    pub state_loss: Option<f64>,
     /// The flight controller left offboard mode after we had switched to it (a pilot's
     /// take-over or a failsafe), and the mode it went to. From then on we send no setpoint
     /// and no mode change.

@@ -97,6 +97,12 @@ pub struct MavlinkHal {
     last_timesync_sent: Option<Instant>,
     out_of_order_states: u64,
     loss: SequenceLoss,
+    /// The ODOMETRY rate measured in the handshake [Hz].
+    expected_state_hz: Option<f64>,
+    /// States counted in the current second (since its start), and the last two seconds'
+    /// fractions missing.
+    state_window: (Option<Instant>, u32),
+    state_losses: [Option<f64>; 2],
 }
 
 /// Frames lost on the way from the flight controller, by its sequence numbers, counted per
@@ -125,15 +131,15 @@ impl SequenceLoss {
         match self.last {
             // The same frame again (a duplicating link): not one more received.
             Some(last) if sequence == last => return,
-            // A step back (reordered): received, but it does not move the sequence on.
-            Some(last) if sequence.wrapping_sub(last).wrapping_sub(1) >= 128 => {
+            // A small step back (reordered): received, but it does not move the sequence on.
+            // (A large one is taken for a long gap forward, as QGroundControl does.)
+            Some(last) if last.wrapping_sub(sequence) <= REORDER_WINDOW => {
                 self.received += 1;
                 return;
             }
             _ => self.received += 1,
         }
         match self.last {
-            Some(last) if sequence.wrapping_sub(last).wrapping_sub(1) >= 128 => {}
             Some(last) => {
                 self.advanced += u32::from(sequence.wrapping_sub(last));
                 self.last = Some(sequence);
@@ -145,6 +151,9 @@ impl SequenceLoss {
         }
     }
 }
+
+/// How far back a frame may come and still count as reordered, not as a long gap.
+const REORDER_WINDOW: u8 = 16;
 
 /// TIMESYNC requests while the link runs.
 const TIMESYNC_PERIOD: Duration = Duration::from_millis(200);
@@ -197,7 +206,25 @@ impl MavlinkHal {
             last_timesync_sent: None,
             out_of_order_states: 0,
             loss: SequenceLoss::default(),
+            expected_state_hz: None,
+            state_window: (None, 0),
+            state_losses: [None; 2],
         }
+    }
+
+    /// One more state in the current second; a second's fraction missing when it ends.
+    fn count_state(&mut self) {
+        let now = Instant::now();
+        let start = *self.state_window.0.get_or_insert(now);
+        let elapsed = now.duration_since(start).as_secs_f64();
+        if elapsed >= 1.0 {
+            if let Some(hz) = self.expected_state_hz {
+                let got = f64::from(self.state_window.1) / elapsed;
+                self.state_losses = [self.state_losses[1], Some((1.0 - got / hz).max(0.0))];
+            }
+            self.state_window = (Some(now), 0);
+        }
+        self.state_window.1 += 1;
     }
 
     /// A TIMESYNC request, every [`TIMESYNC_PERIOD`].
@@ -363,12 +390,24 @@ impl MavlinkHal {
             }
             MavMessage::ODOMETRY(o) => match messages::parse_odometry(o) {
                 // A reordering link delivers an older state after a newer one: not taken.
-                Some(s) if self.latest.is_some_and(|(l, _)| s.time <= l.time) => {
+                // (Far older: the flight controller's clock restarted; it is taken, and its
+                // clock measured again.)
+                Some(s)
+                    if self
+                        .latest
+                        .is_some_and(|(l, _)| s.time <= l.time && s.time > l.time - 1.0) =>
+                {
+                    // It came (a reordering link is not a lossy one), but too late to use.
                     self.out_of_order_states += 1;
+                    self.count_state();
                 }
                 Some(s) => {
+                    if self.latest.is_some_and(|(l, _)| s.time <= l.time) {
+                        self.timesync = TimeSync::default();
+                    }
                     self.latest = Some((s, Instant::now()));
                     self.states_received += 1;
+                    self.count_state();
                 }
                 None => self.rx.rejected += 1,
             },
@@ -570,6 +609,9 @@ impl MavlinkHal {
         }
         let measured_hz =
             (self.states_received - states_before) as f64 / started.elapsed().as_secs_f64();
+        if check_rate && measured_hz > 0.0 {
+            self.expected_state_hz = Some(measured_hz);
+        }
         // A tenth below what is needed passes: a rate is never met to the message.
         if check_rate && measured_hz < 0.9 * self.settings.min_state_rate_hz {
             return Err(HalError::StateRate {
@@ -693,6 +735,10 @@ impl Hal for MavlinkHal {
             latency: self.timesync.latency().map(Duration::from_secs_f64),
             out_of_order_states: self.out_of_order_states,
             loss: self.loss.fraction,
+            state_loss: match self.state_losses {
+                [Some(a), Some(b)] => Some(a.min(b)),
+                _ => None,
+            },
             taken_over: self.taken_over,
             rx: self.rx,
             tx_frames: self.tx_frames,

@@ -44,6 +44,10 @@ pub enum SignatureError {
 
 /// The spec's window for a new stream: one minute, in signing time units (10 µs).
 pub const NEW_STREAM_WINDOW: u64 = 60 * 100_000;
+/// A restored stream's floor is raised by this (5 s, in 10 µs units): the streams are
+/// saved every few seconds, so a frame accepted after the last save, then recorded, must not
+/// pass again after a restart. A live ground station's clock has moved on by more.
+pub const RESTORE_MARGIN: u64 = 5 * 100_000;
 
 /// A malformed line in a saved signing state.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -106,6 +110,14 @@ impl Signer {
         }
     }
 
+    /// Never sign behind `floor` (the local timestamp restored with the streams: a companion
+    /// computer without a real-time clock boots at 1970, and a receiver would take every
+    /// frame for a replay).
+    pub fn with_floor(mut self, floor: u64) -> Signer {
+        self.timestamp = self.timestamp.max(floor);
+        self
+    }
+
     /// Sign `frame`, one complete unsigned MAVLink 2 frame (as `wire::encode` writes it).
     pub fn sign(&mut self, frame: &mut Vec<u8>) {
         if frame.len() < 12 || frame[0] != 0xFD {
@@ -135,6 +147,8 @@ pub struct Verifier {
     last: HashMap<(u8, u8, u8), u64>,
     /// The newest timestamp accepted or restored (the clock is the other floor).
     local: u64,
+    /// Frames accepted so far (what tells a saver that the streams changed).
+    accepted: u64,
 }
 
 impl Verifier {
@@ -143,7 +157,13 @@ impl Verifier {
             key,
             last: HashMap::new(),
             local: 0,
+            accepted: 0,
         }
+    }
+
+    /// Frames accepted so far.
+    pub fn accepted(&self) -> u64 {
+        self.accepted
     }
 
     /// The local timestamp the one-minute rule measures new streams against.
@@ -198,6 +218,7 @@ impl Verifier {
         }
         self.last.insert(stream, timestamp);
         self.local = self.local.max(timestamp);
+        self.accepted += 1;
         Ok(())
     }
 
@@ -215,7 +236,8 @@ impl Verifier {
         out
     }
 
-    /// Take back what [`Verifier::to_text`] wrote (newer timestamps already known win).
+    /// Take back what [`Verifier::to_text`] wrote (newer timestamps already known win), each
+    /// stream's floor raised by [`RESTORE_MARGIN`].
     pub fn restore(&mut self, text: &str) -> Result<(), StateError> {
         for (i, line) in text.lines().enumerate() {
             let line = line.trim();
@@ -245,7 +267,7 @@ impl Verifier {
             self.local = self.local.max(ts);
             if (sys, comp, link) != (0, 0, 0) {
                 let last = self.last.entry((sys, comp, link)).or_insert(0);
-                *last = (*last).max(ts);
+                *last = (*last).max(ts + RESTORE_MARGIN);
             }
         }
         Ok(())

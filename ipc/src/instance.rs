@@ -7,6 +7,7 @@
 use std::fs::{File, OpenOptions};
 use std::io::{Read, Seek, Write};
 use std::os::fd::AsRawFd;
+use std::os::unix::fs::OpenOptionsExt;
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, thiserror::Error)]
@@ -36,15 +37,11 @@ pub struct InstanceLock {
     pub path: PathBuf,
 }
 
-/// Where instance locks live: systemd's `RuntimeDirectory` when set, else the user's
-/// runtime directory, else the temporary directory.
+/// Where instance locks live: the temporary directory, for every user and every way of
+/// starting flightd alike, as iceoryx2's services (under /tmp/iceoryx2 and /dev/shm) are
+/// (a per-user or per-unit directory would let a second daemon lock a file of its own).
 pub fn lock_dir() -> PathBuf {
-    ["RUNTIME_DIRECTORY", "XDG_RUNTIME_DIR"]
-        .iter()
-        .filter_map(std::env::var_os)
-        .map(PathBuf::from)
-        .find(|p| p.is_dir())
-        .unwrap_or_else(std::env::temp_dir)
+    std::env::temp_dir()
 }
 
 impl InstanceLock {
@@ -61,11 +58,14 @@ impl InstanceLock {
             path: path.clone(),
             source,
         };
+        // No following a link planted in a shared directory.
         let mut file = OpenOptions::new()
             .read(true)
             .write(true)
             .create(true)
             .truncate(false)
+            .custom_flags(libc::O_NOFOLLOW)
+            .mode(0o644)
             .open(&path)
             .map_err(io)?;
         // SAFETY: flock on a descriptor we own; it has no memory effects.

@@ -230,11 +230,11 @@ fn run(
                 },
             };
             arrived = true;
-            if rng.uniform() <= imp.loss {
+            if rng.uniform() < imp.loss {
                 counts.lost += 1;
                 continue;
             }
-            let copies = if rng.uniform() <= imp.duplicate { 2 } else { 1 };
+            let copies = if rng.uniform() < imp.duplicate { 2 } else { 1 };
             counts.duplicated += copies - 1;
             for _ in 0..copies {
                 if queue.len() >= MAX_IN_FLIGHT {

@@ -292,8 +292,9 @@ pub fn run(args: &PlanArgs) -> Result<()> {
         "--plot draws the perception figures: give --camera FILE"
     );
     let (report, result) = plan_and_report(&vehicle, &track, args.mode, &args.profile.settings())?;
-    // Stage 3 is never longer than stage 2: its duration bounds the samples either way.
-    let samples = result.stage2.duration() / args.dt;
+    // A time-only stage 3 is never longer than stage 2; a perception plan may be, within
+    // a factor of two here.
+    let samples = 2.0 * result.stage2.duration() / args.dt;
     anyhow::ensure!(
         samples <= MAX_SAMPLES,
         "--dt {:?} s would sample the {:.1} s trajectory {samples:.0} times (at most {MAX_SAMPLES}): use a larger --dt",

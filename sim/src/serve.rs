@@ -7,6 +7,9 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+/// How long `until_disarmed` keeps serving after the disarm in real time.
+const DISARMED_GRACE: Duration = Duration::from_millis(1500);
+
 pub struct ServeOptions {
     /// Advance only when setpoints arrive, `lockstep_step` per setpoint.
     pub lockstep: bool,
@@ -100,11 +103,27 @@ pub fn run_with_camera(
     let mut last_announce = Instant::now();
     let step = sim.settings.lockstep_step;
     let mut was_armed = false;
+    let mut disarmed_at: Option<Instant> = None;
     loop {
         was_armed |= sim.fc.armed();
+        if !sim.fc.armed() {
+            if was_armed {
+                disarmed_at.get_or_insert_with(Instant::now);
+            }
+        } else {
+            disarmed_at = None;
+        }
+        // In real time the heartbeats go on for a moment after the disarm, as PX4's do: a
+        // lossy link may drop the first that shows it, and the controller waits for one.
+        let after_disarm = if opts.lockstep {
+            Duration::ZERO
+        } else {
+            DISARMED_GRACE
+        };
         if opts.duration.is_some_and(|d| sim.time() >= d)
             || (opts.until_disarmed
-                && ((was_armed && !sim.fc.armed()) || sim.physics.crash().is_some()))
+                && (disarmed_at.is_some_and(|t| t.elapsed() >= after_disarm)
+                    || sim.physics.crash().is_some()))
             || opts
                 .stop
                 .as_ref()

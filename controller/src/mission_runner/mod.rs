@@ -55,14 +55,13 @@ pub struct RunnerSettings {
     pub land_timeout: Duration,
     /// A status report every this many ticks (default 10: 10 Hz at 100 Hz).
     pub status_every: u64,
-    /// A link worse than this for `link_degraded_for` ends the race and lands through the
-    /// flight controller, rather than racing on: more of the flight controller's frames
-    /// lost than this fraction over a second (default 0.15)...
+    /// A link worse than this ends the race and lands through the flight controller,
+    /// rather than racing on: more of the states missing than this fraction in each of two
+    /// whole seconds (default 0.15; `LinkStatus::state_loss`)...
     pub link_degraded_loss: f64,
     /// ... or a one-way latency above this (default 60 ms: predicting further than that
-    /// at race speed is guessing)...
+    /// at race speed is guessing) for `link_degraded_for` (default 0.5 s).
     pub link_degraded_latency: Duration,
-    /// ... for this long (default 0.5 s).
     pub link_degraded_for: Duration,
 }
 
@@ -401,15 +400,14 @@ impl<C: Clock> MissionRunner<C> {
             // stays worse than its bounds ends the race (the flight controller lands).
             let link = hal.link();
             let (loss, latency) = (
-                link.loss.unwrap_or(0.0),
+                link.state_loss.unwrap_or(0.0),
                 link.latency.unwrap_or(Duration::ZERO),
             );
-            if !self.settings.lockstep
-                && (loss > self.settings.link_degraded_loss
-                    || latency > self.settings.link_degraded_latency)
-            {
+            let lossy = loss > self.settings.link_degraded_loss;
+            if !self.settings.lockstep && (lossy || latency > self.settings.link_degraded_latency) {
                 let since = *degraded_since.get_or_insert_with(Instant::now);
-                if since.elapsed() > self.settings.link_degraded_for {
+                // The loss is already over two seconds; the latency must last.
+                if lossy || since.elapsed() > self.settings.link_degraded_for {
                     tracing::warn!(
                         t = tick.t,
                         loss,

@@ -54,7 +54,10 @@ impl GroundStation {
         component_id: u8,
         signing: Option<(SigningKey, Verifier)>,
     ) -> anyhow::Result<Self> {
-        let signing = signing.map(|(key, verifier)| (Signer::new(key, 0), verifier));
+        let signing = signing.map(|(key, verifier)| {
+            let floor = verifier.local_timestamp();
+            (Signer::new(key, 0).with_floor(floor), verifier)
+        });
         Ok(GroundStation {
             signing,
             unsigned_refused: 0,

@@ -32,6 +32,8 @@ pub struct RouterHandle {
     pub controller_address: String,
     /// flightd's side of the router, for the ground-station code.
     pub local: Box<dyn Transport>,
+    /// The router's thread: it ends (saving the signing streams) once `local` is dropped.
+    pub thread: std::thread::JoinHandle<()>,
 }
 
 /// flightd's endpoint: frames for flightd arrive one per datagram; what flightd sends goes
@@ -113,7 +115,7 @@ pub fn start(
         ground_rate_hz,
     );
     let (verifier, signing_state) = signing.unzip();
-    std::thread::Builder::new()
+    let thread = std::thread::Builder::new()
         .name("mavlink-router".into())
         .spawn(move || {
             let mut state = Routing {
@@ -133,6 +135,7 @@ pub fn start(
     Ok(RouterHandle {
         controller_address: format!("udpout:127.0.0.1:{port}"),
         local: Box::new(LocalEndpoint { inbox, outbox }),
+        thread,
     })
 }
 

@@ -34,6 +34,9 @@ pub(super) struct Supervision<'a> {
     ground: GroundStation,
     /// The router's loopback address the controller is started on.
     controller_link: String,
+    router_thread: Option<std::thread::JoinHandle<()>>,
+    /// An ARM was cancelled while the controller armed: its exit is that cancel.
+    arming_cancelled: bool,
     boot: Instant,
     landmarks: Vec<Landmark>,
     _node: ipc::Node,
@@ -127,6 +130,8 @@ impl<'a> Supervision<'a> {
             ),
             ground,
             controller_link: router.controller_address,
+            router_thread: Some(router.thread),
+            arming_cancelled: false,
             boot: Instant::now(),
             landmarks: cfg.track.landmarks(),
             _node: node,
@@ -222,7 +227,10 @@ impl<'a> Supervision<'a> {
                 } else {
                     format!("plan {id} ready: {total:.2} s (stage {stage})")
                 };
-                self.ready_plan = Some(id);
+                // A replan in the air continues the flown plan; a start flies a fresh one.
+                if !self.flight.in_air() {
+                    self.ready_plan = Some(id);
+                }
                 self.ground.text(MavSeverity::MAV_SEVERITY_INFO, &text);
             }
             // Superseded by a newer request of ours (cancelled in progress or before it
@@ -437,11 +445,19 @@ impl<'a> Supervision<'a> {
     fn act(&mut self, action: &Action) -> Result<()> {
         match action {
             Action::StartController { wait_for_start } => self.start_flight(*wait_for_start)?,
+            // Still waiting for a plan or the flight controller's heartbeat, the controller
+            // ends on SIGTERM; from the handshake on it disarms first (controller/src/
+            // cancel.rs), and armed on the ground it obeys the DISARM sent with it.
             Action::CancelArming => {
+                self.command_id += 1;
+                let disarm =
+                    ipc::ControllerCommand::new(self.command_id, ipc::GroundCommand::Disarm);
+                ipc::send_command(&self.commands, disarm)?;
                 if let Some(pid) = self.controller.as_ref().and_then(|c| c.id()) {
                     tracing::info!("arming cancelled: stopping the controller");
                     crate::children::request_stop(pid);
                 }
+                self.arming_cancelled = true;
             }
             Action::Send(kind) => {
                 self.command_id += 1;
@@ -511,7 +527,7 @@ impl<'a> Supervision<'a> {
         // Not restarted: a controller that stopped mid-flight must not take off again on
         // its own; the flight controller's failsafe has the vehicle.
         tracing::info!("the controller finished ({status})");
-        let cancelled = self.flight.state == commands::FlightState::Disarming;
+        let cancelled = std::mem::take(&mut self.arming_cancelled);
         let (severity, text) = match (status.success(), self.flight.left_ground) {
             (true, false) => (MavSeverity::MAV_SEVERITY_INFO, "disarmed on the ground"),
             (true, true) => (MavSeverity::MAV_SEVERITY_INFO, "flight finished: landed"),
@@ -550,5 +566,11 @@ impl<'a> Supervision<'a> {
             stop(c).await;
         }
         stop(&mut self.worker).await;
+        // The router ends when flightd's endpoint (in `ground`) goes, saving the signing
+        // streams on its way out.
+        drop(self.ground);
+        if let Some(t) = self.router_thread.take() {
+            let _ = tokio::task::spawn_blocking(move || t.join()).await;
+        }
     }
 }

@@ -430,9 +430,12 @@ fn an_older_state_after_a_newer_one_is_dropped_and_a_late_one_is_aged_by_its_sta
     mem.inbox
         .lock()
         .unwrap()
-        .extend([stamped(2.0, 2.0, 0), stamped(1.0, 1.0, 1)]);
+        .extend([stamped(2.0, 2.0, 0), stamped(1.5, 1.5, 1)]);
     assert_eq!(hal.state().unwrap().p.x, 2.0);
     assert_eq!(hal.link().out_of_order_states, 1);
+    // Far older: the flight controller's clock restarted (a reboot); taken.
+    mem.inbox.lock().unwrap().push_back(stamped(0.25, 0.25, 2));
+    assert_eq!(hal.state().unwrap().p.x, 0.25);
     // A TIMESYNC request goes out with the next setpoint; answer it as the autopilot
     // would, its clock 100 s ahead of ours.
     hal.send(&neutral()).unwrap();
@@ -459,7 +462,7 @@ fn an_older_state_after_a_newer_one_is_dropped_and_a_late_one_is_aged_by_its_sta
     mem.inbox
         .lock()
         .unwrap()
-        .extend([datagram(1, &answer), stamped(theirs_now - 0.3, 3.0, 2)]);
+        .extend([datagram(1, &answer), stamped(theirs_now - 0.3, 3.0, 3)]);
     assert_eq!(hal.state().unwrap().p.x, 3.0);
     let link = hal.link();
     let age = link.state_age.unwrap().as_secs_f64();
