@@ -99,6 +99,11 @@ pub struct MavlinkHal {
     loss: SequenceLoss,
     /// The ODOMETRY rate measured in the handshake [Hz].
     expected_state_hz: Option<f64>,
+    /// The last setpoint sent, and the one kept streaming while a command waits for its
+    /// answer (the switch to landing).
+    last_setpoint: Option<Command>,
+    streaming: Option<Command>,
+    last_streamed: Option<Instant>,
     /// States counted in the current second (since its start), and the last two seconds'
     /// fractions missing.
     state_window: (Option<Instant>, u32),
@@ -207,6 +212,9 @@ impl MavlinkHal {
             out_of_order_states: 0,
             loss: SequenceLoss::default(),
             expected_state_hz: None,
+            last_setpoint: None,
+            streaming: None,
+            last_streamed: None,
             state_window: (None, 0),
             state_losses: [None; 2],
         }
@@ -489,7 +497,18 @@ impl MavlinkHal {
             }
             let resend = Instant::now() + Duration::from_millis(250);
             while Instant::now() < resend.min(deadline) {
-                self.poll(Duration::from_millis(20))?;
+                self.poll(Duration::from_millis(10))?;
+                if let Some(setpoint) = self.streaming
+                    && self
+                        .last_streamed
+                        .is_none_or(|t| t.elapsed() >= Duration::from_millis(10))
+                {
+                    self.last_streamed = Some(Instant::now());
+                    let target = (self.settings.target_system, self.settings.target_component);
+                    let msg = messages::Setpoint::from_command(&setpoint, self.thrust_max)
+                        .to_message(self.uptime(), target);
+                    self.transmit(&msg)?;
+                }
                 while let Some(i) = self.acks.iter().position(|a| a.command == command) {
                     let result = self.acks.remove(i).result;
                     if result == MavResult::MAV_RESULT_IN_PROGRESS {
@@ -689,7 +708,14 @@ impl FlightController for MavlinkHal {
         self.poll(timeout).map(|_| ())
     }
     fn land(&mut self) -> Result<(), HalError> {
-        self.set_mode(px4::MAIN_AUTO, px4::SUB_AUTO_LAND, "the switch to landing")
+        // Until the flight controller takes the landing over, it flies the last setpoint:
+        // keep sending it while the switch is asked for (on a lossy link that may take a few
+        // tries, and a stream that stops holds a setpoint meant for one period). Not in
+        // lockstep (no TIMESYNC there), where each setpoint steps the simulated world.
+        self.streaming = self.last_setpoint.filter(|_| self.settings.timesync);
+        let switched = self.set_mode(px4::MAIN_AUTO, px4::SUB_AUTO_LAND, "the switch to landing");
+        self.streaming = None;
+        switched
     }
     fn disarm(&mut self) -> Result<(), HalError> {
         self.arm(false)
@@ -718,6 +744,7 @@ impl Hal for MavlinkHal {
         }
         self.heartbeat_if_due();
         self.timesync_if_due();
+        self.last_setpoint = Some(*command);
         let target = (self.settings.target_system, self.settings.target_component);
         let msg = messages::Setpoint::from_command(command, self.thrust_max)
             .to_message(self.uptime(), target);

@@ -267,6 +267,25 @@ fn ground_station_commands_are_acknowledged_and_unlisted_senders_refused() {
             "flightd answered a command for the flight controller"
         );
     }
+    // The STATUSTEXTs that arrive until one holds `needle`.
+    let texts_until = |needle: &str, secs: u64| -> Vec<String> {
+        let deadline = Instant::now() + Duration::from_secs(secs);
+        let (mut texts, mut stats, mut buf) = (Vec::new(), wire::RxStats::default(), [0u8; 2048]);
+        while !texts.iter().any(|t: &String| t.contains(needle)) {
+            assert!(Instant::now() < deadline, "no `{needle}` in {texts:?}");
+            let Ok(n) = ground.recv(&mut buf) else {
+                continue;
+            };
+            let mut frames = Vec::new();
+            wire::decode(&buf[..n], false, &mut stats, &mut frames);
+            for f in frames {
+                if let MavMessage::STATUSTEXT(t) = &f.message {
+                    texts.push(t.text.to_str().unwrap_or("").to_string());
+                }
+            }
+        }
+        texts
+    };
     // ARM with no flight controller connected: the controller waits for its heartbeat (20 s),
     // reading no commands; a DISARM cancels it at once, and the ground station hears so.
     common::send_command_with(
@@ -287,30 +306,7 @@ fn ground_station_commands_are_acknowledged_and_unlisted_senders_refused() {
         ack(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM),
         (MavResult::MAV_RESULT_ACCEPTED, 255)
     );
-    let deadline = Instant::now() + Duration::from_secs(10);
-    let mut texts = Vec::new();
-    loop {
-        assert!(
-            Instant::now() < deadline,
-            "no word of the cancel: {texts:?}"
-        );
-        let Ok(n) = ground.recv(&mut buf) else {
-            continue;
-        };
-        let mut frames = Vec::new();
-        wire::decode(&buf[..n], false, &mut stats, &mut frames);
-        for f in frames {
-            if let MavMessage::STATUSTEXT(t) = &f.message {
-                texts.push(t.text.to_str().unwrap_or("").to_string());
-            }
-        }
-        if texts
-            .iter()
-            .any(|t| t.contains("arming cancelled: disarmed"))
-        {
-            break;
-        }
-    }
+    let texts = texts_until("arming cancelled: disarmed", 10);
     assert!(cancelled_at.elapsed() < Duration::from_secs(5), "{texts:?}");
     // A second daemon on this instance is refused, naming it.
     let second = binary("flightd", "flightd")
@@ -324,24 +320,6 @@ fn ground_station_commands_are_acknowledged_and_unlisted_senders_refused() {
     assert!(stderr.contains("in use by another flightd"), "{stderr}");
     // A replan on the ground that cannot be made (a 2 m gate clearance: no opening is left)
     // leaves the last good plan the one to fly: ARM is accepted.
-    let texts_until = |needle: &str, secs: u64| -> Vec<String> {
-        let deadline = Instant::now() + Duration::from_secs(secs);
-        let (mut texts, mut stats, mut buf) = (Vec::new(), wire::RxStats::default(), [0u8; 2048]);
-        while !texts.iter().any(|t: &String| t.contains(needle)) {
-            assert!(Instant::now() < deadline, "no `{needle}` in {texts:?}");
-            let Ok(n) = ground.recv(&mut buf) else {
-                continue;
-            };
-            let mut frames = Vec::new();
-            wire::decode(&buf[..n], false, &mut stats, &mut frames);
-            for f in frames {
-                if let MavMessage::STATUSTEXT(t) = &f.message {
-                    texts.push(t.text.to_str().unwrap_or("").to_string());
-                }
-            }
-        }
-        texts
-    };
     send(255, MavCmd::MAV_CMD_USER_1);
     texts_until("plan 3 ready", 60);
     common::send_command_params(
