@@ -88,10 +88,10 @@ pub struct LinkStatus {
     pub latency: Option<Duration>,
     /// States that arrived after a newer one (a reordering link), not taken.
     pub out_of_order_states: u64,
-    /// The flight controller's frames lost over the last whole second, from the gaps in
-    /// their sequence numbers (as QGroundControl's link quality), 0 to 1. Behind flightd's
-    /// router this overstates: frames the flight controller addresses to a ground station
-    /// use up sequence numbers but are not routed to the controller.
+    /// The flight controller's frames lost in each of the last two whole seconds (the
+    /// smaller), from the gaps in their sequence numbers (as QGroundControl's link
+    /// quality), 0 to 1. flightd's router hands the controller every frame of the flight
+    /// controller for it, whoever it is addressed to.
     pub loss: Option<f64>,
     /// The states missing against the rate measured in the handshake, over each of the last
     /// two whole seconds (the smaller of the two: one bad second is not a bad link), 0 to 1.

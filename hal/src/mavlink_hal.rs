@@ -119,8 +119,9 @@ struct SequenceLoss {
     received: u32,
     advanced: u32,
     window_start: Option<Instant>,
-    /// The last whole second's fraction lost.
+    /// The last whole second's fraction lost, and the one before.
     fraction: Option<f64>,
+    previous: Option<f64>,
 }
 
 impl SequenceLoss {
@@ -128,6 +129,7 @@ impl SequenceLoss {
         let now = Instant::now();
         let start = *self.window_start.get_or_insert(now);
         if now.duration_since(start) >= Duration::from_secs(1) {
+            self.previous = self.fraction;
             self.fraction = (self.advanced > 0).then(|| {
                 f64::from(self.advanced.saturating_sub(self.received)) / f64::from(self.advanced)
             });
@@ -761,7 +763,11 @@ impl Hal for MavlinkHal {
             state_age: self.state_age(),
             latency: self.timesync.latency().map(Duration::from_secs_f64),
             out_of_order_states: self.out_of_order_states,
-            loss: self.loss.fraction,
+            loss: self
+                .loss
+                .fraction
+                .zip(self.loss.previous)
+                .map(|(a, b)| a.min(b)),
             state_loss: match self.state_losses {
                 [Some(a), Some(b)] => Some(a.min(b)),
                 _ => None,

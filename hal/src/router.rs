@@ -152,6 +152,15 @@ impl Router {
                 out.push(fc);
             }
         }
+        // The companion (the controller) hears every frame of the flight controller, whoever
+        // it is for: it counts them by sequence number to measure the link's loss.
+        if self.kinds.get(from) == Some(&EndpointKind::FlightController) {
+            for (e, kind) in self.kinds.iter().enumerate() {
+                if *kind == EndpointKind::Companion && e != from && !out[start..].contains(&e) {
+                    out.push(e);
+                }
+            }
+        }
         // Thin the flight controller's fast streams to ground stations.
         if self.kinds.get(from) == Some(&EndpointKind::FlightController)
             && THINNED.contains(&frame.message.message_id())
@@ -281,7 +290,8 @@ mod tests {
             routed(&mut r, GCS, &frame(255, 190, command((1, 191))), 0.0),
             [LOCAL]
         );
-        // The FC's ack for the ground station goes back to it alone, the controller's to it.
+        // The FC's ack for the ground station goes back to it (and to the controller, which
+        // counts every frame of the FC's by sequence number), the controller's to it.
         let ack = |to: (u8, u8)| {
             MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
                 target_system: to.0,
@@ -291,7 +301,7 @@ mod tests {
         };
         assert_eq!(
             routed(&mut r, FC, &frame(1, 1, ack((255, 190))), 0.0),
-            [GCS]
+            [GCS, CONTROLLER]
         );
         assert_eq!(
             routed(&mut r, FC, &frame(1, 1, ack((1, 192))), 0.0),
@@ -310,7 +320,10 @@ mod tests {
             routed(&mut r, GCS, &frame(255, 190, command((1, 100))), 0.0),
             [FC]
         );
-        assert!(routed(&mut r, FC, &frame(1, 1, command((7, 7))), 0.0).is_empty());
+        assert_eq!(
+            routed(&mut r, FC, &frame(1, 1, command((7, 7))), 0.0),
+            [CONTROLLER]
+        );
     }
 
     #[test]

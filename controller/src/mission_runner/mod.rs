@@ -399,8 +399,10 @@ impl<C: Clock> MissionRunner<C> {
             // 4. The link: held commands go out while it is silent, for a while; a link that
             // stays worse than its bounds ends the race (the flight controller lands).
             let link = hal.link();
+            // The sequence numbers see a link bad from the start; the states missing against
+            // the handshake's rate, a link that became bad.
             let (loss, latency) = (
-                link.state_loss.unwrap_or(0.0),
+                link.state_loss.unwrap_or(0.0).max(link.loss.unwrap_or(0.0)),
                 link.latency.unwrap_or(Duration::ZERO),
             );
             let lossy = loss > self.settings.link_degraded_loss;
