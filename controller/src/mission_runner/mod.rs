@@ -56,8 +56,9 @@ pub struct RunnerSettings {
     /// A status report every this many ticks (default 10: 10 Hz at 100 Hz).
     pub status_every: u64,
     /// A link worse than this ends the race and lands through the flight controller,
-    /// rather than racing on: more of the states missing than this fraction in each of two
-    /// whole seconds (default 0.15; `LinkStatus::state_loss`)...
+    /// rather than racing on: more lost than this fraction in each of two whole seconds, of
+    /// the flight controller's frames or of the states (default 0.15;
+    /// `LinkStatus::{loss, state_loss}`)...
     pub link_degraded_loss: f64,
     /// ... or a one-way latency above this (default 60 ms: predicting further than that
     /// at race speed is guessing) for `link_degraded_for` (default 0.5 s).

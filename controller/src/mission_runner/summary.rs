@@ -142,7 +142,7 @@ impl FlightSummary {
             },
             link_degraded: match &outcome.ending {
                 Ending::LinkDegraded { loss, latency_s } => Some(format!(
-                    "{:.0}% of the flight controller's states lost, {:.0} ms one way",
+                    "{:.0}% of the flight controller's frames lost, {:.0} ms one way",
                     loss * 100.0,
                     latency_s * 1e3
                 )),
