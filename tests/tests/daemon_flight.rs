@@ -266,6 +266,9 @@ fn armed_session(
     let (mut daemon, mut last_sent) = (None, Instant::now());
     let (mut in_flight_sent, mut stats) = (false, RxStats::default());
     let mut then_accepted: Option<Instant> = None;
+    // The vehicle's own heartbeat says it is armed: the command after the ARM waits for it
+    // (a DISARM before it cancels the arming instead of disarming).
+    let mut vehicle_armed = false;
     let mut frames = Vec::new();
     let mut buf = [0u8; 2048];
     let then_param = if then == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM {
@@ -284,6 +287,7 @@ fn armed_session(
     while Instant::now() < deadline && !done(&r.texts) {
         if let (Some(to), Some(MavResult::MAV_RESULT_ACCEPTED), None) = (daemon, r.arm, r.then)
             && r.positions_waiting >= on_ground
+            && vehicle_armed
             && last_sent.elapsed() > Duration::from_millis(300)
         {
             common::send_command_with(ground, to, 255, then, then_param);
@@ -327,6 +331,13 @@ fn armed_session(
                 }
                 MavMessage::COMMAND_ACK(a) if Some(a.command) == in_flight => {
                     r.in_flight = Some(a.result);
+                }
+                MavMessage::HEARTBEAT(h)
+                    if f.header.system_id == 1 && f.header.component_id == 1 =>
+                {
+                    vehicle_armed = h
+                        .base_mode
+                        .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
                 }
                 MavMessage::LOCAL_POSITION_NED(p) if r.then.is_none() && r.arm.is_some() => {
                     r.positions_waiting += 1;
