@@ -3,13 +3,23 @@
 
 mod common;
 use common::{assert_clean_race, sitl};
-use tests::flightd_json;
 
+/// `flightd fly --vision` and its report. A flight that crashes exits 3 (as `flightd sim`)
+/// with its report printed all the same: what some comparisons here measure.
 fn fly_vision(extra: &[&str]) -> serde_json::Value {
-    let mut args = vec!["fly", "--lockstep", "--ideal", "--vision", "--json"];
-    args.extend_from_slice(extra);
-    let args: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_ref()).collect();
-    flightd_json(&args)
+    let out = tests::binary("flightd", "flightd")
+        .args(["fly", "--lockstep", "--ideal", "--vision", "--json"])
+        .args(extra)
+        .output()
+        .expect("flightd runs");
+    let code = out.status.code().unwrap_or(-1);
+    assert!(
+        code == 0 || code == 3,
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    serde_json::from_str(stdout.trim()).expect("one JSON object")
 }
 
 /// The flight's figures without the wall clock's (the loop's computation times).
