@@ -288,17 +288,21 @@ fn ground_station_commands_are_acknowledged_and_unlisted_senders_refused() {
     };
     // ARM with no flight controller connected: the controller waits for its heartbeat (20 s),
     // reading no commands; a DISARM cancels it at once, and the ground station hears so.
-    common::send_command_with(
-        &ground,
-        daemon_addr,
-        255,
-        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-        1.0,
-    );
-    assert_eq!(
-        ack(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM),
-        (MavResult::MAV_RESULT_ACCEPTED, 255)
-    );
+    // ARM (param1 = 1), accepted.
+    let arm_accepted = || {
+        common::send_command_with(
+            &ground,
+            daemon_addr,
+            255,
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            1.0,
+        );
+        assert_eq!(
+            ack(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM),
+            (MavResult::MAV_RESULT_ACCEPTED, 255)
+        );
+    };
+    arm_accepted();
     std::thread::sleep(Duration::from_millis(500));
     let cancelled_at = Instant::now();
     send(255, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM);
@@ -334,17 +338,7 @@ fn ground_station_commands_are_acknowledged_and_unlisted_senders_refused() {
         texts.iter().any(|t| t.contains("plan 4 failed")),
         "{texts:?}"
     );
-    common::send_command_with(
-        &ground,
-        daemon_addr,
-        255,
-        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-        1.0,
-    );
-    assert_eq!(
-        ack(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM),
-        (MavResult::MAV_RESULT_ACCEPTED, 255)
-    );
+    arm_accepted();
     send(255, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM);
     assert_eq!(
         ack(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM),
