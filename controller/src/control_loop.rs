@@ -433,9 +433,10 @@ impl<C: Clock> ControlLoop<C> {
                 .chain(s.w.iter())
                 .all(|v| v.is_finite())
         });
+        // The link's books once per tick: freshness and the prediction read the same.
+        let link = hal.link();
         let fresh = state.is_some_and(|_| {
-            hal.link()
-                .state_age
+            link.state_age
                 .is_none_or(|age| age.as_secs_f64() <= self.settings.state_timeout)
         });
         let mut law = None;
@@ -451,7 +452,6 @@ impl<C: Clock> ControlLoop<C> {
                 .to_vector();
                 // Over a measured latency: the state and the reference of when the command
                 // arrives (unmeasured, as in lockstep: the state as it is).
-                let link = hal.link();
                 let (x, t_law) = match (link.latency, link.state_age) {
                     (Some(latency), Some(age)) => {
                         let age = age.as_secs_f64();

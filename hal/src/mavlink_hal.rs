@@ -237,6 +237,14 @@ impl MavlinkHal {
         self.state_window.1 += 1;
     }
 
+    /// One setpoint to the flight controller, as PX4's offboard mode takes it.
+    fn transmit_setpoint(&mut self, command: &Command) -> Result<(), HalError> {
+        let target = (self.settings.target_system, self.settings.target_component);
+        let msg = messages::Setpoint::from_command(command, self.thrust_max)
+            .to_message(self.uptime(), target);
+        self.transmit(&msg)
+    }
+
     /// A TIMESYNC request, every [`TIMESYNC_PERIOD`].
     fn timesync_if_due(&mut self) {
         if !self.settings.timesync
@@ -506,10 +514,7 @@ impl MavlinkHal {
                         .is_none_or(|t| t.elapsed() >= Duration::from_millis(10))
                 {
                     self.last_streamed = Some(Instant::now());
-                    let target = (self.settings.target_system, self.settings.target_component);
-                    let msg = messages::Setpoint::from_command(&setpoint, self.thrust_max)
-                        .to_message(self.uptime(), target);
-                    self.transmit(&msg)?;
+                    self.transmit_setpoint(&setpoint)?;
                 }
                 while let Some(i) = self.acks.iter().position(|a| a.command == command) {
                     let result = self.acks.remove(i).result;
@@ -747,10 +752,7 @@ impl Hal for MavlinkHal {
         self.heartbeat_if_due();
         self.timesync_if_due();
         self.last_setpoint = Some(*command);
-        let target = (self.settings.target_system, self.settings.target_component);
-        let msg = messages::Setpoint::from_command(command, self.thrust_max)
-            .to_message(self.uptime(), target);
-        self.transmit(&msg)
+        self.transmit_setpoint(command)
     }
 
     fn link(&self) -> LinkStatus {
