@@ -66,6 +66,10 @@ struct Cli {
     /// Print one JSON object with the flight's figures at the end.
     #[arg(long)]
     json: bool,
+    /// Also write that JSON object to this file (for a supervisor's flight log; a flight
+    /// that ended in an error writes none).
+    #[arg(long)]
+    summary_out: Option<PathBuf>,
     /// Arm, then wait on the ground for the ground station's race start (flightd's START
     /// command; DISARM or LAND disarm instead) before taking off.
     #[arg(long, requires = "ipc_instance")]
@@ -281,6 +285,7 @@ fn run(cli: Cli) -> Result<()> {
                 disarmed_before_start: Some(why.clone()),
                 ..FlightSummary::default()
             };
+            write_summary(&cli, &summary)?;
             if cli.json {
                 println!("{}", serde_json::to_string(&summary)?);
             } else {
@@ -397,6 +402,7 @@ fn run(cli: Cli) -> Result<()> {
             .map(|(_, s)| EstimateSummary::of(&s.status())),
         ..summary
     };
+    write_summary(&cli, &summary)?;
     if cli.json {
         println!("{}", serde_json::to_string(&summary)?);
     } else {
@@ -421,6 +427,15 @@ fn run(cli: Cli) -> Result<()> {
             summary.refused_replans,
             summary.realtime
         );
+    }
+    Ok(())
+}
+
+/// `--summary-out`: the flight's figures as one JSON object.
+fn write_summary(cli: &Cli, summary: &FlightSummary) -> Result<()> {
+    if let Some(path) = &cli.summary_out {
+        std::fs::write(path, serde_json::to_string(summary)? + "\n")
+            .with_context(|| format!("cannot write the flight summary {}", path.display()))?;
     }
     Ok(())
 }

@@ -321,6 +321,9 @@ impl MavlinkHal {
 
     /// Take in everything that arrives within `timeout` (0: what is already there).
     pub fn poll(&mut self, timeout: Duration) -> Result<usize, HalError> {
+        // A companion's 1 Hz heartbeat whenever it is alive, with or without setpoints (a
+        // lockstep simulator takes a client silent for seconds for gone).
+        self.heartbeat_if_due();
         let deadline = Instant::now() + timeout;
         let mut received = 0;
         loop {

@@ -11,6 +11,9 @@
 //!   component of the system for component 0. An unknown target reaches nobody but the
 //!   flight controller's endpoint (a component behind the autopilot we have not heard yet).
 //! - A frame without a target (or for system 0) goes to every other endpoint.
+//! - A ground station's frames never reach a companion (our controller hears the vehicle,
+//!   not the ground: a ground station's flood never reaches the control loop), and the
+//!   router thread passes at most [`RateLimit`]'s share of them on at all.
 //! - Never back where it came from; never to an endpoint that does not take it: a ground
 //!   station gets the flight controller's high-rate streams (state at hundreds of Hz for the
 //!   controller) thinned to `ground_rate_hz` per message, so a telemetry radio is not
@@ -130,13 +133,16 @@ impl Router {
         let target_system = frame.message.target_system_id().unwrap_or(0);
         let target_component = frame.message.target_component_id().unwrap_or(0);
         let start = out.len();
+        let from_ground = self.is_ground(from);
+        let takes = |e: usize| !(from_ground && self.kinds[e] == EndpointKind::Companion);
         if target_system == 0 {
-            out.extend((0..self.kinds.len()).filter(|&e| e != from));
+            out.extend((0..self.kinds.len()).filter(|&e| e != from && takes(e)));
         } else {
             for &((system, component), e) in &self.routes {
                 if system == target_system
                     && (target_component == 0 || component == target_component)
                     && e != from
+                    && takes(e)
                     && !out[start..].contains(&e)
                 {
                     out.push(e);
@@ -188,6 +194,43 @@ impl Router {
                 }
                 i += 1;
             }
+        }
+    }
+}
+
+/// A token bucket over frames: at most `per_s` a second on average, in bursts of up to one
+/// second's worth. What a ground station may pass on (QGroundControl's heaviest traffic, a
+/// parameter download or MAVFTP, is a few hundred frames a second; a joystick 50).
+#[derive(Clone, Debug)]
+pub struct RateLimit {
+    per_s: f64,
+    tokens: f64,
+    last: f64,
+    /// Frames refused for want of a token.
+    pub refused: u64,
+}
+
+impl RateLimit {
+    pub fn new(per_s: f64) -> RateLimit {
+        RateLimit {
+            per_s,
+            tokens: per_s,
+            last: 0.0,
+            refused: 0,
+        }
+    }
+
+    /// One frame at time `now` [s]: true when it may pass.
+    pub fn take(&mut self, now: f64) -> bool {
+        let elapsed = (now - self.last).max(0.0);
+        self.last = now;
+        self.tokens = (self.tokens + elapsed * self.per_s).min(self.per_s);
+        if self.tokens >= 1.0 {
+            self.tokens -= 1.0;
+            true
+        } else {
+            self.refused += 1;
+            false
         }
     }
 }
@@ -307,10 +350,14 @@ mod tests {
             routed(&mut r, FC, &frame(1, 1, ack((1, 192))), 0.0),
             [CONTROLLER]
         );
-        // Component 0: every endpoint that heard system 1, but not back to the sender.
+        // Component 0: every endpoint that heard system 1, but not back to the sender, and
+        // from a ground station not to the controller.
         let mut all = routed(&mut r, GCS, &frame(255, 190, command((1, 0))), 0.0);
         all.sort();
-        assert_eq!(all, [FC, CONTROLLER, LOCAL]);
+        assert_eq!(all, [FC, LOCAL]);
+        let mut all = routed(&mut r, LOCAL, &frame(1, 191, command((1, 0))), 0.0);
+        all.sort();
+        assert_eq!(all, [FC, CONTROLLER]);
     }
 
     #[test]
@@ -357,6 +404,34 @@ mod tests {
         assert_eq!(r.endpoint_of(1, 1), Some(FC));
         assert_eq!(r.endpoint_of(1, 192), Some(CONTROLLER));
         assert_eq!(r.endpoint_of(1, 191), Some(LOCAL));
+    }
+
+    #[test]
+    fn a_ground_station_s_frames_never_reach_the_companion() {
+        let mut r = introduced();
+        assert_eq!(
+            routed(&mut r, GCS, &frame(255, 190, heartbeat()), 0.0),
+            [FC, LOCAL]
+        );
+        // For the controller: only the flight controller hears it (an unknown target).
+        assert_eq!(
+            routed(&mut r, GCS, &frame(255, 190, command((1, 192))), 0.0),
+            [FC]
+        );
+    }
+
+    #[test]
+    fn the_rate_limit_passes_its_rate_and_a_second_s_burst() {
+        let mut limit = RateLimit::new(500.0);
+        // A 10 kHz flood for two seconds: the burst, then the rate.
+        let passed = (0..20_000)
+            .filter(|i| limit.take(f64::from(*i) * 1e-4))
+            .count();
+        assert!((1450..=1510).contains(&passed), "{passed}");
+        assert_eq!(limit.refused, 20_000 - passed as u64);
+        // A quiet spell refills it, to one second's worth and no more.
+        assert!((0..500).all(|i| limit.take(100.0 + f64::from(i) * 1e-6)));
+        assert!(!limit.take(100.001));
     }
 
     #[test]

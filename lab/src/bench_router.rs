@@ -140,9 +140,12 @@ pub fn run(args: &BenchRouterArgs) -> Result<()> {
         let handle = router::start(
             &format!("udpout:127.0.0.1:{fc}"),
             &format!("udpout:127.0.0.1:{nobody}"),
-            1,
-            10.0,
-            &[255],
+            &router::RouterSettings {
+                vehicle_system: 1,
+                ground_systems: vec![255],
+                ground_rate_hz: 10.0,
+                ground_max_frames_per_s: 500.0,
+            },
             None,
         )?;
         let mut through = transport::open(&handle.controller_address)?;

@@ -125,6 +125,8 @@ pub struct LinkProxy {
     /// Where the controller sends (in place of the simulator's port).
     pub address: SocketAddr,
     stop: Arc<AtomicBool>,
+    /// The impairment in force (changed between flights of a soak).
+    setting: Arc<std::sync::Mutex<Impairment>>,
     thread: Option<std::thread::JoinHandle<LinkCounts>>,
 }
 
@@ -147,15 +149,25 @@ impl LinkProxy {
         let address = client_side.local_addr()?;
         let stop = Arc::new(AtomicBool::new(false));
         let flag = stop.clone();
+        let setting = Arc::new(std::sync::Mutex::new(imp));
+        let shared = setting.clone();
         let thread = std::thread::Builder::new()
             .name("link-impairment".into())
-            .spawn(move || run(client_side, upstream_side, imp, &flag))
+            .spawn(move || run(client_side, upstream_side, &shared, &flag))
             .context("cannot start the link proxy")?;
         Ok(LinkProxy {
             address,
             stop,
+            setting,
             thread: Some(thread),
         })
+    }
+
+    /// Impair from now on as `imp` says (its seed is not drawn again).
+    pub fn set(&self, imp: Impairment) -> Result<()> {
+        imp.check()?;
+        *self.setting.lock().unwrap_or_else(|e| e.into_inner()) = imp;
+        Ok(())
     }
 
     pub fn stop(mut self) -> LinkCounts {
@@ -206,9 +218,10 @@ impl Ord for Pending {
 fn run(
     client_side: UdpSocket,
     upstream_side: UdpSocket,
-    imp: Impairment,
+    setting: &std::sync::Mutex<Impairment>,
     stop: &AtomicBool,
 ) -> LinkCounts {
+    let mut imp = *setting.lock().unwrap_or_else(|e| e.into_inner());
     let mut rng = Rng::new(imp.seed);
     let mut counts = LinkCounts::default();
     let mut queue: BinaryHeap<Pending> = BinaryHeap::new();
@@ -216,6 +229,7 @@ fn run(
     let mut order = 0u64;
     let mut buf = vec![0u8; 65536];
     while !stop.load(Ordering::Relaxed) {
+        imp = *setting.lock().unwrap_or_else(|e| e.into_inner());
         // Take in whatever arrived on either side.
         let mut arrived = false;
         loop {

@@ -6,11 +6,15 @@
 
 mod bench;
 mod bench_controller;
+mod bench_flood;
 mod bench_perception;
 mod bench_random;
 mod bench_router;
+mod bench_soak;
 mod bench_vision;
+mod daemon_session;
 mod evaluate;
+mod flood;
 mod fly;
 mod fly_vision;
 mod lab_flight;
@@ -83,6 +87,12 @@ enum BenchWhat {
     Vision(bench_vision::BenchVisionArgs),
     /// What flightd's MAVLink router adds to the controller's setpoint → state round trip.
     Router(bench_router::BenchRouterArgs),
+    /// The shipped daemon flying split_s in real time with and without a flood on its
+    /// ground-station port: tick p99, telemetry, the flood's reports.
+    Flood(bench_flood::BenchFloodArgs),
+    /// The shipped daemon flying split_s flight after flight in lockstep, each with a seeded
+    /// fault: outcomes, orphans, leftover shared memory, flightd's memory and descriptors.
+    Soak(bench_soak::BenchSoakArgs),
 }
 
 #[derive(Subcommand)]
@@ -117,6 +127,12 @@ fn main() -> ExitCode {
         Command::Bench {
             what: BenchWhat::Router(args),
         } => exit_code(bench_router::run(&args)),
+        Command::Bench {
+            what: BenchWhat::Flood(args),
+        } => exit_code(bench_flood::run(&args)),
+        Command::Bench {
+            what: BenchWhat::Soak(args),
+        } => exit_code(bench_soak::run(&args)),
         Command::Evaluate(args) => exit_code(evaluate::run_evaluate(&args)),
         Command::Fly(args) => exit_code(fly::run(&args)),
         Command::Sim(args) => exit_code(sitl::run(&args)),

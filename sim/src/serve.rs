@@ -10,6 +10,12 @@ use std::time::{Duration, Instant};
 /// How long `until_disarmed` keeps serving after the disarm in real time.
 const DISARMED_GRACE: Duration = Duration::from_millis(1500);
 
+/// Lockstep: a client silent this long (not a setpoint, not a heartbeat) with the vehicle
+/// armed is gone (killed, crashed); the world then runs on by the wall clock so that the
+/// flight controller's offboard-loss failsafe lands the vehicle, as a real one would. A
+/// client holding the world for a replan keeps its 1 Hz heartbeat going.
+const LOCKSTEP_CLIENT_SILENCE: Duration = Duration::from_secs(3);
+
 pub struct ServeOptions {
     /// Advance only when setpoints arrive, `lockstep_step` per setpoint.
     pub lockstep: bool,
@@ -74,6 +80,7 @@ fn receive_all(
             let r = sim.receive_on(i, &buf[..n], out);
             got.setpoints += r.setpoints;
             got.commands += r.commands;
+            got.from_setpoint_sender += r.from_setpoint_sender;
         }
     }
     got
@@ -104,6 +111,9 @@ pub fn run_with_camera(
     let step = sim.settings.lockstep_step;
     let mut was_armed = false;
     let mut disarmed_at: Option<Instant> = None;
+    // Lockstep: when the client last spoke, and since when the world has run on without it.
+    let mut client_heard = Instant::now();
+    let mut running_on: Option<Instant> = None;
     loop {
         was_armed |= sim.fc.armed();
         if !sim.fc.armed() {
@@ -131,7 +141,9 @@ pub fn run_with_camera(
         {
             break;
         }
-        let timeout = if opts.lockstep {
+        let timeout = if opts.lockstep && running_on.is_some() {
+            Duration::from_millis(5)
+        } else if opts.lockstep {
             Duration::from_millis(100)
         } else {
             // Sleep in the socket until the next physics step is due.
@@ -141,7 +153,38 @@ pub fn run_with_camera(
         };
         let got = receive_all(sim, links, &mut buf, timeout, &mut out);
         if opts.lockstep {
-            if got.setpoints > 0 {
+            if got.setpoints + got.from_setpoint_sender + got.commands > 0 {
+                client_heard = Instant::now();
+            }
+            if got.setpoints > 0 && running_on.take().is_some() {
+                tracing::warn!(
+                    time = sim.time(),
+                    "lockstep: the client is back; stepping by its setpoints again"
+                );
+            }
+            if running_on.is_none()
+                && sim.has_client()
+                && sim.fc.armed()
+                && client_heard.elapsed() > LOCKSTEP_CLIENT_SILENCE
+            {
+                tracing::warn!(
+                    time = sim.time(),
+                    "lockstep: the client has been silent for {LOCKSTEP_CLIENT_SILENCE:?} with the vehicle armed; the world runs on by the wall clock (the flight controller's failsafe has it)"
+                );
+                running_on = Some(Instant::now());
+            }
+            if let Some(since) = &mut running_on {
+                // Whole steps of the wall clock since the last pass, at most 0.1 s of them.
+                let due = since.elapsed().as_secs_f64().min(0.1);
+                let steps = (due / step).floor();
+                if steps >= 1.0 {
+                    *since += Duration::from_secs_f64(steps * step);
+                    for _ in 0..steps as usize {
+                        sim.advance(step);
+                    }
+                    sim.telemetry(&mut out, true);
+                }
+            } else if got.setpoints > 0 {
                 // One step and one measurement per setpoint, however many arrived together
                 // (the noise drawn per step keeps a run independent of the host's timing).
                 for _ in 0..got.setpoints {

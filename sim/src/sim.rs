@@ -24,6 +24,9 @@ use nalgebra::{Vector3, Vector4};
 pub struct Received {
     pub setpoints: usize,
     pub commands: usize,
+    /// Frames of any kind from whoever sent the last setpoint (a lockstep client holding
+    /// the world still speaks: its heartbeat).
+    pub from_setpoint_sender: usize,
 }
 
 /// One datagram (or stream chunk) to send, and the link it goes out on.
@@ -44,6 +47,9 @@ pub struct Sim {
     pub rx: RxStats,
     frames: Vec<Frame>,
     unknown: Vec<UnknownCommand>,
+    /// (system, component) of the last setpoint's sender (or of a command from the
+    /// vehicle's own system): the lockstep client.
+    setpoint_sender: Option<(u32, u8)>,
     links: Vec<Link>,
     due: Vec<u32>,
     statustext: Vec<String>,
@@ -104,6 +110,7 @@ impl Sim {
             rx: RxStats::default(),
             frames: Vec::new(),
             unknown: Vec::new(),
+            setpoint_sender: None,
             links: vec![Link::new(LinkMode::Onboard)],
             due: Vec::new(),
             statustext: Vec::new(),
@@ -320,6 +327,11 @@ impl Sim {
     /// Take in one datagram (or stream chunk) that arrived on `link`. Replies go out on the
     /// same link; what is not for this flight controller alone is forwarded to the others
     /// (PX4's `-f`), so a ground station sees a companion computer's component.
+    /// Whether a client has commanded us (a setpoint, or a command from a companion).
+    pub fn has_client(&self) -> bool {
+        self.setpoint_sender.is_some()
+    }
+
     pub fn receive_on(&mut self, link: usize, bytes: &[u8], out: &mut Vec<Outgoing>) -> Received {
         let mut frames = std::mem::take(&mut self.frames);
         let mut unknown = std::mem::take(&mut self.unknown);
@@ -365,6 +377,10 @@ impl Sim {
             self.rx.rejected += 1;
             return;
         }
+        let sender = (f.header.system_id, f.header.component_id);
+        if self.setpoint_sender == Some(sender) {
+            got.from_setpoint_sender += 1;
+        }
         let target_system = f.message.target_system_id().map(u32::from);
         let target_component = f.message.target_component_id();
         // PX4 forwards everything except what is addressed to itself alone.
@@ -382,11 +398,17 @@ impl Sim {
             return;
         }
         if crate::protocol::handle(self, link, f, out, got) {
+            // A companion of ours commanding (arming) is the lockstep client as much as the
+            // one that sends setpoints.
+            if f.header.system_id == ours && matches!(f.message, MavMessage::COMMAND_LONG(_)) {
+                self.setpoint_sender = Some(sender);
+            }
             return;
         }
         match messages::parse_setpoint(&f.message) {
             Ok(Some(sp)) => {
                 got.setpoints += 1;
+                self.setpoint_sender = Some(sender);
                 let now = self.physics.time();
                 self.fc.on_setpoint(sp, now);
             }

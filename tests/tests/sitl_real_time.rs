@@ -43,6 +43,41 @@ fn a_lossy_late_link_is_flown_and_a_degraded_one_ends_in_a_landing() {
     assert!(r["link_degraded"].as_str().unwrap().contains("lost"), "{r}");
 }
 
+/// A flood on flightd's ground-station port (10,000 datagrams a second of heartbeats,
+/// forgeries, strangers' commands, bad checksums and garbage) for a whole real-time flight:
+/// the race is flown and landed as the calm one before it, the ground station still hears
+/// the vehicle and flightd, and the router reports the flood about once a second, not once
+/// a frame. (The tick p99 against the calm flight is a benchmark's: docs/results.md.)
+#[test]
+fn a_flood_on_the_ground_station_port_is_counted_and_the_race_flown() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let out = tests::binary("flightd", "flightd")
+        .args(["bench", "flood", "--runs", "1", "--json"])
+        .output()
+        .expect("flightd runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}\n{stdout}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
+    eprintln!("{r}");
+    assert_eq!(r["baseline_passed"], 1, "{r}");
+    assert_eq!(r["flooded_passed"], 1, "{r}");
+    assert!(r["flood_rate_kept_per_s"].as_f64().unwrap() > 9000.0, "{r}");
+    let (lines, seconds) = (
+        r["flood_log_lines"].as_f64().unwrap(),
+        r["flooded_seconds"].as_f64().unwrap(),
+    );
+    assert!(lines >= 0.5 * seconds && lines <= seconds + 2.0, "{r}");
+    let (calm, flooded) = (
+        r["baseline_telemetry_per_s"].as_f64().unwrap(),
+        r["flooded_telemetry_per_s"].as_f64().unwrap(),
+    );
+    assert!(flooded > 0.7 * calm, "{r}");
+}
+
 /// In-flight replanning, as a ground station asks for it: `flightd run --fly` in real time,
 /// MAV_CMD_USER_1 a few seconds into the race; the worker replans the rest of the track from
 /// the state `replan_switch_ahead_s` ahead, the controller switches at that time stamp, and

@@ -51,6 +51,10 @@ pub struct RunArgs {
     /// from the track's start (replans in flight are always stage 2).
     #[arg(long)]
     pub stage: Option<model::spec::Stage>,
+    /// Keep each flight's figures (the controller's summary: ticks, compute time, errors)
+    /// as `flight-N.json` in this folder, N counting the daemon's flights from 1.
+    #[arg(long)]
+    pub flight_summaries: Option<PathBuf>,
 }
 
 /// What the shared-memory listener thread forwards.
@@ -163,6 +167,14 @@ pub fn run(args: &RunArgs) -> Result<()> {
     if let Some(stage) = args.stage {
         cfg.stage = stage;
     }
+    if let Some(dir) = &args.flight_summaries {
+        std::fs::create_dir_all(dir).with_context(|| {
+            format!(
+                "--flight-summaries: cannot create the folder {}",
+                dir.display()
+            )
+        })?;
+    }
     tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
@@ -240,7 +252,13 @@ fn replan_request(
 /// The controller for this instance, on the router's loopback port `link`;
 /// `wait_for_start`: it arms and waits on the ground for the START command (the ground
 /// station's ARM), else it takes off as soon as it is armed.
-fn spawn_controller(args: &RunArgs, link: &str, wait_for_start: bool) -> Result<Child> {
+/// The controller for the daemon's `flight`-th flight (from 1).
+fn spawn_controller(
+    args: &RunArgs,
+    link: &str,
+    wait_for_start: bool,
+    flight: u64,
+) -> Result<Child> {
     let mut c = Command::new(sibling("controller")?);
     c.arg("--config").arg(&args.config).args([
         "--ipc-instance",
@@ -253,6 +271,10 @@ fn spawn_controller(args: &RunArgs, link: &str, wait_for_start: bool) -> Result<
     c.args(["--mavlink", link]);
     if args.lockstep {
         c.arg("--lockstep");
+    }
+    if let Some(dir) = &args.flight_summaries {
+        c.arg("--summary-out")
+            .arg(dir.join(format!("flight-{flight}.json")));
     }
     c.kill_on_drop(true)
         .spawn()

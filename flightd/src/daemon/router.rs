@@ -12,7 +12,7 @@
 
 use super::signing_state::SigningState;
 use anyhow::{Context, Result};
-use hal::router::{EndpointKind, Router};
+use hal::router::{EndpointKind, RateLimit, Router};
 use hal::signing::Verifier;
 use hal::transport::{self, Transport};
 use hal::wire;
@@ -77,26 +77,37 @@ impl Transport for LocalEndpoint {
 /// cannot grow the queue without bound; what does not fit is dropped and counted).
 const LOCAL_QUEUE: usize = 256;
 
+/// Who is who on the links, and what a ground station may send.
+#[derive(Clone, Debug)]
+pub struct RouterSettings {
+    /// The flight controller's system id, which no ground station may claim.
+    pub vehicle_system: u8,
+    /// The ground stations' ids (only they become a `udpin` peer).
+    pub ground_systems: Vec<u8>,
+    /// The flight controller's fast streams to a ground station, per message [Hz].
+    pub ground_rate_hz: f64,
+    /// A ground station's frames passed on, at most, a second (`RateLimit`).
+    pub ground_max_frames_per_s: f64,
+}
+
 /// Open the flight controller's and the ground station's links and a loopback port for the
 /// controller, and route between them on a thread of its own until flightd's endpoint is
-/// dropped. `vehicle_system`: the flight controller's system id, which no ground station may
-/// claim; `ground_systems`: the ground stations' ids (only they become a `udpin` peer). With `signing`, a ground station's frames go anywhere only signed with its key
+/// dropped. With `signing`, a ground station's frames go anywhere only signed with its key
 /// (and not replayed: its streams are saved to `state` as they are accepted).
 pub fn start(
     fc_address: &str,
     ground_address: &str,
-    vehicle_system: u8,
-    ground_rate_hz: f64,
-    ground_systems: &[u8],
+    settings: &RouterSettings,
     signing: Option<(Verifier, SigningState)>,
 ) -> Result<RouterHandle> {
+    let vehicle_system = settings.vehicle_system;
     let mut fc = transport::open(fc_address)
         .with_context(|| format!("cannot open the flight controller's link `{fc_address}`"))?;
     let mut ground = transport::open(ground_address)
         .with_context(|| format!("cannot open the ground station's link `{ground_address}`"))?;
     // A listening link answers only its own peer: the flight controller, a ground station.
     fc.allow_peers(&[vehicle_system]);
-    ground.allow_peers(ground_systems);
+    ground.allow_peers(&settings.ground_systems);
     let controller = transport::open("udpin:127.0.0.1:0")
         .context("cannot open a loopback port for the controller")?;
     let port = controller
@@ -112,8 +123,10 @@ pub fn start(
             EndpointKind::Local,
         ],
         vehicle_system,
-        ground_rate_hz,
+        settings.ground_rate_hz,
     );
+    let ground_limit = RateLimit::new(settings.ground_max_frames_per_s);
+    let ground_systems = settings.ground_systems.clone();
     let (verifier, signing_state) = signing.unzip();
     let thread = std::thread::Builder::new()
         .name("mavlink-router".into())
@@ -128,6 +141,11 @@ pub fn start(
                 out: Vec::new(),
                 dropped_for_flightd: 0,
                 unsigned_from_ground: 0,
+                ground_limit,
+                ground_frames: 0,
+                ground_systems,
+                not_allowed_for_flightd: 0,
+                started: Instant::now(),
             };
             state.run(&from_local);
         })
@@ -161,15 +179,45 @@ struct Routing {
     out: Vec<usize>,
     dropped_for_flightd: u64,
     unsigned_from_ground: u64,
+    /// What a ground station may pass on (a flood's excess is refused here).
+    ground_limit: RateLimit,
+    /// The ground station's frames decoded, all told.
+    ground_frames: u64,
+    /// The ground stations' system ids: the only ones flightd hears commands from.
+    ground_systems: Vec<u8>,
+    not_allowed_for_flightd: u64,
+    started: Instant,
+}
+
+/// What the router refused, all told: the once-a-second log line reports the difference.
+#[derive(Clone, Copy, Default, PartialEq)]
+struct Refused {
+    bad_frames: u64,
+    spoofed: u64,
+    unsigned_from_ground: u64,
+    rate_limited: u64,
+    not_allowed_for_flightd: u64,
+    dropped_for_flightd: u64,
+}
+
+impl Refused {
+    fn total(&self) -> u64 {
+        self.bad_frames
+            + self.spoofed
+            + self.unsigned_from_ground
+            + self.rate_limited
+            + self.not_allowed_for_flightd
+            + self.dropped_for_flightd
+    }
 }
 
 impl Routing {
     fn run(&mut self, from_local: &mpsc::Receiver<Vec<u8>>) {
-        let started = Instant::now();
         let fds: Option<Vec<_>> = self.links.iter().map(|l| l.poll_fd()).collect();
         let mut inbound: [Inbound; 4] = Default::default();
         let (mut buf, mut frames) = (vec![0u8; 4096], Vec::new());
         let mut last_report = Instant::now();
+        let (mut reported, mut reported_frames) = (Refused::default(), 0u64);
         loop {
             // flightd's own frames are polled at least every 5 ms (it is not latency-bound);
             // the flight controller's and the controller's wake this thread at once.
@@ -183,7 +231,7 @@ impl Routing {
                 }
                 None => std::thread::sleep(Duration::from_millis(1)),
             }
-            let now = started.elapsed().as_secs_f64();
+            let now = self.clock();
             let mut failing = false;
             for from in [FC, CONTROLLER, GROUND] {
                 // A bounded drain: a flood on one link cannot starve the others.
@@ -239,21 +287,63 @@ impl Routing {
                 }
             }
             self.save_signing(false);
-            if last_report.elapsed() > Duration::from_secs(10) {
+            // A flood (or a stream of forgeries) is counted, and logged once a second while
+            // it lasts: never a line per frame.
+            if last_report.elapsed() >= Duration::from_secs(1) {
+                let seconds = last_report.elapsed().as_secs_f64();
                 last_report = Instant::now();
-                let bad: u64 = inbound.iter().map(|i| i.rx.errors()).sum();
-                if bad + self.router.spoofed + self.unsigned_from_ground + self.dropped_for_flightd
-                    > 0
-                {
+                let now = self.refused(&inbound);
+                if now != reported {
+                    let ground_frames = self.ground_frames - reported_frames;
                     tracing::warn!(
-                        bad_frames = bad,
-                        spoofed = self.router.spoofed,
-                        unsigned_from_ground = self.unsigned_from_ground,
-                        dropped_for_flightd = self.dropped_for_flightd,
-                        "router: input refused or dropped"
+                        ground_frames_per_s = (ground_frames as f64 / seconds).round(),
+                        refused_per_s = ((now.total() - reported.total()) as f64 / seconds).round(),
+                        bad_frames = now.bad_frames - reported.bad_frames,
+                        spoofed = now.spoofed - reported.spoofed,
+                        unsigned_from_ground =
+                            now.unsigned_from_ground - reported.unsigned_from_ground,
+                        rate_limited = now.rate_limited - reported.rate_limited,
+                        not_allowed_for_flightd =
+                            now.not_allowed_for_flightd - reported.not_allowed_for_flightd,
+                        dropped_for_flightd =
+                            now.dropped_for_flightd - reported.dropped_for_flightd,
+                        refused_in_all = now.total(),
+                        "router: input refused or dropped in the last second"
                     );
+                    reported = now;
                 }
+                reported_frames = self.ground_frames;
             }
+        }
+    }
+
+    /// A ground station's frame: to flightd only from an allowed system id (a flood of
+    /// strangers' commands cannot fill flightd's queue), beyond it within the rate limit
+    /// (one token a frame, however many endpoints it goes to). Commands for flightd do not
+    /// wait for a token: a flood cannot lock the ground station's ARM or LAND out.
+    fn limit_ground(&mut self, f: &wire::Frame) {
+        let allowed = self.ground_systems.contains(&(f.header.system_id as u8));
+        if !allowed && self.out.contains(&LOCAL) {
+            self.not_allowed_for_flightd += 1;
+            self.out.retain(|&to| to != LOCAL);
+        }
+        if self.out.iter().any(|&to| to != LOCAL) && !self.ground_limit.take(self.clock()) {
+            self.out.retain(|&to| to == LOCAL);
+        }
+    }
+
+    fn clock(&self) -> f64 {
+        self.started.elapsed().as_secs_f64()
+    }
+
+    fn refused(&self, inbound: &[Inbound; 4]) -> Refused {
+        Refused {
+            bad_frames: inbound.iter().map(|i| i.rx.errors()).sum(),
+            spoofed: self.router.spoofed,
+            unsigned_from_ground: self.unsigned_from_ground,
+            rate_limited: self.ground_limit.refused,
+            not_allowed_for_flightd: self.not_allowed_for_flightd,
+            dropped_for_flightd: self.dropped_for_flightd,
         }
     }
 
@@ -273,6 +363,9 @@ impl Routing {
     fn forward(&mut self, from: usize, source: &[u8], frames: &[wire::Frame], now: f64) {
         for f in frames {
             let raw = &source[f.span.0..f.span.0 + f.span.1];
+            if from == GROUND {
+                self.ground_frames += 1;
+            }
             // With signing on, only a signed ground station is routed anywhere (flightd
             // checks again for its own commands).
             if from == GROUND
@@ -284,6 +377,9 @@ impl Routing {
             }
             self.out.clear();
             self.router.route(from, f, now, &mut self.out);
+            if from == GROUND {
+                self.limit_ground(f);
+            }
             for &to in &self.out {
                 if to == LOCAL {
                     // flightd takes only what is addressed to it (commands); the flight

@@ -51,6 +51,8 @@ pub(super) struct Supervision<'a> {
     ready: bool,
     last_watchdog: Instant,
     controller: Option<Child>,
+    /// Controllers started so far (a flight each).
+    flights: u64,
     /// What the daemon knows of the controller's flight, and whether the newest plan failed.
     flight: Flight,
     failed_plan: Option<u64>,
@@ -101,9 +103,12 @@ impl<'a> Supervision<'a> {
         let router = router::start(
             &fc_address,
             &gs_address,
-            cfg.link.target_system_id,
-            gs.telemetry_hz,
-            &gs.allowed_system_ids,
+            &router::RouterSettings {
+                vehicle_system: cfg.link.target_system_id,
+                ground_systems: gs.allowed_system_ids.clone(),
+                ground_rate_hz: gs.telemetry_hz,
+                ground_max_frames_per_s: gs.max_frames_per_s,
+            },
             router_signing,
         )?;
         let ground = GroundStation::with_transport(
@@ -132,6 +137,7 @@ impl<'a> Supervision<'a> {
             controller_link: router.controller_address,
             router_thread: Some(router.thread),
             arming_cancelled: false,
+            flights: 0,
             boot: Instant::now(),
             landmarks: cfg.track.landmarks(),
             _node: node,
@@ -262,10 +268,18 @@ impl<'a> Supervision<'a> {
     /// The controller's status: the flight's phase, gates passed, plan switches and refused
     /// replans, and the automatic replans (tracking error, measured mass).
     pub fn on_status(&mut self, s: ipc::ControllerStatus) -> Result<()> {
-        self.last_status_at = Some(Instant::now());
-        if self.controller.as_ref().and_then(Child::id) == Some(s.pid) {
-            self.flight.on_status(s.phase());
+        // A finished controller's last statuses may still be queued behind its exit: they
+        // are not the next flight's (taken for it, the next controller would be "silent" a
+        // second later and stopped).
+        if self.controller.as_ref().and_then(Child::id) != Some(s.pid) {
+            tracing::debug!(
+                pid = s.pid,
+                "the status of a controller that has finished: ignored"
+            );
+            return Ok(());
         }
+        self.last_status_at = Some(Instant::now());
+        self.flight.on_status(s.phase());
         self.count_gates(&s);
         let before = self
             .last_status
@@ -409,10 +423,12 @@ impl<'a> Supervision<'a> {
         self.gates.reset();
         self.last_position = None;
         self.mass_replans = MassReplans::default();
+        self.flights += 1;
         self.controller = Some(spawn_controller(
             self.args,
             &self.controller_link,
             wait_for_start,
+            self.flights,
         )?);
         Ok(())
     }

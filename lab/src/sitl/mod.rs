@@ -271,14 +271,14 @@ fn perception_of(args: &SimArgs, cfg: &model::config::DaemonConfig) -> model::sp
     args.perception.unwrap_or(cfg.perception)
 }
 
-fn free_udp_port() -> Result<u16> {
+pub(crate) fn free_udp_port() -> Result<u16> {
     let s = std::net::UdpSocket::bind("127.0.0.1:0").context("no free UDP port")?;
     Ok(s.local_addr()?.port())
 }
 
 /// Stop the child when we leave (done, error or panic): SIGTERM first so it can shut down
 /// cleanly (iceoryx2 removes its ports), SIGKILL after a second.
-struct Guard(Option<Child>);
+pub(crate) struct Guard(pub(crate) Option<Child>);
 
 impl Drop for Guard {
     fn drop(&mut self) {

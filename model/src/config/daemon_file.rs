@@ -247,6 +247,10 @@ pub struct GroundStationSettings {
     /// Telemetry rate, 0.1–100 Hz: flightd's, and the flight controller's fast streams
     /// routed to the ground station (default 10).
     pub telemetry_hz: f64,
+    /// At most this many of the ground station's frames a second, 10–100000, go on to the
+    /// flight controller and flightd; the rest of a flood is dropped, counted and logged once
+    /// a second (default 500).
+    pub max_frames_per_s: f64,
 }
 
 impl Default for GroundStationSettings {
@@ -258,6 +262,7 @@ impl Default for GroundStationSettings {
             signing_key_hex: String::new(),
             signing_key_file: String::new(),
             telemetry_hz: 10.0,
+            max_frames_per_s: 500.0,
         }
     }
 }
@@ -534,6 +539,12 @@ pub(crate) fn parse(source: &Source) -> Result<DaemonConfig, ConfigError> {
         s.ground_station.telemetry_hz,
         0.1,
         100.0,
+    )?;
+    v.in_range(
+        &g.key("max_frames_per_s"),
+        s.ground_station.max_frames_per_s,
+        10.0,
+        100_000.0,
     )?;
     if s.ground_station.component_id == 0 || s.ground_station.component_id == s.link.component_id {
         return Err(v.fail(

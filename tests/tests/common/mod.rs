@@ -24,8 +24,8 @@ pub fn sitl(extra: &[&str]) -> serde_json::Value {
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
-        "{}\n{stdout}",
-        String::from_utf8_lossy(&out.stderr)
+        "{}",
+        failure_summary(&stdout, &String::from_utf8_lossy(&out.stderr))
     );
     assert_eq!(stdout.trim().lines().count(), 1, "{stdout}");
     // The flight's record: the plan, the simulator's truth at 100 Hz, the picture.
@@ -41,6 +41,41 @@ pub fn sitl(extra: &[&str]) -> serde_json::Value {
     assert!(record.join("race.csv").exists());
     let _ = std::fs::remove_dir_all(&record);
     serde_json::from_str(stdout.trim()).expect("one JSON object")
+}
+
+/// A failed `flightd sim` as CI shows it (the middle of a long output is cut): the outcome
+/// first, then the last lines of the kept logs, then stderr and the whole report.
+#[allow(dead_code)]
+fn failure_summary(stdout: &str, stderr: &str) -> String {
+    let outcome = serde_json::from_str::<serde_json::Value>(stdout.trim())
+        .map(|r| {
+            [
+                "crash",
+                "gates_passed",
+                "landed",
+                "link_degraded",
+                "controller_error",
+            ]
+            .map(|k| format!("{k}: {}", r[k]))
+            .join(", ")
+        })
+        .unwrap_or_else(|_| "no report".into());
+    let mut tails = String::new();
+    let logs = stderr
+        .split("(logs in ")
+        .nth(1)
+        .and_then(|rest| rest.split(')').next());
+    for log in ["sim.log", "controller.log"] {
+        let Some(dir) = logs else { break };
+        let text = std::fs::read_to_string(std::path::Path::new(dir).join(log)).unwrap_or_default();
+        let lines: Vec<&str> = text.lines().collect();
+        tails += &format!("--- the last lines of {log}\n");
+        for line in &lines[lines.len().saturating_sub(12)..] {
+            tails += line;
+            tails += "\n";
+        }
+    }
+    format!("flight failed: {outcome}\n{tails}--- stderr\n{stderr}\n--- report\n{stdout}")
 }
 
 /// `flightd sim --json` with extra flags whose flight may end short of the gates (exit 3,

@@ -1,0 +1,438 @@
+//! `flightd bench soak --flights N`: one shipped daemon (`flightd run --lockstep`) flies
+//! split_s N times in a row, each flight with a fault drawn by a seeded generator (none, the
+//! planner worker killed or stopped, the controller killed, the ground station gone for a
+//! while, a delaying and duplicating flight-controller link, a flood on the ground-station
+//! port), and checks every flight: every gate or a safe landing, no crash, the logs
+//! complete, no orphaned process; and over the run flightd's resident memory and open
+//! descriptors (first against last 20 flights) and the iceoryx2 files left after it stops.
+
+use crate::daemon_session::{
+    FlightOutcome, Session, SessionOptions, children_of, footprint, ipc_files,
+};
+use crate::flood::Flood;
+use crate::link_impairment::Impairment;
+use anyhow::{Context, Result, bail};
+use model::rng::Rng;
+use serde::Serialize;
+use std::time::{Duration, Instant};
+
+#[derive(clap::Args, Debug)]
+pub struct BenchSoakArgs {
+    /// Flights in a row.
+    #[arg(long, default_value_t = 200)]
+    pub flights: usize,
+    /// The faults' generator seed (a soak is repeated by its seed).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Print one JSON object instead of a line per flight.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// What is done to one flight.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[serde(rename_all = "snake_case")]
+enum Fault {
+    None,
+    /// SIGKILL to the planner worker in the race.
+    WorkerKill,
+    /// SIGSTOP to it, SIGCONT 2 s later (the daemon has restarted it by then).
+    WorkerStop,
+    /// SIGKILL to the controller in the race: the flight controller's failsafe lands.
+    ControllerKill,
+    /// The ground station's socket closed for 2 s, then open again on its port.
+    GroundDrop,
+    /// The flight controller's link delayed 5 ± 3 ms and 1% of it duplicated.
+    LinkImpairment,
+    /// 10,000 datagrams a second on flightd's ground-station port for the flight.
+    Flood,
+}
+
+const FAULTS: [Fault; 7] = [
+    Fault::None,
+    Fault::WorkerKill,
+    Fault::WorkerStop,
+    Fault::ControllerKill,
+    Fault::GroundDrop,
+    Fault::LinkImpairment,
+    Fault::Flood,
+];
+
+/// One flight's record.
+#[derive(Clone, Debug, Serialize)]
+struct SoakFlight {
+    flight: usize,
+    fault: Fault,
+    /// The fault's time after MISSION_START was accepted [s].
+    at_s: f64,
+    outcome: FlightOutcome,
+    /// Every gate and landed, or (for a fault that ends the race) a landing without crash.
+    ok: bool,
+    /// What went wrong, if anything.
+    problems: Vec<String>,
+    rss_kb: u64,
+    fds: u64,
+    seconds: f64,
+}
+
+/// The figures `flightd bench soak` prints (JSON field names are a contract).
+#[derive(Serialize, Debug)]
+struct SoakReport {
+    flights: usize,
+    seed: u64,
+    /// Flights that passed every gate and landed, and that ended in a safe landing
+    /// otherwise; `ok` is both, `failed` the rest.
+    passed: usize,
+    safe_landings: usize,
+    ok: usize,
+    failed: usize,
+    crashes: usize,
+    orphaned_processes: usize,
+    leftover_ipc_files: Vec<String>,
+    /// flightd's resident memory [kB] and open descriptors: medians of the first and the
+    /// last 20 flights (or of the halves of a shorter soak), and last over first.
+    rss_first_kb: f64,
+    rss_last_kb: f64,
+    rss_ratio: f64,
+    fds_first: f64,
+    fds_last: f64,
+    fds_ratio: f64,
+    daemon_exit: String,
+    seconds: f64,
+    per_fault: Vec<(Fault, usize, usize)>,
+    failures: Vec<SoakFlight>,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[v.len() / 2]
+}
+
+fn signal(pid: u32, sig: i32) {
+    // SAFETY: kill(2) with a pid we read from /proc as flightd's child; a stale pid at worst
+    // fails with ESRCH.
+    unsafe {
+        libc::kill(pid as i32, sig);
+    }
+}
+
+fn child_named(session: &Session, name: &str) -> Option<u32> {
+    session
+        .children()
+        .into_iter()
+        .find(|(_, n)| n == name)
+        .map(|(pid, _)| pid)
+}
+
+/// The fault's actions, called through the flight; `done` once it has acted.
+struct Injector {
+    fault: Fault,
+    at: f64,
+    acted: bool,
+    resumed: bool,
+    stopped_worker: Option<u32>,
+    flood: Option<Flood>,
+    note: Option<String>,
+}
+
+impl Injector {
+    fn step(&mut self, s: &mut Session, t: f64) {
+        if self.fault == Fault::Flood && self.flood.is_none() && !self.acted {
+            self.acted = true;
+            match s.flightd.map(|to| Flood::start(to, 10_000.0, 7)) {
+                Some(Ok(f)) => self.flood = Some(f),
+                Some(Err(e)) => self.note = Some(format!("no flood: {e:#}")),
+                None => self.note = Some("no flood: flightd's port unknown".into()),
+            }
+        }
+        if !self.acted && t >= self.at {
+            self.acted = true;
+            match self.fault {
+                Fault::WorkerKill => match child_named(s, "planner-worker") {
+                    Some(pid) => signal(pid, libc::SIGKILL),
+                    None => self.note = Some("no worker to kill".into()),
+                },
+                Fault::WorkerStop => match child_named(s, "planner-worker") {
+                    Some(pid) => {
+                        signal(pid, libc::SIGSTOP);
+                        self.stopped_worker = Some(pid);
+                    }
+                    None => self.note = Some("no worker to stop".into()),
+                },
+                Fault::ControllerKill => match child_named(s, "controller") {
+                    Some(pid) => signal(pid, libc::SIGKILL),
+                    None => self.note = Some("the flight was over before the kill".into()),
+                },
+                Fault::GroundDrop => {
+                    if let Err(e) = s.close_ground() {
+                        self.note = Some(format!("{e:#}"));
+                    }
+                }
+                Fault::LinkImpairment | Fault::Flood | Fault::None => {}
+            }
+        }
+        if self.acted && !self.resumed && t >= self.at + 2.0 {
+            self.resumed = true;
+            if let Some(pid) = self.stopped_worker.take() {
+                signal(pid, libc::SIGCONT);
+            }
+            if self.fault == Fault::GroundDrop
+                && let Err(e) = s.reopen_ground()
+            {
+                self.note = Some(format!("{e:#}"));
+            }
+        }
+    }
+}
+
+pub fn run(args: &BenchSoakArgs) -> Result<()> {
+    if args.flights == 0 {
+        bail!("--flights must be at least 1");
+    }
+    let started = Instant::now();
+    let ipc_before = ipc_files();
+    let mut session = Session::start(&SessionOptions {
+        name: "soak".into(),
+        lockstep: true,
+        perception: "none".into(),
+        proxy: true,
+        config: "configs/flightd.toml".into(),
+    })?;
+    session.wait_ready(Duration::from_secs(180))?;
+    let daemon = session.daemon_pid().context("flightd's pid")?;
+    let mut rng = Rng::new(args.seed);
+    let mut records = Vec::new();
+    for i in 1..=args.flights {
+        let fault = FAULTS[(rng.next_u64() % FAULTS.len() as u64) as usize];
+        // Lockstep: the controller arms about 1 s after MISSION_START, the race runs from
+        // about 1.5 s to 2.5 s; a controller is killed in the race or just before it.
+        let at = match fault {
+            Fault::ControllerKill => 1.5 + 1.0 * rng.uniform(),
+            _ => 0.5 + 1.5 * rng.uniform(),
+        };
+        let flight_started = Instant::now();
+        if fault == Fault::LinkImpairment
+            && let Some(p) = &session.proxy
+        {
+            p.set(Impairment {
+                delay_ms: 5.0,
+                jitter_ms: 3.0,
+                duplicate: 0.01,
+                seed: i as u64,
+                ..Impairment::default()
+            })?;
+        }
+        let mut injector = Injector {
+            fault,
+            at,
+            acted: false,
+            resumed: false,
+            stopped_worker: None,
+            flood: None,
+            note: None,
+        };
+        let outcome = session.fly(&mut |s, t| injector.step(s, t));
+        // Whatever the flight did, the fault ends with it.
+        injector.step(&mut session, f64::INFINITY);
+        injector.step(&mut session, f64::INFINITY);
+        drop(injector.flood.take());
+        if let Some(p) = &session.proxy {
+            p.set(Impairment::default())?;
+        }
+        let mut problems: Vec<String> = injector.note.iter().cloned().collect();
+        let outcome = match outcome {
+            Ok(o) => o,
+            Err(e) => {
+                problems.push(format!("{e:#}"));
+                FlightOutcome::default()
+            }
+        };
+        // The controller is gone after its flight; one worker runs (restarted if killed).
+        let until = Instant::now() + Duration::from_secs(5);
+        let mut kids = session.children();
+        while Instant::now() < until
+            && (kids.iter().any(|(_, n)| n == "controller")
+                || kids.iter().filter(|(_, n)| n == "planner-worker").count() != 1)
+        {
+            std::thread::sleep(Duration::from_millis(50));
+            kids = session.children();
+        }
+        let controllers = kids.iter().filter(|(_, n)| n == "controller").count();
+        let workers = kids.iter().filter(|(_, n)| n == "planner-worker").count();
+        if controllers > 0 {
+            problems.push(format!(
+                "{controllers} controller(s) still running after the flight"
+            ));
+        }
+        if workers != 1 {
+            problems.push(format!("{workers} planner workers after the flight"));
+        }
+        // Orphans: our processes re-parented away from flightd.
+        let orphans = children_of(1)
+            .into_iter()
+            .filter(|(pid, name)| {
+                (name == "controller" || name == "planner-worker")
+                    && std::fs::read_to_string(format!("/proc/{pid}/cmdline"))
+                        .is_ok_and(|c| c.contains(&session.instance))
+            })
+            .count();
+        if orphans > 0 {
+            problems.push(format!("{orphans} orphaned process(es)"));
+        }
+        let ends_race = fault == Fault::ControllerKill;
+        let ok = if outcome.crashed {
+            problems.push(format!(
+                "crashed: {}",
+                outcome.crash.clone().unwrap_or_default()
+            ));
+            false
+        } else if !outcome.landed {
+            problems.push("not landed".into());
+            false
+        } else if !outcome.passed() && !ends_race {
+            problems.push(format!(
+                "{}/{} gates, ended: {}",
+                outcome.gates_passed,
+                outcome.gates_total,
+                outcome.ended.clone().unwrap_or_default()
+            ));
+            false
+        } else {
+            true
+        };
+        if !ends_race && outcome.summary.is_none() && ok {
+            problems.push("the controller wrote no flight summary".into());
+        }
+        let (rss_kb, fds) = footprint(daemon).unwrap_or((0, 0));
+        let record = SoakFlight {
+            flight: i,
+            fault,
+            at_s: at,
+            ok: ok && problems.is_empty(),
+            outcome,
+            problems,
+            rss_kb,
+            fds,
+            seconds: flight_started.elapsed().as_secs_f64(),
+        };
+        if !args.json {
+            eprintln!(
+                "flight {i:>3}: {:<16} {} ({}/{} gates{}), flightd {} kB, {} fds, {:.1} s{}",
+                format!("{:?}", record.fault),
+                if record.ok { "ok  " } else { "FAIL" },
+                record.outcome.gates_passed,
+                record.outcome.gates_total,
+                if record.outcome.crashed {
+                    ", crashed"
+                } else {
+                    ""
+                },
+                rss_kb,
+                fds,
+                record.seconds,
+                if record.problems.is_empty() {
+                    String::new()
+                } else {
+                    format!(": {}", record.problems.join("; "))
+                }
+            );
+        }
+        records.push(record);
+    }
+    let dir = session.dir.clone();
+    let daemon_exit = match session.stop() {
+        Ok(status) => status.to_string(),
+        Err(e) => format!("{e:#}"),
+    };
+    // iceoryx2 removes a node's files as it goes; give the last ones a moment.
+    std::thread::sleep(Duration::from_millis(500));
+    let leftover: Vec<String> = ipc_files().difference(&ipc_before).cloned().collect();
+    let window = 20.min(records.len().div_ceil(2)).max(1);
+    let first = &records[..window.min(records.len())];
+    let last = &records[records.len().saturating_sub(window)..];
+    let of = |r: &[SoakFlight], f: fn(&SoakFlight) -> u64| {
+        median(r.iter().map(|x| f(x) as f64).collect())
+    };
+    let (rss_first, rss_last) = (of(first, |r| r.rss_kb), of(last, |r| r.rss_kb));
+    let (fds_first, fds_last) = (of(first, |r| r.fds), of(last, |r| r.fds));
+    let report = SoakReport {
+        flights: records.len(),
+        seed: args.seed,
+        passed: records
+            .iter()
+            .filter(|r| r.ok && r.outcome.passed())
+            .count(),
+        safe_landings: records
+            .iter()
+            .filter(|r| r.ok && !r.outcome.passed())
+            .count(),
+        ok: records.iter().filter(|r| r.ok).count(),
+        failed: records.iter().filter(|r| !r.ok).count(),
+        crashes: records.iter().filter(|r| r.outcome.crashed).count(),
+        orphaned_processes: records
+            .iter()
+            .filter(|r| r.problems.iter().any(|p| p.contains("orphan")))
+            .count(),
+        leftover_ipc_files: leftover,
+        rss_first_kb: rss_first,
+        rss_last_kb: rss_last,
+        rss_ratio: rss_last / rss_first,
+        fds_first,
+        fds_last,
+        fds_ratio: fds_last / fds_first,
+        daemon_exit,
+        seconds: started.elapsed().as_secs_f64(),
+        per_fault: FAULTS
+            .iter()
+            .map(|f| {
+                let of_kind = records.iter().filter(|r| r.fault == *f);
+                (
+                    *f,
+                    of_kind.clone().count(),
+                    of_kind.filter(|r| r.ok).count(),
+                )
+            })
+            .collect(),
+        failures: records.iter().filter(|r| !r.ok).cloned().collect(),
+    };
+    if report.failed == 0 && report.leftover_ipc_files.is_empty() {
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!(
+            "{} flights (seed {}) in {:.0} s: {} ok ({} every gate, {} safe landings), {} failed, {} crashes, {} orphaned processes, {} leftover iceoryx2 files",
+            report.flights,
+            report.seed,
+            report.seconds,
+            report.ok,
+            report.passed,
+            report.safe_landings,
+            report.failed,
+            report.crashes,
+            report.orphaned_processes,
+            report.leftover_ipc_files.len()
+        );
+        println!(
+            "flightd: resident {:.0} kB first, {:.0} kB last ({:.3}); descriptors {:.0} first, {:.0} last ({:.3}); exit {}",
+            report.rss_first_kb,
+            report.rss_last_kb,
+            report.rss_ratio,
+            report.fds_first,
+            report.fds_last,
+            report.fds_ratio,
+            report.daemon_exit
+        );
+        for (fault, n, ok) in &report.per_fault {
+            println!("  {fault:?}: {ok}/{n} ok");
+        }
+        if report.failed > 0 {
+            println!("logs in {}", dir.display());
+        }
+    }
+    Ok(())
+}
