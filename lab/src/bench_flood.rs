@@ -97,6 +97,7 @@ pub fn run(args: &BenchFloodArgs) -> Result<()> {
             perception: args.perception.clone(),
             proxy: false,
             config: "configs/flightd.toml".into(),
+            vehicle_params: Vec::new(),
         })?;
         session.wait_ready(Duration::from_secs(180))?;
         let calm = session.fly(&mut |_, _| {})?;

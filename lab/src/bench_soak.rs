@@ -27,19 +27,32 @@ pub struct BenchSoakArgs {
     /// Print one JSON object instead of a line per flight.
     #[arg(long)]
     pub json: bool,
+    /// Take the faults in turn (none, worker kill, worker stop, controller kill, ground
+    /// station drop, link impairment, flood) instead of drawing them; their times are still
+    /// drawn.
+    #[arg(long)]
+    pub cycle: bool,
+    /// Only these faults, comma-separated (default: all of them).
+    #[arg(long, value_delimiter = ',')]
+    pub faults: Vec<Fault>,
 }
 
 /// What is done to one flight.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
-enum Fault {
+pub enum Fault {
     None,
     /// SIGKILL to the planner worker in the race.
     WorkerKill,
     /// SIGSTOP to it, SIGCONT 2 s later (the daemon has restarted it by then).
     WorkerStop,
-    /// SIGKILL to the controller in the race: the flight controller's failsafe lands.
+    /// SIGKILL to the controller as the vehicle arms for the take-off, or after the race
+    /// (hovering, handing over to the landing): the flight controller's failsafe lands.
     ControllerKill,
+    /// SIGKILL to the controller in the race, after 1 to 13 gates: the failsafe brakes from
+    /// racing speed among the gates and near the ground. Not in the default set: no flight
+    /// controller can always save it (docs/results.md measures how often it does).
+    ControllerKillRacing,
     /// The ground station's socket closed for 2 s, then open again on its port.
     GroundDrop,
     /// The flight controller's link delayed 5 ± 3 ms and 1% of it duplicated.
@@ -63,8 +76,12 @@ const FAULTS: [Fault; 7] = [
 struct SoakFlight {
     flight: usize,
     fault: Fault,
-    /// The fault's time after MISSION_START was accepted [s].
+    /// The fault's time after MISSION_START was accepted [s] (a controller kill's: after
+    /// `after_gates` gates).
     at_s: f64,
+    after_gates: usize,
+    /// The flight was over before the fault's moment.
+    fault_missed: bool,
     outcome: FlightOutcome,
     /// Every gate and landed, or (for a fault that ends the race) a landing without crash.
     ok: bool,
@@ -131,11 +148,15 @@ fn child_named(session: &Session, name: &str) -> Option<u32> {
 struct Injector {
     fault: Fault,
     at: f64,
+    /// A controller kill's moment: once this many gates are passed (in the take-off at 0).
+    after_gates: usize,
     acted: bool,
     resumed: bool,
     stopped_worker: Option<u32>,
     flood: Option<Flood>,
     note: Option<String>,
+    /// The flight was over before the fault's moment (not a failure: nothing was done).
+    missed: bool,
 }
 
 impl Injector {
@@ -148,7 +169,14 @@ impl Injector {
                 None => self.note = Some("no flood: flightd's port unknown".into()),
             }
         }
-        if !self.acted && t >= self.at {
+        let due = match self.fault {
+            Fault::ControllerKill if self.after_gates == 0 => t.is_infinite() || s.vehicle_armed(),
+            Fault::ControllerKill | Fault::ControllerKillRacing => {
+                t.is_infinite() || s.gates_announced() >= self.after_gates
+            }
+            _ => t >= self.at,
+        };
+        if !self.acted && due {
             self.acted = true;
             match self.fault {
                 Fault::WorkerKill => match child_named(s, "planner-worker") {
@@ -162,10 +190,12 @@ impl Injector {
                     }
                     None => self.note = Some("no worker to stop".into()),
                 },
-                Fault::ControllerKill => match child_named(s, "controller") {
-                    Some(pid) => signal(pid, libc::SIGKILL),
-                    None => self.note = Some("the flight was over before the kill".into()),
-                },
+                Fault::ControllerKill | Fault::ControllerKillRacing => {
+                    match child_named(s, "controller") {
+                        Some(pid) => signal(pid, libc::SIGKILL),
+                        None => self.missed = true,
+                    }
+                }
                 Fault::GroundDrop => {
                     if let Err(e) = s.close_ground() {
                         self.note = Some(format!("{e:#}"));
@@ -200,18 +230,35 @@ pub fn run(args: &BenchSoakArgs) -> Result<()> {
         perception: "none".into(),
         proxy: true,
         config: "configs/flightd.toml".into(),
+        // A racing vehicle's offboard-loss timeout (docs/px4.md): a controller killed at
+        // racing speed leaves PX4 holding its last body-rate command until the failsafe; a
+        // second of that tumbles the vehicle into the ground.
+        vehicle_params: vec![("COM_OF_LOSS_T".into(), 0.2)],
     })?;
     session.wait_ready(Duration::from_secs(180))?;
     let daemon = session.daemon_pid().context("flightd's pid")?;
     let mut rng = Rng::new(args.seed);
+    let kinds: Vec<Fault> = if args.faults.is_empty() {
+        FAULTS.to_vec()
+    } else {
+        args.faults.clone()
+    };
     let mut records = Vec::new();
     for i in 1..=args.flights {
-        let fault = FAULTS[(rng.next_u64() % FAULTS.len() as u64) as usize];
-        // Lockstep: the controller arms about 1 s after MISSION_START, the race runs from
-        // about 1.5 s to 2.5 s; a controller is killed in the race or just before it.
-        let at = match fault {
-            Fault::ControllerKill => 1.5 + 1.0 * rng.uniform(),
-            _ => 0.5 + 1.5 * rng.uniform(),
+        let drawn = (rng.next_u64() % kinds.len() as u64) as usize;
+        let fault = kinds[if args.cycle {
+            (i - 1) % kinds.len()
+        } else {
+            drawn
+        }];
+        // Lockstep: the controller arms about 1 s after MISSION_START and the race lasts
+        // about a second of wall time, so most faults are timed by the clock; a controller
+        // is killed after a drawn number of gates (0: in the take-off, 14: after the race).
+        let at = 0.5 + 1.5 * rng.uniform();
+        let after_gates = match fault {
+            // In the take-off (0: as soon as the vehicle is armed) or after the 14th gate.
+            Fault::ControllerKill => 14 * (rng.next_u64() % 2) as usize,
+            _ => 1 + (rng.next_u64() % 13) as usize,
         };
         let flight_started = Instant::now();
         if fault == Fault::LinkImpairment
@@ -228,11 +275,13 @@ pub fn run(args: &BenchSoakArgs) -> Result<()> {
         let mut injector = Injector {
             fault,
             at,
+            after_gates,
             acted: false,
             resumed: false,
             stopped_worker: None,
             flood: None,
             note: None,
+            missed: false,
         };
         let outcome = session.fly(&mut |s, t| injector.step(s, t));
         // Whatever the flight did, the fault ends with it.
@@ -282,7 +331,7 @@ pub fn run(args: &BenchSoakArgs) -> Result<()> {
         if orphans > 0 {
             problems.push(format!("{orphans} orphaned process(es)"));
         }
-        let ends_race = fault == Fault::ControllerKill;
+        let ends_race = matches!(fault, Fault::ControllerKill | Fault::ControllerKillRacing);
         let ok = if outcome.crashed {
             problems.push(format!(
                 "crashed: {}",
@@ -311,6 +360,8 @@ pub fn run(args: &BenchSoakArgs) -> Result<()> {
             flight: i,
             fault,
             at_s: at,
+            after_gates,
+            fault_missed: injector.missed,
             ok: ok && problems.is_empty(),
             outcome,
             problems,
@@ -321,7 +372,14 @@ pub fn run(args: &BenchSoakArgs) -> Result<()> {
         if !args.json {
             eprintln!(
                 "flight {i:>3}: {:<16} {} ({}/{} gates{}), flightd {} kB, {} fds, {:.1} s{}",
-                format!("{:?}", record.fault),
+                match record.fault {
+                    f @ (Fault::ControllerKill | Fault::ControllerKillRacing)
+                        if !record.fault_missed =>
+                    {
+                        format!("{f:?}@{}", record.after_gates)
+                    }
+                    f => format!("{f:?}"),
+                },
                 if record.ok { "ok  " } else { "FAIL" },
                 record.outcome.gates_passed,
                 record.outcome.gates_total,
@@ -385,7 +443,7 @@ pub fn run(args: &BenchSoakArgs) -> Result<()> {
         fds_ratio: fds_last / fds_first,
         daemon_exit,
         seconds: started.elapsed().as_secs_f64(),
-        per_fault: FAULTS
+        per_fault: kinds
             .iter()
             .map(|f| {
                 let of_kind = records.iter().filter(|r| r.fault == *f);

@@ -28,6 +28,9 @@ pub struct SessionOptions {
     pub proxy: bool,
     /// The shipped daemon configuration, or another.
     pub config: PathBuf,
+    /// Parameters the ground station sets on the vehicle before each flight (PARAM_SET
+    /// through flightd, as QGroundControl does), e.g. COM_OF_LOSS_T.
+    pub vehicle_params: Vec<(String, f32)>,
 }
 
 /// What the ground station saw of one flight, and how it ended.
@@ -78,6 +81,9 @@ pub struct Session {
     ground_port: Option<SocketAddr>,
     /// The vehicle's heartbeat: armed, as last heard.
     vehicle_armed: Option<bool>,
+    /// PARAM_VALUEs the vehicle sent (name, value).
+    params_heard: Vec<(String, f32)>,
+    vehicle_params: Vec<(String, f32)>,
 }
 
 impl Session {
@@ -127,6 +133,8 @@ impl Session {
             rx: wire::RxStats::default(),
             ground_port: None,
             vehicle_armed: None,
+            params_heard: Vec::new(),
+            vehicle_params: o.vehicle_params.clone(),
         })
     }
 
@@ -171,6 +179,12 @@ impl Session {
                         tracing::debug!("flightd: {text}");
                         self.texts.push(text);
                     }
+                    MavMessage::PARAM_VALUE(v) if f.header.system_id == 1 => {
+                        let raw: &[u8; 16] = &v.param_id;
+                        let end = raw.iter().position(|b| *b == 0).unwrap_or(raw.len());
+                        let name = String::from_utf8_lossy(&raw[..end]).into_owned();
+                        self.params_heard.push((name, v.param_value));
+                    }
                     MavMessage::COMMAND_ACK(a) => {
                         self.texts
                             .push(format!("ack {:?} {:?}", a.command, a.result));
@@ -204,6 +218,56 @@ impl Session {
         });
         wire::encode(header, &msg, &mut out);
         self.ground.send_to(&out, to)?;
+        Ok(())
+    }
+
+    /// The vehicle's last heartbeat said armed.
+    pub fn vehicle_armed(&self) -> bool {
+        self.vehicle_armed == Some(true)
+    }
+
+    /// Gates passed in this flight, as flightd tells the ground station ("gate g3 passed
+    /// (3/14)").
+    pub fn gates_announced(&self) -> usize {
+        self.texts
+            .iter()
+            .filter(|t| t.starts_with("gate ") && t.contains(" passed ("))
+            .count()
+    }
+
+    /// PARAM_SET from the ground station to the vehicle (again until it echoes the value).
+    pub fn set_vehicle_param(&mut self, name: &str, value: f32) -> Result<()> {
+        let to = self.flightd.context("flightd has not spoken yet")?;
+        let mut id = [0u8; 16];
+        let n = name.len().min(16);
+        id[..n].copy_from_slice(&name.as_bytes()[..n]);
+        let msg = MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: value,
+            target_system: 1,
+            target_component: 1,
+            param_id: id.into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        });
+        let mut out = Vec::new();
+        let header = MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 0,
+        };
+        wire::encode(header, &msg, &mut out);
+        self.params_heard.clear();
+        let until = Instant::now() + Duration::from_secs(20);
+        while !self
+            .params_heard
+            .iter()
+            .any(|(n, v)| n == name && *v == value)
+        {
+            if Instant::now() > until {
+                bail!("the vehicle did not take {name} = {value} within 20 s");
+            }
+            self.ground.send_to(&out, to)?;
+            self.pump(Duration::from_millis(200));
+        }
         Ok(())
     }
 
@@ -246,6 +310,10 @@ impl Session {
         }
         let mut sim = Guard(Some(sim.spawn().context("cannot start sim")?));
         self.texts.clear();
+        self.vehicle_armed = None;
+        for (name, value) in self.vehicle_params.clone() {
+            self.set_vehicle_param(&name, value)?;
+        }
         // MISSION_START from the ground: a controller that arms, takes off and races.
         let until = Instant::now() + Duration::from_secs(60);
         let accepted = "ack MAV_CMD_MISSION_START MAV_RESULT_ACCEPTED";

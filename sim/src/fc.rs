@@ -527,9 +527,17 @@ impl FlightController {
             v_cmd.z = v_cmd.z.clamp(-goal.max_down, goal.max_up);
             acc += (v_cmd - s.v) * self.gains.velocity;
         }
-        let lim = 0.8 * g;
-        if acc.norm() > lim {
-            acc *= lim / acc.norm();
+        // Altitude first, as PX4's position controller gives the vertical axis priority
+        // (ControlMath): the vertical demand within ±0.8 g, then the horizontal within what
+        // a 45° tilt (MPC_TILTMAX_AIR) leaves. Scaling the whole vector instead lets a
+        // vehicle braking hard from racing speed sink into the ground.
+        acc.z = acc.z.clamp(-0.8 * g, 0.8 * g);
+        let horizontal_max = (g + acc.z).max(0.0) * 45f64.to_radians().tan();
+        let horizontal = acc.xy().norm();
+        if horizontal > horizontal_max {
+            let k = horizontal_max / horizontal;
+            acc.x *= k;
+            acc.y *= k;
         }
         let thrust_vector = acc + Vector3::new(0.0, 0.0, g);
         let thrust_dir = thrust_vector.normalize();

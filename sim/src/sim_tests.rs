@@ -228,3 +228,118 @@ fn a_late_wake_up_pauses_the_world_instead_of_flying_blind_through_it() {
         "wall {wall}, {report:?}"
     );
 }
+
+/// A lockstep client by script: it arms the vehicle and sends `setpoints` setpoints from
+/// (1, 192), then only heartbeats every `heartbeat` (or nothing at all).
+struct ScriptedClient {
+    queue: std::collections::VecDeque<Vec<u8>>,
+    heartbeat: Option<std::time::Duration>,
+    last_beat: std::time::Instant,
+}
+
+impl ScriptedClient {
+    /// A frame of the controller's, (1, 192).
+    fn from(msg: &MavMessage) -> Vec<u8> {
+        let mut out = Vec::new();
+        wire::encode(
+            MavHeader {
+                system_id: 1,
+                component_id: 192,
+                sequence: 0,
+            },
+            msg,
+            &mut out,
+        );
+        out
+    }
+
+    fn new(setpoints: usize, heartbeat: Option<std::time::Duration>) -> ScriptedClient {
+        let from = ScriptedClient::from;
+        let mut queue = std::collections::VecDeque::new();
+        queue.push_back(from(&arm_msg(1)));
+        for _ in 0..setpoints {
+            queue.push_back(from(&messages::rates_setpoint(
+                0.0,
+                (1, 1),
+                &Vector3::zeros(),
+                0.3,
+            )));
+        }
+        ScriptedClient {
+            queue,
+            heartbeat,
+            last_beat: std::time::Instant::now(),
+        }
+    }
+}
+
+impl hal::transport::Transport for ScriptedClient {
+    fn send(&mut self, _: &[u8]) -> std::io::Result<()> {
+        Ok(())
+    }
+    fn recv(&mut self, buf: &mut [u8], timeout: std::time::Duration) -> std::io::Result<usize> {
+        let next = self.queue.pop_front().or_else(|| {
+            let every = self.heartbeat?;
+            (self.last_beat.elapsed() >= every).then(|| {
+                self.last_beat = std::time::Instant::now();
+                ScriptedClient::from(&MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()))
+            })
+        });
+        let Some(bytes) = next else {
+            std::thread::sleep(timeout.min(std::time::Duration::from_millis(5)));
+            return Ok(0);
+        };
+        buf[..bytes.len()].copy_from_slice(&bytes);
+        Ok(bytes.len())
+    }
+    fn is_stream(&self) -> bool {
+        false
+    }
+    fn describe(&self) -> String {
+        "scripted lockstep client".into()
+    }
+}
+
+/// Serve `client` in lockstep for at most `wall`; the simulated time reached.
+fn lockstep_served(mut client: ScriptedClient, wall: std::time::Duration) -> f64 {
+    let mut sim = Sim::new(&rpg(), None, SimSettings::default());
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = stop.clone();
+    let timer = std::thread::spawn(move || {
+        std::thread::sleep(wall);
+        flag.store(true, std::sync::atomic::Ordering::Relaxed);
+    });
+    crate::serve::run(
+        &mut sim,
+        &mut [&mut client],
+        &crate::serve::ServeOptions {
+            lockstep: true,
+            duration: Some(1.0),
+            stop: Some(stop),
+            until_disarmed: false,
+        },
+    );
+    let _ = timer.join();
+    sim.time()
+}
+
+#[test]
+fn a_lockstep_client_gone_silent_with_the_vehicle_armed_leaves_the_world_running() {
+    // Armed, 10 steps, then nothing: after 3 s of silence the world runs on by the wall
+    // clock, to the 1 s the serve loop stops at.
+    let t = lockstep_served(
+        ScriptedClient::new(10, None),
+        std::time::Duration::from_secs(6),
+    );
+    assert!(t >= 1.0, "the world stood still at {t} s");
+}
+
+#[test]
+fn a_lockstep_client_that_still_heartbeats_holds_the_world() {
+    // The same client holding the world for a replan, its heartbeat going at 1 Hz.
+    let t = lockstep_served(
+        ScriptedClient::new(10, Some(std::time::Duration::from_secs(1))),
+        std::time::Duration::from_millis(4500),
+    );
+    assert!((t - 0.1).abs() < 1e-6, "the world moved on to {t} s");
+}

@@ -92,10 +92,17 @@ async fn stop(child: &mut Child) {
 
 /// Heartbeats, controller status and plan results from shared memory, forwarded to the
 /// async supervisor (iceoryx2 ports stay on this thread).
-fn listen(instance: String) -> Result<tokio::sync::mpsc::Receiver<Event>> {
+/// The shared-memory listener thread: events until the receiver is dropped, when it ends
+/// and drops its node (joined at shutdown: a node not dropped leaves its files behind).
+fn listen(
+    instance: String,
+) -> Result<(
+    tokio::sync::mpsc::Receiver<Event>,
+    std::thread::JoinHandle<()>,
+)> {
     let (tx, rx) = tokio::sync::mpsc::channel(256);
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-    std::thread::Builder::new()
+    let thread = std::thread::Builder::new()
         .name("heartbeats".into())
         .spawn(move || {
             let setup = ipc::node("flightd-listener").and_then(|n| {
@@ -116,7 +123,7 @@ fn listen(instance: String) -> Result<tokio::sync::mpsc::Receiver<Event>> {
             };
             // 5 ms: in lockstep the simulated world runs about 30 times faster than real
             // time, and a replan asked for from a status read late may miss its switch.
-            while node.wait(Duration::from_millis(5)).is_ok() {
+            while !tx.is_closed() && node.wait(Duration::from_millis(5)).is_ok() {
                 // Only the few bytes that matter leave the (megabyte) sample.
                 while let Ok(Some(r)) = results.receive() {
                     let outcome = if r.status == ipc::PLAN_OK {
@@ -154,7 +161,7 @@ fn listen(instance: String) -> Result<tokio::sync::mpsc::Receiver<Event>> {
         .recv()
         .context("the heartbeat listener died")?
         .context("heartbeat service")?;
-    Ok(rx)
+    Ok((rx, thread))
 }
 
 pub fn run(args: &RunArgs) -> Result<()> {
@@ -184,7 +191,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
 
 /// The event loop: each event goes to its handler on the daemon's state.
 async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
-    let mut events = listen(args.instance.clone())?;
+    let (mut events, listener) = listen(args.instance.clone())?;
     let mut sigterm = signal(SignalKind::terminate()).context("SIGTERM handler")?;
     let mut sigint = signal(SignalKind::interrupt()).context("SIGINT handler")?;
     let telemetry_period = Duration::from_secs_f64(1.0 / cfg.ground_station.telemetry_hz);
@@ -212,6 +219,8 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
         }
     }
     daemon.shutdown().await;
+    drop(events);
+    let _ = tokio::task::spawn_blocking(move || listener.join()).await;
     Ok(())
 }
 
