@@ -7,12 +7,12 @@ use model::state::{NU, NX};
 use model::trajectory::{Trajectory, TrajectorySample};
 
 /// Bumped whenever a payload's layout or meaning changes.
-pub const PROTOCOL_VERSION: u32 = 8;
+pub const PROTOCOL_VERSION: u32 = 9;
 
 // The layouts every process relies on (8-byte fields first, no padding): a field added,
 // removed or moved changes a size here, and `PROTOCOL_VERSION` must change with it.
 const _: () = assert!(std::mem::size_of::<PlanRequest>() == 80);
-const _: () = assert!(std::mem::size_of::<ControllerStatus>() == 208);
+const _: () = assert!(std::mem::size_of::<ControllerStatus>() == 232);
 
 /// Samples one trajectory message holds: 60 s at the controller's 100 Hz (several laps).
 pub const MAX_SAMPLES: usize = 6000;
@@ -324,6 +324,14 @@ pub struct ControllerStatus {
     pub fixes_taken: u32,
     pub fixes_rejected: u32,
     pub corners_refused: u32,
+    /// The link to the flight controller as the controller measures it: the fraction of
+    /// its frames lost and the one-way latency by TIMESYNC [ms] (NaN until measured), the
+    /// states that arrived out of order, and 1 once it has stayed worse than its bounds
+    /// and ended the race.
+    pub link_loss: f64,
+    pub link_latency_ms: f64,
+    pub link_out_of_order: u32,
+    pub link_degraded: u32,
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -117,6 +117,29 @@ pub struct StatusReport {
     pub refused_replans: u64,
     /// The onboard estimate's health and books, when the runner flies on one.
     pub estimate: Option<EstimateStatus>,
+    /// The flight controller's link: loss fraction and latency [ms] (NaN until measured),
+    /// and whether it ended the race.
+    pub link: LinkFigures,
+}
+
+/// The link to the flight controller as the runner last measured it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LinkFigures {
+    pub loss: f64,
+    pub latency_ms: f64,
+    pub out_of_order: u64,
+    pub degraded: bool,
+}
+
+impl Default for LinkFigures {
+    fn default() -> Self {
+        LinkFigures {
+            loss: f64::NAN,
+            latency_ms: f64::NAN,
+            out_of_order: 0,
+            degraded: false,
+        }
+    }
 }
 
 impl StatusReport {
@@ -154,6 +177,10 @@ impl StatusReport {
             corners_refused: self
                 .estimate
                 .map_or(0, |e| u32::try_from(e.corners_refused).unwrap_or(u32::MAX)),
+            link_loss: self.link.loss,
+            link_latency_ms: self.link.latency_ms,
+            link_out_of_order: u32::try_from(self.link.out_of_order).unwrap_or(u32::MAX),
+            link_degraded: u32::from(self.link.degraded),
         }
     }
 }
@@ -250,6 +277,8 @@ pub struct MissionRunner<C: Clock> {
     vehicle_time: f64,
     /// The state source's estimate after the latest tick (None: the flight controller's).
     estimate: Option<EstimateStatus>,
+    /// The flight controller's link, as the latest tick measured it.
+    link: LinkFigures,
 }
 
 impl<C: Clock> MissionRunner<C> {
@@ -271,6 +300,7 @@ impl<C: Clock> MissionRunner<C> {
             offered: flown,
             vehicle_time: -1.0,
             estimate: None,
+            link: LinkFigures::default(),
         }
     }
 
@@ -311,6 +341,7 @@ impl<C: Clock> MissionRunner<C> {
             held_commands: s.held_commands,
             refused_replans: self.control.late_switches,
             estimate: self.estimate,
+            link: self.link,
         }
     }
 
@@ -406,6 +437,13 @@ impl<C: Clock> MissionRunner<C> {
                 link.state_loss.unwrap_or(0.0).max(link.loss.unwrap_or(0.0)),
                 link.latency.unwrap_or(Duration::ZERO),
             );
+            self.link.loss = if link.loss.is_some() || link.state_loss.is_some() {
+                loss
+            } else {
+                f64::NAN
+            };
+            self.link.out_of_order = link.out_of_order_states;
+            self.link.latency_ms = link.latency.map_or(f64::NAN, |l| l.as_secs_f64() * 1e3);
             let lossy = loss > self.settings.link_degraded_loss;
             if !self.settings.lockstep && (lossy || latency > self.settings.link_degraded_latency) {
                 let since = *degraded_since.get_or_insert_with(Instant::now);
@@ -417,6 +455,7 @@ impl<C: Clock> MissionRunner<C> {
                         latency_ms = latency.as_secs_f64() * 1e3,
                         "the link to the flight controller is degraded: ending the race, the flight controller lands"
                     );
+                    self.link.degraded = true;
                     ending = Ending::LinkDegraded {
                         loss,
                         latency_s: latency.as_secs_f64(),

@@ -100,6 +100,7 @@ where
             held_commands: 0,
             refused_replans: 0,
             estimate: None,
+            link: super::LinkFigures::default(),
         };
         supervisor.status(hal, &report);
         if waited > Duration::from_secs(1) && !hal.link().armed {

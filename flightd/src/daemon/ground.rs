@@ -160,6 +160,7 @@ impl GroundStation {
         ]
         .into_iter()
         .chain(estimate.into_iter().take(with_estimate))
+        .chain(super::link_health::values(s))
         {
             self.send(&MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
                 time_boot_ms: boot_ms,

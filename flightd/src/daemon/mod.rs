@@ -8,6 +8,7 @@ pub mod backoff;
 pub mod commands;
 pub mod estimate_health;
 pub mod ground;
+pub mod link_health;
 pub mod notify;
 pub mod router;
 pub mod signing_state;

@@ -285,6 +285,11 @@ impl<'a> Supervision<'a> {
             .last_status
             .map_or(super::estimate_health::NONE, |l| l.estimate_health);
         let health_changed = super::estimate_health::change_text(before, &s);
+        if let Some((severity, text)) =
+            super::link_health::change_text(self.last_status.as_ref(), &s)
+        {
+            self.ground.text(severity, &text);
+        }
         if self
             .last_status
             .is_some_and(|l| l.refused_replans < s.refused_replans)
