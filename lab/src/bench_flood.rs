@@ -61,21 +61,27 @@ struct FloodBench {
     flights: Vec<(FlightFigures, FlightFigures)>,
 }
 
-fn figures(o: &FlightOutcome) -> Result<FlightFigures> {
-    let s = o
-        .summary
-        .as_ref()
-        .context("the controller wrote no flight summary")?;
-    Ok(FlightFigures {
-        passed: o.passed(),
+/// A flight's figures; a flight whose controller wrote no summary (it failed) has no tick
+/// figures (NaN) and counts as failed.
+fn figures(o: &FlightOutcome) -> FlightFigures {
+    let tick = |key: &str| {
+        o.summary
+            .as_ref()
+            .and_then(|s| s[key].as_f64())
+            .unwrap_or(f64::NAN)
+    };
+    FlightFigures {
+        passed: o.passed() && o.summary.is_some(),
         gates_passed: o.gates_passed,
-        tick_p99_ms: s["tick_compute_p99_ms"].as_f64().unwrap_or(f64::NAN),
-        tick_median_ms: s["tick_compute_median_ms"].as_f64().unwrap_or(f64::NAN),
+        tick_p99_ms: tick("tick_compute_p99_ms"),
+        tick_median_ms: tick("tick_compute_median_ms"),
         telemetry_per_s: o.telemetry_frames as f64 / o.race_s.max(1e-9),
-    })
+    }
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
+/// The median of the finite values (NaN when there are none).
+fn median(v: Vec<f64>) -> f64 {
+    let mut v: Vec<f64> = v.into_iter().filter(|x| x.is_finite()).collect();
     if v.is_empty() {
         return f64::NAN;
     }
@@ -109,7 +115,7 @@ pub fn run(args: &BenchFloodArgs) -> Result<()> {
         log_lines += session.log_lines("in the last second").len() - before;
         flooded_seconds += counts.seconds;
         floods.push(counts);
-        let pair = (figures(&calm)?, figures(&flooded)?);
+        let pair = (figures(&calm), figures(&flooded));
         if !args.json {
             eprintln!(
                 "run {}: tick p99 {:.3} ms calm, {:.3} ms flooded ({:.0} datagrams/s sent); telemetry {:.0}/s and {:.0}/s; gates {} and {}",

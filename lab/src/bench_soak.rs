@@ -238,12 +238,14 @@ pub fn run(args: &BenchSoakArgs) -> Result<()> {
     session.wait_ready(Duration::from_secs(180))?;
     let daemon = session.daemon_pid().context("flightd's pid")?;
     let mut rng = Rng::new(args.seed);
-    let kinds: Vec<Fault> = if args.faults.is_empty() {
+    let mut kinds: Vec<Fault> = if args.faults.is_empty() {
         FAULTS.to_vec()
     } else {
         args.faults.clone()
     };
+    kinds.dedup();
     let mut records = Vec::new();
+    let mut orphan_pids = std::collections::BTreeSet::new();
     for i in 1..=args.flights {
         let drawn = (rng.next_u64() % kinds.len() as u64) as usize;
         let fault = kinds[if args.cycle {
@@ -319,18 +321,20 @@ pub fn run(args: &BenchSoakArgs) -> Result<()> {
         if workers != 1 {
             problems.push(format!("{workers} planner workers after the flight"));
         }
-        // Orphans: our processes re-parented away from flightd.
-        let orphans = children_of(1)
+        // Orphans: our processes re-parented away from flightd (each counted once).
+        let orphans: Vec<u32> = children_of(1)
             .into_iter()
             .filter(|(pid, name)| {
                 (name == "controller" || name == "planner-worker")
                     && std::fs::read_to_string(format!("/proc/{pid}/cmdline"))
                         .is_ok_and(|c| c.contains(&session.instance))
             })
-            .count();
-        if orphans > 0 {
-            problems.push(format!("{orphans} orphaned process(es)"));
+            .map(|(pid, _)| pid)
+            .collect();
+        if !orphans.is_empty() {
+            problems.push(format!("orphaned processes: {orphans:?}"));
         }
+        orphan_pids.extend(orphans);
         let ends_race = matches!(fault, Fault::ControllerKill | Fault::ControllerKillRacing);
         let ok = if outcome.crashed {
             problems.push(format!(
@@ -430,10 +434,7 @@ pub fn run(args: &BenchSoakArgs) -> Result<()> {
         ok: records.iter().filter(|r| r.ok).count(),
         failed: records.iter().filter(|r| !r.ok).count(),
         crashes: records.iter().filter(|r| r.outcome.crashed).count(),
-        orphaned_processes: records
-            .iter()
-            .filter(|r| r.problems.iter().any(|p| p.contains("orphan")))
-            .count(),
+        orphaned_processes: orphan_pids.len(),
         leftover_ipc_files: leftover,
         rss_first_kb: rss_first,
         rss_last_kb: rss_last,

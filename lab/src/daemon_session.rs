@@ -46,8 +46,8 @@ pub struct FlightOutcome {
     pub ended: Option<String>,
     /// The controller's summary (`flight-N.json`), if it wrote one.
     pub summary: Option<serde_json::Value>,
-    /// Frames the ground station received during the race, and of those the vehicle's and
-    /// flightd's heartbeats.
+    /// Frames the ground station received while the simulator ran, and of those the
+    /// heartbeats (the vehicle's, flightd's and the controller's).
     pub telemetry_frames: u64,
     pub heartbeats: u64,
     pub race_s: f64,

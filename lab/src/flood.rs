@@ -125,21 +125,24 @@ fn run(
     let mut counts = FloodCounts::default();
     let mut bytes = Vec::with_capacity(300);
     let started = Instant::now();
+    let mut attempts = 0u64;
     while !stop.load(Ordering::Relaxed) {
-        // Keep to the rate by the clock: catch up after a late wake-up, a millisecond's
-        // worth at a time at most ahead.
+        // Keep to the rate by the clock; after a late wake-up, catch up by at most ten
+        // milliseconds' worth (no unbounded burst).
         let due = (started.elapsed().as_secs_f64() * per_s) as u64;
-        while counts.sent < due {
-            draw(&mut rng, counts.sent as u8, &mut bytes);
+        let mut batch = 0u64;
+        while attempts < due && batch < (per_s / 100.0).ceil() as u64 {
+            attempts += 1;
+            batch += 1;
+            draw(&mut rng, attempts as u8, &mut bytes);
             match socket.send_to(&bytes, target) {
                 Ok(_) => counts.sent += 1,
                 // A full socket buffer or nobody listening: counted, and the flood goes on.
-                Err(_) => {
-                    counts.send_errors += 1;
-                    counts.sent += 1;
-                }
+                Err(_) => counts.send_errors += 1,
             }
         }
+        // Behind by more than that: the rest is not sent (the rate kept says so).
+        attempts = attempts.max(due.saturating_sub((per_s / 100.0).ceil() as u64));
         std::thread::sleep(Duration::from_micros(500));
     }
     counts.seconds = started.elapsed().as_secs_f64();

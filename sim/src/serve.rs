@@ -13,7 +13,8 @@ const DISARMED_GRACE: Duration = Duration::from_millis(1500);
 /// Lockstep: a client silent this long (not a setpoint, not a heartbeat) with the vehicle
 /// armed is gone (killed, crashed); the world then runs on by the wall clock so that the
 /// flight controller's offboard-loss failsafe lands the vehicle, as a real one would. A
-/// client holding the world for a replan keeps its 1 Hz heartbeat going.
+/// client holding the world for a replan keeps its 1 Hz heartbeat going (our controller's
+/// HAL sends one whenever it polls, as its 10 Hz status in the hold does).
 const LOCKSTEP_CLIENT_SILENCE: Duration = Duration::from_secs(3);
 
 pub struct ServeOptions {
@@ -151,9 +152,12 @@ pub fn run_with_camera(
             let now = started.elapsed().as_secs_f64() - report.clock_slip_s;
             Duration::from_secs_f64((due - now).max(0.0))
         };
+        let had_client = sim.has_client();
         let got = receive_all(sim, links, &mut buf, timeout, &mut out);
         if opts.lockstep {
-            if got.setpoints + got.from_setpoint_sender + got.commands > 0 {
+            // The client's frames (a ground station's commands are not the client's); a
+            // client just made known by its first command counts as heard now.
+            if got.setpoints + got.from_setpoint_sender > 0 || (!had_client && sim.has_client()) {
                 client_heard = Instant::now();
             }
             if got.setpoints > 0 && running_on.take().is_some() {
@@ -174,13 +178,20 @@ pub fn run_with_camera(
                 running_on = Some(Instant::now());
             }
             if let Some(since) = &mut running_on {
-                // Whole steps of the wall clock since the last pass, at most 0.1 s of them.
-                let due = since.elapsed().as_secs_f64().min(0.1);
+                // Whole steps of the wall clock since the last pass; after a stall of this
+                // process the world pauses for the gap rather than racing through it.
+                let mut due = since.elapsed().as_secs_f64();
+                if due > 0.1 {
+                    *since = Instant::now() - Duration::from_secs_f64(0.1);
+                    due = 0.1;
+                }
                 let steps = (due / step).floor();
                 if steps >= 1.0 {
                     *since += Duration::from_secs_f64(steps * step);
                     for _ in 0..steps as usize {
                         sim.advance(step);
+                        sim.take_detections(&mut frames);
+                        frames.drain(..).for_each(|f| publish(&f));
                     }
                     sim.telemetry(&mut out, true);
                 }

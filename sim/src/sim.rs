@@ -324,14 +324,14 @@ impl Sim {
         self.receive_on(0, bytes, out)
     }
 
-    /// Take in one datagram (or stream chunk) that arrived on `link`. Replies go out on the
-    /// same link; what is not for this flight controller alone is forwarded to the others
-    /// (PX4's `-f`), so a ground station sees a companion computer's component.
     /// Whether a client has commanded us (a setpoint, or a command from a companion).
     pub fn has_client(&self) -> bool {
         self.setpoint_sender.is_some()
     }
 
+    /// Take in one datagram (or stream chunk) that arrived on `link`. Replies go out on the
+    /// same link; what is not for this flight controller alone is forwarded to the others
+    /// (PX4's `-f`), so a ground station sees a companion computer's component.
     pub fn receive_on(&mut self, link: usize, bytes: &[u8], out: &mut Vec<Outgoing>) -> Received {
         let mut frames = std::mem::take(&mut self.frames);
         let mut unknown = std::mem::take(&mut self.unknown);

@@ -170,9 +170,10 @@ impl GroundStation {
         }
     }
 
-    /// Commands that arrived (COMMAND_LONG or COMMAND_INT for our component), non-blocking. Commands from system ids
-    /// not in `allowed` are answered MAV_RESULT_DENIED here and not returned; bad frames are
-    /// counted by the decoder and dropped.
+    /// Commands that arrived (COMMAND_LONG or COMMAND_INT for our component), non-blocking.
+    /// Commands from system ids not in `allowed` are answered MAV_RESULT_DENIED here and not
+    /// returned (the router passes only a few a second of them). Bad frames are counted by the decoder and
+    /// dropped.
     pub fn poll_commands(&mut self, allowed: &[u8]) -> Vec<GroundCommand> {
         let mut buf = [0u8; 2048];
         let mut out = Vec::new();

@@ -192,7 +192,13 @@ pub fn run(args: &RunArgs) -> Result<()> {
 
 /// The event loop: each event goes to its handler on the daemon's state.
 async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
-    let (mut events, listener) = listen(args.instance.clone())?;
+    let (events, thread) = listen(args.instance.clone())?;
+    // Dropped on every way out (an error too): the listener then ends and drops its node.
+    let mut listener = Listener {
+        events,
+        thread: Some(thread),
+    };
+    let events = &mut listener.events;
     let mut sigterm = signal(SignalKind::terminate()).context("SIGTERM handler")?;
     let mut sigint = signal(SignalKind::interrupt()).context("SIGINT handler")?;
     let telemetry_period = Duration::from_secs_f64(1.0 / cfg.ground_station.telemetry_hz);
@@ -220,9 +226,23 @@ async fn supervise(args: &RunArgs, cfg: &DaemonConfig) -> Result<()> {
         }
     }
     daemon.shutdown().await;
-    drop(events);
-    let _ = tokio::task::spawn_blocking(move || listener.join()).await;
     Ok(())
+}
+
+/// The shared-memory listener: its events, and its thread, joined once the events are
+/// closed (within one 5 ms wait) so that it drops its node and leaves no files behind.
+struct Listener {
+    events: tokio::sync::mpsc::Receiver<Event>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Drop for Listener {
+    fn drop(&mut self) {
+        self.events.close();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
 }
 
 fn plan_request(cfg: &DaemonConfig, id: u64) -> PlanRequest {

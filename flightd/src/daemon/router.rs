@@ -73,6 +73,9 @@ impl Transport for LocalEndpoint {
     }
 }
 
+/// Strangers' frames (system ids not allowed) passed to flightd a second, for their DENIED.
+const STRANGERS_PER_S: f64 = 20.0;
+
 /// How many frames for flightd may wait for it (a stalled daemon or a flood of commands
 /// cannot grow the queue without bound; what does not fit is dropped and counted).
 const LOCAL_QUEUE: usize = 256;
@@ -144,7 +147,8 @@ pub fn start(
                 ground_limit,
                 ground_frames: 0,
                 ground_systems,
-                not_allowed_for_flightd: 0,
+                strangers: 0,
+                stranger_limit: RateLimit::new(STRANGERS_PER_S),
                 started: Instant::now(),
             };
             state.run(&from_local);
@@ -185,7 +189,8 @@ struct Routing {
     ground_frames: u64,
     /// The ground stations' system ids: the only ones flightd hears commands from.
     ground_systems: Vec<u8>,
-    not_allowed_for_flightd: u64,
+    strangers: u64,
+    stranger_limit: RateLimit,
     started: Instant,
 }
 
@@ -196,7 +201,8 @@ struct Refused {
     spoofed: u64,
     unsigned_from_ground: u64,
     rate_limited: u64,
-    not_allowed_for_flightd: u64,
+    /// Frames from system ids not in `allowed_system_ids`.
+    strangers: u64,
     dropped_for_flightd: u64,
 }
 
@@ -206,7 +212,7 @@ impl Refused {
             + self.spoofed
             + self.unsigned_from_ground
             + self.rate_limited
-            + self.not_allowed_for_flightd
+            + self.strangers
             + self.dropped_for_flightd
     }
 }
@@ -303,8 +309,7 @@ impl Routing {
                         unsigned_from_ground =
                             now.unsigned_from_ground - reported.unsigned_from_ground,
                         rate_limited = now.rate_limited - reported.rate_limited,
-                        not_allowed_for_flightd =
-                            now.not_allowed_for_flightd - reported.not_allowed_for_flightd,
+                        strangers = now.strangers - reported.strangers,
                         dropped_for_flightd =
                             now.dropped_for_flightd - reported.dropped_for_flightd,
                         refused_in_all = now.total(),
@@ -317,15 +322,22 @@ impl Routing {
         }
     }
 
-    /// A ground station's frame: to flightd only from an allowed system id (a flood of
-    /// strangers' commands cannot fill flightd's queue), beyond it within the rate limit
-    /// (one token a frame, however many endpoints it goes to). Commands for flightd do not
-    /// wait for a token: a flood cannot lock the ground station's ARM or LAND out.
+    /// A ground station's frame. From a system id not in `allowed_system_ids`: nothing to
+    /// the flight controller (a stranger's flood cannot spend the ground station's share of
+    /// its link), and to flightd only [`STRANGERS_PER_S`] a second, for their DENIED (a
+    /// stranger's flood cannot fill flightd's queue). From an allowed id: beyond flightd
+    /// within the rate limit (one token a frame, however many endpoints it goes to).
+    /// Commands for flightd do not wait for a token; a flood under an allowed id still
+    /// competes with them for flightd's bounded queue (`dropped_for_flightd`).
     fn limit_ground(&mut self, f: &wire::Frame) {
-        let allowed = self.ground_systems.contains(&(f.header.system_id as u8));
-        if !allowed && self.out.contains(&LOCAL) {
-            self.not_allowed_for_flightd += 1;
-            self.out.retain(|&to| to != LOCAL);
+        if !self.ground_systems.contains(&(f.header.system_id as u8)) {
+            let to_flightd = self.out.contains(&LOCAL) && self.stranger_limit.take(self.clock());
+            let before = self.out.len();
+            self.out.retain(|&to| to_flightd && to == LOCAL);
+            if self.out.len() < before {
+                self.strangers += 1;
+            }
+            return;
         }
         if self.out.iter().any(|&to| to != LOCAL) && !self.ground_limit.take(self.clock()) {
             self.out.retain(|&to| to == LOCAL);
@@ -342,7 +354,7 @@ impl Routing {
             spoofed: self.router.spoofed,
             unsigned_from_ground: self.unsigned_from_ground,
             rate_limited: self.ground_limit.refused,
-            not_allowed_for_flightd: self.not_allowed_for_flightd,
+            strangers: self.strangers,
             dropped_for_flightd: self.dropped_for_flightd,
         }
     }

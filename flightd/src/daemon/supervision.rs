@@ -281,13 +281,11 @@ impl<'a> Supervision<'a> {
         self.last_status_at = Some(Instant::now());
         self.flight.on_status(s.phase());
         self.count_gates(&s);
-        let before = self
-            .last_status
-            .map_or(super::estimate_health::NONE, |l| l.estimate_health);
+        // Changes are this controller's (its flight's), not against the flight before.
+        let previous = self.last_status.filter(|l| l.pid == s.pid);
+        let before = previous.map_or(super::estimate_health::NONE, |l| l.estimate_health);
         let health_changed = super::estimate_health::change_text(before, &s);
-        if let Some((severity, text)) =
-            super::link_health::change_text(self.last_status.as_ref(), &s)
-        {
+        if let Some((severity, text)) = super::link_health::change_text(previous.as_ref(), &s) {
             self.ground.text(severity, &text);
         }
         if self

@@ -235,8 +235,8 @@ pub struct GroundStationSettings {
     /// flightd's own component id, MAV_COMP_ID_ONBOARD_COMPUTER: the one a ground station
     /// sends ARM, MISSION_START, LAND and USER_1 to (default 191).
     pub component_id: u8,
-    /// System ids whose commands are accepted, QGroundControl's and MAVProxy's (default
-    /// [255]).
+    /// System ids whose commands are accepted and whose frames the router passes on to
+    /// the flight controller, QGroundControl's and MAVProxy's (default [255]).
     pub allowed_system_ids: Vec<u8>,
     /// MAVLink 2 signing secret as 64 hex characters, in a config file readable by its
     /// owner alone (mode 600; prefer `signing_key_file`); empty disables signing (default "").
@@ -248,8 +248,8 @@ pub struct GroundStationSettings {
     /// routed to the ground station (default 10).
     pub telemetry_hz: f64,
     /// At most this many of the ground station's frames a second, 10–100000, go on to the
-    /// flight controller and flightd; the rest of a flood is dropped, counted and logged once
-    /// a second (default 500).
+    /// flight controller (commands for flightd do not count); the rest of a flood is
+    /// dropped, counted and logged once a second (default 500).
     pub max_frames_per_s: f64,
 }
 
