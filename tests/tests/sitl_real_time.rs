@@ -51,17 +51,13 @@ fn a_lossy_late_link_is_flown_and_a_degraded_one_ends_in_a_landing() {
 #[test]
 fn a_flood_on_the_ground_station_port_is_counted_and_the_race_flown() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let out = tests::binary("flightd", "flightd")
-        .args(["bench", "flood", "--runs", "1", "--json"])
-        .output()
-        .expect("flightd runs");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{}\n{stdout}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let r: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
+    let r = tests::flightd_json(&[
+        "bench".as_ref(),
+        "flood".as_ref(),
+        "--runs".as_ref(),
+        "1".as_ref(),
+        "--json".as_ref(),
+    ]);
     eprintln!("{r}");
     assert_eq!(r["baseline_passed"], 1, "{r}");
     assert_eq!(r["flooded_passed"], 1, "{r}");

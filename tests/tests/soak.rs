@@ -9,17 +9,14 @@
 /// 200-flight soak and its memory and descriptor figures: docs/results.md.)
 #[test]
 fn a_soak_through_every_fault_ends_every_flight_safely_and_leaves_nothing_behind() {
-    let out = tests::binary("flightd", "flightd")
-        .args(["bench", "soak", "--flights", "7", "--cycle", "--json"])
-        .output()
-        .expect("flightd runs");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{}\n{stdout}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let r: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
+    let r = tests::flightd_json(&[
+        "bench".as_ref(),
+        "soak".as_ref(),
+        "--flights".as_ref(),
+        "7".as_ref(),
+        "--cycle".as_ref(),
+        "--json".as_ref(),
+    ]);
     assert_eq!(r["ok"], 7, "{r}");
     assert_eq!(r["crashes"], 0, "{r}");
     assert_eq!(r["orphaned_processes"], 0, "{r}");
