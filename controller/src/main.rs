@@ -162,6 +162,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         (None, Some(instance)) => {
             let (mut source, race) = plans::IpcPlans::first(instance, cli.plan_timeout)?;
+            source.hover_thrusts = cfg.vehicle.hover_thrusts();
             if cli.lockstep {
                 let worker_timeout = cfg.supervisor.heartbeat_timeout_s;
                 source.watch_requests(instance, Duration::from_secs_f64(worker_timeout))?;

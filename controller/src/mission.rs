@@ -115,16 +115,34 @@ pub fn transfer(
         .collect()
 }
 
-/// `traj` followed by `seconds` of hover at its last state (a replan ends like the race).
-pub fn with_hover(traj: &Trajectory, seconds: f64) -> Trajectory {
+/// A hover where `at` is: still, level with `at`'s heading, on `hover` rotor thrusts (or
+/// `at`'s when not known). A race ends at its last gate at racing speed and attitude; a
+/// hover reference that kept that attitude and those thrusts asked for a tilted vehicle at
+/// rest, which no vehicle can hold, and with 20 ms of link latency the controller's fight
+/// between the two swung the vehicle by 60° until it hit the ground (docs/results.md).
+pub fn hover_at(at: &TrajectorySample, hover: Option<nalgebra::Vector4<f64>>) -> TrajectorySample {
+    let mut s = *at;
+    let half_yaw = 0.5 * yaw_of(&at.state.q);
+    s.state.q = nalgebra::Vector4::new(half_yaw.cos(), 0.0, 0.0, half_yaw.sin());
+    s.state.v = Vector3::zeros();
+    s.state.w = Vector3::zeros();
+    s.state.f = hover.unwrap_or(at.state.f);
+    s.input = nalgebra::Vector4::zeros();
+    s
+}
+
+/// `traj` followed by `seconds` of hover at its last position (a replan ends like the
+/// race), on `hover` rotor thrusts.
+pub fn with_hover(
+    traj: &Trajectory,
+    seconds: f64,
+    hover: Option<nalgebra::Vector4<f64>>,
+) -> Trajectory {
     let mut out = traj.clone();
     let (Some(last), true) = (traj.samples.last(), traj.dt > 0.0) else {
         return out;
     };
-    let mut s = *last;
-    s.state.v = Vector3::zeros();
-    s.state.w = Vector3::zeros();
-    s.input = nalgebra::Vector4::zeros();
+    let s = hover_at(last, hover);
     for k in 1..=(seconds / traj.dt).round() as usize {
         out.samples.push(TrajectorySample {
             t: last.t + k as f64 * traj.dt,
@@ -163,12 +181,10 @@ pub fn mission(
         climb,
         dt,
     )?;
+    let hover = vehicle.hover_thrusts();
     let hold = |samples: &mut Vec<TrajectorySample>, at: &TrajectorySample, seconds: f64| {
         let t0 = samples.last().map_or(0.0, |s| s.t);
-        let mut s = *at;
-        s.state.v = Vector3::zeros();
-        s.state.w = Vector3::zeros();
-        s.input = nalgebra::Vector4::zeros();
+        let s = hover_at(at, hover);
         for k in 1..=(seconds / dt).round() as usize {
             samples.push(TrajectorySample {
                 t: t0 + k as f64 * dt,
@@ -303,5 +319,47 @@ mod tests {
             ),
             Err(MissionError::RaceNotFromRest(_))
         ));
+    }
+
+    #[test]
+    fn a_race_ending_tilted_at_speed_ends_in_a_level_still_hover_on_hover_thrusts() {
+        let v = rpg();
+        let hover = v.hover_thrusts().unwrap();
+        let mut race = Trajectory {
+            samples: (0..=100)
+                .map(|k| TrajectorySample {
+                    t: k as f64 * 0.01,
+                    state: State::at_rest(Vector3::new(0.0, 0.0, 1.0), hover),
+                    input: nalgebra::Vector4::zeros(),
+                })
+                .collect(),
+            dt: 0.01,
+            ..Trajectory::default()
+        };
+        // The last gate passed at 15 m/s, pitched 40° and rolled, heading 90°, at full thrust.
+        let last = race.samples.last_mut().unwrap();
+        let (pitch, yaw) = (40f64.to_radians(), 90f64.to_radians());
+        let q = nalgebra::UnitQuaternion::from_euler_angles(0.3, pitch, yaw);
+        last.state.q = nalgebra::Vector4::new(q.w, q.i, q.j, q.k);
+        last.state.v = Vector3::new(0.0, 15.0, -2.0);
+        last.state.f = nalgebra::Vector4::repeat(v.thrust_max);
+        let m = mission(
+            &v,
+            Vector3::zeros(),
+            0.0,
+            &race,
+            &MissionSettings::default(),
+        )
+        .unwrap();
+        let end = m.trajectory.samples.last().unwrap();
+        assert_eq!(end.state.v, Vector3::zeros());
+        assert_eq!(end.state.f, hover);
+        // Level (body z up), the race's heading kept.
+        let r = rotation(&end.state.q);
+        assert!((r[(2, 2)] - 1.0).abs() < 1e-12, "{r}");
+        assert!((yaw_of(&end.state.q) - yaw).abs() < 1e-9);
+        // A replan ends the same way.
+        let replanned = with_hover(&race, 1.0, Some(hover));
+        assert_eq!(replanned.samples.last().unwrap().state.q, end.state.q);
     }
 }

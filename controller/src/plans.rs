@@ -17,6 +17,8 @@ pub struct IpcPlans {
     /// Loop reference time of `current`'s t = 0, until a switch resets the loop's clock.
     offset: f64,
     hover_after: f64,
+    /// The vehicle's hover thrusts, for the hover a replan ends in (`mission::hover_at`).
+    pub hover_thrusts: Option<nalgebra::Vector4<f64>>,
     pub replans: u64,
     /// `current` and `offset` before the latest offer, restored if the loop refuses it.
     before_offer: (u64, f64),
@@ -72,6 +74,7 @@ impl IpcPlans {
                     current: id,
                     offset: 0.0,
                     hover_after: mission::MissionSettings::default().hover_after,
+                    hover_thrusts: None,
                     replans: 0,
                     before_offer: (id, 0.0),
                     requests: None,
@@ -151,7 +154,7 @@ impl TrajectorySource for IpcPlans {
                     self.offset = 0.0;
                     self.replans += 1;
                     offer = Some(TrajectorySwitch {
-                        trajectory: mission::with_hover(&t, self.hover_after),
+                        trajectory: mission::with_hover(&t, self.hover_after, self.hover_thrusts),
                         at,
                     });
                 }
