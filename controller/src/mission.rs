@@ -139,17 +139,28 @@ pub fn with_hover(
     hover: Option<nalgebra::Vector4<f64>>,
 ) -> Trajectory {
     let mut out = traj.clone();
-    let (Some(last), true) = (traj.samples.last(), traj.dt > 0.0) else {
-        return out;
-    };
-    let s = hover_at(last, hover);
-    for k in 1..=(seconds / traj.dt).round() as usize {
-        out.samples.push(TrajectorySample {
-            t: last.t + k as f64 * traj.dt,
+    if let (Some(last), true) = (traj.samples.last(), traj.dt > 0.0) {
+        hold(&mut out.samples, last, seconds, traj.dt, hover);
+    }
+    out
+}
+
+/// Append `seconds` of [`hover_at`] `at` to `samples`, every `dt` after the last.
+fn hold(
+    samples: &mut Vec<TrajectorySample>,
+    at: &TrajectorySample,
+    seconds: f64,
+    dt: f64,
+    hover: Option<nalgebra::Vector4<f64>>,
+) {
+    let t0 = samples.last().map_or(0.0, |s| s.t);
+    let s = hover_at(at, hover);
+    for k in 1..=(seconds / dt).round() as usize {
+        samples.push(TrajectorySample {
+            t: t0 + k as f64 * dt,
             ..s
         });
     }
-    out
 }
 
 /// Take-off from `ground` (the vehicle standing level with yaw `ground_yaw`), hover, the
@@ -182,18 +193,8 @@ pub fn mission(
         dt,
     )?;
     let hover = vehicle.hover_thrusts();
-    let hold = |samples: &mut Vec<TrajectorySample>, at: &TrajectorySample, seconds: f64| {
-        let t0 = samples.last().map_or(0.0, |s| s.t);
-        let s = hover_at(at, hover);
-        for k in 1..=(seconds / dt).round() as usize {
-            samples.push(TrajectorySample {
-                t: t0 + k as f64 * dt,
-                ..s
-            });
-        }
-    };
     let takeoff_end = *samples.last().ok_or(MissionError::EmptyRace)?;
-    hold(&mut samples, &takeoff_end, settings.hover_before);
+    hold(&mut samples, &takeoff_end, settings.hover_before, dt, hover);
     let race_start = samples.last().map_or(0.0, |s| s.t) + dt;
     samples.extend(race.samples.iter().map(|s| TrajectorySample {
         t: race_start + s.t,
@@ -201,7 +202,7 @@ pub fn mission(
     }));
     let race_end = race_start + last.t;
     let end = *last;
-    hold(&mut samples, &end, settings.hover_after);
+    hold(&mut samples, &end, settings.hover_after, dt, hover);
     Ok(Mission {
         trajectory: Trajectory {
             samples,
@@ -273,11 +274,9 @@ mod tests {
         }
     }
 
-    #[test]
-    fn mission_places_the_race_after_takeoff_and_hover() {
-        let v = rpg();
-        let hover = v.hover_thrusts().unwrap();
-        let race = Trajectory {
+    /// A 1 s "race" hovering 1 m up on `hover` thrusts.
+    fn hovering_race(hover: nalgebra::Vector4<f64>) -> Trajectory {
+        Trajectory {
             samples: (0..=100)
                 .map(|k| TrajectorySample {
                     t: k as f64 * 0.01,
@@ -287,7 +286,14 @@ mod tests {
                 .collect(),
             dt: 0.01,
             ..Trajectory::default()
-        };
+        }
+    }
+
+    #[test]
+    fn mission_places_the_race_after_takeoff_and_hover() {
+        let v = rpg();
+        let hover = v.hover_thrusts().unwrap();
+        let race = hovering_race(hover);
         let m = mission(
             &v,
             Vector3::zeros(),
@@ -325,17 +331,7 @@ mod tests {
     fn a_race_ending_tilted_at_speed_ends_in_a_level_still_hover_on_hover_thrusts() {
         let v = rpg();
         let hover = v.hover_thrusts().unwrap();
-        let mut race = Trajectory {
-            samples: (0..=100)
-                .map(|k| TrajectorySample {
-                    t: k as f64 * 0.01,
-                    state: State::at_rest(Vector3::new(0.0, 0.0, 1.0), hover),
-                    input: nalgebra::Vector4::zeros(),
-                })
-                .collect(),
-            dt: 0.01,
-            ..Trajectory::default()
-        };
+        let mut race = hovering_race(hover);
         // The last gate passed at 15 m/s, pitched 40° and rolled, heading 90°, at full thrust.
         let last = race.samples.last_mut().unwrap();
         let (pitch, yaw) = (40f64.to_radians(), 90f64.to_radians());

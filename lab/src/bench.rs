@@ -190,7 +190,11 @@ struct Stage3Row {
     fallback: Option<String>,
 }
 
+/// The median (the upper one of an even count); NaN of nothing.
 pub(crate) fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
     v.sort_by(|a, b| a.total_cmp(b));
     v[v.len() / 2]
 }

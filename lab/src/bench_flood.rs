@@ -79,14 +79,9 @@ fn figures(o: &FlightOutcome) -> FlightFigures {
     }
 }
 
-/// The median of the finite values (NaN when there are none).
+/// The median of the finite values (NaN when there are none): a failed flight has none.
 fn median(v: Vec<f64>) -> f64 {
-    let mut v: Vec<f64> = v.into_iter().filter(|x| x.is_finite()).collect();
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(|a, b| a.total_cmp(b));
-    v[v.len() / 2]
+    crate::bench::median(v.into_iter().filter(|x| x.is_finite()).collect())
 }
 
 pub fn run(args: &BenchFloodArgs) -> Result<()> {

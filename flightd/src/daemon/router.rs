@@ -329,9 +329,9 @@ impl Routing {
     /// within the rate limit (one token a frame, however many endpoints it goes to).
     /// Commands for flightd do not wait for a token; a flood under an allowed id still
     /// competes with them for flightd's bounded queue (`dropped_for_flightd`).
-    fn limit_ground(&mut self, f: &wire::Frame) {
+    fn limit_ground(&mut self, f: &wire::Frame, now: f64) {
         if !self.ground_systems.contains(&(f.header.system_id as u8)) {
-            let to_flightd = self.out.contains(&LOCAL) && self.stranger_limit.take(self.clock());
+            let to_flightd = self.out.contains(&LOCAL) && self.stranger_limit.take(now);
             let before = self.out.len();
             self.out.retain(|&to| to_flightd && to == LOCAL);
             if self.out.len() < before {
@@ -339,7 +339,7 @@ impl Routing {
             }
             return;
         }
-        if self.out.iter().any(|&to| to != LOCAL) && !self.ground_limit.take(self.clock()) {
+        if self.out.iter().any(|&to| to != LOCAL) && !self.ground_limit.take(now) {
             self.out.retain(|&to| to == LOCAL);
         }
     }
@@ -390,7 +390,7 @@ impl Routing {
             self.out.clear();
             self.router.route(from, f, now, &mut self.out);
             if from == GROUND {
-                self.limit_ground(f);
+                self.limit_ground(f, now);
             }
             for &to in &self.out {
                 if to == LOCAL {
