@@ -6,6 +6,7 @@
 //! complete, no orphaned process; and over the run flightd's resident memory and open
 //! descriptors (first against last 20 flights) and the iceoryx2 files left after it stops.
 
+use crate::bench::median;
 use crate::daemon_session::{
     FlightOutcome, Session, SessionOptions, children_of, footprint, ipc_files,
 };
@@ -105,7 +106,12 @@ struct SoakReport {
     failed: usize,
     crashes: usize,
     orphaned_processes: usize,
+    /// iceoryx2's shared-memory files (`/dev/shm`) left after flightd stopped ...
     leftover_ipc_files: Vec<String>,
+    /// ... and its node-monitor files (`/tmp/iceoryx2/nodes`): a process SIGKILLed while
+    /// creating its node leaves a partial one that iceoryx2's dead-node cleanup does not
+    /// see (3 in the 200-flight soak, docs/results.md); reported, not a failure.
+    leftover_node_files: Vec<String>,
     /// flightd's resident memory [kB] and open descriptors: medians of the first and the
     /// last 20 flights (or of the halves of a shorter soak), and last over first.
     rss_first_kb: f64,
@@ -118,14 +124,6 @@ struct SoakReport {
     seconds: f64,
     per_fault: Vec<(Fault, usize, usize)>,
     failures: Vec<SoakFlight>,
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(|a, b| a.total_cmp(b));
-    v[v.len() / 2]
 }
 
 fn signal(pid: u32, sig: i32) {
@@ -286,8 +284,7 @@ pub fn run(args: &BenchSoakArgs) -> Result<()> {
             missed: false,
         };
         let outcome = session.fly(&mut |s, t| injector.step(s, t));
-        // Whatever the flight did, the fault ends with it.
-        injector.step(&mut session, f64::INFINITY);
+        // Whatever the flight did, the fault ends with it (acted on, then undone).
         injector.step(&mut session, f64::INFINITY);
         drop(injector.flood.take());
         if let Some(p) = &session.proxy {
@@ -411,7 +408,10 @@ pub fn run(args: &BenchSoakArgs) -> Result<()> {
     };
     // iceoryx2 removes a node's files as it goes; give the last ones a moment.
     std::thread::sleep(Duration::from_millis(500));
-    let leftover: Vec<String> = ipc_files().difference(&ipc_before).cloned().collect();
+    let (leftover, leftover_nodes): (Vec<String>, Vec<String>) = ipc_files()
+        .difference(&ipc_before)
+        .cloned()
+        .partition(|p| p.starts_with("/dev/shm"));
     let window = 20.min(records.len().div_ceil(2)).max(1);
     let first = &records[..window.min(records.len())];
     let last = &records[records.len().saturating_sub(window)..];
@@ -436,6 +436,7 @@ pub fn run(args: &BenchSoakArgs) -> Result<()> {
         crashes: records.iter().filter(|r| r.outcome.crashed).count(),
         orphaned_processes: orphan_pids.len(),
         leftover_ipc_files: leftover,
+        leftover_node_files: leftover_nodes,
         rss_first_kb: rss_first,
         rss_last_kb: rss_last,
         rss_ratio: rss_last / rss_first,
@@ -464,7 +465,7 @@ pub fn run(args: &BenchSoakArgs) -> Result<()> {
         println!("{}", serde_json::to_string(&report)?);
     } else {
         println!(
-            "{} flights (seed {}) in {:.0} s: {} ok ({} every gate, {} safe landings), {} failed, {} crashes, {} orphaned processes, {} leftover iceoryx2 files",
+            "{} flights (seed {}) in {:.0} s: {} ok ({} every gate, {} safe landings), {} failed, {} crashes, {} orphaned processes, {} leftover shared-memory files ({} node-monitor files)",
             report.flights,
             report.seed,
             report.seconds,
@@ -474,7 +475,8 @@ pub fn run(args: &BenchSoakArgs) -> Result<()> {
             report.failed,
             report.crashes,
             report.orphaned_processes,
-            report.leftover_ipc_files.len()
+            report.leftover_ipc_files.len(),
+            report.leftover_node_files.len()
         );
         println!(
             "flightd: resident {:.0} kB first, {:.0} kB last ({:.3}); descriptors {:.0} first, {:.0} last ({:.3}); exit {}",
