@@ -236,6 +236,9 @@ fn run(cli: Cli) -> Result<()> {
         },
         &vehicle,
     )?;
+    // The loop's thread on its CPUs (a core of its own on a companion computer); a CPU list
+    // the machine cannot honour is the configuration's error, named before take-off.
+    ipc::process::pin_to_cpus(&cfg.controller.cpus).context("[flightd.controller] cpus")?;
     let realtime = if cfg.controller.realtime && !cli.lockstep {
         let r = enable(i32::from(cfg.controller.priority));
         let mut notes = Vec::new();

@@ -11,6 +11,7 @@
 pub mod detections;
 pub mod instance;
 pub mod messages;
+pub mod process;
 pub mod services;
 
 pub use detections::*;

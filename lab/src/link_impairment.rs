@@ -118,6 +118,9 @@ pub struct LinkCounts {
     pub duplicated: u64,
     /// Dropped because [`MAX_IN_FLIGHT`] datagrams were already waiting.
     pub overflowed: u64,
+    /// Datagrams on the client's side from anyone but the client (the first sender): not
+    /// forwarded, and the client's replies not redirected to them.
+    pub strangers: u64,
 }
 
 /// A running proxy; stops (and reports) when dropped or [`LinkProxy::stop`]ped.
@@ -131,7 +134,8 @@ pub struct LinkProxy {
 }
 
 impl LinkProxy {
-    /// Between a client (whoever sends to [`LinkProxy::address`] first) and `upstream`.
+    /// Between a client (whoever sends to [`LinkProxy::address`] first, and only that
+    /// address from then on) and `upstream`.
     pub fn start(upstream: SocketAddr, imp: Impairment) -> Result<LinkProxy> {
         imp.check()?;
         ensure!(
@@ -234,6 +238,13 @@ fn run(
         let mut arrived = false;
         loop {
             let (n, upstream) = match client_side.recv_from(&mut buf) {
+                // The first sender is the client for good: a stray datagram (another
+                // process's, to a port number it once knew) must not take the link over.
+                Ok((_, from)) if client.is_some_and(|c| c != from) => {
+                    counts.strangers += 1;
+                    arrived = true;
+                    continue;
+                }
                 Ok((n, from)) => {
                     client = Some(from);
                     (n, true)
@@ -367,5 +378,29 @@ mod tests {
         sb.sort_unstable();
         assert_eq!(sa, sb);
         assert!(LinkProxy::start("10.0.0.1:5".parse().unwrap(), Impairment::default()).is_err());
+    }
+
+    #[test]
+    fn a_stranger_neither_reaches_upstream_nor_takes_the_replies_over() {
+        let (sim, sim_addr) = echo();
+        let proxy = LinkProxy::start(sim_addr, Impairment::default()).unwrap();
+        let (client, _) = echo();
+        let (stranger, _) = echo();
+        let mut buf = [0u8; 8];
+        client.send_to(&[1], proxy.address).unwrap();
+        let (_, proxy_upstream) = sim.recv_from(&mut buf).unwrap();
+        assert_eq!(buf[0], 1);
+        stranger.send_to(&[2], proxy.address).unwrap();
+        // The stranger's datagram is not forwarded...
+        assert!(sim.recv(&mut buf).is_err(), "forwarded: {buf:?}");
+        // ...and the simulator's reply still goes to the client.
+        sim.send_to(&[3], proxy_upstream).unwrap();
+        assert_eq!(
+            client.recv(&mut buf).map(|n| buf[..n].to_vec()).unwrap(),
+            [3]
+        );
+        assert!(stranger.recv(&mut buf).is_err());
+        let counts = proxy.stop();
+        assert_eq!((counts.strangers, counts.forwarded), (1, 2), "{counts:?}");
     }
 }

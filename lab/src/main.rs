@@ -8,6 +8,7 @@ mod bench;
 mod bench_controller;
 mod bench_flood;
 mod bench_perception;
+mod bench_planner_load;
 mod bench_random;
 mod bench_router;
 mod bench_soak;
@@ -93,6 +94,9 @@ enum BenchWhat {
     /// The shipped daemon flying split_s flight after flight in lockstep, each with a seeded
     /// fault: outcomes, orphans, leftover shared memory, flightd's memory and descriptors.
     Soak(bench_soak::BenchSoakArgs),
+    /// The shipped daemon flying split_s in real time beside its idle worker, then beside a
+    /// worker planning stage 3 on both cores: the controller's tick p99 of the two.
+    PlannerLoad(bench_planner_load::BenchPlannerLoadArgs),
 }
 
 #[derive(Subcommand)]
@@ -133,6 +137,9 @@ fn main() -> ExitCode {
         Command::Bench {
             what: BenchWhat::Soak(args),
         } => exit_code(bench_soak::run(&args)),
+        Command::Bench {
+            what: BenchWhat::PlannerLoad(args),
+        } => exit_code(bench_planner_load::run(&args)),
         Command::Evaluate(args) => exit_code(evaluate::run_evaluate(&args)),
         Command::Fly(args) => exit_code(fly::run(&args)),
         Command::Sim(args) => exit_code(sitl::run(&args)),

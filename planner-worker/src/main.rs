@@ -208,6 +208,12 @@ fn run(cli: Cli) -> Result<()> {
         }
     }
     let cfg = config::load_daemon(&cli.config)?;
+    // Below the daemon and the simulator, on its CPUs: set before any thread starts, so the
+    // heartbeat and every planning thread inherit both.
+    ipc::process::pin_to_cpus(&cfg.planner.cpus).context("[flightd.planner] cpus")?;
+    if let Err(e) = ipc::process::set_nice(cfg.planner.nice) {
+        tracing::warn!("[flightd.planner] nice = {}: {e}", cfg.planner.nice);
+    }
     let node = ipc::node("planner-worker")?;
     let requests = ipc::request_subscriber(&node, &cli.instance)?;
     let results = ipc::result_publisher(&node, &cli.instance)?;
@@ -215,7 +221,13 @@ fn run(cli: Cli) -> Result<()> {
     // must not take a busy worker for a hung one (the planner's iterations are capped).
     let busy = Arc::new(AtomicBool::new(false));
     spawn_heartbeat(cli.instance.clone(), busy.clone())?;
-    tracing::info!(instance = cli.instance, track = cfg.track.name, "ready");
+    tracing::info!(
+        instance = cli.instance,
+        track = cfg.track.name,
+        nice = ipc::process::nice(),
+        cpus = ?ipc::process::cpus(),
+        "ready"
+    );
     // The recent plans, for replans of them (a replan names the plan it continues).
     let mut plans: Vec<(u64, planner_worker::flight::FlightPlan)> = Vec::new();
     // The newest plan from the track's start that succeeded: a fresh request that fails (a

@@ -15,7 +15,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+mod planner_load;
 mod watch;
+pub use planner_load::{LoadReport, PlannerLoad};
 use watch::{MassReplan, watch_flight};
 
 #[derive(clap::Args, Debug)]
@@ -93,6 +95,12 @@ pub struct SimArgs {
     /// The link's jitter [ms], at most the delay (overrides `--link`'s).
     #[arg(long)]
     pub link_jitter_ms: Option<f64>,
+    /// Keep a second planner worker (same binary and configuration: same niceness and
+    /// CPUs) planning cold stage-3 races back to back for the whole flight, on both cores:
+    /// the controller's tick under a worker planning in earnest (`flightd bench
+    /// planner-load` compares it with a flight beside an idle worker).
+    #[arg(long)]
+    pub planner_load: bool,
     /// Print nothing (the caller reads the report).
     #[arg(skip)]
     pub quiet: bool,
@@ -202,6 +210,8 @@ pub struct SitlReport {
     pub estimate: Option<serde_json::Value>,
     pub mean_estimate_err_m: Option<f64>,
     pub max_estimate_err_m: Option<f64>,
+    /// With `--planner-load`: what the second, loading worker planned during the flight.
+    pub planner_load: Option<LoadReport>,
 }
 
 #[derive(Clone, Debug, serde::Serialize)]
@@ -532,6 +542,18 @@ pub fn fly(args: &SimArgs) -> Result<SitlReport> {
         .spawn()
         .context("cannot start controller")?;
     let mut ctl = Guard(Some(ctl));
+    let load = if args.planner_load {
+        let margins = (args.plan.margin, args.plan.gate_clearance);
+        let log = dir.join("planner-load.log");
+        Some(planner_load::PlannerLoad::start(
+            &args.config,
+            &cfg,
+            margins,
+            &log,
+        )?)
+    } else {
+        None
+    };
     let rule = MassReplan {
         base: PlanRequest::new(
             1,
@@ -555,6 +577,7 @@ pub fn fly(args: &SimArgs) -> Result<SitlReport> {
         !args.json,
         &rule,
     )?;
+    let planner_load = load.map(|l| l.stop()).transpose()?;
     let ctl_out = ctl
         .0
         .take()
@@ -690,6 +713,7 @@ pub fn fly(args: &SimArgs) -> Result<SitlReport> {
             }),
         mean_estimate_err_m: estimate_err.map(|e| e.0),
         max_estimate_err_m: estimate_err.map(|e| e.1),
+        planner_load,
     };
     // The flight's record for the user: plan, ground truth, and the picture of both.
     let picture = write_flight_record(&args.out, &cfg.track, &traj, &dir.join("flight.csv"), {

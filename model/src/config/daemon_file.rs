@@ -71,6 +71,12 @@ pub struct PlannerSettings {
     pub stage3_time_limit_s: f64,
     /// ... in a perception plan, 0.1–600 s (default 60).
     pub perception_time_limit_s: f64,
+    /// The worker's niceness, 0–19: below the daemon and the simulator when the CPUs are
+    /// contended (the controller runs SCHED_FIFO, above them all) (default 10).
+    pub nice: i32,
+    /// The CPUs the worker (and its planning threads) may run on, e.g. `[0, 1, 2]` to keep
+    /// the controller's core free on a companion computer; empty: any (default `[]`).
+    pub cpus: Vec<usize>,
 }
 
 impl Default for PlannerSettings {
@@ -78,6 +84,8 @@ impl Default for PlannerSettings {
         PlannerSettings {
             stage3_time_limit_s: crate::spec::DEFAULT_FLIGHT_STAGE3_TIME_LIMIT_S,
             perception_time_limit_s: crate::spec::DEFAULT_PERCEPTION_TIME_LIMIT_S,
+            nice: 10,
+            cpus: Vec::new(),
         }
     }
 }
@@ -93,6 +101,9 @@ pub struct ControllerSettings {
     pub realtime: bool,
     /// SCHED_FIFO priority 1–99 (default 80).
     pub priority: u8,
+    /// The CPUs the controller may run on, e.g. `[3]` for a core of its own on a companion
+    /// computer (with the worker's `cpus` kept off it); empty: any (default `[]`).
+    pub cpus: Vec<usize>,
     /// Command sent to the flight controller: `rates` (body rates + collective thrust, for a
     /// current PX4) or `rotor_thrusts` (per motor, for flight controllers that accept it)
     /// (default `rates`).
@@ -186,6 +197,7 @@ impl Default for ControllerSettings {
             rate_hz: 100.0,
             realtime: true,
             priority: 80,
+            cpus: Vec::new(),
             command: CommandKind::Rates,
             state_source: StateSourceKind::Odometry,
             weights: TrackingWeights::default(),
@@ -486,8 +498,16 @@ pub(crate) fn parse(source: &Source) -> Result<DaemonConfig, ConfigError> {
         0.1,
         600.0,
     )?;
+    if !(0..=19).contains(&s.planner.nice) {
+        return Err(v.fail(
+            &p.key("nice"),
+            format!("must be between 0 and 19, got {}", s.planner.nice),
+        ));
+    }
+    v.cpu_list(&p.key("cpus"), &s.planner.cpus)?;
     let c = root.key("controller");
     v.in_range(&c.key("rate_hz"), s.controller.rate_hz, 10.0, 1000.0)?;
+    v.cpu_list(&c.key("cpus"), &s.controller.cpus)?;
     if !(1..=99).contains(&s.controller.priority) {
         return Err(v.fail(
             &c.key("priority"),

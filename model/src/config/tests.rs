@@ -507,3 +507,25 @@ fn tunnels_take_at_most_the_midpoints_that_plan() {
     let err = expect_error(&with(15), "track.gate[0].midpoints", "midpoints = 15");
     assert!(err.to_string().contains("at most 14"), "{err}");
 }
+
+#[test]
+fn the_worker_niceness_and_pinned_cpus_are_read_and_nonsense_is_named() {
+    let ConfigFile::Daemon(cfg) = parse_text(&shipped("flightd.toml")).unwrap() else {
+        panic!("flightd.toml is a daemon config");
+    };
+    assert_eq!(cfg.planner.nice, 10);
+    assert!(cfg.planner.cpus.is_empty() && cfg.controller.cpus.is_empty());
+    let pinned = shipped("flightd.toml").replace("nice = 10", "nice = 15\ncpus = [0, 1, 2]");
+    let ConfigFile::Daemon(cfg) = parse_text(&pinned).unwrap() else {
+        panic!("still a daemon config");
+    };
+    assert_eq!((cfg.planner.nice, cfg.planner.cpus), (15, vec![0, 1, 2]));
+    let text = shipped("flightd.toml").replace("nice = 10", "nice = 25");
+    let err = expect_error(&text, "flightd.planner.nice", "nice = 25");
+    assert!(err.to_string().contains("between 0 and 19"), "{err}");
+    let text = shipped("flightd.toml").replace("nice = 10", "cpus = [1, 1]");
+    let err = expect_error(&text, "flightd.planner.cpus", "cpus = [1, 1]");
+    assert!(err.to_string().contains("twice"), "{err}");
+    let text = shipped("flightd.toml").replace("priority = 80", "priority = 80\ncpus = [5000]");
+    expect_error(&text, "flightd.controller.cpus", "cpus = [5000]");
+}

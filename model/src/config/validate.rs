@@ -48,6 +48,21 @@ impl Validator<'_, '_> {
         }
     }
 
+    /// A list of CPU numbers for pinning a process: each at most once, each below 1024 (what
+    /// the affinity system call can name; whether the machine has it is the process's to
+    /// find out when it pins itself).
+    pub fn cpu_list(&self, path: &KeyPath, cpus: &[usize]) -> Result<(), ConfigError> {
+        for (i, &cpu) in cpus.iter().enumerate() {
+            if cpu >= 1024 {
+                return Err(self.fail(path, format!("CPU {cpu} is not a CPU number (0–1023)")));
+            }
+            if cpus[..i].contains(&cpu) {
+                return Err(self.fail(path, format!("CPU {cpu} is listed twice")));
+            }
+        }
+        Ok(())
+    }
+
     /// Within `[lo, hi]` (a physically plausible range: a value far outside it is a typo or
     /// a unit error, and would reach the optimisers as inf or NaN), `unit` for the message.
     pub fn plausible(
