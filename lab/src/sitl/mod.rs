@@ -793,8 +793,14 @@ pub fn fly(args: &SimArgs) -> Result<SitlReport> {
         }
     }
     if let Some(e) = &report.controller_error {
+        // A crash stops the simulator, which the controller sees as a lost link 3.5 s
+        // later: the crash, on the same line, says which came first.
+        let crash = report
+            .crash
+            .as_ref()
+            .map_or(String::new(), |c| format!("; the simulator saw a crash: {c}"));
         eprintln!(
-            "the controller stopped early: {e} (logs in {})",
+            "the controller stopped early: {e}{crash} (logs in {})",
             dir.display()
         );
     }
