@@ -511,14 +511,7 @@ impl MavlinkHal {
             let resend = Instant::now() + Duration::from_millis(250);
             while Instant::now() < resend.min(deadline) {
                 self.poll(Duration::from_millis(10))?;
-                if let Some(setpoint) = self.streaming
-                    && self
-                        .last_streamed
-                        .is_none_or(|t| t.elapsed() >= Duration::from_millis(10))
-                {
-                    self.last_streamed = Some(Instant::now());
-                    self.transmit_setpoint(&setpoint)?;
-                }
+                self.stream_if_due()?;
                 while let Some(i) = self.acks.iter().position(|a| a.command == command) {
                     let result = self.acks.remove(i).result;
                     if result == MavResult::MAV_RESULT_IN_PROGRESS {
@@ -544,6 +537,19 @@ impl MavlinkHal {
             "no COMMAND_ACK for {what} within {:.1} s",
             timeout.as_secs_f64()
         )))
+    }
+
+    /// The kept setpoint again, if one is kept and a period has passed since the last.
+    fn stream_if_due(&mut self) -> Result<(), HalError> {
+        if let Some(setpoint) = self.streaming
+            && self
+                .last_streamed
+                .is_none_or(|t| t.elapsed() >= Duration::from_millis(10))
+        {
+            self.last_streamed = Some(Instant::now());
+            self.transmit_setpoint(&setpoint)?;
+        }
+        Ok(())
     }
 
     pub fn arm(&mut self, arm: bool) -> Result<(), HalError> {
@@ -649,6 +655,18 @@ impl MavlinkHal {
                 asked_hz,
             });
         }
+        // In real time the setpoints go on while the switch and the arming wait for their
+        // answers: on a lossy link a command can take a few tries, and PX4 leaves offboard
+        // mode after COM_OF_LOSS_T (1 s) without setpoints (20% loss lost it before the
+        // arming). Not in lockstep (no TIMESYNC there), where each setpoint steps the world.
+        self.streaming = Some(*neutral).filter(|_| self.settings.timesync);
+        let engaged = self.engage_offboard(neutral);
+        self.streaming = None;
+        engaged
+    }
+
+    /// The switch to offboard, then arming once a heartbeat shows offboard.
+    fn engage_offboard(&mut self, neutral: &Command) -> Result<(), HalError> {
         self.set_mode(px4::MAIN_OFFBOARD, 0, "the switch to offboard mode")?;
         // Arm only once a heartbeat shows offboard (PX4 may ack first); the setpoints go on.
         let deadline = Instant::now() + Duration::from_secs(2);
@@ -658,6 +676,7 @@ impl MavlinkHal {
         let quiet = Instant::now() + Duration::from_millis(200);
         while self.mode != FcMode::Offboard && Instant::now() < quiet {
             self.poll(Duration::from_millis(10))?;
+            self.stream_if_due()?;
         }
         while self.mode != FcMode::Offboard {
             if Instant::now() > deadline {

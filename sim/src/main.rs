@@ -20,6 +20,8 @@ const PX4_SITL_OFFBOARD: &str = "udpin:0.0.0.0:14580,127.0.0.1:14540";
 /// PX4 SITL's ground-station link (`mavlink start -u 18570 -o 14550`).
 const PX4_SITL_GCS: &str = "udpin:0.0.0.0:18570,127.0.0.1:14550";
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 #[derive(Parser)]
 #[command(
@@ -158,6 +160,31 @@ fn settings(cli: &Cli) -> Result<SimSettings> {
     Ok(s)
 }
 
+/// Set by SIGTERM / SIGINT: the service loop ends and the summary is still written (a
+/// supervisor that stops the simulator, `flightd sim` after a flight that never landed,
+/// still gets its account of the flight).
+static STOP: std::sync::OnceLock<Arc<AtomicBool>> = std::sync::OnceLock::new();
+
+extern "C" fn on_stop_signal(_: libc::c_int) {
+    // An atomic store only: safe in a signal handler.
+    if let Some(stop) = STOP.get() {
+        stop.store(true, Ordering::Relaxed);
+    }
+}
+
+fn stop_on_signals() -> Arc<AtomicBool> {
+    let stop = STOP
+        .get_or_init(|| Arc::new(AtomicBool::new(false)))
+        .clone();
+    for signal in [libc::SIGTERM, libc::SIGINT] {
+        // SAFETY: the handler only stores to an atomic that lives for the whole process.
+        unsafe {
+            libc::signal(signal, on_stop_signal as *const () as libc::sighandler_t);
+        }
+    }
+    stop
+}
+
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -260,13 +287,14 @@ fn main() -> Result<()> {
     let mut links: Vec<&mut dyn transport::Transport> =
         transports.iter_mut().map(|t| t.as_mut() as _).collect();
     let mut dropped = 0u64;
+    let stop = stop_on_signals();
     let served = sim::serve::run_with_camera(
         &mut sim,
         &mut links,
         &sim::serve::ServeOptions {
             lockstep: cli.lockstep,
             duration: cli.duration,
-            stop: None,
+            stop: Some(stop.clone()),
             until_disarmed: cli.until_disarmed,
         },
         &mut |frame| {
@@ -294,6 +322,10 @@ fn main() -> Result<()> {
             "sim_time_s": sim.time(),
             "clock_slip_s": served.clock_slip_s,
             "clock_slips": served.clock_slips,
+            "stopped_by_signal": stop.load(Ordering::Relaxed),
+            // The truth of the landing: disarmed, on the ground, whole (a controller on a
+            // lossy link may miss the heartbeat that says so).
+            "landed": !sim.fc.armed() && sim.physics.on_ground() && sim.physics.crash().is_none(),
             "gates": sim.physics.gates_passed()
                 .map(|(name, t)| serde_json::json!({"gate": name, "t": t}))
                 .collect::<Vec<_>>(),

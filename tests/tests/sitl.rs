@@ -181,3 +181,36 @@ fn lockstep_flight_over_mavlink_is_deterministic() {
     let last = a[a.len() - 1];
     assert!(last[2] > 1.0, "it flew: {last:?}");
 }
+
+/// A simulator asked to stop (SIGTERM, as `flightd sim` asks one whose vehicle never lands)
+/// still writes its account of the flight before it exits.
+#[test]
+fn a_simulator_asked_to_stop_still_reports_the_flight() {
+    let port = free_udp_port();
+    let mut sim = tests::binary("sim", "sim");
+    let child = sim
+        .arg("--vehicle")
+        .arg(cfg("vehicles/rpg.toml"))
+        .arg("--track")
+        .arg(cfg("tracks/split_s.toml"))
+        .arg("--mavlink")
+        .arg(format!("udpin:127.0.0.1:{port}"))
+        .args(["--json", "--exit-with-parent"])
+        .env("RUST_LOG", "warn")
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("sim starts");
+    std::thread::sleep(Duration::from_millis(700));
+    // SAFETY: a signal to the child this test started.
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGTERM);
+    }
+    let started = Instant::now();
+    let out = child.wait_with_output().expect("sim exits");
+    assert!(started.elapsed() < Duration::from_secs(5));
+    assert!(out.status.success(), "{:?}", out.status);
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON summary");
+    assert_eq!(report["stopped_by_signal"], true, "{report}");
+    assert_eq!(report["gates_passed"], 0, "{report}");
+    assert!(report["sim_time_s"].as_f64().unwrap() > 0.3, "{report}");
+}

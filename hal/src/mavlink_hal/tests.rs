@@ -180,6 +180,10 @@ struct ScriptedPx4 {
     /// Heartbeats that still show the old mode after an accepted mode change (PX4 acks
     /// before its next heartbeat shows the new mode), and the mode to come.
     mode_lag: Arc<Mutex<(u32, u32)>>,
+    /// Arming commands still to be lost (a lossy link: no answer, so they are sent again).
+    arms_lost: Arc<Mutex<u32>>,
+    /// When each setpoint arrived.
+    setpoint_times: Arc<Mutex<Vec<std::time::Instant>>>,
 }
 
 impl ScriptedPx4 {
@@ -195,6 +199,8 @@ impl ScriptedPx4 {
                 px4::SUB_AUTO_LOITER,
             ))),
             mode_lag: Default::default(),
+            arms_lost: Default::default(),
+            setpoint_times: Default::default(),
         }
     }
 
@@ -216,7 +222,19 @@ impl Transport for ScriptedPx4 {
         let (mut stats, mut frames) = (wire::RxStats::default(), Vec::new());
         wire::decode(bytes, false, &mut stats, &mut frames);
         for f in frames {
+            if matches!(f.message, MavMessage::SET_ATTITUDE_TARGET(_)) {
+                self.setpoint_times
+                    .lock()
+                    .unwrap()
+                    .push(std::time::Instant::now());
+            }
             if let MavMessage::COMMAND_LONG(c) = &f.message {
+                let mut lost = self.arms_lost.lock().unwrap();
+                if c.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM && *lost > 0 {
+                    *lost -= 1;
+                    continue;
+                }
+                drop(lost);
                 if c.command == MavCmd::MAV_CMD_DO_SET_MODE {
                     let next = px4::custom_mode(c.param2 as u8, c.param3 as u8);
                     let mut lag = self.mode_lag.lock().unwrap();
@@ -351,6 +369,30 @@ fn leaving_offboard_mid_race_stops_the_race_and_no_mode_command_follows() {
         .unwrap();
     hal.poll(Duration::from_millis(30)).unwrap();
     assert_eq!(hal.link().taken_over, None);
+}
+
+/// PX4 leaves offboard mode after COM_OF_LOSS_T (1 s) without setpoints: an arming that
+/// takes a few tries on a lossy link must not stop the stream (at 20% loss it did, and
+/// PX4 armed in Hold).
+#[test]
+fn the_setpoints_go_on_while_a_lossy_link_loses_the_arming_commands() {
+    let fc = ScriptedPx4::new(200.0);
+    *fc.arms_lost.lock().unwrap() = 4;
+    let mut hal =
+        MavlinkHal::with_transport(Box::new(fc.clone()), HalSettings::default(), &vehicle());
+    hal.handshake(&neutral(), Duration::from_secs(2)).unwrap();
+    let arms = fc
+        .commands()
+        .iter()
+        .filter(|c| **c == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM)
+        .count();
+    // Four were lost on the way (not recorded), the fifth arrived and was answered.
+    assert_eq!((arms, *fc.arms_lost.lock().unwrap()), (1, 0));
+    let times = fc.setpoint_times.lock().unwrap();
+    let longest = times.windows(2).map(|w| w[1] - w[0]).max().unwrap();
+    // Over a second of retries (4 × 0.25 s): never a gap near COM_OF_LOSS_T.
+    assert!(longest < Duration::from_millis(100), "a {longest:?} gap");
+    assert!(times.last().unwrap().duration_since(times[0]) > Duration::from_secs(2));
 }
 
 #[test]

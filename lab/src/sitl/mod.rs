@@ -593,11 +593,18 @@ pub fn fly(args: &SimArgs) -> Result<SitlReport> {
         let last = log.lines().last().unwrap_or("").to_string();
         (serde_json::Value::Null, Some(last))
     };
-    // The simulator stops by itself once the vehicle is disarmed on the ground.
+    // The simulator stops by itself once the vehicle is disarmed on the ground (a vehicle
+    // armed on the ground and never flown: after PX4's COM_DISARM_PRFLT, 10 s). Past that it
+    // is asked to stop (it still reports how the flight ended), then killed.
     let mut child = sim.0.take().context("sim already gone")?;
-    let deadline = Instant::now() + Duration::from_secs(10);
+    let asked_at = Instant::now() + Duration::from_secs(12);
+    let mut asked = false;
     while child.try_wait()?.is_none() {
-        if Instant::now() > deadline {
+        if !asked && Instant::now() > asked_at {
+            request_stop(child.id());
+            asked = true;
+        }
+        if Instant::now() > asked_at + STOP_GRACE + Duration::from_secs(1) {
             let _ = child.kill();
             break;
         }
@@ -659,7 +666,12 @@ pub fn fly(args: &SimArgs) -> Result<SitlReport> {
         gates_total: u(&outcome, "gates_total"),
         crashed: outcome["crashed"].as_bool().unwrap_or(true),
         crash: outcome["crash"].as_str().map(String::from),
-        landed: controller["landed"].as_bool().unwrap_or(false),
+        // The simulator's truth (disarmed on the ground, whole); a controller on a lossy
+        // link may miss the heartbeat that shows the disarm.
+        landed: outcome["landed"]
+            .as_bool()
+            .or_else(|| controller["landed"].as_bool())
+            .unwrap_or(false),
         flown_time_s: flown_lap,
         planned_time_s: planned_lap,
         mean_err_m: mean_err,
@@ -795,10 +807,9 @@ pub fn fly(args: &SimArgs) -> Result<SitlReport> {
     if let Some(e) = &report.controller_error {
         // A crash stops the simulator, which the controller sees as a lost link 3.5 s
         // later: the crash, on the same line, says which came first.
-        let crash = report
-            .crash
-            .as_ref()
-            .map_or(String::new(), |c| format!("; the simulator saw a crash: {c}"));
+        let crash = report.crash.as_ref().map_or(String::new(), |c| {
+            format!("; the simulator saw a crash: {c}")
+        });
         eprintln!(
             "the controller stopped early: {e}{crash} (logs in {})",
             dir.display()
