@@ -15,6 +15,8 @@ pub mod process;
 pub mod services;
 
 pub use detections::*;
+/// Why a node's `wait` returned early (an interrupting signal, or a termination request).
+pub use iceoryx2::node::NodeWaitFailure;
 pub use instance::{InstanceError, InstanceLock};
 pub use messages::*;
 pub use services::*;

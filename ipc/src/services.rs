@@ -175,14 +175,29 @@ pub fn send_heartbeat(publisher: &HeartbeatPublisher, beat: Heartbeat) -> Result
     Ok(())
 }
 
-/// A node for this process, after removing what crashed processes left behind.
+/// A node for this process, after removing what crashed processes left behind. Its
+/// `wait` returns an error on SIGINT / SIGTERM (iceoryx2 handles them): the clean
+/// shutdown of the worker, the controller and the simulator.
 pub fn node(process: &str) -> Result<Node, IpcError> {
+    node_with(process, SignalHandlingMode::HandleTerminationRequests)
+}
+
+/// A node for a process that handles its signals itself (flightd: tokio). iceoryx2 then
+/// registers no handler of its own, which would take SIGTERM from the daemon's, and its
+/// `wait` reports only interruptions (`NodeWaitFailure::Interrupt`, e.g. a child's
+/// SIGCHLD), which the caller takes as an early wake-up.
+pub fn node_without_signal_handling(process: &str) -> Result<Node, IpcError> {
+    node_with(process, SignalHandlingMode::Disabled)
+}
+
+fn node_with(process: &str, signals: SignalHandlingMode) -> Result<Node, IpcError> {
     // iceoryx2 logs to the console; only its errors belong in a flight process's log
     // (IOX2_LOG_LEVEL overrides).
     set_log_level_from_env_or(LogLevel::Error);
     let name: NodeName = process.try_into().map_err(err("node name"))?;
     let node = NodeBuilder::new()
         .name(&name)
+        .signal_handling_mode(signals)
         .create::<ipc::Service>()
         .map_err(err("node"))?;
     // Stale ports and segments of dead nodes would otherwise count against the limits.

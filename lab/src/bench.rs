@@ -48,6 +48,14 @@ pub struct BenchPlanArgs {
     /// computation, nodes and iterations per lap count (medians of `--runs`).
     #[arg(long)]
     pub scaling: bool,
+    /// With `--stage full`: also solve each case's stage-3 problem (the same nodes, rows and
+    /// warm start) with a peer solver, `--runs` times: `ipopt` (CasADi + IPOPT with MUMPS,
+    /// `lab/peer/ipopt_stage3.py`; needs PyPI `casadi`).
+    #[arg(long)]
+    pub peer: Option<crate::bench_peer::Peer>,
+    /// Only these reference tracks, comma-separated (e.g. `cpc_19wp,multishape_7g`).
+    #[arg(long, value_delimiter = ',')]
+    pub only: Vec<String>,
 }
 
 /// Stage 3 from a fresh stage-2 plan with the default settings; `None` when stages 1-2
@@ -177,6 +185,8 @@ struct Row {
     peak_rate_frac: f64,
     #[serde(skip_serializing_if = "Option::is_none")]
     stage3: Option<Stage3Row>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    peer: Option<crate::bench_peer::PeerRow>,
 }
 
 /// What stage 3 did in the last run of a case.
@@ -220,8 +230,21 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
         ("split_s_seed", "rpg", Mode::Togt, Quality),
         ("multishape_7g", "cpc", Mode::Togt, Fast),
     ];
+    anyhow::ensure!(
+        args.peer.is_none() || args.stage == model::spec::Stage::Full,
+        "--peer compares stage 3: it needs --stage full"
+    );
+    for name in &args.only {
+        anyhow::ensure!(
+            cases.iter().any(|c| c.0 == name),
+            "--only: `{name}` is not a reference track of the bench"
+        );
+    }
     let mut rows = Vec::new();
     for (track, vehicle, mode, profile) in cases {
+        if !args.only.is_empty() && !args.only.iter().any(|o| o == track) {
+            continue;
+        }
         let v = config::load_vehicle(&root.join(format!("vehicles/{vehicle}.toml")))?;
         let t = config::load_track(&root.join(format!("tracks/{track}.toml")))?;
         let full = profile.settings();
@@ -231,8 +254,8 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
             check_tolerance: f64::INFINITY,
             ..PolySettings::default()
         };
-        let (mut times, mut base) = (Vec::new(), Vec::new());
-        let mut last = None;
+        let (mut times, mut base, mut third) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut last, mut last_poly) = (None, None);
         let three = args.stage == model::spec::Stage::Full;
         if three && profile == Fast {
             continue;
@@ -242,7 +265,7 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
                 // Baseline: stages 1-2 of this very run; then stage 3 from them.
                 let (r2, poly) = plan_and_report(&v, &t, mode, &full)?;
                 base.push(r2.compute_time_s);
-                let (r, _) = crate::plan::full_and_report(
+                let (r, plan) = crate::plan::full_and_report(
                     &v,
                     &t,
                     mode,
@@ -252,7 +275,9 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
                     None,
                 )?;
                 times.push(r.compute_time_s);
+                third.push(plan.compute_time);
                 last = Some(r);
+                last_poly = Some(poly);
             } else {
                 base.push(plan_and_report(&v, &t, mode, &stage1)?.0.compute_time_s);
                 let (r, _) = plan_and_report(&v, &t, mode, &full)?;
@@ -262,6 +287,20 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
         }
         let Some(r) = last else { continue };
         let (m, b) = (median(times), median(base));
+        // The peer solves the stage-3 problem of the last run (its stage-2 plan).
+        let peer = match (args.peer, &last_poly) {
+            (Some(crate::bench_peer::Peer::Ipopt), Some(poly)) => {
+                let problem =
+                    planner_worker::full::peer_problem(&v, &t, mode, poly, &Default::default())
+                        .map_err(|e| anyhow::anyhow!("the peer problem of {track}: {e}"))?;
+                Some(crate::bench_peer::solve(
+                    &problem,
+                    args.runs,
+                    (median(third), m),
+                )?)
+            }
+            _ => None,
+        };
         rows.push(Row {
             track: track.into(),
             vehicle: vehicle.into(),
@@ -281,6 +320,7 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
                 stage2_time_s: r.stage2_time_s.unwrap_or(f64::NAN),
                 fallback: r.fallback.clone(),
             }),
+            peer,
         });
     }
     if args.json {
@@ -320,8 +360,20 @@ pub fn run(args: &BenchPlanArgs) -> Result<()> {
                     s.stage2_time_s, s.status, s.iterations, s.nodes
                 )
             });
+            let peer = r.peer.as_ref().map_or(String::new(), |p| {
+                format!(
+                    "  peer {}: lap {:.3} s in {:.2} s ({} it, {}), {:.1}x our stage 3, {:.1}x our stages 1-3",
+                    p.solver,
+                    p.lap_s,
+                    p.solve_median_s,
+                    p.iterations.map_or("?".into(), |i| i.to_string()),
+                    p.status.as_deref().unwrap_or("?"),
+                    p.ratio_to_stage3,
+                    p.ratio_to_stages_1_3
+                )
+            });
             println!(
-                "{:<14} {:<4} {:<5} {:<8} {:>9.3} {:>11.3} {:>14.3} {:>7.2} {:>6.1}% {:>6.1}%{stage3}",
+                "{:<14} {:<4} {:<5} {:<8} {:>9.3} {:>11.3} {:>14.3} {:>7.2} {:>6.1}% {:>6.1}%{stage3}{peer}",
                 r.track,
                 r.vehicle,
                 r.mode,

@@ -7,6 +7,7 @@
 mod bench;
 mod bench_controller;
 mod bench_flood;
+mod bench_peer;
 mod bench_perception;
 mod bench_planner_load;
 mod bench_random;

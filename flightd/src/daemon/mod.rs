@@ -106,7 +106,7 @@ fn listen(
     let thread = std::thread::Builder::new()
         .name("heartbeats".into())
         .spawn(move || {
-            let setup = ipc::node("flightd-listener").and_then(|n| {
+            let setup = ipc::node_without_signal_handling("flightd-listener").and_then(|n| {
                 let beats = ipc::heartbeat_subscriber(&n, &instance)?;
                 let status = ipc::status_subscriber(&n, &instance)?;
                 let results = ipc::result_subscriber(&n, &instance)?;
@@ -124,7 +124,18 @@ fn listen(
             };
             // 5 ms: in lockstep the simulated world runs about 30 times faster than real
             // time, and a replan asked for from a status read late may miss its switch.
-            while !tx.is_closed() && node.wait(Duration::from_millis(5)).is_ok() {
+            // The daemon's signals are tokio's: the node registers no handler of its own.
+            // With iceoryx2's (its default), whichever of the two was installed last took
+            // SIGTERM; when it was iceoryx2's, SIGTERM ended this listener instead of the
+            // daemon, which then heard no heartbeat, restarted its worker every 5 s and never
+            // stopped (`flightd bench planner-load`, docs/results.md). A signal that only
+            // cuts the wait short is an early wake-up.
+            while !tx.is_closed()
+                && matches!(
+                    node.wait(Duration::from_millis(5)),
+                    Ok(()) | Err(ipc::NodeWaitFailure::Interrupt)
+                )
+            {
                 // Only the few bytes that matter leave the (megabyte) sample.
                 while let Ok(Some(r)) = results.receive() {
                     let outcome = if r.status == ipc::PLAN_OK {
@@ -309,4 +320,34 @@ fn spawn_controller(
     c.kill_on_drop(true)
         .spawn()
         .context("cannot start the controller")
+}
+
+#[cfg(test)]
+mod tests {
+    use std::time::Duration;
+
+    /// The handler SIGTERM would run now.
+    fn sigterm_handler() -> libc::sighandler_t {
+        // SAFETY: sigaction with a null new action only reads the current one into ours.
+        unsafe {
+            let mut old: libc::sigaction = std::mem::zeroed();
+            libc::sigaction(libc::SIGTERM, std::ptr::null(), &mut old);
+            old.sa_sigaction
+        }
+    }
+
+    /// The daemon stops on SIGTERM through tokio's handler; the shared-memory listener,
+    /// waiting on its node over and over, must not put iceoryx2's in its place.
+    #[test]
+    fn the_listener_leaves_sigterm_to_the_daemon() {
+        let before = sigterm_handler();
+        let instance = format!("test-signals-{}", std::process::id());
+        let (events, thread) = super::listen(instance).unwrap();
+        std::thread::sleep(Duration::from_millis(100));
+        assert_eq!(sigterm_handler(), before, "the listener took SIGTERM");
+        drop(super::Listener {
+            events,
+            thread: Some(thread),
+        });
+    }
 }

@@ -118,7 +118,7 @@ impl<'a> Supervision<'a> {
             ground_signing,
         )
         .with_context(|| format!("ground station link `{gs_address}`"))?;
-        let node = ipc::node("flightd")?;
+        let node = ipc::node_without_signal_handling("flightd")?;
         let requests = ipc::request_publisher(&node, &args.instance)?;
         let commands = ipc::command_publisher(&node, &args.instance)?;
         let worker = spawn_worker(args)?;

@@ -22,6 +22,7 @@ pub mod ipm;
 pub mod kkt;
 pub mod ldl;
 pub mod ocp;
+pub mod peer;
 pub mod race;
 pub mod settings;
 pub mod step;
@@ -30,7 +31,7 @@ pub mod verify;
 use crate::poly::planner::PolyPlan;
 pub use fallback::Stage3Fallback;
 use model::Vehicle;
-use model::dynamics::Dynamics;
+use model::dynamics::{Dynamics, Input, StateVector};
 use model::flatness::flat_to_state;
 use model::track::{Mode, Track};
 use model::trajectory::Trajectory;
@@ -159,38 +160,19 @@ pub fn gate_rows(vehicle: &Vehicle, track: &Track, mode: Mode) -> Result<Vec<Gat
     Ok(sets.iter().map(|s| GateRows::from_set(&s.set)).collect())
 }
 
-/// Run stage 3 from the stage-2 plan `poly` of `track`.
-pub fn plan_full(
-    vehicle: &Vehicle,
+/// The race of stage 3 from the stage-2 plan `poly`: its data, and the warm start
+/// `guess(t) = (x, ḟ)` from stage 2's flat outputs (with look-ahead headings when
+/// `settings.warm_start_heading` asks for them).
+#[allow(clippy::type_complexity)]
+fn race_setup<'a>(
+    vehicle: &'a Vehicle,
     track: &Track,
     mode: Mode,
-    poly: &PolyPlan,
+    poly: &'a PolyPlan,
     settings: &FullSettings,
-    costs: Vec<&dyn StageCost>,
-) -> Result<FullPlan, String> {
-    // The budget of this kind of plan: perception costs take their own.
-    let budget = IpmSettings {
-        time_limit: if costs.is_empty() {
-            settings.solver.time_limit
-        } else {
-            settings.perception_time_limit
-        },
-        ..settings.solver.clone()
-    };
-    budget.validate().map_err(|e| e.to_string())?;
-    let settings = &FullSettings {
-        solver: budget,
-        ..settings.clone()
-    };
-    let started = Instant::now();
+) -> Result<(RaceSpec, impl Fn(f64) -> (StateVector, Input) + 'a), String> {
     let stage2 = &poly.stage2;
-    let yaw = poly.yaw;
-    let t2 = stage2.duration();
-    let output_dt = if settings.output_dt > 0.0 {
-        settings.output_dt
-    } else {
-        0.01
-    };
+    let (yaw, t2) = (poly.yaw, stage2.duration());
     let step = 0.01;
     let headings = settings.warm_start_heading.map(|horizon| {
         look_ahead_headings(
@@ -201,7 +183,7 @@ pub fn plan_full(
             step,
         )
     });
-    let heading_at = |t: f64| -> [f64; 4] {
+    let heading_at = move |t: f64| -> [f64; 4] {
         let Some(h) = &headings else {
             return [yaw, 0.0, 0.0, 0.0];
         };
@@ -216,7 +198,7 @@ pub fn plan_full(
         let (t0, t1) = ((t - 0.05).max(0.0), (t + 0.05).min(t2));
         [at(t), (at(t1) - at(t0)) / (t1 - t0).max(1e-9), 0.0, 0.0]
     };
-    let guess = |t: f64| {
+    let guess = move |t: f64| {
         let mut flat = stage2.flat_output(t.clamp(0.0, t2), yaw);
         // The start (t = 0) is the track's, at rest with stage 2's yaw.
         if t > 0.0 {
@@ -247,6 +229,61 @@ pub fn plan_full(
             spec.gates.len()
         ));
     }
+    Ok((spec, guess))
+}
+
+/// The race stage 3 would solve from `poly`, as plain data for a peer solver
+/// ([`peer::PeerProblem`]): the same nodes, rows and warm start.
+pub fn peer_problem(
+    vehicle: &Vehicle,
+    track: &Track,
+    mode: Mode,
+    poly: &PolyPlan,
+    settings: &FullSettings,
+) -> Result<peer::PeerProblem, String> {
+    let (spec, guess) = race_setup(vehicle, track, mode, poly, settings)?;
+    let problem = RaceProblem::new(
+        Dynamics::new(vehicle.clone()),
+        spec,
+        settings.race.clone(),
+        guess,
+        Vec::new(),
+    );
+    Ok(peer::PeerProblem::of(&problem))
+}
+
+/// Run stage 3 from the stage-2 plan `poly` of `track`.
+pub fn plan_full(
+    vehicle: &Vehicle,
+    track: &Track,
+    mode: Mode,
+    poly: &PolyPlan,
+    settings: &FullSettings,
+    costs: Vec<&dyn StageCost>,
+) -> Result<FullPlan, String> {
+    // The budget of this kind of plan: perception costs take their own.
+    let budget = IpmSettings {
+        time_limit: if costs.is_empty() {
+            settings.solver.time_limit
+        } else {
+            settings.perception_time_limit
+        },
+        ..settings.solver.clone()
+    };
+    budget.validate().map_err(|e| e.to_string())?;
+    let settings = &FullSettings {
+        solver: budget,
+        ..settings.clone()
+    };
+    let started = Instant::now();
+    let stage2 = &poly.stage2;
+    let (yaw, t2) = (poly.yaw, stage2.duration());
+    let output_dt = if settings.output_dt > 0.0 {
+        settings.output_dt
+    } else {
+        0.01
+    };
+    let (spec, guess) = race_setup(vehicle, track, mode, poly, settings)?;
     // Perception costs trade lap time for seeing: only a time-only plan must beat stage 2.
     let costs_empty = costs.is_empty();
     let solve = |race: RaceSettings, solver: &IpmSettings, from: Option<&ipm::IpmResult>| {
@@ -254,7 +291,7 @@ pub fn plan_full(
             Dynamics::new(vehicle.clone()),
             spec.clone(),
             race,
-            guess,
+            &guess,
             costs.clone(),
         );
         if let Some(first) = from {

@@ -15,7 +15,7 @@ mod gates;
 mod hessian;
 mod layout;
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;
 
 pub use costs::{CostGradient, CostHessian, StageCost, Z_H, Z_LEN, Z_U};
 pub use gates::GateRows;
@@ -198,7 +198,7 @@ impl<'a> RaceProblem<'a> {
     }
 
     /// The height floor: the setting, or the start's or end's height if lower.
-    fn height_floor(&self) -> f64 {
+    pub fn height_floor(&self) -> f64 {
         self.settings
             .min_height
             .min(self.spec.start[idx::P + 2])

@@ -3,7 +3,7 @@ use model::state::State;
 use nalgebra::Vector4;
 
 /// A hover start, a planar square gate, a waypoint ball and the end, 12 nodes.
-fn small_problem(costs: Vec<&dyn StageCost>) -> RaceProblem<'_> {
+pub(crate) fn small_problem(costs: Vec<&dyn StageCost>) -> RaceProblem<'_> {
     let path =
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/vehicles/rpg.toml");
     let vehicle = model::config::load_vehicle(&path).unwrap();
