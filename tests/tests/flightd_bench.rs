@@ -28,3 +28,40 @@ fn bench_controller_reports_ticks_and_zero_allocations() {
         "{v}"
     );
 }
+
+/// `flightd bench plan --stage full --peer ipopt`: the peer baseline solves the very race of
+/// our stage 3 (multishape_7g, the smallest) and lands on the same lap; the ratio is a
+/// benchmark's (docs/results.md), not asserted here.
+#[test]
+fn the_ipopt_peer_solves_the_same_stage_3_race_to_the_same_lap() {
+    let mut probe = std::process::Command::new("python3");
+    probe.args(["-c", "import casadi"]);
+    if tests::client_missing("CasADi", probe, "pip install casadi") {
+        return;
+    }
+    let args = [
+        "bench",
+        "plan",
+        "--stage",
+        "full",
+        "--runs",
+        "1",
+        "--only",
+        "multishape_7g",
+        "--peer",
+        "ipopt",
+        "--json",
+    ];
+    let rows = tests::flightd_json(&args.map(std::ffi::OsStr::new));
+    let row = &rows[0];
+    let peer = &row["peer"];
+    assert_eq!(row["track"], "multishape_7g", "{row}");
+    assert_eq!(peer["solved"], true, "{row}");
+    let (ours, theirs) = (
+        row["total_time_s"].as_f64().unwrap(),
+        peer["lap_s"].as_f64().unwrap(),
+    );
+    // The same problem from the same start: the same local optimum, to the tolerances.
+    assert!((ours - theirs).abs() < 0.01 * ours, "{row}");
+    assert!(peer["ratio_to_stage3"].as_f64().unwrap() > 0.0, "{row}");
+}
