@@ -200,6 +200,11 @@ struct Stage3Row {
     fallback: Option<String>,
 }
 
+/// The median of the finite values (NaN when there are none): a failed flight has none.
+pub(crate) fn finite_median(v: Vec<f64>) -> f64 {
+    median(v.into_iter().filter(|x| x.is_finite()).collect())
+}
+
 /// The median (the upper one of an even count); NaN of nothing.
 pub(crate) fn median(mut v: Vec<f64>) -> f64 {
     if v.is_empty() {

@@ -4,6 +4,7 @@
 //! (`flood.rs`'s mix): the controller's tick p99 of the two, the telemetry the ground
 //! station still receives, and the router's once-a-second flood reports.
 
+use crate::bench::finite_median as median;
 use crate::daemon_session::{FlightOutcome, Session, SessionOptions};
 use crate::flood::{Flood, FloodCounts};
 use anyhow::{Context, Result, bail};
@@ -64,12 +65,7 @@ struct FloodBench {
 /// A flight's figures; a flight whose controller wrote no summary (it failed) has no tick
 /// figures (NaN) and counts as failed.
 fn figures(o: &FlightOutcome) -> FlightFigures {
-    let tick = |key: &str| {
-        o.summary
-            .as_ref()
-            .and_then(|s| s[key].as_f64())
-            .unwrap_or(f64::NAN)
-    };
+    let tick = |key: &str| o.summary_figure(key);
     FlightFigures {
         passed: o.passed() && o.summary.is_some(),
         gates_passed: o.gates_passed,
@@ -77,11 +73,6 @@ fn figures(o: &FlightOutcome) -> FlightFigures {
         tick_median_ms: tick("tick_compute_median_ms"),
         telemetry_per_s: o.telemetry_frames as f64 / o.race_s.max(1e-9),
     }
-}
-
-/// The median of the finite values (NaN when there are none): a failed flight has none.
-fn median(v: Vec<f64>) -> f64 {
-    crate::bench::median(v.into_iter().filter(|x| x.is_finite()).collect())
 }
 
 pub fn run(args: &BenchFloodArgs) -> Result<()> {
@@ -124,19 +115,9 @@ pub fn run(args: &BenchFloodArgs) -> Result<()> {
                 pair.1.gates_passed
             );
         }
-        let (dir, clean) = (session.dir.clone(), pair.0.passed && pair.1.passed);
+        let clean = pair.0.passed && pair.1.passed;
         flights.push(pair);
-        session.stop()?;
-        // A failed flight keeps its logs for the post-mortem.
-        if clean {
-            let _ = std::fs::remove_dir_all(dir);
-        } else {
-            eprintln!(
-                "run {}: a flight failed; logs in {}",
-                run + 1,
-                dir.display()
-            );
-        }
+        session.finish_run(run, clean)?;
     }
     let bench = FloodBench {
         runs: args.runs,

@@ -5,6 +5,7 @@
 //! back for the whole flight. The target (issue 24): the loaded tick p99 at most 10% above
 //! the baseline's, same run.
 
+use crate::bench::finite_median as median;
 use crate::daemon_session::{FlightOutcome, Session, SessionOptions};
 use crate::sitl::LoadReport;
 use anyhow::{Context, Result, bail};
@@ -58,12 +59,7 @@ struct PlannerLoadBench {
 }
 
 fn figures(o: &FlightOutcome) -> FlightFigures {
-    let tick = |key: &str| {
-        o.summary
-            .as_ref()
-            .and_then(|s| s[key].as_f64())
-            .unwrap_or(f64::NAN)
-    };
+    let tick = |key: &str| o.summary_figure(key);
     FlightFigures {
         passed: o.passed() && o.summary.is_some(),
         gates_passed: o.gates_passed,
@@ -72,11 +68,6 @@ fn figures(o: &FlightOutcome) -> FlightFigures {
         tick_max_ms: tick("tick_compute_max_ms"),
         deadline_misses: tick("deadline_misses"),
     }
-}
-
-/// The median of the finite values (NaN when there are none): a failed flight has none.
-fn median(v: Vec<f64>) -> f64 {
-    crate::bench::median(v.into_iter().filter(|x| x.is_finite()).collect())
 }
 
 pub fn run(args: &BenchPlannerLoadArgs) -> Result<()> {
@@ -121,18 +112,9 @@ pub fn run(args: &BenchPlannerLoadArgs) -> Result<()> {
                 pair.1.gates_passed
             );
         }
-        let (dir, clean) = (session.dir.clone(), pair.0.passed && pair.1.passed);
+        let clean = pair.0.passed && pair.1.passed;
         flights.push(pair);
-        session.stop()?;
-        if clean {
-            let _ = std::fs::remove_dir_all(dir);
-        } else {
-            eprintln!(
-                "run {}: a flight failed; logs in {}",
-                run + 1,
-                dir.display()
-            );
-        }
+        session.finish_run(run, clean)?;
     }
     let bench = PlannerLoadBench {
         runs: args.runs,

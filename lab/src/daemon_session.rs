@@ -54,6 +54,15 @@ pub struct FlightOutcome {
 }
 
 impl FlightOutcome {
+    /// A figure of the controller's summary (`tick_compute_p99_ms`, ...); NaN when the
+    /// controller wrote none (it failed) or the summary lacks it.
+    pub fn summary_figure(&self, key: &str) -> f64 {
+        self.summary
+            .as_ref()
+            .and_then(|s| s[key].as_f64())
+            .unwrap_or(f64::NAN)
+    }
+
     /// Every gate, no crash, landed.
     pub fn passed(&self) -> bool {
         self.landed
@@ -432,6 +441,24 @@ impl Session {
     }
 
     /// Stop flightd as systemd does (SIGTERM, then SIGKILL after the grace period).
+    /// Stop the daemon after run `run` (from 0) of a benchmark: a run whose flights were
+    /// all `clean` leaves nothing behind, a failed one keeps its logs for the post-mortem
+    /// and says where.
+    pub fn finish_run(self, run: usize, clean: bool) -> Result<()> {
+        let dir = self.dir.clone();
+        self.stop()?;
+        if clean {
+            let _ = std::fs::remove_dir_all(dir);
+        } else {
+            eprintln!(
+                "run {}: a flight failed; logs in {}",
+                run + 1,
+                dir.display()
+            );
+        }
+        Ok(())
+    }
+
     pub fn stop(mut self) -> Result<std::process::ExitStatus> {
         let mut daemon = self.daemon.0.take().context("flightd gone")?;
         flightd::children::request_stop(daemon.id());
