@@ -75,6 +75,14 @@ pub fn cpus() -> Vec<usize> {
         .collect()
 }
 
+/// The process's peak resident memory so far [kB] (`VmHWM` of /proc/self/status), if the
+/// system reports it.
+pub fn peak_resident_kb() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -107,5 +115,21 @@ mod tests {
         })
         .join()
         .unwrap();
+    }
+
+    #[test]
+    fn the_peak_resident_memory_grows_with_what_was_touched() {
+        // From what is resident now (the mark may stand higher, from earlier tests).
+        let status = std::fs::read_to_string("/proc/self/status").unwrap();
+        let rss = status.lines().find(|l| l.starts_with("VmRSS:")).unwrap();
+        let before: u64 = rss.split_whitespace().nth(1).unwrap().parse().unwrap();
+        // 64 MB written page by page: the high-water mark must reach most of it above.
+        let mut block = vec![0u8; 64 << 20];
+        for i in (0..block.len()).step_by(4096) {
+            block[i] = 1;
+        }
+        std::hint::black_box(&block);
+        let after = peak_resident_kb().unwrap();
+        assert!(after >= before + 48 * 1024, "{before} kB -> {after} kB");
     }
 }

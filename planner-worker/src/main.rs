@@ -278,6 +278,11 @@ fn run(cli: Cli) -> Result<()> {
                         total_time = plan.total_time,
                         compute_time = plan.compute_time,
                         switch_at = continues.map(|c| c.1),
+                        // The process's high-water mark so far: what a companion computer
+                        // must keep free for the worker (it is locked in memory there).
+                        peak_resident_mb =
+                            ipc::process::peak_resident_kb()
+                                .map(|kb| (kb as f64 / 1024.0 * 10.0).round() / 10.0),
                         "plan ready"
                     );
                     ipc::send_result(
