@@ -75,11 +75,18 @@ pub fn cpus() -> Vec<usize> {
         .collect()
 }
 
-/// The process's peak resident memory so far [kB] (`VmHWM` of /proc/self/status), if the
-/// system reports it.
+/// The process's peak resident memory so far [kB] (`VmHWM`), if the system reports it.
 pub fn peak_resident_kb() -> Option<u64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    status_kb("self", "VmHWM")
+}
+
+/// A memory figure [kB] of /proc/`pid`/status (`pid`: a number or `self`), e.g. `VmRSS`.
+pub fn status_kb(pid: &str, field: &str) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let line = status.lines().find(|l| {
+        l.strip_prefix(field)
+            .is_some_and(|rest| rest.starts_with(':'))
+    })?;
     line.split_whitespace().nth(1)?.parse().ok()
 }
 
@@ -120,9 +127,7 @@ mod tests {
     #[test]
     fn the_peak_resident_memory_grows_with_what_was_touched() {
         // From what is resident now (the mark may stand higher, from earlier tests).
-        let status = std::fs::read_to_string("/proc/self/status").unwrap();
-        let rss = status.lines().find(|l| l.starts_with("VmRSS:")).unwrap();
-        let before: u64 = rss.split_whitespace().nth(1).unwrap().parse().unwrap();
+        let before = status_kb("self", "VmRSS").unwrap();
         // 64 MB written page by page: the high-water mark must reach most of it above.
         let mut block = vec![0u8; 64 << 20];
         for i in (0..block.len()).step_by(4096) {

@@ -524,14 +524,7 @@ pub fn children_of(parent: u32) -> Vec<(u32, String)> {
 
 /// A process's resident memory [kB] and open file descriptors, from /proc.
 pub fn footprint(pid: u32) -> Option<(u64, u64)> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let rss = status
-        .lines()
-        .find(|l| l.starts_with("VmRSS:"))?
-        .split_whitespace()
-        .nth(1)?
-        .parse()
-        .ok()?;
+    let rss = ipc::process::status_kb(&pid.to_string(), "VmRSS")?;
     let fds = std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?.count() as u64;
     Some((rss, fds))
 }
