@@ -232,6 +232,7 @@ fn run(cli: Cli) -> Result<()> {
             },
             // In lockstep the simulator's clock runs only as setpoints come.
             timesync: !cli.lockstep,
+            lockstep: cli.lockstep,
             ..HalSettings::default()
         },
         &vehicle,

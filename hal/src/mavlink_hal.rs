@@ -41,6 +41,10 @@ pub struct HalSettings {
     /// Measure the flight controller's clock by TIMESYNC (5 Hz) and age states by their time
     /// stamps. Off in lockstep, where the simulator's clock runs only as setpoints arrive.
     pub timesync: bool,
+    /// The flight controller is a lockstep simulator, whose world steps once per setpoint:
+    /// no setpoint goes out but the caller's (none streamed while a command waits for its
+    /// answer), so a flight does not depend on how the host's threads were timed.
+    pub lockstep: bool,
 }
 
 impl Default for HalSettings {
@@ -56,6 +60,7 @@ impl Default for HalSettings {
             min_state_rate_hz: 0.0,
             imu_rate_hz: 0.0,
             timesync: true,
+            lockstep: false,
         }
     }
 }
@@ -658,8 +663,8 @@ impl MavlinkHal {
         // In real time the setpoints go on while the switch and the arming wait for their
         // answers: on a lossy link a command can take a few tries, and PX4 leaves offboard
         // mode after COM_OF_LOSS_T (1 s) without setpoints (20% loss lost it before the
-        // arming). Not in lockstep (no TIMESYNC there), where each setpoint steps the world.
-        self.streaming = Some(*neutral).filter(|_| self.settings.timesync);
+        // arming). Not in lockstep, where each setpoint steps the world.
+        self.streaming = Some(*neutral).filter(|_| !self.settings.lockstep);
         let engaged = self.engage_offboard(neutral);
         self.streaming = None;
         engaged
@@ -740,8 +745,8 @@ impl FlightController for MavlinkHal {
         // Until the flight controller takes the landing over, it flies the last setpoint:
         // keep sending it while the switch is asked for (on a lossy link that may take a few
         // tries, and a stream that stops holds a setpoint meant for one period). Not in
-        // lockstep (no TIMESYNC there), where each setpoint steps the simulated world.
-        self.streaming = self.last_setpoint.filter(|_| self.settings.timesync);
+        // lockstep, where each setpoint steps the simulated world.
+        self.streaming = self.last_setpoint.filter(|_| !self.settings.lockstep);
         let switched = self.set_mode(px4::MAIN_AUTO, px4::SUB_AUTO_LAND, "the switch to landing");
         self.streaming = None;
         switched

@@ -137,7 +137,12 @@ fn lockstep_run(seconds: f64) -> (Vec<[f64; 3]>, f64) {
     let vehicle = config::load_vehicle(&cfg("vehicles/rpg.toml")).unwrap();
     let mut hal = MavlinkHal::open(
         &format!("udpout:127.0.0.1:{port}"),
-        HalSettings::default(),
+        // As the controller opens a lockstep simulator: no stream of its own, no TIMESYNC.
+        HalSettings {
+            lockstep: true,
+            timesync: false,
+            ..HalSettings::default()
+        },
         &vehicle,
     )
     .unwrap();

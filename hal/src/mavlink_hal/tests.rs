@@ -395,6 +395,24 @@ fn the_setpoints_go_on_while_a_lossy_link_loses_the_arming_commands() {
     assert!(times.last().unwrap().duration_since(times[0]) > Duration::from_secs(2));
 }
 
+/// A lockstep simulator steps its world once per setpoint: however long the arming takes,
+/// only the handshake's fixed 50 setpoints go out, so the flight does not depend on timing
+/// (a stream during the arming made two lockstep runs differ on a loaded CI machine).
+#[test]
+fn a_lockstep_handshake_sends_a_fixed_number_of_setpoints_however_long_the_arming_takes() {
+    let fc = ScriptedPx4::new(200.0);
+    *fc.arms_lost.lock().unwrap() = 2;
+    let settings = HalSettings {
+        lockstep: true,
+        timesync: false,
+        ..HalSettings::default()
+    };
+    let mut hal = MavlinkHal::with_transport(Box::new(fc.clone()), settings, &vehicle());
+    hal.handshake(&neutral(), Duration::from_secs(2)).unwrap();
+    assert_eq!(*fc.arms_lost.lock().unwrap(), 0, "the arming was retried");
+    assert_eq!(fc.setpoint_times.lock().unwrap().len(), 50);
+}
+
 #[test]
 fn acks_are_matched_by_command_and_by_who_answers() {
     let mem = Memory::default();
