@@ -146,6 +146,7 @@ pub fn run(args: &FlyArgs) -> Result<()> {
         gate_clearance: args.plan.gate_clearance,
         stage3_time_limit_s: daemon.planner.stage3_time_limit_s,
         perception_time_limit_s: daemon.planner.perception_time_limit_s,
+        replan_time_limit_s: daemon.planner.replan_time_limit_s,
         ..FlightPlanSettings::default()
     };
     let spec = PlanSpec {

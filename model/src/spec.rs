@@ -130,9 +130,14 @@ pub const DEFAULT_FLIGHT_STAGE3_TIME_LIMIT_S: f64 = 30.0;
 /// ... and in a perception plan [s] (they took 2.7-10.9 s on split_s, and up to 3.5x the
 /// time-only plan of the same track).
 pub const DEFAULT_PERCEPTION_TIME_LIMIT_S: f64 = 60.0;
+/// A flight's default budget of a full-model (warm stage-3) replan in flight [s]: the
+/// issue-24 bound on its slowest replan; the daemon's replan switches 1.2 s ahead, and the
+/// stage-2 replan planned beside it is flown past it.
+pub const DEFAULT_REPLAN_TIME_LIMIT_S: f64 = 0.6;
 
 /// How far the planner goes for a time-only race flown from the track's start (perception
-/// objectives always plan with stage 3; replans in flight always with stage 2).
+/// objectives always plan with stage 3; a replan in flight of a time-only stage-3 plan is
+/// warm stage 3 with stage 2 as its fallback, of any other plan stage 2).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Stage {
     /// Stages 1–2, the polynomial planner: seconds, on the vehicle's limits less the margin

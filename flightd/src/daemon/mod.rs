@@ -49,7 +49,8 @@ pub struct RunArgs {
     #[arg(long)]
     pub perception: Option<model::spec::Objectives>,
     /// `full` or `poly` (overrides `flightd.stage`): how far the planner goes for a race
-    /// from the track's start (replans in flight are always stage 2).
+    /// from the track's start (a replan in flight of a time-only stage-3 plan is warm stage
+    /// 3 with stage 2 beside it; of any other plan, stage 2).
     #[arg(long)]
     pub stage: Option<model::spec::Stage>,
     /// Keep each flight's figures (the controller's summary: ticks, compute time, errors)

@@ -32,7 +32,8 @@ pub(super) struct Section {
     perception: String,
     /// A time-only flight plan's planner: `full` (stage 3 on the full model; stage 2, with a
     /// warning in the worker's log, when it does not converge to a verified, faster plan in
-    /// time) or `poly` (stages 1–2); replans in flight are always stage 2, and a stage-3
+    /// time) or `poly` (stages 1–2); a replan in flight of a `full` plan is warm stage 3
+    /// (`[flightd.planner] replan_time_limit_s`), of a perception plan stage 2; a stage-3
     /// plan leaves the controller only the margin (results.md, *Plan stage of a flight*)
     /// (default `full`).
     #[serde(default = "default_stage")]
@@ -71,6 +72,11 @@ pub struct PlannerSettings {
     pub stage3_time_limit_s: f64,
     /// ... in a perception plan, 0.1–600 s (default 60).
     pub perception_time_limit_s: f64,
+    /// A replan in flight of a time-only stage-3 plan is solved on the full model, warm from
+    /// the flown plan's solution, within this budget, 0.05–10 s; past it, or when it fails a
+    /// check, the stage-2 replan planned beside it is flown. Keep it below
+    /// `[flightd.supervisor] replan_switch_ahead_s` (default 0.6).
+    pub replan_time_limit_s: f64,
     /// The worker's niceness, 0–19: below the daemon and the simulator when the CPUs are
     /// contended (the controller runs SCHED_FIFO, above them all) (default 10).
     pub nice: i32,
@@ -84,6 +90,7 @@ impl Default for PlannerSettings {
         PlannerSettings {
             stage3_time_limit_s: crate::spec::DEFAULT_FLIGHT_STAGE3_TIME_LIMIT_S,
             perception_time_limit_s: crate::spec::DEFAULT_PERCEPTION_TIME_LIMIT_S,
+            replan_time_limit_s: crate::spec::DEFAULT_REPLAN_TIME_LIMIT_S,
             nice: 10,
             cpus: Vec::new(),
         }
@@ -295,8 +302,9 @@ pub struct SupervisorSettings {
     /// ... for this long [s] (default 0.3).
     pub replan_error_duration_s: f64,
     /// A replanned trajectory takes over this far ahead [s]; a replan that reaches the
-    /// controller more than 50 ms past it is refused, a stage-2 replan of a stage-3 plan
-    /// took up to 0.85 s here, and with 0.5 s the real-time replan test failed (default 1.2).
+    /// controller more than 50 ms past it is refused. A full-model replan takes at most
+    /// `[flightd.planner] replan_time_limit_s`; a stage-2 replan of a stage-3 plan took up to
+    /// 0.85 s here, and with 0.5 s the real-time replan test failed (default 1.2).
     pub replan_switch_ahead_s: f64,
     /// Replan the rest of the race for the measured mass once the controller's estimate
     /// exceeds the configured mass by more than this fraction: three quarters of the
@@ -497,6 +505,12 @@ pub(crate) fn parse(source: &Source) -> Result<DaemonConfig, ConfigError> {
         s.planner.perception_time_limit_s,
         0.1,
         600.0,
+    )?;
+    v.in_range(
+        &p.key("replan_time_limit_s"),
+        s.planner.replan_time_limit_s,
+        0.05,
+        10.0,
     )?;
     if !(0..=19).contains(&s.planner.nice) {
         return Err(v.fail(

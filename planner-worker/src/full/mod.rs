@@ -24,6 +24,7 @@ pub mod ldl;
 pub mod ocp;
 pub mod peer;
 pub mod race;
+pub mod replan;
 pub mod settings;
 pub mod step;
 pub mod verify;
@@ -36,6 +37,7 @@ use model::flatness::flat_to_state;
 use model::track::{Mode, Track};
 use model::trajectory::Trajectory;
 use race::{GateRows, RaceProblem, RaceSettings, RaceSpec, StageCost};
+pub use replan::{ReplanSeed, Stage3Solution, WarmReplan, replan_warm};
 pub use settings::{IpmSettings, SolverStatus};
 use std::time::Instant;
 pub use verify::Verification;
@@ -127,6 +129,9 @@ pub struct FullPlan {
     /// The body-rate margin of the solve that was checked: `RaceSettings::rate_margin`, or
     /// wider after a retry.
     pub rate_margin: f64,
+    /// The solve behind `trajectory` when it is a time-only stage-3 plan (what a warm
+    /// replan in flight starts from); `None` on a fallback or with perception costs.
+    pub solution: Option<std::sync::Arc<Stage3Solution>>,
 }
 
 /// Stage 3's fixed initial state: the warm start's at t = 0 with its rotor thrusts within
@@ -150,6 +155,24 @@ fn start_state(
         x[idx::F + i] = x[idx::F + i].clamp(vehicle.thrust_min, vehicle.thrust_max);
     }
     x
+}
+
+/// The state and rotor thrust rates of a flat output (at rest in hover at its position
+/// where the flat map has no answer): a stage-3 warm start.
+pub fn state_of_flat(
+    vehicle: &Vehicle,
+    flat: &model::flatness::FlatOutput,
+) -> (StateVector, Input) {
+    match flat_to_state(vehicle, flat) {
+        Ok(s) => (s.state.to_vector(), s.thrust_rates),
+        Err(_) => {
+            let hover = vehicle.hover_thrusts().unwrap_or_default();
+            (
+                model::state::State::at_rest(flat.p, hover).to_vector(),
+                Default::default(),
+            )
+        }
+    }
 }
 
 /// The rows of the traversal sets in stage 2's order.
@@ -204,16 +227,7 @@ fn race_setup<'a>(
         if t > 0.0 {
             flat.yaw = heading_at(t.min(t2));
         }
-        match flat_to_state(vehicle, &flat) {
-            Ok(s) => (s.state.to_vector(), s.thrust_rates),
-            Err(_) => {
-                let hover = vehicle.hover_thrusts().unwrap_or_default();
-                (
-                    model::state::State::at_rest(flat.p, hover).to_vector(),
-                    Default::default(),
-                )
-            }
-        }
+        state_of_flat(vehicle, &flat)
     };
     let spec = RaceSpec {
         start: start_state(vehicle, guess(0.0).0),
@@ -299,10 +313,17 @@ pub fn plan_full(
         }
         let result = ipm::solve_from(&problem, solver, from.map(|r| &r.duals));
         let (trajectory, verification) = verify::reintegrate(&problem, &result.y, output_dt);
-        (result, trajectory, verification, problem.intervals())
+        let solution = costs_empty.then(|| Stage3Solution::of(&problem, &result));
+        (
+            result,
+            trajectory,
+            verification,
+            problem.intervals(),
+            solution,
+        )
     };
     let mut race = settings.race.clone();
-    let (mut result, mut trajectory, mut verification, nodes) =
+    let (mut result, mut trajectory, mut verification, nodes, mut solution) =
         solve(race.clone(), &settings.solver, None);
     let mut iterations = result.iterations;
     // The rates are bounded at the nodes and half-way between them; where they overshoot
@@ -338,7 +359,7 @@ pub fn plan_full(
         };
         let again = solve(race.clone(), &solver, Some(&result));
         iterations += again.0.iterations;
-        (result, trajectory, verification, _) = again;
+        (result, trajectory, verification, _, solution) = again;
     }
     let total = trajectory.segment_durations.iter().sum::<f64>();
     let fallback = if !solved(&result) {
@@ -366,9 +387,9 @@ pub fn plan_full(
         (fallback, _) => fallback,
     };
     let compute_time = started.elapsed().as_secs_f64();
-    let (trajectory, flown) = match &fallback {
-        None => (trajectory, total),
-        Some(_) => (stage2.sample(vehicle, yaw, output_dt), t2),
+    let (trajectory, flown, solution) = match &fallback {
+        None => (trajectory, total, solution.map(std::sync::Arc::new)),
+        Some(_) => (stage2.sample(vehicle, yaw, output_dt), t2, None),
     };
     Ok(FullPlan {
         trajectory,
@@ -382,6 +403,7 @@ pub fn plan_full(
         compute_time,
         verification,
         fallback,
+        solution,
     })
 }
 

@@ -110,7 +110,7 @@ pub struct RaceProblem<'a> {
 }
 
 impl<'a> RaceProblem<'a> {
-    /// Lay out the nodes and take the warm start from `guess(t) = (x, ḟ)`.
+    /// Lay out the nodes ([`node_layout`]) and take the warm start from `guess(t) = (x, ḟ)`.
     pub fn new(
         dynamics: Dynamics,
         spec: RaceSpec,
@@ -118,7 +118,27 @@ impl<'a> RaceProblem<'a> {
         guess: impl Fn(f64) -> (StateVector, Input),
         costs: Vec<&'a dyn StageCost>,
     ) -> RaceProblem<'a> {
-        let (nodes, h_ref) = node_layout(&spec.segment_durations, settings.dt);
+        let (nodes, _) = node_layout(&spec.segment_durations, settings.dt);
+        RaceProblem::with_nodes(dynamics, spec, settings, nodes, guess, costs)
+    }
+
+    /// As [`RaceProblem::new`] with `nodes` per segment (at least one each; a replan keeps
+    /// the flown plan's), the nominal step of each segment its duration over its nodes.
+    pub fn with_nodes(
+        dynamics: Dynamics,
+        spec: RaceSpec,
+        settings: RaceSettings,
+        nodes: Vec<usize>,
+        guess: impl Fn(f64) -> (StateVector, Input),
+        costs: Vec<&'a dyn StageCost>,
+    ) -> RaceProblem<'a> {
+        let nodes: Vec<usize> = nodes.into_iter().map(|n| n.max(1)).collect();
+        let h_ref = spec
+            .segment_durations
+            .iter()
+            .zip(&nodes)
+            .map(|(t, n)| t / *n as f64)
+            .collect();
         let total: usize = nodes.iter().sum();
         let mut segment_of = Vec::with_capacity(total);
         let mut gate_at = vec![None; total + 1];

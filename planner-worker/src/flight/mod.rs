@@ -13,6 +13,10 @@ use model::spec::{Objectives, Stage};
 use model::track::TrackState;
 use model::track::{Mode, Track};
 use model::trajectory::Trajectory;
+use std::sync::Arc;
+
+mod full_replan;
+pub use full_replan::{Stage3Replan, replan_stage3};
 
 pub use model::spec::{
     DEFAULT_FLIGHT_STAGE3_TIME_LIMIT_S, DEFAULT_GATE_CLEARANCE, DEFAULT_MARGIN,
@@ -52,6 +56,10 @@ pub struct FlightPlanSettings {
     /// and in a perception plan (default 60 s) [s]; past it the stage-2 plan is flown.
     pub stage3_time_limit_s: f64,
     pub perception_time_limit_s: f64,
+    /// A full-model replan's budget in flight (warm stage 3 of a time-only stage-3 plan,
+    /// default 0.6 s, as `[flightd.planner] replan_time_limit_s`): past it, or when its
+    /// plan fails a check, the stage-2 replan planned beside it is flown [s].
+    pub replan_time_limit_s: f64,
     pub poly: PolySettings,
 }
 
@@ -63,6 +71,7 @@ impl Default for FlightPlanSettings {
             dt: 0.01,
             stage3_time_limit_s: DEFAULT_FLIGHT_STAGE3_TIME_LIMIT_S,
             perception_time_limit_s: DEFAULT_PERCEPTION_TIME_LIMIT_S,
+            replan_time_limit_s: model::spec::DEFAULT_REPLAN_TIME_LIMIT_S,
             poly: PolySettings::default(),
         }
     }
@@ -85,6 +94,12 @@ pub struct FlightPlan {
     /// not the polynomial's: a replan starts from the flown trajectory's state and keeps its
     /// heading.
     pub stage3: bool,
+    /// The stage-3 solve behind `trajectory` when it is a time-only full-model plan: a
+    /// replan of it is a warm stage-3 solve first ([`replan_stage3`]).
+    pub solution: Option<Arc<crate::full::Stage3Solution>>,
+    /// Stage 2's time over this plan's for the same race (1 for a stage-2 plan): what a
+    /// stage-2 replan of it is measured against.
+    pub stage_ratio: f64,
 }
 
 /// What a flight's plan is asked for: mode, stage, perception objectives and how much
@@ -153,14 +168,7 @@ fn plan_perception_for_flight(
     }
     let started = std::time::Instant::now();
     let (mut flight, poly) = plan_poly_for_flight(vehicle, track, mode, settings)?;
-    let m = 1.0 - settings.margin;
-    let planning = Vehicle {
-        collision_radius: vehicle.collision_radius + settings.gate_clearance,
-        thrust_max: vehicle.thrust_max * m,
-        thrust_rate_max: vehicle.thrust_rate_max * m,
-        body_rate_max: vehicle.body_rate_max * m,
-        ..vehicle.clone()
-    };
+    let planning = stage3_vehicle(vehicle, settings);
     let cleared = track.with_frame_clearance(planning.collision_radius);
     let landmarks = track.landmarks();
     // Bounded: stage 3 stops at its time limit (checked at each iteration, after stages 1–2
@@ -218,9 +226,11 @@ fn plan_perception_for_flight(
             match path_fault(track, &full.trajectory, vehicle.collision_radius) {
                 Some(fault) => Some(crate::full::Stage3Fallback::PathFault(fault.to_string())),
                 None => {
+                    flight.stage_ratio = (flight.poly.duration() / full.total_time).max(1.0);
                     flight.trajectory = full.trajectory;
                     flight.total_time = full.total_time;
                     flight.stage3 = true;
+                    flight.solution = full.solution;
                     None
                 }
             }
@@ -230,6 +240,19 @@ fn plan_perception_for_flight(
     };
     flight.compute_time = started.elapsed().as_secs_f64();
     Ok((flight, fallback))
+}
+
+/// The vehicle stage 3 plans for: limits reduced by the margin (stage 3 flies at them) and
+/// the radius grown by the gate clearance.
+fn stage3_vehicle(vehicle: &Vehicle, settings: &FlightPlanSettings) -> Vehicle {
+    let m = 1.0 - settings.margin;
+    Vehicle {
+        collision_radius: vehicle.collision_radius + settings.gate_clearance,
+        thrust_max: vehicle.thrust_max * m,
+        thrust_rate_max: vehicle.thrust_rate_max * m,
+        body_rate_max: vehicle.body_rate_max * m,
+        ..vehicle.clone()
+    }
 }
 
 fn plan_poly_for_flight(
@@ -279,6 +302,8 @@ fn plan_poly_for_flight(
         gates: track.sequence().cloned().collect(),
         set_gates,
         stage3: false,
+        solution: None,
+        stage_ratio: 1.0,
     };
     Ok((flight, planned))
 }
@@ -289,6 +314,8 @@ pub enum ReplanError {
     OutOfPlan(f64, f64),
     #[error("no gate left after {0:.2} s: nothing to replan")]
     NothingLeft(f64),
+    #[error("the full-model replan: {0}")]
+    Stage3(crate::full::Stage3Fallback),
     #[error(transparent)]
     Plan(#[from] PlanError),
 }
@@ -310,7 +337,28 @@ const REPLAN_RETRIES: usize = 2;
 /// a gate (`model::solid_gate::path_fault`, at the vehicle's own radius) counts as failed:
 /// the optimiser keeps the gates only at its traversal points, and a replan from a fast
 /// start can loop back through a frame (split_s 4.1 s into its stage-3 plan, g6).
+///
+/// A time-only stage-3 plan (one with a [`FlightPlan::solution`]) is replanned on the full
+/// model first, warm from that solution ([`replan_stage3`]), while this stage-2 replan runs
+/// beside it on the other core; the stage-2 plan is flown when the full-model one fails,
+/// takes longer than `replan_time_limit_s`, or fails a check.
 pub fn replan(
+    vehicle: &Vehicle,
+    track: &Track,
+    mode: Mode,
+    settings: &FlightPlanSettings,
+    previous: &FlightPlan,
+    at: f64,
+) -> Result<(FlightPlan, f64), ReplanError> {
+    if previous.solution.is_some() {
+        full_replan::replan_beside_stage2(vehicle, track, mode, settings, previous, at)
+    } else {
+        replan_stage2(vehicle, track, mode, settings, previous, at)
+    }
+}
+
+/// The stage-2 replan of [`replan`].
+pub fn replan_stage2(
     vehicle: &Vehicle,
     track: &Track,
     mode: Mode,
@@ -326,11 +374,7 @@ pub fn replan(
     // a stage-3 plan scaled by the whole plan's stage-2 / stage-3 ratio. Against the stage-3
     // remainder itself, stage 2 falls short wherever stage 3 gains most, and every retry
     // runs (each a full stage-2 plan) while the switch time approaches.
-    let stage_ratio = if previous.stage3 && previous.total_time > 0.0 {
-        (previous.poly.duration() / previous.total_time).max(1.0)
-    } else {
-        1.0
-    };
+    let stage_ratio = previous.stage_ratio;
     for retry in 0..=REPLAN_RETRIES {
         let from = at + retry as f64 * REPLAN_RETRY_STEP;
         // `replan_once` checked the path among the gates still to fly; the ones behind
@@ -393,34 +437,9 @@ fn replan_once(
     if !(at.is_finite() && at >= 0.0 && at < total) {
         return Err(ReplanError::OutOfPlan(at, total));
     }
-    // The segments of what is flown: stage 3's own timing for a stage-3 plan.
-    let durations = if previous.stage3 {
-        previous.trajectory.segment_durations.clone()
-    } else {
-        previous.poly.segment_durations()
-    };
-    let mut ends = Vec::with_capacity(durations.len());
-    let mut t = 0.0;
-    for d in &durations {
-        t += d;
-        ends.push(t);
-    }
-    // The first segment end still ahead; if it is not its gate's first set, we are inside
-    // that gate: switch once its last set is passed.
-    let mut at = at;
-    let Some(mut k) = ends.iter().position(|&e| e > at + 1e-3) else {
-        return Err(ReplanError::NothingLeft(at));
-    };
-    while k < previous.set_gates.len()
-        && k > 0
-        && previous.set_gates[k - 1] == previous.set_gates[k]
-    {
-        at = ends[k] + 1e-3;
-        k += 1;
-    }
-    let Some(&next_gate) = previous.set_gates.get(k) else {
-        return Err(ReplanError::NothingLeft(at));
-    };
+    let (at, k, next_gate) = switch_past_slabs(previous, at)?;
+    let durations = flown_durations(previous);
+    let ends = segment_ends(&durations);
     let (start, yaw) = if previous.stage3 {
         flown_start(vehicle, &previous.trajectory, at).ok_or(ReplanError::OutOfPlan(at, total))?
     } else {
@@ -495,6 +514,47 @@ fn replan_once(
         result => result?,
     };
     Ok((plan, at))
+}
+
+/// The segments of what is flown: stage 3's own timing for a stage-3 plan.
+fn flown_durations(previous: &FlightPlan) -> Vec<f64> {
+    if previous.stage3 {
+        previous.trajectory.segment_durations.clone()
+    } else {
+        previous.poly.segment_durations()
+    }
+}
+
+fn segment_ends(durations: &[f64]) -> Vec<f64> {
+    durations
+        .iter()
+        .scan(0.0, |t, d| {
+            *t += d;
+            Some(*t)
+        })
+        .collect()
+}
+
+/// The switch time for a replan asked for at `at`, the first segment still ahead and the
+/// gate it ends at: a switch inside a gate (past its first traversal set, not its last) is
+/// moved to just after its last set.
+fn switch_past_slabs(previous: &FlightPlan, at: f64) -> Result<(f64, usize, usize), ReplanError> {
+    let ends = segment_ends(&flown_durations(previous));
+    let mut at = at;
+    let Some(mut k) = ends.iter().position(|&e| e > at + 1e-3) else {
+        return Err(ReplanError::NothingLeft(at));
+    };
+    while k < previous.set_gates.len()
+        && k > 0
+        && previous.set_gates[k - 1] == previous.set_gates[k]
+    {
+        at = ends[k] + 1e-3;
+        k += 1;
+    }
+    let Some(&next_gate) = previous.set_gates.get(k) else {
+        return Err(ReplanError::NothingLeft(at));
+    };
+    Ok((at, k, next_gate))
 }
 
 /// Where a stage-3 trajectory is at `at`, as a polynomial start: position and velocity from
