@@ -11,6 +11,7 @@ mod bench_peer;
 mod bench_perception;
 mod bench_planner_load;
 mod bench_random;
+mod bench_replan;
 mod bench_router;
 mod bench_soak;
 mod bench_vision;
@@ -98,6 +99,9 @@ enum BenchWhat {
     /// The shipped daemon flying split_s in real time beside its idle worker, then beside a
     /// worker planning stage 3 on both cores: the controller's tick p99 of the two.
     PlannerLoad(bench_planner_load::BenchPlannerLoadArgs),
+    /// Full-model replans in flight: the shipped stage-3 plan replanned warm from switch
+    /// points over its first lap, against a cold stage-3 solve from the same states.
+    Replan(bench_replan::BenchReplanArgs),
 }
 
 #[derive(Subcommand)]
@@ -141,6 +145,9 @@ fn main() -> ExitCode {
         Command::Bench {
             what: BenchWhat::PlannerLoad(args),
         } => exit_code(bench_planner_load::run(&args)),
+        Command::Bench {
+            what: BenchWhat::Replan(args),
+        } => exit_code(bench_replan::run(&args)),
         Command::Evaluate(args) => exit_code(evaluate::run_evaluate(&args)),
         Command::Fly(args) => exit_code(fly::run(&args)),
         Command::Sim(args) => exit_code(sitl::run(&args)),

@@ -131,9 +131,10 @@ pub const DEFAULT_FLIGHT_STAGE3_TIME_LIMIT_S: f64 = 30.0;
 /// time-only plan of the same track).
 pub const DEFAULT_PERCEPTION_TIME_LIMIT_S: f64 = 60.0;
 /// A flight's default budget of a full-model (warm stage-3) replan in flight [s]: the
-/// issue-24 bound on its slowest replan; the daemon's replan switches 1.2 s ahead, and the
-/// stage-2 replan planned beside it is flown past it.
-pub const DEFAULT_REPLAN_TIME_LIMIT_S: f64 = 0.6;
+/// daemon's replan switches 1.2 s ahead, and the stage-2 replan planned beside it is flown
+/// past it. Alone here, a replan of split_s took 0.2-0.4 s from the same vehicle and 0.4 s
+/// for one 9% heavier; under a real-time flight on the same 2 cores it takes longer.
+pub const DEFAULT_REPLAN_TIME_LIMIT_S: f64 = 0.8;
 
 /// How far the planner goes for a time-only race flown from the track's start (perception
 /// objectives always plan with stage 3; a replan in flight of a time-only stage-3 plan is

@@ -64,17 +64,11 @@ pub fn replan_stage3(
         ..IpmSettings::default()
     };
     let outcome = if cold {
-        let (_, t_j) =
-            crate::full::replan::switch_node(solution, at).map_err(ReplanError::Stage3)?;
-        let (seed, used) = replan_once(vehicle, track, mode, settings, previous, t_j)?;
-        if (used - t_j).abs() > 1e-9 {
-            return Err(ReplanError::Stage3(Stage3Fallback::Setup(format!(
-                "the stage-2 seed switches at {used:.3} s, not at the node's {t_j:.3} s"
-            ))));
-        }
-        let t2 = seed.poly.duration();
+        let (seed_poly, yaw, durations, from) =
+            cold_seed(vehicle, track, mode, settings, previous, at)?;
+        let end = seed_poly.duration();
         let guess = |t: f64| {
-            let flat = seed.poly.flat_output(t.clamp(0.0, t2), seed.yaw);
+            let flat = seed_poly.flat_output((from + t).clamp(0.0, end), yaw);
             crate::full::state_of_flat(&planning, &flat)
         };
         replan_warm(
@@ -84,7 +78,7 @@ pub fn replan_stage3(
             &solver,
             settings.dt,
             ReplanSeed::Cold {
-                segment_durations: seed.poly.segment_durations(),
+                segment_durations: durations,
                 guess: &guess,
             },
         )
@@ -142,6 +136,54 @@ pub fn replan_stage3(
         status: replanned.status,
         iterations: replanned.iterations,
     })
+}
+
+/// The seed of a cold stage-3 replan from the switch node at or after `at`: a polynomial,
+/// its yaw, the rest's segment durations on it and the polynomial's time at the switch.
+/// The stage-2 replan from the flown state there, as a cold replan in flight would have it;
+/// where stage 2 cannot start from that state (at the limits of a bang-bang arc stage 2
+/// keeps inside: split_s 0.45 s in), the flown plan's own stage-2 polynomial from the
+/// same point of the same segment.
+fn cold_seed(
+    vehicle: &Vehicle,
+    track: &Track,
+    mode: Mode,
+    settings: &FlightPlanSettings,
+    previous: &FlightPlan,
+    at: f64,
+) -> Result<(crate::poly::planner::PolyTrajectory, f64, Vec<f64>, f64), ReplanError> {
+    let Some(solution) = &previous.solution else {
+        return Err(ReplanError::Stage3(Stage3Fallback::Setup(
+            "the flown plan is not a time-only stage-3 plan".into(),
+        )));
+    };
+    let (j, t_j) = crate::full::replan::switch_node(solution, at).map_err(ReplanError::Stage3)?;
+    match replan_once(vehicle, track, mode, settings, previous, t_j) {
+        Ok((seed, used)) if (used - t_j).abs() < 1e-9 => {
+            let durations = seed.poly.segment_durations();
+            return Ok((seed.poly, seed.yaw, durations, 0.0));
+        }
+        Err(e @ ReplanError::Plan(PlanError::Cancelled)) => return Err(e),
+        other => tracing::debug!(
+            "the cold replan from {t_j:.3} s: no stage-2 seed ({:?}); the flown plan's polynomial",
+            other.err()
+        ),
+    }
+    let (d3, d2) = (
+        solution.segment_durations(),
+        previous.poly.segment_durations(),
+    );
+    if d3.len() != d2.len() {
+        return Err(ReplanError::Stage3(Stage3Fallback::Setup(
+            "the flown plan's polynomial has other segments than its solution".into(),
+        )));
+    }
+    let s = solution.segment_of_node(j);
+    let frac = (t_j - d3[..s].iter().sum::<f64>()) / d3[s];
+    let mut durations = vec![(1.0 - frac) * d2[s]];
+    durations.extend_from_slice(&d2[s + 1..]);
+    let from = d2[..s].iter().sum::<f64>() + frac * d2[s];
+    Ok((previous.poly.clone(), previous.yaw, durations, from))
 }
 
 /// [`super::replan`] of a time-only stage-3 plan: the warm full-model replan here, the
@@ -287,6 +329,19 @@ mod tests {
                 assert!(r.plan.total_time <= 1.005 * cold.plan.total_time);
                 assert!(r.iterations < cold.iterations);
             }
+        }
+        // A vehicle 9% heavier (a replan for the measured mass): from before the race and
+        // from within it, converged and slower than the old plan.
+        let heavy = crate::flight::vehicle_of_mass(&v, 0.76).unwrap();
+        for at in [0.2, 2.0] {
+            let r = replan_stage3(&heavy, &track, Mode::Togt, &settings, &plan, at, false)
+                .unwrap_or_else(|e| panic!("heavier, from {at}: {e}"));
+            let left = plan.total_time - r.switch_time;
+            eprintln!(
+                "heavier from {at}: {} it., {:.3} s, rest {:.4} s vs {left:.4} s",
+                r.iterations, r.plan.compute_time, r.plan.total_time
+            );
+            assert!(r.plan.total_time > left);
         }
         // `replan` flies it, and the stage-2 replan planned beside it when the full-model
         // one runs out of its budget.

@@ -72,6 +72,11 @@ impl Stage3Solution {
             .collect()
     }
 
+    /// Segment of the interval that starts at node k < N.
+    pub fn segment_of_node(&self, k: usize) -> usize {
+        self.segment_of()[k]
+    }
+
     /// Time of every node 0..=N on the solution's clock (the solved steps h̄_s η_k).
     pub fn node_times(&self) -> Vec<f64> {
         let mut times = Vec::with_capacity(self.y.len());
@@ -259,15 +264,18 @@ pub fn replan_warm(
     })
 }
 
-/// The solver's settings for a warm replan: the barrier at its floor, as the old solve
-/// ended, and the acceptable stop after three flat iterations instead of ten (the objective
-/// starts flat, at the old optimum). The slacks keep the default push-off from their bounds
-/// (1e-2): measured on split_s's flight plan from six switch points, 8 iterations with it,
-/// 20 with 1e-6 or 1e-9 (slacks on the wall with the old multipliers start far off the
-/// central path), 10 with 1e-3 and 11 with 1e-1; with ten flat iterations, 14.
+/// The solver's settings for a warm replan: the barrier at the acceptable stop's level
+/// (10 × its floor, the tolerance) and the acceptable stop after three flat iterations
+/// instead of ten (the objective starts flat, near the old optimum). Measured on split_s's
+/// flight plan (six switch points over the first lap, and the vehicle 9% heavier from 0.2 s
+/// and 2 s): μ₀ = 1e-6 took 8 iterations, and 9–10 for the heavier vehicle, with laps 0.01%
+/// longer than at 1e-7 (8, and 18 heavier), 1e-5 took 16–32 and 1e-4 42–49. Ten flat
+/// iterations took 14. The slacks keep the default push-off from their bounds (1e-2): with
+/// 1e-6 or 1e-9 (slacks on the wall beside the old multipliers, far off the central path)
+/// 20 iterations, with 1e-3 10, with 1e-1 11.
 fn warm_settings(solver: &IpmSettings) -> IpmSettings {
     IpmSettings {
-        mu_init: solver.tolerance / 10.0,
+        mu_init: solver.tolerance,
         acceptable_iterations: 3,
         ..solver.clone()
     }
