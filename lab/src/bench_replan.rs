@@ -168,7 +168,7 @@ pub fn run(args: &BenchReplanArgs) -> Result<()> {
         switches: rows,
     };
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&bench)?);
+        println!("{}", serde_json::to_string(&bench)?);
     } else {
         println!(
             "{}: {} switch points over the first lap, {} runs each: full-model replan median {:.3} s, max {:.3} s ({} of {} full-model); cold stage 3 from the same states {:.3} s ({:.1}x); rest of the race at most {:+.3}% of the cold solve's",

@@ -65,3 +65,21 @@ fn the_ipopt_peer_solves_the_same_stage_3_race_to_the_same_lap() {
     assert!((ours - theirs).abs() < 0.01 * ours, "{row}");
     assert!(peer["ratio_to_stage3"].as_f64().unwrap() > 0.0, "{row}");
 }
+
+/// `flightd bench replan`: the worker's replan of the shipped stage-3 plan is the
+/// full-model one and lands on the cold solve's rest of the race; its speed is a
+/// benchmark's (docs/results.md), not asserted here.
+#[test]
+fn bench_replan_replans_on_the_full_model_to_the_cold_solve_s_lap() {
+    let args = ["bench", "replan", "--runs", "1", "--switches", "1", "--json"];
+    let r = tests::flightd_json(&args.map(std::ffi::OsStr::new));
+    assert_eq!(r["full_model"], 1, "{r}");
+    let row = &r["switches"][0];
+    assert!(row["warm_iterations"].as_u64().unwrap() > 0, "{r}");
+    assert!(r["rest_excess_max_pct"].as_f64().unwrap() < 0.5, "{r}");
+    let (warm, flown) = (
+        row["warm_rest_s"].as_f64().unwrap(),
+        row["flown_rest_s"].as_f64().unwrap(),
+    );
+    assert!((warm - flown).abs() < 0.005 * flown, "{r}");
+}
