@@ -71,7 +71,15 @@ fn the_ipopt_peer_solves_the_same_stage_3_race_to_the_same_lap() {
 /// benchmark's (docs/results.md), not asserted here.
 #[test]
 fn bench_replan_replans_on_the_full_model_to_the_cold_solve_s_lap() {
-    let args = ["bench", "replan", "--runs", "1", "--switches", "1", "--json"];
+    let args = [
+        "bench",
+        "replan",
+        "--runs",
+        "1",
+        "--switches",
+        "1",
+        "--json",
+    ];
     let r = tests::flightd_json(&args.map(std::ffi::OsStr::new));
     assert_eq!(r["full_model"], 1, "{r}");
     let row = &r["switches"][0];

@@ -303,11 +303,17 @@ fn shifted_duals(previous: &Stage3Solution, problem: &RaceProblem<'_>, j: usize)
         } else {
             old.local[o].clone()
         };
-        let mut inequality = old.inequality[o].clone();
-        inequality.resize(dims.ineq, 0.0);
-        duals.local.push(local);
-        duals.link.push(old.link[o].clone());
-        duals.inequality.push(inequality);
+        // Sized to the new stage's rows whatever the old one had: the solver ignores
+        // multipliers that do not fit (and would start every row from zero).
+        let sized = |mut v: Vec<f64>, len: usize| {
+            v.resize(len, 0.0);
+            v
+        };
+        duals.local.push(sized(local, dims.local));
+        duals.link.push(sized(old.link[o].clone(), dims.link));
+        duals
+            .inequality
+            .push(sized(old.inequality[o].clone(), dims.ineq));
     }
     duals
 }
