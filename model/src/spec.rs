@@ -133,8 +133,10 @@ pub const DEFAULT_PERCEPTION_TIME_LIMIT_S: f64 = 60.0;
 /// A flight's default budget of a full-model (warm stage-3) replan in flight [s]: the
 /// daemon's replan switches 1.2 s ahead, and the stage-2 replan planned beside it is flown
 /// past it. Alone here, a replan of split_s took 0.2-0.4 s from the same vehicle and 0.4 s
-/// for one 9% heavier; under a real-time flight on the same 2 cores it takes longer.
-pub const DEFAULT_REPLAN_TIME_LIMIT_S: f64 = 0.8;
+/// for one 9% heavier; the mass replan of `flightd sim --lockstep --mismatch` (9% heavier,
+/// the margin widened: the old solution outside the new limits) took 15 iterations, 0.87 s,
+/// for an 11.73 s race where the stage-2 replan flies 15.59 s.
+pub const DEFAULT_REPLAN_TIME_LIMIT_S: f64 = 1.0;
 
 /// How far the planner goes for a time-only race flown from the track's start (perception
 /// objectives always plan with stage 3; a replan in flight of a time-only stage-3 plan is

@@ -57,7 +57,7 @@ pub struct FlightPlanSettings {
     pub stage3_time_limit_s: f64,
     pub perception_time_limit_s: f64,
     /// A full-model replan's budget in flight (warm stage 3 of a time-only stage-3 plan,
-    /// default 0.8 s, as `[flightd.planner] replan_time_limit_s`): past it, or when its
+    /// default 1 s, as `[flightd.planner] replan_time_limit_s`): past it, or when its
     /// plan fails a check, the stage-2 replan planned beside it is flown [s].
     pub replan_time_limit_s: f64,
     pub poly: PolySettings,
