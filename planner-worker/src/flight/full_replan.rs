@@ -53,6 +53,11 @@ pub fn replan_stage3(
     }
     let (at, _, _) = switch_past_slabs(previous, at)?;
     let planning = stage3_vehicle(vehicle, settings);
+    // The traversal sets at this request's clearance (a ground station's replan may ask for
+    // another than the flown plan's).
+    let cleared = track.with_frame_clearance(planning.collision_radius);
+    let gates = crate::full::gate_rows(&planning, &cleared, mode)
+        .map_err(|e| ReplanError::Stage3(Stage3Fallback::Setup(e)))?;
     let cancel = settings.poly.lbfgs.cancel.clone().map(CancelFlag);
     let solver = IpmSettings {
         time_limit: Some(if cold {
@@ -74,6 +79,7 @@ pub fn replan_stage3(
         replan_warm(
             &planning,
             solution,
+            &gates,
             at,
             &solver,
             settings.dt,
@@ -86,6 +92,7 @@ pub fn replan_stage3(
         replan_warm(
             &planning,
             solution,
+            &gates,
             at,
             &solver,
             settings.dt,
@@ -354,5 +361,15 @@ mod tests {
         let (p, used) = super::super::replan(&v, &track, Mode::Togt, &hurried, &plan, 2.0).unwrap();
         assert!(!p.stage3 && p.solution.is_none());
         assert!((2.0..2.5).contains(&used), "{used}");
+        // The request's clearance, not the flown plan's: one no gate can keep is an error
+        // naming the gate (the solution's own gate rows would have flown it).
+        let wide = FlightPlanSettings {
+            gate_clearance: 0.6,
+            ..settings.clone()
+        };
+        let e = replan_stage3(&v, &track, Mode::Togt, &wide, &plan, 2.0, false).unwrap_err();
+        assert!(e.to_string().contains("gate g"), "{e}");
+        let e = super::super::replan(&v, &track, Mode::Togt, &wide, &plan, 2.0).unwrap_err();
+        assert!(e.to_string().contains("gate g"), "{e}");
     }
 }

@@ -19,7 +19,7 @@
 
 use super::fallback::Stage3Fallback;
 use super::ipm::{self, Duals, IpmResult};
-use super::race::{NV, RaceProblem, RaceSettings, RaceSpec};
+use super::race::{GateRows, NV, RaceProblem, RaceSettings, RaceSpec};
 use super::settings::{IpmSettings, SolverStatus};
 use super::verify::{self, Verification};
 use model::Vehicle;
@@ -163,11 +163,13 @@ pub fn switch_node(previous: &Stage3Solution, at: f64) -> Result<(usize, f64), S
 
 /// Replan the rest of the race of `previous` from its first node at or after `at` (on its
 /// clock, [`switch_node`]), for `vehicle` (the planning vehicle: limits less the margin,
-/// and the mass a replan asks for), within `solver`'s time limit and cancel flag, sampled
-/// every `output_dt`.
+/// and the mass a replan asks for) and the traversal sets `gates` of the whole race from
+/// its start (the replan's clearance: [`super::gate_rows`]; the rest is their tail), within
+/// `solver`'s time limit and cancel flag, sampled every `output_dt`.
 pub fn replan_warm(
     vehicle: &Vehicle,
     previous: &Stage3Solution,
+    gates: &[GateRows],
     at: f64,
     solver: &IpmSettings,
     output_dt: f64,
@@ -189,7 +191,15 @@ pub fn replan_warm(
         let f = &mut start[model::state::idx::F + i];
         *f = f.clamp(vehicle.thrust_min, vehicle.thrust_max);
     }
-    let gates = previous.spec.gates[s..].to_vec();
+    // The sets still to fly, as this replan asks for them (its clearance may differ).
+    let Some(offset) = gates.len().checked_sub(previous.spec.gates.len()) else {
+        return Err(Stage3Fallback::Setup(format!(
+            "{} traversal sets for a plan with {} left",
+            gates.len(),
+            previous.spec.gates.len()
+        )));
+    };
+    let gates = gates[offset + s..].to_vec();
     let mut spec = RaceSpec {
         start,
         end_position: previous.spec.end_position,
