@@ -82,6 +82,10 @@ fn assert_replanned_for_the_heavier_vehicle(r: &serde_json::Value) {
     assert!((measured - 0.77).abs() < 0.03, "{r}");
     assert_eq!(r["replans_flown"], 1, "{r}");
     assert_eq!(r["refused_replans"], 0, "{r}");
+    // Which planner made it: the full model (warm) or stage 2 (its fallback, past the
+    // budget; a perception plan's replan).
+    let stage = r["replanned_stage"].as_str().unwrap_or_default();
+    assert!(stage == "full" || stage == "poly", "{r}");
 }
 
 /// A perception-aware race (stage 3 with PUM, planned by the worker) is flown like any

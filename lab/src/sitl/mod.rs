@@ -182,6 +182,9 @@ pub struct SitlReport {
     /// refused for arriving after their switch time.
     pub replans_flown: u64,
     pub refused_replans: u64,
+    /// The planner of the replan flown last: `full` (stage 3 on the full model, warm from
+    /// the flown plan's solution) or `poly` (stage 2); null without one.
+    pub replanned_stage: Option<String>,
     /// How the planner worker ended, if it exited in flight (no replans after that).
     pub planner_worker_exit: Option<String>,
     pub loop_allocations_per_tick: f64,
@@ -194,7 +197,7 @@ pub struct SitlReport {
     /// Why the controller process stopped early, if it did (its last log line).
     pub controller_error: Option<String>,
     /// The perception objectives the race was planned for, and the flown plan's mean (with a
-    /// replan in flight: plan 1 up to the switch, the replan after it, which is stage 2)
+    /// replan in flight: plan 1 up to the switch, the replan after it)
     /// analytical position uncertainty with the configured camera (eq. 48, every 0.05 s).
     pub perception: String,
     pub planned_mean_uncertainty_m: f64,
@@ -625,7 +628,7 @@ pub fn fly(args: &SimArgs) -> Result<SitlReport> {
         .map(|(b, a)| b - a);
     // What the controller flew: the race, and from the switch on the replan it took.
     let flown_plan = match &seen.replan {
-        Some((rest, at)) if u(&controller, "replans_flown") > 0 => {
+        Some((rest, at, _)) if u(&controller, "replans_flown") > 0 => {
             let spliced = crate::fly::splice(&traj, rest, *at);
             std::fs::write(&race, spliced.to_csv())
                 .with_context(|| format!("cannot write {}", race.display()))?;
@@ -696,6 +699,11 @@ pub fn fly(args: &SimArgs) -> Result<SitlReport> {
         planner_worker_exit: seen.worker_exit,
         replans_flown: u(&controller, "replans_flown"),
         refused_replans: u(&controller, "refused_replans"),
+        replanned_stage: seen
+            .replan
+            .as_ref()
+            .filter(|_| u(&controller, "replans_flown") > 0)
+            .map(|(.., stage)| if *stage == 3 { "full" } else { "poly" }.into()),
         loop_allocations_per_tick: f(&controller, "loop_allocations_per_tick"),
         lockstep: args.lockstep,
         mismatch: args.mismatch,

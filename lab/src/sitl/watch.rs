@@ -39,7 +39,8 @@ pub(super) fn watch_flight(
     let mut mass_replans = MassReplans::default();
     // Plan 1 is the race; replans are numbered from 2.
     let mut next_id = 2;
-    let mut replans: Vec<(u64, Trajectory, f64)> = Vec::new();
+    // Each replan received: its id, trajectory, switch time and planner stage (2 or 3).
+    let mut replans: Vec<(u64, Trajectory, f64, u32)> = Vec::new();
     let (mut flying, mut refused, mut estimate) = (1, 0, f64::NAN);
     // A worker that exits in flight answers no more replans; the race flies on without them.
     let mut worker_exit: Option<String> = None;
@@ -137,7 +138,7 @@ pub(super) fn watch_flight(
             } else if sample.replan_of != 0 {
                 // Converted right away: the sample is shared memory lent by the worker.
                 match sample.to_trajectory() {
-                    Ok(t) => replans.push((sample.id, t, sample.switch_at_s)),
+                    Ok(t) => replans.push((sample.id, t, sample.switch_at_s, sample.stage)),
                     Err(e) => tracing::warn!("replan {}: {e}", sample.id),
                 }
             }
@@ -155,18 +156,18 @@ pub(super) fn watch_flight(
         estimated_mass: estimate,
         replan: replans
             .into_iter()
-            .find(|(id, _, _)| *id == flying)
-            .map(|(_, t, at)| (t, at)),
+            .find(|(id, ..)| *id == flying)
+            .map(|(_, t, at, stage)| (t, at, stage)),
     })
 }
 
 /// What `flightd sim` saw of the flight: how the planner worker ended if it exited in
 /// flight, the mass of the replan for it that was flown (if one was), the last mass
-/// estimate of the race, and the replan flown at the end (its trajectory and switch time on
-/// plan 1's clock).
+/// estimate of the race, and the replan flown at the end (its trajectory, switch time on
+/// plan 1's clock and planner stage).
 pub(super) struct InFlight {
     pub(super) worker_exit: Option<String>,
     pub(super) measured_mass: Option<f64>,
     pub(super) estimated_mass: f64,
-    pub(super) replan: Option<(Trajectory, f64)>,
+    pub(super) replan: Option<(Trajectory, f64, u32)>,
 }
