@@ -68,37 +68,26 @@ pub fn replan_stage3(
         cancel,
         ..IpmSettings::default()
     };
-    let outcome = if cold {
-        let (seed_poly, yaw, durations, from) =
-            cold_seed(vehicle, track, mode, settings, previous, at)?;
-        let end = seed_poly.duration();
-        let guess = |t: f64| {
-            let flat = seed_poly.flat_output((from + t).clamp(0.0, end), yaw);
-            crate::full::state_of_flat(&planning, &flat)
-        };
-        replan_warm(
-            &planning,
-            solution,
-            &gates,
-            at,
-            &solver,
-            settings.dt,
-            ReplanSeed::Cold {
-                segment_durations: durations,
-                guess: &guess,
-            },
-        )
+    // A cold solve's seed: a polynomial, its yaw, the rest's durations on it and its time
+    // at the switch.
+    let seed = if cold {
+        Some(cold_seed(vehicle, track, mode, settings, previous, at)?)
     } else {
-        replan_warm(
-            &planning,
-            solution,
-            &gates,
-            at,
-            &solver,
-            settings.dt,
-            ReplanSeed::Warm,
-        )
+        None
     };
+    let guess = |t: f64| {
+        let (poly, yaw, _, from) = seed.as_ref().expect("only a cold solve guesses");
+        let flat = poly.flat_output((from + t).clamp(0.0, poly.duration()), *yaw);
+        crate::full::state_of_flat(&planning, &flat)
+    };
+    let how = match &seed {
+        Some((_, _, durations, _)) => ReplanSeed::Cold {
+            segment_durations: durations.clone(),
+            guess: &guess,
+        },
+        None => ReplanSeed::Warm,
+    };
+    let outcome = replan_warm(&planning, solution, &gates, at, &solver, settings.dt, how);
     let replanned = match outcome {
         Ok(r) => r,
         Err(Stage3Fallback::SolverStopped(SolverStatus::Cancelled)) => {
