@@ -72,9 +72,16 @@ impl Stage3Solution {
             .collect()
     }
 
-    /// Segment of the interval that starts at node k < N.
+    /// Segment of the interval that starts at node k < N (the last one's past it).
     pub fn segment_of_node(&self, k: usize) -> usize {
-        self.segment_of()[k]
+        let mut end = 0;
+        for (s, n) in self.nodes.iter().enumerate() {
+            end += n;
+            if k < end {
+                return s;
+            }
+        }
+        self.nodes.len().saturating_sub(1)
     }
 
     /// Time of every node 0..=N on the solution's clock (the solved steps h̄_s η_k).
@@ -89,13 +96,18 @@ impl Stage3Solution {
         times
     }
 
-    /// The solved duration of every segment.
+    /// The solved duration of every segment: its nodes' span of [`Self::node_times`].
     pub fn segment_durations(&self) -> Vec<f64> {
-        let mut out = vec![0.0; self.nodes.len()];
-        for (k, s) in self.segment_of().into_iter().enumerate() {
-            out[s] += self.h_ref[s] * self.y[k][NX] * self.scale[NX];
-        }
-        out
+        let times = self.node_times();
+        let mut start = 0;
+        self.nodes
+            .iter()
+            .map(|n| {
+                let span = times[start + n] - times[start];
+                start += n;
+                span
+            })
+            .collect()
     }
 
     /// Physical state and input of node k.
@@ -147,11 +159,10 @@ pub enum ReplanSeed<'a> {
 pub fn switch_node(previous: &Stage3Solution, at: f64) -> Result<(usize, f64), Stage3Fallback> {
     let times = previous.node_times();
     let n = previous.intervals();
-    let segment_of = previous.segment_of();
     times
         .iter()
         .position(|&t| t >= at - 1e-9)
-        .filter(|&j| j < n && segment_of[j] < previous.spec.gates.len())
+        .filter(|&j| j < n && previous.segment_of_node(j) < previous.spec.gates.len())
         .map(|j| (j, times[j]))
         .ok_or_else(|| {
             Stage3Fallback::Setup(format!(
@@ -179,7 +190,7 @@ pub fn replan_warm(
     let (j, t_j) = switch_node(previous, at)?;
     let times = previous.node_times();
     let n_old = previous.intervals();
-    let s = previous.segment_of()[j];
+    let s = previous.segment_of_node(j);
     let end_s: usize = previous.nodes[..=s].iter().sum();
     let durations = previous.segment_durations();
     let first_duration = times[end_s] - t_j;
