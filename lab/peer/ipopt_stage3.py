@@ -118,12 +118,13 @@ def build(p, tol, max_iter, print_level=0):
         opti.subject_to(opti.bounded(-ca.DM(w_max), mid[10:13], ca.DM(w_max)))
         opti.subject_to(opti.bounded(-1, us[:, k], 1))
         cost += h * (1 + p["input_weight"] * ca.sumsqr(us[:, k]))
-    for k in range(n + 1):
+    # Node 0's state is given: no bounds on it (as ours).
+    for k in range(1, n + 1):
         opti.subject_to(
             opti.bounded(veh["thrust_min"], x[13:17, k], veh["thrust_max"])
         )
         opti.subject_to(opti.bounded(-ca.DM(w_max), x[10:13, k], ca.DM(w_max)))
-        if 0 < k < n:
+        if k < n:
             opti.subject_to(x[2, k] >= p["min_height"])
     opti.subject_to(opti.bounded(p["eta_min"], eta, p["eta_max"]))
     opti.subject_to(x[0:3, n] == ca.DM(p["end_position"]))

@@ -14,8 +14,8 @@ pub enum Stage3Fallback {
     CheckFailed(String),
     /// Time only: stage 3 came out slower than the stage-2 plan it started from.
     SlowerThanStage2 { stage3_s: f64, stage2_s: f64 },
-    /// The body rates overshot their limit at the first margin; the retry with a wider
-    /// one fell back for the reason inside.
+    /// The body rates overshot their limit at the first margin; the retries with wider
+    /// ones (the last at `retry_margin`) fell back for the reason inside.
     RetryFailed {
         peak_rate_frac: f64,
         first_margin: f64,
@@ -46,7 +46,7 @@ impl fmt::Display for Stage3Fallback {
                 then,
             } => write!(
                 f,
-                "body rates reached {peak_rate_frac:.4} of their limit with a {:.1}% margin, and the retry with {:.1}% failed: {then}",
+                "body rates reached {peak_rate_frac:.4} of their limit with a {:.1}% margin, and the retries up to {:.1}% failed: {then}",
                 100.0 * first_margin,
                 100.0 * retry_margin
             ),

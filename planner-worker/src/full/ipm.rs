@@ -466,6 +466,8 @@ pub fn solve_from<P: StagedNlp + Sync>(
     // Consecutive line searches that cut the step below an eighth of what the bounds allow.
     let mut crawls = 0usize;
     let mut timing = [0.0f64; 3];
+    // When the current iteration began [s after `started`].
+    let mut iteration_started = 0.0f64;
 
     loop {
         if !evals
@@ -501,13 +503,17 @@ pub fn solve_from<P: StagedNlp + Sync>(
             status = SolverStatus::MaxIterations;
             break;
         }
+        // An iteration that would end past the budget is not started: the last one's
+        // length predicts the next's (they cost the same factorisation).
+        let elapsed = started.elapsed().as_secs_f64();
         if settings
             .time_limit
-            .is_some_and(|t| started.elapsed().as_secs_f64() > t)
+            .is_some_and(|t| elapsed + (elapsed - iteration_started).max(0.0) > t)
         {
             status = SolverStatus::TimeLimit;
             break;
         }
+        iteration_started = elapsed;
         if settings.cancel.as_ref().is_some_and(|c| c.is_set()) {
             status = SolverStatus::Cancelled;
             break;

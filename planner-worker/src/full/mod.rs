@@ -155,6 +155,10 @@ pub struct FullPlan {
 /// iteration or time limit. (Starting from hover instead also converges, but the first
 /// 30 ms interval's linear thrust ramp then delays the first turn: on the reference tracks
 /// 13 ms longer laps and twice the iterations.)
+/// Solves after the first one for a body-rate overshoot between the nodes (see
+/// [`plan_full`]).
+const RATE_RETRIES: usize = 2;
+
 fn start_state(
     vehicle: &Vehicle,
     warm: model::dynamics::StateVector,
@@ -346,28 +350,34 @@ pub fn plan_full(
     let mut iterations = result.iterations;
     // The rates are bounded at the nodes and half-way between them; where they overshoot
     // further between, solve once more with the margin widened by the overshoot and 1%
-    // (`RaceSettings::rate_retry`), in what is left of the time limit.
+    // (`RaceSettings::rate_retry`), in what is left of the time limit, up to
+    // `RATE_RETRIES` times: mixed track 39 (TOWP) overshot 2.2% at a 3% margin and still
+    // 0.15% at 6.2%, where a second retry at 7.4% holds.
     let solved =
         |r: &ipm::IpmResult| matches!(r.status, SolverStatus::Converged | SolverStatus::Acceptable);
-    let overshoot = verification.peak_rate_frac - 1.0;
-    let remaining = settings
-        .solver
-        .time_limit
-        .map(|t| t - started.elapsed().as_secs_f64());
-    // What the first solve's check found, when the retry's answer is what gets checked.
-    // The first solve's overshoot (peak rate fraction, its margin, the retry's margin).
+    // What the first solve's check found, when a retry's answer is what gets checked.
+    // The first solve's overshoot (peak rate fraction, its margin, the last retry's margin).
     let mut retried: Option<(f64, f64, f64)> = None;
-    if race.rate_retry
-        && solved(&result)
-        && overshoot > 1e-4
-        && verification.rate_overshoot_only(vehicle.thrust_min, vehicle.thrust_max)
-        && remaining.is_none_or(|t| t > 0.0)
-    {
-        let first_margin = race.rate_margin;
+    for _ in 0..RATE_RETRIES {
+        let overshoot = verification.peak_rate_frac - 1.0;
+        let remaining = settings
+            .solver
+            .time_limit
+            .map(|t| t - started.elapsed().as_secs_f64());
+        if !(race.rate_retry
+            && solved(&result)
+            && overshoot > 1e-4
+            && verification.rate_overshoot_only(vehicle.thrust_min, vehicle.thrust_max)
+            && remaining.is_none_or(|t| t > 0.0))
+        {
+            break;
+        }
+        let margin_before = race.rate_margin;
         race.rate_margin += overshoot + 0.01;
-        retried = Some((verification.peak_rate_frac, first_margin, race.rate_margin));
-        // From the first solution and its multipliers, which only overshoot the new margin
-        // a little, with the barrier at its floor (tolerance / 10) as the first solve ended:
+        let first = retried.map_or((verification.peak_rate_frac, margin_before), |r| (r.0, r.1));
+        retried = Some((first.0, first.1, race.rate_margin));
+        // From the last solution and its multipliers, which only overshoot the new margin
+        // a little, with the barrier at its floor (tolerance / 10) as that solve ended:
         // on five mixed TOWP tracks the retry took 11-15 iterations so, 42-95 from stage 2's
         // warm start, and 13-24 from the solution at μ = 1e-6.
         let solver = IpmSettings {

@@ -9,7 +9,7 @@
 //! - x_0 = `start`; at N: p, v as `end_*`, ω = 0;
 //! - at the node ending segment s: gate s's planes (a·p = b) and sides (a·p ≤ b), or its
 //!   ball (‖p − c‖ ≤ r);
-//! - every node: f in [f_min, f_max], |ω| ≤ ω_max (1 − rate_margin); every interval:
+//! - every node after the first: f in [f_min, f_max], |ω| ≤ ω_max (1 − rate_margin); every interval:
 //!   |u| ≤ ḟ_max, η in [η_min, η_max], |ω| ≤ ω_max (1 − rate_margin) after one RK4 step of
 //!   h/2 from the node; nodes strictly between the ends: p_z ≥ `min_height`;
 //! - cost Σ_k h_k (1 + w ‖u_k / ḟ_max‖²).

@@ -19,7 +19,7 @@
 
 use super::fallback::Stage3Fallback;
 use super::ipm::{self, Duals, IpmResult};
-use super::race::{GateRows, NV, RaceProblem, RaceSettings, RaceSpec};
+use super::race::{GateRows, NV, RaceProblem, RaceSettings, RaceSpec, STATE_BOUND_ROWS};
 use super::settings::{IpmSettings, SolverStatus};
 use super::verify::{self, Verification};
 use model::Vehicle;
@@ -303,9 +303,9 @@ fn warm_settings(solver: &IpmSettings) -> IpmSettings {
 }
 
 /// The old solution's multipliers for the race cut at node j: stage k of the new race is
-/// stage j + k of the old one. The first stage keeps only the rows it still has (the
-/// inequality blocks up to the half-way rates; no height row, no gate), and its initial-state
-/// rows take the old link multipliers into node j.
+/// stage j + k of the old one. The first stage keeps only the rows it still has (its
+/// interval's blocks: no state bounds, no height row, no gate), and its initial-state rows
+/// take the old link multipliers into node j.
 fn shifted_duals(previous: &Stage3Solution, problem: &RaceProblem<'_>, j: usize) -> Duals {
     use super::ocp::StagedNlp;
     let old = &previous.duals;
@@ -332,9 +332,10 @@ fn shifted_duals(previous: &Stage3Solution, problem: &RaceProblem<'_>, j: usize)
         };
         duals.local.push(sized(local, dims.local));
         duals.link.push(sized(old.link[o].clone(), dims.link));
-        duals
-            .inequality
-            .push(sized(old.inequality[o].clone(), dims.ineq));
+        // The old node j > 0 bounded its state; the new first node does not.
+        let skip = if k == 0 && j > 0 { STATE_BOUND_ROWS } else { 0 };
+        let inequality = old.inequality[o].get(skip..).unwrap_or_default().to_vec();
+        duals.inequality.push(sized(inequality, dims.ineq));
     }
     duals
 }

@@ -48,6 +48,55 @@ fn a_start_thrust_below_f_min_is_clamped_so_stage_3_converges_on_mixed_track_7()
     assert!(start.f.min() >= v.thrust_min, "{:?}", start.f);
 }
 
+/// Stage 3 of `track` in `mode` with the default settings, which must be taken (no
+/// fallback), shorter than stage 2 and within the limits.
+fn stage3_taken(v: &model::Vehicle, track: &model::track::Track, mode: Mode) -> super::FullPlan {
+    let poly = plan(v, track, mode, &PolySettings::default()).expect("stage 2");
+    let full = plan_full(v, track, mode, &poly, &FullSettings::default(), Vec::new())
+        .expect("stage 3 runs");
+    assert!(
+        full.fallback.is_none(),
+        "{:?}",
+        full.fallback.as_ref().map(|f| f.to_string())
+    );
+    assert!(full.total_time < full.stage2_time);
+    assert!(full.verification.holds(v.thrust_min, v.thrust_max).is_ok());
+    full
+}
+
+/// Mixed track 78 (7 gates, TOWP): stage 2 starts with one rotor 0.006 N below f_min = 0,
+/// clamped onto the bound. With bounds on the first node's given state, that row had no
+/// interior: its multiplier reached 4e4 by the sixth iteration and the solve crawled at
+/// 1/1000 steps to the 300-iteration cap. The first node bounds nothing now.
+#[test]
+fn a_start_clamped_onto_its_thrust_bound_leaves_stage_3_an_interior_on_mixed_track_78() {
+    let v = cpc();
+    let track = mixed_track(78);
+    let full = stage3_taken(&v, &track, Mode::Towp);
+    let start = &full.trajectory.samples[0].state;
+    assert!(
+        start.f.min() <= v.thrust_min + 1e-12,
+        "the class: the start sits on f_min ({:?})",
+        start.f
+    );
+    assert!(full.iterations < 100, "{} iterations", full.iterations);
+}
+
+/// Mixed track 39 (11 gates, TOWP): the rates overshoot 2.2% between the nodes at the 3%
+/// margin and still 0.15% at the first retry's 6.2%; a second retry holds.
+#[test]
+fn a_rate_overshoot_left_after_one_retry_is_solved_again_on_mixed_track_39() {
+    let v = cpc();
+    let track = mixed_track(39);
+    let full = stage3_taken(&v, &track, Mode::Towp);
+    let first_retry = super::race::RaceSettings::default().rate_margin + 0.022 + 0.01;
+    assert!(
+        full.rate_margin > first_retry,
+        "the class: a second retry widened the margin past {first_retry} (got {})",
+        full.rate_margin
+    );
+}
+
 #[test]
 fn past_its_time_limit_stage_3_returns_the_stage_2_plan_with_time_limit() {
     let v = cpc();

@@ -59,7 +59,8 @@ pub struct IpmSettings {
     /// iterations). Non-monotone from the first iteration, the reference plans took twice
     /// their iterations (the acceptable stop waits for a flat objective).
     pub nonmonotone: bool,
-    /// Wall-clock budget [s] (default none).
+    /// Wall-clock budget [s] (default none): no iteration starts that the last one's length
+    /// says would end past it.
     pub time_limit: Option<f64>,
     /// Checked every iteration: once set, the solve stops with `Cancelled` (a newer plan
     /// request superseded this one). None by default.

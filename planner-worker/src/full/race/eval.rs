@@ -143,15 +143,19 @@ impl RaceProblem<'_> {
         let mut ineq = RowWriter { next: 0 };
         let (fmin, fmax) = (v.thrust_min / v.thrust_max, 1.0);
         ineq.block(rows.thrust);
-        for i in 0..4 {
-            ineq.row(out, y[idx::F + i] - fmax, &[(idx::F + i, 1.0)]);
-            ineq.row(out, fmin - y[idx::F + i], &[(idx::F + i, -1.0)]);
+        if rows.thrust.len > 0 {
+            for i in 0..4 {
+                ineq.row(out, y[idx::F + i] - fmax, &[(idx::F + i, 1.0)]);
+                ineq.row(out, fmin - y[idx::F + i], &[(idx::F + i, -1.0)]);
+            }
         }
         ineq.block(rows.rates);
-        for j in 0..3 {
-            let wmax = v.body_rate_max[j] * (1.0 - self.settings.rate_margin) / sc[idx::W + j];
-            ineq.row(out, y[idx::W + j] - wmax, &[(idx::W + j, 1.0)]);
-            ineq.row(out, -wmax - y[idx::W + j], &[(idx::W + j, -1.0)]);
+        if rows.rates.len > 0 {
+            for j in 0..3 {
+                let wmax = v.body_rate_max[j] * (1.0 - self.settings.rate_margin) / sc[idx::W + j];
+                ineq.row(out, y[idx::W + j] - wmax, &[(idx::W + j, 1.0)]);
+                ineq.row(out, -wmax - y[idx::W + j], &[(idx::W + j, -1.0)]);
+            }
         }
         if k < n {
             ineq.block(rows.thrust_rates);

@@ -29,13 +29,18 @@ impl Rows {
     }
 }
 
+/// The rows of the node's state bounds (thrusts, then body rates) at every node but the
+/// first.
+pub const STATE_BOUND_ROWS: usize = 2 * NU + 2 * 3;
+
 /// The inequality rows of one stage. A box bound lo ≤ v ≤ hi is two rows, v − hi ≤ 0 then
 /// lo − v ≤ 0 (the interior point method takes one-sided rows, each with its slack).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct StageRows {
-    /// Rotor thrusts, [f_min, f_max]: 2 × NU.
+    /// Rotor thrusts, [f_min, f_max]: 2 × NU (every node but the first, whose state is
+    /// given).
     pub thrust: Rows,
-    /// Body rates at the node within the limit less the margin: 2 × 3.
+    /// Body rates at the node within the limit less the margin: 2 × 3 (as the thrusts).
     pub rates: Rows,
     /// Rotor thrust rates within ±ḟ_max: 2 × NU (stages with an input).
     pub thrust_rates: Rows,
@@ -50,9 +55,15 @@ pub struct StageRows {
 }
 
 impl StageRows {
-    /// The rows of a stage with or without an input, with or without the height floor,
-    /// and with `gate` rows of a traversal set.
-    pub fn new(has_input: bool, height: bool, gate: usize) -> StageRows {
+    /// The rows of a stage with or without an input, with or without bounds on its node's
+    /// state, with or without the height floor, and with `gate` rows of a traversal set.
+    ///
+    /// Why the first node has no state bounds: its state is fixed by equality rows, so a
+    /// bound on it is either slack or, when the start sits on it (a start thrust clamped to
+    /// f_min), a row with no interior. The slack of such a row cannot leave zero, its
+    /// multiplier grows to μ/s, and the line search crawls: mixed track 78 (TOWP) went
+    /// from |z| 4e4 at iteration 6 to the 300-iteration cap.
+    pub fn new(has_input: bool, state_bounds: bool, height: bool, gate: usize) -> StageRows {
         let mut next = 0;
         let mut block = |len: usize| {
             let rows = Rows { start: next, len };
@@ -60,9 +71,10 @@ impl StageRows {
             rows
         };
         let input = usize::from(has_input);
+        let state = usize::from(state_bounds);
         StageRows {
-            thrust: block(2 * NU),
-            rates: block(2 * 3),
+            thrust: block(state * 2 * NU),
+            rates: block(state * 2 * 3),
             thrust_rates: block(input * 2 * NU),
             time_step: block(input * 2),
             mid_rates: block(input * 2 * 3),
@@ -132,7 +144,7 @@ mod tests {
 
     #[test]
     fn the_row_blocks_follow_each_other_without_gaps() {
-        let r = StageRows::new(true, true, 4);
+        let r = StageRows::new(true, true, true, 4);
         let blocks = [
             r.thrust,
             r.rates,
@@ -149,8 +161,12 @@ mod tests {
         assert_eq!(r.mid_rates.range(), 24..30);
         assert_eq!(r.total(), 8 + 6 + 8 + 2 + 6 + 1 + 4);
         // The last node: no input, no floor, no gate.
-        let last = StageRows::new(false, false, 0);
-        assert_eq!(last.total(), 14);
+        let last = StageRows::new(false, true, false, 0);
+        assert_eq!(last.total(), STATE_BOUND_ROWS);
         assert_eq!(last.mid_rates.len, 0);
+        // The first node: its state is given, only its interval's rows remain.
+        let first = StageRows::new(true, false, false, 0);
+        assert_eq!(first.thrust.len + first.rates.len, 0);
+        assert_eq!(first.total(), 8 + 2 + 6);
     }
 }

@@ -19,7 +19,7 @@ pub(crate) mod tests;
 
 pub use costs::{CostGradient, CostHessian, StageCost, Z_H, Z_LEN, Z_U};
 pub use gates::GateRows;
-pub use layout::{NV, Rows, StageRows, node_layout, node_times};
+pub use layout::{NV, Rows, STATE_BOUND_ROWS, StageRows, node_layout, node_times};
 
 use super::ocp::{StageDims, StageEval, StageMultipliers, StagedNlp};
 use layout::{ETA, U};
@@ -255,7 +255,7 @@ impl<'a> RaceProblem<'a> {
     /// The inequality rows of stage k.
     pub fn rows(&self, k: usize) -> StageRows {
         let gate = self.gate_at[k].map_or(0, |g| self.spec.gates[g].inequalities());
-        StageRows::new(k < self.intervals(), self.height_row(k), gate)
+        StageRows::new(k < self.intervals(), k > 0, self.height_row(k), gate)
     }
 }
 
