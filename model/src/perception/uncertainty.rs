@@ -93,19 +93,28 @@ struct LandmarkTerms<S> {
     size_information: S,
 }
 
+/// Below this visibility a landmark is left out of the metric: its information is at most
+/// 1e-15 / σ² / d² (about 1e-12 m⁻² at 1 m for the RPG camera), 1e-10 of the information
+/// floor. Behind the camera (v ≈ e^{2γ(Z − Z_min)}) or far off its axis (beyond 1.7 rad
+/// past the field of view) nothing is lost (past 1.9 rad the tanh rounds to −1 and v is 0
+/// exactly), and the landmark's dual-number derivatives, zero or nearly, are not computed:
+/// on split_s about half the gates are behind the camera at any time.
+const NEGLIGIBLE_VISIBILITY: f64 = 1e-15;
+
 fn landmark_terms<S: Real>(
     scene: &Scene<'_>,
     pose: &CameraPose<S>,
     landmark: &Landmark,
-) -> LandmarkTerms<S> {
+) -> Option<LandmarkTerms<S>> {
     let cam = scene.camera;
     let st = &scene.settings;
     let offset = sub3(constant3(&landmark.centroid), pose.position);
-    let visibility = smooth_visibility(
-        cam,
-        pose.to_camera(constant3(&landmark.centroid)),
-        st.sharpness,
-    );
+    let in_camera = pose.to_camera(constant3(&landmark.centroid));
+    let plain = [in_camera[0].re(), in_camera[1].re(), in_camera[2].re()];
+    if smooth_visibility(cam, plain, st.sharpness) < NEGLIGIBLE_VISIBILITY {
+        return None;
+    }
+    let visibility = smooth_visibility(cam, in_camera, st.sharpness);
     let (mut info, d) = bearing_information(offset);
     let weight = visibility / (bearing_sigma(cam) * bearing_sigma(cam));
     for row in info.iter_mut() {
@@ -121,18 +130,21 @@ fn landmark_terms<S: Real>(
     let sigma_d = d * d * (2f64.sqrt() * cam.pixel_noise) / (cos * (landmark.size * f));
     let variance =
         sigma_d * sigma_d + (-(d / st.close_range_distance)).exp() * st.close_range_variance;
-    LandmarkTerms {
+    Some(LandmarkTerms {
         centroid_information: info,
         size_information: visibility / variance,
-    }
+    })
 }
 
 /// Eq. (48): the fused information I_c + Σ v_i Σ̃_i⁻¹ + ε I at a camera pose.
 pub fn fused_information<S: Real>(scene: &Scene<'_>, pose: &CameraPose<S>) -> M3<S> {
     let mut info = [[S::cst(0.0); 3]; 3];
     let mut isotropic = S::cst(scene.settings.information_floor);
-    for landmark in scene.landmarks {
-        let t = landmark_terms(scene, pose, landmark);
+    for t in scene
+        .landmarks
+        .iter()
+        .filter_map(|l| landmark_terms(scene, pose, l))
+    {
         for (row, add) in info.iter_mut().zip(&t.centroid_information) {
             for (v, a) in row.iter_mut().zip(add) {
                 *v = *v + *a;
@@ -275,6 +287,31 @@ mod tests {
         let (u3, u10) = (s(&near), s(&far));
         assert!(u3 < u10, "{u3} vs {u10}");
         assert!(u3 < 0.5 && u10 < 5.0, "{u3} {u10}");
+    }
+
+    #[test]
+    fn a_gate_behind_the_camera_is_left_out_without_changing_the_metric_or_its_gradient() {
+        let cam = rpg();
+        let ahead = [gate_ahead(4.0, 0.5, 0.2)];
+        let both = [gate_ahead(4.0, 0.5, 0.2), gate_ahead(-3.0, 0.0, 0.0)];
+        let scene = |landmarks| Scene {
+            camera: &cam,
+            landmarks,
+            settings: UncertaintySettings::default(),
+        };
+        let pose = looking_along_x(Vector3::zeros());
+        let behind = pose.to_camera([-3.0, 0.0, 0.0]);
+        assert!(smooth_visibility(&cam, behind, 10.0) < NEGLIGIBLE_VISIBILITY);
+        let q = quat_from_rotation(&Matrix3::from_columns(&[
+            -Vector3::y(),
+            -Vector3::z(),
+            Vector3::x(),
+        ]));
+        let p = Vector3::new(0.1, -0.2, 0.3);
+        let (l1, g1) = pum_with_gradient(&scene(&ahead[..]), &p, &q);
+        let (l2, g2) = pum_with_gradient(&scene(&both[..]), &p, &q);
+        assert_eq!(l1, l2);
+        assert_eq!(g1, g2);
     }
 
     #[test]

@@ -96,10 +96,7 @@ impl Default for IpmSettings {
             refinements: 1,
             slack_floor: 1e-2,
             acceptable_violation: 1e-4,
-            acceptable_iterations: std::env::var("ACC_IT")
-                .ok()
-                .and_then(|v| v.parse().ok())
-                .unwrap_or(10),
+            acceptable_iterations: 10,
             acceptable_objective_change: 1e-5,
             step_damping: false,
             nonmonotone: true,
