@@ -145,33 +145,16 @@ pub struct PerceptionCosts<'a> {
     /// Per node: the centre of the gate the FOV constraint keeps in view, if any.
     pub fov_target: Vec<Option<Vector3<f64>>>,
     /// Hand the solver the attitude terms' Hessian block over (p, q) projected onto the
-    /// positive semidefinite cone (see [`project_psd`]) rather than the exact one (default
-    /// true; false to compare with differences).
+    /// positive semidefinite cone (`full::psd`) rather than the exact one (default true;
+    /// false to compare with differences).
+    ///
+    /// Why: −ln det of the fused information, the visibility sigmoids and the look-ahead
+    /// angle are far from convex in position and attitude. Their exact block made the whole
+    /// KKT matrix indefinite, and the inertia correction added the same δ_w (0.01–0.8 on
+    /// split_s TOGT with PUM) to every stage's Hessian: 209 iterations against 35
+    /// time-only; convexified here, 91.
     pub convexify: bool,
 }
-
-/// The symmetric `m` with its negative eigenvalues set to zero: the nearest positive
-/// semidefinite matrix in the Frobenius norm (acados' `PROJECT` regularisation, stage by
-/// stage).
-///
-/// Why: −ln det of the fused information, the visibility sigmoids and the look-ahead angle
-/// are far from convex in position and attitude. Their exact block made the whole KKT
-/// matrix indefinite, and the inertia correction added the same δ_w (0.01–0.8 on split_s
-/// TOGT with PUM) to every stage's Hessian, which shrinks every Newton step to a gradient
-/// step: 209 iterations against 35 time-only. Convexified where the curvature is negative,
-/// and only there, the other stages keep their exact Newton step. The problem, and so the
-/// solution, are unchanged; only the model of the step is.
-pub fn project_psd(m: &PoseBlock) -> PoseBlock {
-    let eig = nalgebra::SymmetricEigen::new(*m);
-    if eig.eigenvalues.iter().all(|l| *l >= 0.0) {
-        return *m;
-    }
-    let clamped = eig.eigenvalues.map(|l| l.max(0.0));
-    eig.eigenvectors * PoseBlock::from_diagonal(&clamped) * eig.eigenvectors.transpose()
-}
-
-/// A Hessian block over position and attitude quaternion (p, q).
-pub type PoseBlock = nalgebra::SMatrix<f64, 7, 7>;
 
 impl PerceptionCosts<'_> {
     /// The perception integrand over position and attitude (PUM, FOV, LA), as a dual.
@@ -290,9 +273,9 @@ impl StageCost for PerceptionCosts<'_> {
                 hpq[i][j] = (gj[i] - g0[i]) / eps;
             }
         }
-        let block = PoseBlock::from_fn(|i, j| h * 0.5 * (hpq[i][j] + hpq[j][i]));
+        let block = nalgebra::DMatrix::from_fn(7, 7, |i, j| h * 0.5 * (hpq[i][j] + hpq[j][i]));
         let block = if self.convexify {
-            project_psd(&block)
+            crate::full::psd::project_psd(&block)
         } else {
             block
         };
@@ -532,9 +515,10 @@ mod tests {
             let mut convex = CostHessian::zeros();
             assert!(costs.hessian(0, &x, &u, h, &mut convex));
             let pq = |i: usize| if i < 3 { idx::P + i } else { idx::Q + i - 3 };
-            let block = |m: &CostHessian| PoseBlock::from_fn(|i, j| m[(pq(i), pq(j))]);
+            let block =
+                |m: &CostHessian| nalgebra::SMatrix::<f64, 7, 7>::from_fn(|i, j| m[(pq(i), pq(j))]);
             let (exact, projected) = (block(&hess), block(&convex));
-            let min_eig = |m: PoseBlock| m.symmetric_eigenvalues().min();
+            let min_eig = |m: nalgebra::SMatrix<f64, 7, 7>| m.symmetric_eigenvalues().min();
             assert!(min_eig(projected) >= -1e-12, "{o}: {}", min_eig(projected));
             assert!(min_eig(projected - exact) >= -1e-12, "{o}");
             for i in 0..22 {
@@ -548,27 +532,5 @@ mod tests {
                 }
             }
         }
-    }
-
-    #[test]
-    fn the_projection_clamps_negative_curvature_and_keeps_a_convex_block() {
-        let mut convex = PoseBlock::identity() * 0.5;
-        convex[(0, 1)] = 1.0;
-        convex[(1, 0)] = 1.0;
-        convex[(0, 0)] = 2.0;
-        convex[(1, 1)] = 2.0;
-        assert_eq!(project_psd(&convex), convex);
-        // [[1, 2], [2, 1]] has eigenvalues 3 and −1: only the 3 along (1, 1)/√2 stays.
-        let mut saddle = convex;
-        saddle[(0, 0)] = 1.0;
-        saddle[(1, 1)] = 1.0;
-        saddle[(0, 1)] = 2.0;
-        saddle[(1, 0)] = 2.0;
-        let mut expected = convex;
-        for (i, j) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
-            expected[(i, j)] = 1.5;
-        }
-        let p = project_psd(&saddle);
-        assert!((p - expected).norm() < 1e-12, "{p}");
     }
 }

@@ -11,6 +11,7 @@
 use super::bfgs::StageBfgs;
 use super::kkt::{Kkt, KktLayout};
 use super::ocp::{StageDims, StageEval, StageMultipliers, StagedNlp};
+use super::psd::project_psd;
 pub use super::settings::{IpmSettings, SolverStatus};
 use nalgebra::{DMatrix, DVector};
 use std::time::Instant;
@@ -543,11 +544,12 @@ pub fn solve_from<P: StagedNlp + Sync>(
             h += g.tr_mul(&scaled);
             (h, exact)
         };
-        let (h, exact): (Vec<DMatrix<f64>>, Vec<bool>) =
+        let (mut h, exact): (Vec<DMatrix<f64>>, Vec<bool>) =
             parallel_map(n, &stage_block).into_iter().unzip();
         timing[0] += t_h.elapsed().as_secs_f64();
         let t_k = Instant::now();
         kkt.assemble(&h, &evals);
+        let mut projected = false;
         // Inertia correction (Wächter & Biegler 2006, Alg. IC): an exact Hessian may be
         // indefinite; δ_w grows until the factorisation has one negative pivot per row.
         let last = delta_w;
@@ -568,6 +570,15 @@ pub fn solve_from<P: StagedNlp + Sync>(
             if kkt.inertia_is_correct(inertia) {
                 factored = true;
                 break;
+            }
+            // First the stages' own blocks onto the PSD cone (`IpmSettings::project_stages`),
+            // then, if that is not enough, δ_w on all of them.
+            if settings.project_stages && !projected {
+                projected = true;
+                h = parallel_map(n, &|k: usize| project_psd(&h[k]));
+                kkt.assemble(&h, &evals);
+                trial_w = 0.0;
+                continue;
             }
             // Below the damping a larger trial would factor the same matrix again.
             trial_w = trial_w.max(damping);

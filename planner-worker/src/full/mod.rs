@@ -23,6 +23,7 @@ pub mod kkt;
 pub mod ldl;
 pub mod ocp;
 pub mod peer;
+pub mod psd;
 pub mod race;
 pub mod replan;
 pub mod settings;

@@ -97,6 +97,32 @@ fn a_rate_overshoot_left_after_one_retry_is_solved_again_on_mixed_track_39() {
     );
 }
 
+/// Mixed track 99 (8 gates flown twice, TOWP): the Hessian of the Lagrangian is indefinite
+/// on a few stages for most of the solve, and one δ_w on every stage held it at 1e-3 to
+/// 1e-2: 300 iterations without converging. Projecting those stages' blocks instead
+/// (`IpmSettings::project_stages`) converges in 130. No time limit: the test counts
+/// iterations.
+#[test]
+fn a_two_lap_towp_race_converges_with_its_indefinite_stages_projected_on_mixed_track_99() {
+    let v = cpc();
+    let track = mixed_track(99);
+    let poly = plan(&v, &track, Mode::Towp, &PolySettings::default()).expect("stage 2");
+    let mut settings = FullSettings::default();
+    settings.solver.time_limit = None;
+    let full = plan_full(&v, &track, Mode::Towp, &poly, &settings, Vec::new()).expect("runs");
+    assert!(
+        full.fallback.is_none(),
+        "{:?}",
+        full.fallback.as_ref().map(|f| f.to_string())
+    );
+    assert!(full.total_time < full.stage2_time);
+    assert!(
+        full.iterations < 200,
+        "{} iterations (300, the cap, without)",
+        full.iterations
+    );
+}
+
 #[test]
 fn past_its_time_limit_stage_3_returns_the_stage_2_plan_with_time_limit() {
     let v = cpc();

@@ -59,6 +59,13 @@ pub struct IpmSettings {
     /// iterations). Non-monotone from the first iteration, the reference plans took twice
     /// their iterations (the acceptable stop waits for a flat objective).
     pub nonmonotone: bool,
+    /// On an inertia failure, project each stage's Hessian block onto the positive
+    /// semidefinite cone first (`full::psd`), and only if that is not enough add δ_w to
+    /// all (default true). Why: one δ_w damps every stage's step for the negative curvature
+    /// of a few. On 2-lap TOWP tracks δ_w stayed at 1e-3 to 1e-2 for a hundred iterations
+    /// and more: mixed track 88 took 16.8 s to converge, 99 stopped at 300 iterations; with
+    /// the projection 5.2 and 5.7 s. The reference tracks never need it (the same iterates).
+    pub project_stages: bool,
     /// Wall-clock budget [s] (default none): no iteration starts that the last one's length
     /// says would end past it.
     pub time_limit: Option<f64>,
@@ -100,6 +107,7 @@ impl Default for IpmSettings {
             acceptable_objective_change: 1e-5,
             step_damping: false,
             nonmonotone: true,
+            project_stages: true,
             time_limit: None,
             cancel: None,
         }
