@@ -145,6 +145,10 @@ pub struct FullPlan {
     pub solution: Option<std::sync::Arc<Stage3Solution>>,
 }
 
+/// Solves after the first one for a body-rate overshoot between the nodes (see
+/// [`plan_full`]).
+const RATE_RETRIES: usize = 2;
+
 /// Stage 3's fixed initial state: the warm start's at t = 0 with its rotor thrusts within
 /// [f_min, f_max].
 ///
@@ -156,10 +160,6 @@ pub struct FullPlan {
 /// iteration or time limit. (Starting from hover instead also converges, but the first
 /// 30 ms interval's linear thrust ramp then delays the first turn: on the reference tracks
 /// 13 ms longer laps and twice the iterations.)
-/// Solves after the first one for a body-rate overshoot between the nodes (see
-/// [`plan_full`]).
-const RATE_RETRIES: usize = 2;
-
 fn start_state(
     vehicle: &Vehicle,
     warm: model::dynamics::StateVector,

@@ -28,32 +28,21 @@ fn a_start_thrust_below_f_min_is_clamped_so_stage_3_converges_on_mixed_track_7()
         f0.min() < v.thrust_min,
         "the class: stage 2 starts below f_min ({f0:?})"
     );
-    let full = plan_full(
-        &v,
-        &track,
-        Mode::Togt,
-        &poly,
-        &FullSettings::default(),
-        Vec::new(),
-    )
-    .expect("stage 3 runs");
-    assert!(
-        full.fallback.is_none(),
-        "{:?}",
-        full.fallback.as_ref().map(|f| f.to_string())
-    );
-    assert!(full.total_time < full.stage2_time);
-    assert!(full.verification.holds(v.thrust_min, v.thrust_max).is_ok());
+    let full = stage3_taken(&v, &track, Mode::Togt, &FullSettings::default());
     let start = &full.trajectory.samples[0].state;
     assert!(start.f.min() >= v.thrust_min, "{:?}", start.f);
 }
 
-/// Stage 3 of `track` in `mode` with the default settings, which must be taken (no
-/// fallback), shorter than stage 2 and within the limits.
-fn stage3_taken(v: &model::Vehicle, track: &model::track::Track, mode: Mode) -> super::FullPlan {
+/// Stage 3 of `track` in `mode` with `settings`, which must be taken (no fallback),
+/// shorter than stage 2 and within the limits.
+fn stage3_taken(
+    v: &model::Vehicle,
+    track: &model::track::Track,
+    mode: Mode,
+    settings: &FullSettings,
+) -> super::FullPlan {
     let poly = plan(v, track, mode, &PolySettings::default()).expect("stage 2");
-    let full = plan_full(v, track, mode, &poly, &FullSettings::default(), Vec::new())
-        .expect("stage 3 runs");
+    let full = plan_full(v, track, mode, &poly, settings, Vec::new()).expect("stage 3 runs");
     assert!(
         full.fallback.is_none(),
         "{:?}",
@@ -72,7 +61,7 @@ fn stage3_taken(v: &model::Vehicle, track: &model::track::Track, mode: Mode) -> 
 fn a_start_clamped_onto_its_thrust_bound_leaves_stage_3_an_interior_on_mixed_track_78() {
     let v = cpc();
     let track = mixed_track(78);
-    let full = stage3_taken(&v, &track, Mode::Towp);
+    let full = stage3_taken(&v, &track, Mode::Towp, &FullSettings::default());
     let start = &full.trajectory.samples[0].state;
     assert!(
         start.f.min() <= v.thrust_min + 1e-12,
@@ -88,7 +77,7 @@ fn a_start_clamped_onto_its_thrust_bound_leaves_stage_3_an_interior_on_mixed_tra
 fn a_rate_overshoot_left_after_one_retry_is_solved_again_on_mixed_track_39() {
     let v = cpc();
     let track = mixed_track(39);
-    let full = stage3_taken(&v, &track, Mode::Towp);
+    let full = stage3_taken(&v, &track, Mode::Towp, &FullSettings::default());
     let first_retry = super::race::RaceSettings::default().rate_margin + 0.022 + 0.01;
     assert!(
         full.rate_margin > first_retry,
@@ -106,16 +95,9 @@ fn a_rate_overshoot_left_after_one_retry_is_solved_again_on_mixed_track_39() {
 fn a_two_lap_towp_race_converges_with_its_indefinite_stages_projected_on_mixed_track_99() {
     let v = cpc();
     let track = mixed_track(99);
-    let poly = plan(&v, &track, Mode::Towp, &PolySettings::default()).expect("stage 2");
     let mut settings = FullSettings::default();
     settings.solver.time_limit = None;
-    let full = plan_full(&v, &track, Mode::Towp, &poly, &settings, Vec::new()).expect("runs");
-    assert!(
-        full.fallback.is_none(),
-        "{:?}",
-        full.fallback.as_ref().map(|f| f.to_string())
-    );
-    assert!(full.total_time < full.stage2_time);
+    let full = stage3_taken(&v, &track, Mode::Towp, &settings);
     assert!(
         full.iterations < 200,
         "{} iterations (300, the cap, without)",
