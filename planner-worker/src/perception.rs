@@ -152,7 +152,9 @@ pub struct PerceptionCosts<'a> {
     /// angle are far from convex in position and attitude. Their exact block made the whole
     /// KKT matrix indefinite, and the inertia correction added the same δ_w (0.01–0.8 on
     /// split_s TOGT with PUM) to every stage's Hessian: 209 iterations against 35
-    /// time-only; convexified here, 91.
+    /// time-only; convexified here, 91. The solver's own projection of whole stage blocks
+    /// on an inertia failure (`IpmSettings::project_stages`) alone took 136: it also
+    /// convexifies the dynamics' curvature, which this block does not need.
     pub convexify: bool,
 }
 
