@@ -97,8 +97,9 @@ struct LandmarkTerms<S> {
 /// 1e-15 / σ² / d² (about 1e-12 m⁻² at 1 m for the RPG camera), 1e-10 of the information
 /// floor. Behind the camera (v ≈ e^{2γ(Z − Z_min)}) or far off its axis (beyond 1.7 rad
 /// past the field of view) nothing is lost (past 1.9 rad the tanh rounds to −1 and v is 0
-/// exactly), and the landmark's dual-number derivatives, zero or nearly, are not computed:
-/// on split_s about half the gates are behind the camera at any time.
+/// exactly), and the rest of the landmark's terms, with their dual-number derivatives, zero
+/// or nearly, is not computed: on split_s about half the gates are behind the camera at
+/// any time.
 const NEGLIGIBLE_VISIBILITY: f64 = 1e-15;
 
 fn landmark_terms<S: Real>(
@@ -109,12 +110,14 @@ fn landmark_terms<S: Real>(
     let cam = scene.camera;
     let st = &scene.settings;
     let offset = sub3(constant3(&landmark.centroid), pose.position);
-    let in_camera = pose.to_camera(constant3(&landmark.centroid));
-    let plain = [in_camera[0].re(), in_camera[1].re(), in_camera[2].re()];
-    if smooth_visibility(cam, plain, st.sharpness) < NEGLIGIBLE_VISIBILITY {
+    let visibility = smooth_visibility(
+        cam,
+        pose.to_camera(constant3(&landmark.centroid)),
+        st.sharpness,
+    );
+    if visibility.re() < NEGLIGIBLE_VISIBILITY {
         return None;
     }
-    let visibility = smooth_visibility(cam, in_camera, st.sharpness);
     let (mut info, d) = bearing_information(offset);
     let weight = visibility / (bearing_sigma(cam) * bearing_sigma(cam));
     for row in info.iter_mut() {

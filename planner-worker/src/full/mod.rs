@@ -356,9 +356,10 @@ pub fn plan_full(
     // 0.15% at 6.2%, where a second retry at 7.4% holds.
     let solved =
         |r: &ipm::IpmResult| matches!(r.status, SolverStatus::Converged | SolverStatus::Acceptable);
-    // What the first solve's check found, when a retry's answer is what gets checked.
-    // The first solve's overshoot (peak rate fraction, its margin, the last retry's margin).
-    let mut retried: Option<(f64, f64, f64)> = None;
+    // What the first solve's check found (peak rate fraction, its margin), for the
+    // message when a retry's answer is what gets checked.
+    let first_check = (verification.peak_rate_frac, race.rate_margin);
+    let mut retried = false;
     for _ in 0..RATE_RETRIES {
         let overshoot = verification.peak_rate_frac - 1.0;
         let remaining = settings
@@ -373,10 +374,8 @@ pub fn plan_full(
         {
             break;
         }
-        let margin_before = race.rate_margin;
         race.rate_margin += overshoot + 0.01;
-        let first = retried.map_or((verification.peak_rate_frac, margin_before), |r| (r.0, r.1));
-        retried = Some((first.0, first.1, race.rate_margin));
+        retried = true;
         // From the last solution and its multipliers, which only overshoot the new margin
         // a little, with the barrier at its floor (tolerance / 10) as that solve ended:
         // on five mixed TOWP tracks the retry took 11-15 iterations so, 42-95 from stage 2's
@@ -404,16 +403,14 @@ pub fn plan_full(
         None
     };
     // A failed retry names the first failure too (the retry's alone would hide it).
-    let fallback = match (fallback, retried) {
-        (Some(why), Some((peak_rate_frac, first_margin, retry_margin))) => {
-            Some(Stage3Fallback::RetryFailed {
-                peak_rate_frac,
-                first_margin,
-                retry_margin,
-                then: Box::new(why),
-            })
-        }
-        (fallback, _) => fallback,
+    let fallback = match fallback {
+        Some(why) if retried => Some(Stage3Fallback::RetryFailed {
+            peak_rate_frac: first_check.0,
+            first_margin: first_check.1,
+            retry_margin: race.rate_margin,
+            then: Box::new(why),
+        }),
+        fallback => fallback,
     };
     let compute_time = started.elapsed().as_secs_f64();
     let (trajectory, flown, solution) = match &fallback {
