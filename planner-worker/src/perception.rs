@@ -100,8 +100,9 @@ pub const PERCEPTION_RATE_MARGIN: f64 = 0.05;
 /// Stage 3's settings for a plan with these objectives, from `base`: the warm-start heading
 /// of [`warm_start_heading`], and for any perception objective the solver's step damping
 /// (`IpmSettings::step_damping`: the perception costs change faster along a Newton step
-/// than their quadratic model; split_s TOWP with PUM took 246 iterations without it), and
-/// at least [`PERCEPTION_RATE_MARGIN`] of the body-rate limits free at the nodes.
+/// than their quadratic model; split_s TOWP with PUM took 246 iterations without it), a
+/// non-monotone line search from the first iteration (`IpmSettings::nonmonotone_after`),
+/// and at least [`PERCEPTION_RATE_MARGIN`] of the body-rate limits free at the nodes.
 pub fn stage3_settings(
     objectives: Objectives,
     weights: &PerceptionWeights,
@@ -122,6 +123,11 @@ pub fn stage3_settings(
         warm_start_heading: warm_start_heading(objectives, weights),
         solver: crate::full::IpmSettings {
             step_damping: objectives.any(),
+            nonmonotone_after: if objectives.any() {
+                0
+            } else {
+                base.solver.nonmonotone_after
+            },
             ..base.solver
         },
         race,

@@ -242,9 +242,6 @@ impl MeritParts {
 
 /// Iterates whose merit the line search may compare against ([`IpmSettings::nonmonotone`]).
 const NONMONOTONE_MEMORY: usize = 4;
-/// Line searches in a row that cut the step below an eighth before the search turns
-/// non-monotone (for the rest of the solve).
-const CRAWL_ITERATIONS: usize = 5;
 
 fn violation_l1(evals: &[StageEval], s: &[DVector<f64>]) -> f64 {
     let mut v = 0.0;
@@ -651,7 +648,7 @@ pub fn solve_from<P: StagedNlp + Sync>(
         if recent.len() > NONMONOTONE_MEMORY {
             recent.remove(0);
         }
-        let reference = if settings.nonmonotone && crawls >= CRAWL_ITERATIONS {
+        let reference = if settings.nonmonotone && crawls >= settings.nonmonotone_after {
             recent.iter().map(|m| m.merit(mu, nu)).fold(phi0, f64::max)
         } else {
             phi0
@@ -727,7 +724,7 @@ pub fn solve_from<P: StagedNlp + Sync>(
         failures = 0;
         if alpha < 0.125 * alpha_p {
             crawls += 1;
-        } else if crawls < CRAWL_ITERATIONS {
+        } else if crawls < settings.nonmonotone_after {
             crawls = 0;
         }
         // A step the line search cut below a tenth of what the bounds allow trusted the

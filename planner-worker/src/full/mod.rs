@@ -60,15 +60,17 @@ pub struct FullSettings {
     /// turns it, after the start, towards where the path is H seconds ahead, so that a
     /// forward camera starts out facing the way the vehicle flies (perception plans).
     pub warm_start_heading: Option<f64>,
-    /// The acceptable stop of a time-only plan's first solve waits for this many flat
-    /// iterations instead of `solver.acceptable_iterations` (default 3). Measured with
-    /// `flightd bench plan --stage full` against 10: multishape_7g 22 iterations instead of
-    /// 30, cpc_19wp 24 instead of 32, uzh_19g 23 instead of 36, split_s TOGT 35 instead of
-    /// 46, the laps the same to 1 ms; 48 random tracks (`--random 12 --style classic,mixed
-    /// --mode togt,towp`) the same laps. The rate retry keeps the solver's 10: it starts
-    /// flat from the first solution, and with 3 the retry of random track 1 stopped before
-    /// its rates came inside the wider margin. Perception plans keep the solver's too.
-    pub time_only_acceptable_iterations: usize,
+    /// The acceptable stop of a plan's first solve waits for this many flat iterations
+    /// instead of `solver.acceptable_iterations` (default 3). Measured with `flightd bench
+    /// plan --stage full` against 10: multishape_7g 22 iterations instead of 30, cpc_19wp 24
+    /// instead of 32, uzh_19g 23 instead of 36, split_s TOGT 35 instead of 46, the laps the
+    /// same to 1 ms; 48 random tracks (`--random 12 --style classic,mixed --mode togt,towp`)
+    /// the same laps. Perception plans (`flightd bench perception`, split_s): PUM TOGT 81
+    /// instead of 91 (with `IpmSettings::nonmonotone_after` 0: 65 instead of 81), their
+    /// objectives within 3e-5 relative and the mean uncertainty within 0.001 m. The rate
+    /// retry keeps the solver's 10: it starts flat from the first solution, and with 3 the
+    /// retry of random track 1 stopped before its rates came inside the wider margin.
+    pub first_solve_acceptable_iterations: usize,
 }
 
 impl Default for FullSettings {
@@ -82,7 +84,7 @@ impl Default for FullSettings {
             perception_time_limit: Some(model::spec::DEFAULT_PERCEPTION_TIME_LIMIT_S),
             output_dt: 0.0,
             warm_start_heading: None,
-            time_only_acceptable_iterations: 3,
+            first_solve_acceptable_iterations: 3,
         }
     }
 }
@@ -316,11 +318,7 @@ pub fn plan_full(
     // Perception costs trade lap time for seeing: only a time-only plan must beat stage 2.
     let costs_empty = costs.is_empty();
     let first_solve = IpmSettings {
-        acceptable_iterations: if costs_empty {
-            settings.time_only_acceptable_iterations.max(1)
-        } else {
-            settings.solver.acceptable_iterations
-        },
+        acceptable_iterations: settings.first_solve_acceptable_iterations.max(1),
         ..settings.solver.clone()
     };
     let solve = |race: RaceSettings, solver: &IpmSettings, from: Option<&ipm::IpmResult>| {

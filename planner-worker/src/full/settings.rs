@@ -49,16 +49,24 @@ pub struct IpmSettings {
     /// over a Newton step (split_s TOWP with PUM: 246 iterations without, 145 with); the
     /// time-optimal problems do not need it (split_s TOGT: 71 without, 155 with).
     pub step_damping: bool,
-    /// Non-monotone line search once the solve crawls (default true): after five line
-    /// searches in a row cut the step below an eighth of what the bounds allowed, a trial is
-    /// accepted when its merit beats the worst of the last four iterates' (at the current μ
-    /// and ν) instead of the current one's, for the rest of the solve. Far from the optimum
+    /// Non-monotone line search once the solve crawls (default true): after
+    /// `nonmonotone_after` line searches in a row cut the step below an eighth of what the
+    /// bounds allowed, a trial is accepted when its merit beats the worst of the last four
+    /// iterates' (at the current μ and ν) instead of the current one's, for the rest of the
+    /// solve. Far from the optimum
     /// (stage 3 takes 10% off stage 2's lap on some tracks) full steps along the dynamics'
     /// curvature raise the ℓ1 violation a little, and the monotone search cut every step to
     /// 1/32 for hundreds of iterations (mixed tracks 28 and 32, TOWP: time limit after 150
     /// iterations). Non-monotone from the first iteration, the reference plans took twice
     /// their iterations (the acceptable stop waits for a flat objective).
     pub nonmonotone: bool,
+    /// How many crawling line searches in a row turn the search non-monotone (default 5;
+    /// 0: from the first iteration). Perception plans take 0: their full steps alternate
+    /// with steps cut to 1/16, so five crawls in a row never come, and the monotone search
+    /// spent PUM on split_s TOGT 35 iterations at the first barrier level (91 in all; from
+    /// the first iteration 81, the same plan). Time-only plans keep 5 (split_s TOGT: 35
+    /// iterations, from the first iteration 41).
+    pub nonmonotone_after: usize,
     /// On an inertia failure, project each stage's Hessian block onto the positive
     /// semidefinite cone first (`full::psd`), and only if that is not enough add δ_w to
     /// all (default true). Why: one δ_w damps every stage's step for the negative curvature
@@ -107,6 +115,7 @@ impl Default for IpmSettings {
             acceptable_objective_change: 1e-5,
             step_damping: false,
             nonmonotone: true,
+            nonmonotone_after: 5,
             project_stages: true,
             time_limit: None,
             cancel: None,
