@@ -100,10 +100,15 @@ impl MassReplans {
     }
 }
 
+/// What a replan's answer leaves before its switch [s], of the time until it: the solution's
+/// re-integration and check, the answer over shared memory, and the controller's 50 ms.
+pub const REPLAN_ANSWER_RESERVE_S: f64 = 0.5;
+
 /// The replan `id` of the plan `s` reports flying, as the daemon and `flightd sim` ask for
 /// it: `base`'s mode, margin and clearance, switching `lead` ahead ([`switch_time`]); for a
 /// measured mass (kg, over the `planned_kg` of the plan), planned for it with the margin
-/// widened ([`replan_margin`]).
+/// widened ([`replan_margin`]); its full-model budget raised where the switch lies further
+/// ahead than `lead` ([`replan_budget`]).
 pub fn replan_request(
     id: u64,
     s: &ipc::ControllerStatus,
@@ -113,11 +118,26 @@ pub fn replan_request(
     measured_kg: Option<f64>,
 ) -> ipc::PlanRequest {
     let margin = measured_kg.map_or(base.margin, |kg| replan_margin(base.margin, planned_kg, kg));
+    let switch = switch_time(s.plan_time_s, lead);
     ipc::PlanRequest {
         mass_kg: measured_kg.unwrap_or(0.0),
         margin,
-        ..base.replan_from(id, s.plan_id, switch_time(s.plan_time_s, lead))
+        replan_time_limit_s: replan_budget(base, switch - s.plan_time_s),
+        ..base.replan_from(id, s.plan_id, switch)
     }
+}
+
+/// The full-model budget of a replan whose switch is `until_switch` seconds away: `base`'s
+/// (`[flightd.planner] replan_time_limit_s`), or all but [`REPLAN_ANSWER_RESERVE_S`] of the
+/// time until the switch where that is more, at most a plan's stage-3 budget. A replan asked
+/// for in the take-off switches at the race's start, 2–3 s ahead. Measured (`flightd sim
+/// --mismatch --perception none`, real time, seeds 1 and 2, the mass replan 2.5 s before the
+/// race): with 1 s the full-model solve ran out of time and the stage-2 replan flew 14.1 s
+/// from the first gate to the last; with 2 s it converged in 1.3–1.5 s (19–21 iterations) and
+/// flew 10.3 s.
+fn replan_budget(base: &ipc::PlanRequest, until_switch: f64) -> f64 {
+    let spare = (until_switch - REPLAN_ANSWER_RESERVE_S).min(base.stage3_time_limit_s);
+    base.replan_time_limit_s.max(spare)
 }
 
 /// Where on the flown plan's clock a replan asked for at plan time `now` takes over: `lead`
@@ -225,6 +245,19 @@ mod tests {
     fn a_replan_before_the_race_takes_over_at_its_start() {
         assert_eq!(switch_time(-1.0, 1.2), 0.0);
         assert_eq!(switch_time(2.0, 1.2), 3.2);
+    }
+
+    #[test]
+    fn a_replan_asked_for_in_the_take_off_may_solve_until_shortly_before_the_race_starts() {
+        let base =
+            ipc::PlanRequest::new(1, model::spec::Mode::Togt, ipc::Profile::Quality, 0.08, 0.1)
+                .with_time_limits(8.0, 20.0, 1.0);
+        // In the race the switch is the lead ahead: the configured budget.
+        assert_eq!(replan_budget(&base, 1.2), 1.0);
+        // 2.5 s before the race's start: all but the answer's reserve.
+        assert!((replan_budget(&base, 2.5) - 2.0).abs() < 1e-12);
+        // Never more than a plan's stage-3 budget.
+        assert_eq!(replan_budget(&base, 60.0), 8.0);
     }
 
     #[test]

@@ -7,11 +7,11 @@ use model::state::{NU, NX};
 use model::trajectory::{Trajectory, TrajectorySample};
 
 /// Bumped whenever a payload's layout or meaning changes.
-pub const PROTOCOL_VERSION: u32 = 9;
+pub const PROTOCOL_VERSION: u32 = 10;
 
 // The layouts every process relies on (8-byte fields first, no padding): a field added,
 // removed or moved changes a size here, and `PROTOCOL_VERSION` must change with it.
-const _: () = assert!(std::mem::size_of::<PlanRequest>() == 80);
+const _: () = assert!(std::mem::size_of::<PlanRequest>() == 88);
 const _: () = assert!(std::mem::size_of::<ControllerStatus>() == 232);
 
 /// Samples one trajectory message holds: 60 s at the controller's 100 Hz (several laps).
@@ -71,6 +71,10 @@ pub struct PlanRequest {
     /// stage3_time_limit_s`, `perception_time_limit_s`); past it stage 2's plan is flown.
     pub stage3_time_limit_s: f64,
     pub perception_time_limit_s: f64,
+    /// A replan's full-model budget [s] (`[flightd.planner] replan_time_limit_s`, raised
+    /// where the switch lies further ahead: `flightd::mass_check::replan_request`); past it
+    /// the stage-2 replan planned beside it is flown.
+    pub replan_time_limit_s: f64,
     pub version: u32,
     /// `model::spec::Mode` (towp 0, togt 1): read with [`PlanRequest::mode`].
     pub mode: u8,
@@ -388,6 +392,7 @@ impl PlanRequest {
             mass_kg: 0.0,
             stage3_time_limit_s: model::spec::DEFAULT_FLIGHT_STAGE3_TIME_LIMIT_S,
             perception_time_limit_s: model::spec::DEFAULT_PERCEPTION_TIME_LIMIT_S,
+            replan_time_limit_s: model::spec::DEFAULT_REPLAN_TIME_LIMIT_S,
             version: PROTOCOL_VERSION,
             mode: mode.to_u8(),
             profile: profile as u8,
@@ -405,11 +410,12 @@ impl PlanRequest {
         }
     }
 
-    /// The same request with stage 3's time limits [s] (time-only, perception).
-    pub fn with_time_limits(self, stage3_s: f64, perception_s: f64) -> PlanRequest {
+    /// The same request with stage 3's time limits [s] (time-only, perception, a replan's).
+    pub fn with_time_limits(self, stage3_s: f64, perception_s: f64, replan_s: f64) -> PlanRequest {
         PlanRequest {
             stage3_time_limit_s: stage3_s,
             perception_time_limit_s: perception_s,
+            replan_time_limit_s: replan_s,
             ..self
         }
     }
@@ -467,7 +473,9 @@ impl PlanRequest {
             && self.stage3_time_limit_s > 0.0
             && self.stage3_time_limit_s.is_finite()
             && self.perception_time_limit_s > 0.0
-            && self.perception_time_limit_s.is_finite();
+            && self.perception_time_limit_s.is_finite()
+            && self.replan_time_limit_s > 0.0
+            && self.replan_time_limit_s.is_finite();
         if !in_range {
             return Err(MessageError::Malformed(
                 "margin, clearance, dt, mass or time limits out of range",

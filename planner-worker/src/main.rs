@@ -124,7 +124,7 @@ fn start(
         dt: request.dt,
         stage3_time_limit_s: request.stage3_time_limit_s,
         perception_time_limit_s: request.perception_time_limit_s,
-        replan_time_limit_s: cfg.planner.replan_time_limit_s,
+        replan_time_limit_s: request.replan_time_limit_s,
         poly,
     };
     let previous = match request.replan_of {

@@ -269,6 +269,7 @@ fn plan_request(cfg: &DaemonConfig, id: u64) -> PlanRequest {
     .with_time_limits(
         cfg.planner.stage3_time_limit_s,
         cfg.planner.perception_time_limit_s,
+        cfg.planner.replan_time_limit_s,
     )
 }
 

@@ -375,7 +375,11 @@ fn plan_with_worker(
         args.plan.gate_clearance,
     )
     .planning(stage, objectives)
-    .with_time_limits(planner.stage3_time_limit_s, planner.perception_time_limit_s);
+    .with_time_limits(
+        planner.stage3_time_limit_s,
+        planner.perception_time_limit_s,
+        planner.replan_time_limit_s,
+    );
     ipc::send_request(&requests, request)?;
     // A stage-3 plan may take the worker its whole budget after stages 1-2's seconds.
     let budget = planner

@@ -58,7 +58,11 @@ impl PlannerLoad {
         let request = move |id| {
             PlanRequest::new(id, mode, Profile::Quality, margin, clearance)
                 .planning(Stage::Full, Objectives::default())
-                .with_time_limits(planner.stage3_time_limit_s, planner.perception_time_limit_s)
+                .with_time_limits(
+                    planner.stage3_time_limit_s,
+                    planner.perception_time_limit_s,
+                    planner.replan_time_limit_s,
+                )
         };
         let stop = Arc::new(AtomicBool::new(false));
         let flag = stop.clone();

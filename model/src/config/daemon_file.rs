@@ -75,7 +75,9 @@ pub struct PlannerSettings {
     /// A replan in flight of a time-only stage-3 plan is solved on the full model, warm from
     /// the flown plan's solution, within this budget, 0.05–10 s; past it, or when it fails a
     /// check, the stage-2 replan planned beside it is flown. Keep it below
-    /// `[flightd.supervisor] replan_switch_ahead_s` (default 1).
+    /// `[flightd.supervisor] replan_switch_ahead_s`. A replan whose switch lies further
+    /// ahead (asked for in the take-off: the race's start) may take all but 0.5 s of the
+    /// time until it, up to `stage3_time_limit_s` (default 1).
     pub replan_time_limit_s: f64,
     /// The worker's niceness, 0–19: below the daemon and the simulator when the CPUs are
     /// contended (the controller runs SCHED_FIFO, above them all) (default 10).
