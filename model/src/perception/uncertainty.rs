@@ -22,7 +22,7 @@
 //!   regularised worst case −3 ln ε, never NaN.
 
 use super::dual::{Dual, M3, Real, V3, constant3, det3, dot3, norm3, scale3, sub3};
-use super::visibility::{CameraPose, smooth_visibility};
+use super::visibility::{CameraPose, depth_visibility, smooth_visibility};
 use crate::camera::Camera;
 use crate::track::Landmark;
 use nalgebra::{Matrix3, Vector3, Vector4};
@@ -110,11 +110,14 @@ fn landmark_terms<S: Real>(
     let cam = scene.camera;
     let st = &scene.settings;
     let offset = sub3(constant3(&landmark.centroid), pose.position);
-    let visibility = smooth_visibility(
-        cam,
-        pose.to_camera(constant3(&landmark.centroid)),
-        st.sharpness,
-    );
+    let in_camera = pose.to_camera(constant3(&landmark.centroid));
+    // The depth factor bounds the visibility: far enough behind the camera, the angles
+    // (two atan2s per dual evaluation, 8 evaluations per node for the Hessian) are not
+    // needed to know that the landmark is left out.
+    if depth_visibility(cam, in_camera[2].re(), st.sharpness) < NEGLIGIBLE_VISIBILITY {
+        return None;
+    }
+    let visibility = smooth_visibility(cam, in_camera, st.sharpness);
     if visibility.re() < NEGLIGIBLE_VISIBILITY {
         return None;
     }

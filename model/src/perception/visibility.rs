@@ -73,6 +73,11 @@ pub fn smooth_visibility<S: Real>(camera: &Camera, pc: V3<S>, sharpness: f64) ->
         * step(pc[2] - camera.depth_min)
 }
 
+/// v_z of [`smooth_visibility`] alone, at depth `z` [m]: the visibility is at most this.
+pub fn depth_visibility(camera: &Camera, z: f64, sharpness: f64) -> f64 {
+    ((z - camera.depth_min) * sharpness).tanh() * 0.5 + 0.5
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
