@@ -243,6 +243,44 @@ impl MeritParts {
 /// Iterates whose merit the line search may compare against ([`IpmSettings::nonmonotone`]).
 const NONMONOTONE_MEMORY: usize = 4;
 
+/// The barrier's next level: superlinear (μ^1.5) near zero, at least a fifth of it, never
+/// below `mu_min` (IPOPT's κ_μ = 0.2, θ_μ = 1.5).
+fn next_barrier(mu: f64, mu_min: f64) -> f64 {
+    mu_min.max((0.2 * mu).min(mu.powf(1.5)))
+}
+
+/// The barrier problem's error at the current μ: its lowest so far, and the iterations since.
+#[derive(Clone, Copy, Debug)]
+struct BarrierProgress {
+    best: f64,
+    since_best: usize,
+}
+
+impl Default for BarrierProgress {
+    fn default() -> Self {
+        BarrierProgress::starting_at(f64::INFINITY)
+    }
+}
+
+impl BarrierProgress {
+    fn starting_at(error: f64) -> Self {
+        BarrierProgress {
+            best: error,
+            since_best: 0,
+        }
+    }
+
+    /// Note this iteration's error: has it gone `limit` iterations without a new low?
+    fn stalled(&mut self, error: f64, limit: Option<usize>) -> bool {
+        if error < self.best {
+            *self = BarrierProgress::starting_at(error);
+        } else {
+            self.since_best += 1;
+        }
+        limit.is_some_and(|n| self.since_best >= n)
+    }
+}
+
 fn violation_l1(evals: &[StageEval], s: &[DVector<f64>]) -> f64 {
     let mut v = 0.0;
     for (e, s) in evals.iter().zip(s) {
@@ -466,6 +504,7 @@ pub fn solve_from<P: StagedNlp + Sync>(
     let mut timing = [0.0f64; 3];
     // When the current iteration began [s after `started`].
     let mut iteration_started = 0.0f64;
+    let mut barrier = BarrierProgress::default();
 
     loop {
         if !evals
@@ -516,10 +555,23 @@ pub fn solve_from<P: StagedNlp + Sync>(
             status = SolverStatus::Cancelled;
             break;
         }
+        // Lower the barrier while its problem is solved (IPOPT's monotone rule: error ≤ κ_ε μ,
+        // κ_ε = 10), or once its error has stopped improving at this μ
+        // (`IpmSettings::barrier_stall_iterations`).
         let mut res = residuals(&dims, &evals, &it, mu);
-        while mu > mu_min && res.error() <= 10.0 * mu {
-            mu = mu_min.max((0.2 * mu).min(mu.powf(1.5)));
+        if mu > mu_min && barrier.stalled(res.error(), settings.barrier_stall_iterations) {
+            tracing::debug!(
+                "ipm: the error at mu {mu:.1e} has not improved in {} iterations: lowering it",
+                barrier.since_best
+            );
+            mu = next_barrier(mu, mu_min);
             res = residuals(&dims, &evals, &it, mu);
+            barrier = BarrierProgress::starting_at(res.error());
+        }
+        while mu > mu_min && res.error() <= 10.0 * mu {
+            mu = next_barrier(mu, mu_min);
+            res = residuals(&dims, &evals, &it, mu);
+            barrier = BarrierProgress::default();
         }
         iterations += 1;
 
@@ -829,5 +881,39 @@ pub fn solve_from<P: StagedNlp + Sync>(
             link: it.lam_link.iter().map(|v| v.as_slice().to_vec()).collect(),
             inequality: it.z.iter().map(|v| v.as_slice().to_vec()).collect(),
         },
+    }
+}
+
+#[cfg(test)]
+mod barrier_tests {
+    use super::*;
+
+    #[test]
+    fn the_barrier_problem_stalls_after_the_given_iterations_without_a_new_low() {
+        let mut b = BarrierProgress::default();
+        assert!(!b.stalled(1e-2, Some(3)), "a first error is a new low");
+        assert!(!b.stalled(2e-2, Some(3)));
+        assert!(!b.stalled(3e-2, Some(3)));
+        assert!(b.stalled(1.5e-2, Some(3)), "three without beating 1e-2");
+        let mut b = BarrierProgress::starting_at(1e-2);
+        assert!(!b.stalled(2e-2, Some(2)));
+        assert!(
+            !b.stalled(0.9e-2, Some(2)),
+            "a new low starts the count again"
+        );
+        assert!(!b.stalled(2e-2, Some(2)));
+        assert!(b.stalled(2e-2, Some(2)));
+        let mut off = BarrierProgress::default();
+        assert!((0..100).all(|_| !off.stalled(1.0, None)));
+    }
+
+    #[test]
+    fn the_barrier_falls_superlinearly_to_its_floor() {
+        assert!((next_barrier(1e-3, 1e-7) - 1e-3f64.powf(1.5)).abs() < 1e-18);
+        assert!(
+            (next_barrier(0.5, 1e-7) - 0.1).abs() < 1e-15,
+            "a fifth far from zero"
+        );
+        assert_eq!(next_barrier(1e-7, 1e-7), 1e-7);
     }
 }

@@ -127,3 +127,25 @@ fn past_its_time_limit_stage_3_returns_the_stage_2_plan_with_time_limit() {
         FullSettings::default().solver.time_limit == Some(model::spec::DEFAULT_STAGE3_TIME_LIMIT_S)
     );
 }
+
+/// split_s, TOWP, time only (RPG): the second barrier level's error crept towards 10 μ for
+/// tens of iterations that the next level undoes. Left once it stops improving
+/// (`IpmSettings::barrier_stall_iterations`), the plan takes fewer iterations to the same lap.
+#[test]
+fn a_barrier_problem_that_stopped_improving_is_left_for_the_next_on_split_s_towp() {
+    let configs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    let v = model::config::load_vehicle(&configs.join("vehicles/rpg.toml")).expect("RPG");
+    let track = model::config::load_track(&configs.join("tracks/split_s.toml")).expect("split_s");
+    let with_rule = stage3_taken(&v, &track, Mode::Towp, &FullSettings::default());
+    let mut without = FullSettings::default();
+    without.solver.barrier_stall_iterations = None;
+    let monotone = stage3_taken(&v, &track, Mode::Towp, &without);
+    assert!(
+        with_rule.iterations < monotone.iterations,
+        "{} iterations, {} without the rule",
+        with_rule.iterations,
+        monotone.iterations
+    );
+    let laps = (with_rule.total_time, monotone.total_time);
+    assert!((laps.0 - laps.1).abs() < 1e-4 * laps.1, "{laps:?}");
+}

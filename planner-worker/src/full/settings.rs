@@ -74,6 +74,18 @@ pub struct IpmSettings {
     /// and more: mixed track 88 took 16.8 s to converge, 99 stopped at 300 iterations; with
     /// the projection 5.2 and 5.7 s. The reference tracks never need it (the same iterates).
     pub project_stages: bool,
+    /// Lower the barrier also once its problem's error (the KKT error at μ) has gone this
+    /// many iterations without a new low (default 10; `None`: only when the error is within
+    /// 10 μ, as IPOPT's monotone rule). Where the Newton steps converge only linearly (the
+    /// perception block's projected curvature, the mid-interval rate rows) the last digits
+    /// of a barrier problem that is not the last cost tens of iterations that the next μ
+    /// undoes. Measured (`flightd bench plan --stage full`, `flightd bench perception`,
+    /// split_s): time-only TOWP 54 → 43 iterations, PUM TOGT 65 → 56, the laps within
+    /// 0.1 ms and the mean uncertainty within 0.001 m; split_s_seed TOWP 52 → 51, the other
+    /// reference plans the same iterates; 100 generated tracks (`--random 25 --style
+    /// mixed,classic --mode togt,towp`) all converge with and without it, the median and
+    /// largest lap ratios to stage 2 the same to 1e-4.
+    pub barrier_stall_iterations: Option<usize>,
     /// Wall-clock budget [s] (default none): no iteration starts that the last one's length
     /// says would end past it.
     pub time_limit: Option<f64>,
@@ -117,6 +129,7 @@ impl Default for IpmSettings {
             nonmonotone: true,
             nonmonotone_after: 5,
             project_stages: true,
+            barrier_stall_iterations: Some(10),
             time_limit: None,
             cancel: None,
         }
@@ -129,12 +142,17 @@ pub enum SettingsError {
     NotPositive { name: &'static str, value: f64 },
     #[error("solver setting `max_iterations` must be at least 1")]
     NoIterations,
+    #[error("solver setting `barrier_stall_iterations` must be at least 1 (or none)")]
+    NoStallIterations,
 }
 
 impl IpmSettings {
     pub fn validate(&self) -> Result<(), SettingsError> {
         if self.max_iterations == 0 {
             return Err(SettingsError::NoIterations);
+        }
+        if self.barrier_stall_iterations == Some(0) {
+            return Err(SettingsError::NoStallIterations);
         }
         let positive = [
             ("tolerance", self.tolerance),
@@ -211,5 +229,10 @@ mod tests {
                 .to_string()
                 .contains("tolerance")
         );
+        let never = IpmSettings {
+            barrier_stall_iterations: Some(0),
+            ..Default::default()
+        };
+        assert_eq!(never.validate(), Err(SettingsError::NoStallIterations));
     }
 }
