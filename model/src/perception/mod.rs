@@ -5,6 +5,7 @@
 pub mod dual;
 pub mod evaluate;
 pub mod heat_map;
+pub mod hyper_dual;
 pub mod localisation;
 pub mod pnp;
 pub mod uncertainty;
