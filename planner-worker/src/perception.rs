@@ -214,10 +214,12 @@ impl PerceptionCosts<'_> {
     }
 }
 
-/// Position and attitude of a state as the seven inputs of the attitude terms' gradient.
-fn seeded(x: &StateVector) -> ([Dual<7>; 3], [Dual<7>; 4]) {
-    let p = std::array::from_fn(|i| Dual::seed(x[idx::P + i], i));
-    let q = std::array::from_fn(|i| Dual::seed(x[idx::Q + i], 3 + i));
+/// Position and attitude of a state as the seven seeded inputs of the attitude terms
+/// (`seed(value, input)`: [`Dual::seed`] for the gradient, [`HyperDual::seed`] for the
+/// Hessian as well).
+fn seeded<S: Real>(x: &StateVector, seed: impl Fn(f64, usize) -> S) -> ([S; 3], [S; 4]) {
+    let p = std::array::from_fn(|i| seed(x[idx::P + i], i));
+    let q = std::array::from_fn(|i| seed(x[idx::Q + i], 3 + i));
     (p, q)
 }
 
@@ -226,7 +228,7 @@ impl StageCost for PerceptionCosts<'_> {
         if !self.objectives.any() {
             return 0.0;
         }
-        let (p, q) = seeded(x);
+        let (p, q) = seeded(x, Dual::<7>::seed);
         let l = self.attitude_terms(node, p, q);
         for i in 0..3 {
             g.x[idx::P + i] += h * l.g[i];
@@ -269,8 +271,7 @@ impl StageCost for PerceptionCosts<'_> {
             return true;
         }
         let col = |i: usize| if i < 3 { idx::P + i } else { idx::Q + i - 3 };
-        let p = std::array::from_fn(|i| HyperDual::seed(x[idx::P + i], i));
-        let q = std::array::from_fn(|i| HyperDual::seed(x[idx::Q + i], 3 + i));
+        let (p, q) = seeded(x, HyperDual::seed);
         let terms = self.attitude_terms(node, p, q);
         let g0 = terms.g;
         let block = nalgebra::DMatrix::from_fn(7, 7, |i, j| h * terms.hessian(i, j));

@@ -111,9 +111,9 @@ fn landmark_terms<S: Real>(
     let st = &scene.settings;
     let offset = sub3(constant3(&landmark.centroid), pose.position);
     let in_camera = pose.to_camera(constant3(&landmark.centroid));
-    // The depth factor bounds the visibility: far enough behind the camera, the angles
-    // (two atan2s per dual evaluation, 8 evaluations per node for the Hessian) are not
-    // needed to know that the landmark is left out.
+    // The depth factor bounds the visibility: far enough behind the camera, the view
+    // angles (two atan2s per evaluation) are not needed to know that the landmark is left
+    // out.
     if depth_visibility(cam, in_camera[2].re(), st.sharpness) < NEGLIGIBLE_VISIBILITY {
         return None;
     }
